@@ -1,0 +1,5 @@
+import sys
+
+from jaxsmpc.cli import main
+
+sys.exit(main())

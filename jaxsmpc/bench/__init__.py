@@ -1,0 +1,25 @@
+"""`jaxsmpc bench <name>`: benchmarks, each run side by side with its baseline in one process.
+
+Each benchmark module exposes ``add_arguments(parser)`` and ``main(args) -> int``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+
+# name -> (module, one-line help). Add a line here when a benchmark lands.
+BENCHMARKS: dict[str, tuple[str, str]] = {}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="bench", metavar="BENCHMARK")
+    sub.required = True
+    for name, (module, help_) in BENCHMARKS.items():
+        p = sub.add_parser(name, help=help_, description=help_)
+        p.set_defaults(_bench_module=module)
+        importlib.import_module(module).add_arguments(p)
+
+
+def main(args: argparse.Namespace) -> int:
+    return int(importlib.import_module(args._bench_module).main(args) or 0)

@@ -1,0 +1,48 @@
+"""The `jaxsmpc` command: a thin shell that dispatches to one module per subcommand.
+
+Each subcommand module exposes ``add_arguments(parser)`` and ``main(args) -> int``; modules are
+imported only when their command runs, so ``jaxsmpc --help`` stays fast. Process-wide JAX settings
+(precision, devices) are made here and nowhere in the library.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> (module, one-line help). Add a line here when a subcommand lands.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "bench": ("jaxsmpc.bench", "benchmarks: qp, mpc, closed-loop"),
+}
+
+
+def _configure_jax(precision: str) -> None:
+    import jax
+
+    if precision == "auto":
+        precision = "float64" if jax.default_backend() == "cpu" else "float32"
+    jax.config.update("jax_enable_x64", precision == "float64")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="jaxsmpc", description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--precision",
+        choices=["auto", "float32", "float64"],
+        default="auto",
+        help="JAX floating point precision (auto: float64 on CPU, float32 on GPU)",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name, (module, help_) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_, description=help_)
+        p.set_defaults(_module=module)
+        importlib.import_module(module).add_arguments(p)
+    args = parser.parse_args(argv)
+    _configure_jax(args.precision)
+    return int(importlib.import_module(args._module).main(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

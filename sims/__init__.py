@@ -1,0 +1,1 @@
+"""Simulation assets: the HyQ model (sims/hyq) and the course scenes (sims/scenes)."""
