@@ -1,0 +1,71 @@
+"""Data contracts between the closed loop, the metrics and the sweep runner.
+
+The closed loop (`jaxsmpc.closed_loop`) takes a batch of per-trial settings (``TRIAL_SETTINGS``,
+each an array with a leading batch axis) and returns a `TickLog`: one row per MPC tick (Ts = 40 ms)
+per trial. `jaxsmpc.metrics` reduces a `TickLog` to per-trial metrics (Tables 2-6 of the thesis);
+`jaxsmpc.sweep` turns sweep-file rows into settings batches and metrics into parquet rows.
+"""
+
+from __future__ import annotations
+
+import enum
+from typing import NamedTuple
+
+import jax
+
+
+class Outcome(enum.IntEnum):
+    """How a trial ended (one integer per trial)."""
+
+    TIMEOUT = 0  # ran to its time limit without reaching the goal line
+    GOAL = 1  # CoM crossed the goal line
+    FALL = 2  # trunk height / attitude out of range, or a non-foot contact
+    NON_FINITE = 3  # NaN or inf in the state
+
+
+class TickLog(NamedTuple):
+    """Per-MPC-tick log of a batch of trials. Shapes: B trials, T ticks.
+
+    All world-frame quantities; Euler angles are ZYX (roll, pitch, yaw) as in eq 39-40.
+    """
+
+    valid: jax.Array  # (B, T) bool: tick happened before the trial ended
+    omega: jax.Array  # (B, T, 3) measured angular velocity ω_k (world)
+    omega_pred: jax.Array  # (B, T, 3) ω_{k|k-1} predicted at the previous tick (eq 87); NaN at k=0
+    omega_ref: jax.Array  # (B, T, 3) ω_d (zero in the thesis, eq 33)
+    theta: jax.Array  # (B, T, 3) measured Θ
+    theta_ref: jax.Array  # (B, T, 3) Θ_d
+    pos: jax.Array  # (B, T, 3) measured CoM position r
+    pos_ref: jax.Array  # (B, T, 3) r_d
+    vel: jax.Array  # (B, T, 3) measured CoM velocity ṙ
+    vel_ref: jax.Array  # (B, T, 3) ṙ_d
+    ldot: jax.Array  # (B, T, 3) L̇ = Σ p_i × F_i of the applied first-step GRFs (eq 72)
+    cost: jax.Array  # (B, T) optimal QP objective ½xᵀPx + qᵀx (J_c of Table 6)
+    qp_status: jax.Array  # (B, T) int, jaxsmpc.qp.Status
+    qp_iters: jax.Array  # (B, T) int ADMM iterations
+    qp_path: jax.Array  # (B, T) int, jaxsmpc.mpc path taken (nominal / tightened / softened / fallback)
+    omega_lo: jax.Array  # (B, 2) [ω_x,min, ω_y,min] of the trial (eq 65-66)
+    omega_hi: jax.Array  # (B, 2) [ω_x,max, ω_y,max]
+    outcome: jax.Array  # (B,) int, Outcome
+    outcome_time: jax.Array  # (B,) seconds since start at which the outcome happened
+    distance: jax.Array  # (B,) forward distance travelled by the CoM [m]
+
+
+# Per-trial settings a sweep may vary: name -> (default, description). Every one is array data
+# with a leading batch axis, so one compiled program serves a whole grid. `course` is the one
+# exception: it selects the scene, hence the compiled program, and batches are grouped by it.
+TRIAL_SETTINGS: dict[str, tuple[object, str]] = {
+    "preset": ("MPC", "controller preset: MPC, MPC-C, SMPC, MPC-L, MPC-CL, SMPC-L (thesis §5.2)"),
+    "sigma_w": ((10e-3, 5e-3, 0.74e-3), "Σw, per-axis variance of the ω noise (eq 89), rad²/s²"),
+    "sigma_w_scale": (1.0, "scale applied to sigma_w"),
+    "p": (0.01, "chance-constraint violation probability, in (0, 1) (eq 79)"),
+    "R_L": (1e-4, "weight of L̇ in the cost for the -L presets (eq 75, 86)"),
+    "tightening": ("gaussian", "gaussian (eq 20) or chebyshev (eq 21)"),
+    "truncation": (4, "tightening held constant after this prediction step (eq 91); 12 = none"),
+    "infeasible": ("truncate", "when the tightened QP is infeasible: truncate, soften, fallback"),
+    "omega_max": ((0.5, 0.4), "|ω_x|, |ω_y| bounds in rad/s (eq 83-84)"),
+    "speed": (0.15, "forward speed command V_f,x in m/s (Table 1)"),
+    "start_phase": (0.0, "gait phase at the start command, in [0, 1)"),
+    "seed": (0, "trial seed (start phase jitter, perturbations, noise)"),
+    "course": ("pallets", "scene: pallets or flat (static: batches are grouped by it)"),
+}
