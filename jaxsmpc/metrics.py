@@ -1,0 +1,161 @@
+"""Per-trial metrics of a batch of closed-loop trials (thesis §5.2, Tables 2-6), computed on device.
+
+`trial_metrics(log)` reduces a `jaxsmpc.logs.TickLog` of B trials × T MPC ticks to a dict of
+per-trial arrays (leading axis B). It is jittable and works on any batch size: every reduction is a
+masked sum over the tick axis, so ticks with ``valid=False`` (after a trial ended) and non-finite
+samples are left out, and a trial that failed (fall, NaN, infeasible QP) never affects another.
+
+Definitions (index k runs over the valid MPC ticks of one trial, n = their number):
+
+- Table 2, violation counts: ``n_viol_wx_max = #{k : ω_x,k > ω_x,max}``, ``n_viol_wx_min =
+  #{k : ω_x,k < ω_x,min}``, and the same for ω_y, with ω the *measured* angular velocity at the MPC
+  tick and the bounds of the trial (``TickLog.omega_lo/omega_hi``, eq 65-66, 83-84). Counted for
+  every controller, also those that do not impose the bounds (MPC, MPC-L), as in the thesis.
+- Table 3, ``rms_ldot_{x,y,z} = sqrt(mean_k L̇_k²)`` per axis, L̇ of the applied GRFs (eq 72); the
+  thesis's φ, θ, ψ columns are x, y, z here.
+- Tables 4-5, RMS tracking errors ``rms_<q>_{x,y,z} = sqrt(mean_k (q_k − q_d,k)²)`` for q = omega
+  (ω vs ω_d), theta (Θ vs Θ_d; x, y, z = roll φ, pitch θ, yaw ψ; the difference is wrapped to
+  (−π, π]), vel (ṙ vs ṙ_d) and pos (r vs r_d).
+- Table 6, ``cost_mean = J_c = mean_k J_k`` with J_k = ½x*ᵀPx* + qᵀx* the optimal value of the
+  condensed QP at tick k (the constant term of the quadratic cost is not included). The thesis does
+  not define J_c; its values (≈ −2582 for all six controllers, σ ≈ 1) are negative, which only the
+  constant-free QP objective can be, so this is the same quantity averaged over the ticks of a
+  trial. Numbers compare with the thesis only insofar as the QP is scaled the same (Q, R, R_L of
+  eq 86, N = 12, Ts = 40 ms, SI units). ``cost_sum`` is the sum over ticks. Ticks whose objective
+  is not finite are left out of both and counted in ``n_cost_nonfinite``.
+- QP statistics: ``qp_iters_mean``, ``qp_iters_max`` over valid ticks; ``qp_status_<NAME>`` the
+  number of valid ticks ending in each `jaxsmpc.qp.Status`; ``qp_path_<name>`` the number of
+  valid ticks that took each MPC path (nominal, tightened, softened, fallback).
+- ``n_ticks`` valid ticks, ``outcome`` (`jaxsmpc.logs.Outcome`), ``outcome_time`` [s],
+  ``distance`` forward CoM distance [m].
+
+The computation time per tick (Table 6's t_c) is not a property of the log: the sweep measures it
+on the host per batch and adds it as a column (``tc_ms``, see `jaxsmpc.sweep`).
+"""
+
+from __future__ import annotations
+
+import enum
+
+import jax
+import jax.numpy as jnp
+
+from jaxsmpc.logs import TickLog
+
+AXES = ("x", "y", "z")
+
+
+def _qp_status_enum() -> type[enum.IntEnum]:
+    """`jaxsmpc.qp.Status` when the solver package exists, else the codes it is specified with."""
+    try:
+        from jaxsmpc.qp import Status  # type: ignore[attr-defined]
+
+        return Status
+    except (ImportError, AttributeError):
+        return enum.IntEnum(
+            "Status",
+            [("SOLVED", 0), ("MAX_ITER", 1), ("PRIMAL_INFEASIBLE", 2), ("DUAL_INFEASIBLE", 3), ("NON_FINITE", 4)],
+        )
+
+
+def _qp_path_names() -> tuple[str, ...]:
+    """Names of the MPC paths, index = code in ``TickLog.qp_path``."""
+    try:
+        from jaxsmpc.mpc import Path  # type: ignore[attr-defined]
+
+        return tuple(m.name.lower() for m in sorted(Path, key=int))
+    except (ImportError, AttributeError, TypeError):
+        return ("nominal", "tightened", "softened", "fallback")
+
+
+QP_STATUS = _qp_status_enum()
+QP_PATHS = _qp_path_names()
+
+# Columns of the four violation counts, in the order of Table 2.
+VIOLATION_COLUMNS = ("n_viol_wx_max", "n_viol_wx_min", "n_viol_wy_max", "n_viol_wy_min")
+
+
+def _masked_rms(err: jax.Array, valid: jax.Array) -> jax.Array:
+    """RMS over ticks of err (T, 3) where valid (T,) and err is finite; NaN if no tick counts."""
+    m = valid[:, None] & jnp.isfinite(err)
+    n = jnp.sum(m, axis=0)
+    s = jnp.sum(jnp.where(m, err, 0.0) ** 2, axis=0)
+    return jnp.where(n > 0, jnp.sqrt(s / jnp.maximum(n, 1)), jnp.nan)
+
+
+def _wrap_angle(a: jax.Array) -> jax.Array:
+    return jnp.arctan2(jnp.sin(a), jnp.cos(a))
+
+
+def _one_trial(log: TickLog) -> dict[str, jax.Array]:
+    """Metrics of one trial: every field of `log` without its batch axis."""
+    valid = log.valid.astype(bool)
+    out: dict[str, jax.Array] = {}
+
+    # Table 2: ticks at which the measured ω is outside the trial's bounds.
+    wx, wy = log.omega[:, 0], log.omega[:, 1]
+    lo, hi = log.omega_lo, log.omega_hi
+    for name, hit in zip(
+        VIOLATION_COLUMNS, (wx > hi[0], wx < lo[0], wy > hi[1], wy < lo[1]), strict=True
+    ):
+        out[name] = jnp.sum(valid & hit)
+
+    # Tables 3-5: RMS of L̇ and of the tracking errors.
+    errors = {
+        "ldot": log.ldot,
+        "omega": log.omega - log.omega_ref,
+        "theta": _wrap_angle(log.theta - log.theta_ref),
+        "vel": log.vel - log.vel_ref,
+        "pos": log.pos - log.pos_ref,
+    }
+    for q, err in errors.items():
+        rms = _masked_rms(err, valid)
+        for i, ax in enumerate(AXES):
+            out[f"rms_{q}_{ax}"] = rms[i]
+
+    # Table 6: J_c, the mean optimal QP objective over the valid ticks.
+    cost_ok = valid & jnp.isfinite(log.cost)
+    n_cost = jnp.sum(cost_ok)
+    cost_sum = jnp.sum(jnp.where(cost_ok, log.cost, 0.0))
+    out["cost_mean"] = jnp.where(n_cost > 0, cost_sum / jnp.maximum(n_cost, 1), jnp.nan)
+    out["cost_sum"] = cost_sum
+    out["n_cost_nonfinite"] = jnp.sum(valid & ~jnp.isfinite(log.cost))
+
+    # QP statistics.
+    n = jnp.sum(valid)
+    iters = jnp.where(valid, log.qp_iters, 0)
+    out["qp_iters_mean"] = jnp.where(n > 0, jnp.sum(iters) / jnp.maximum(n, 1), jnp.nan)
+    out["qp_iters_max"] = jnp.max(iters)
+    for s in QP_STATUS:
+        out[f"qp_status_{s.name}"] = jnp.sum(valid & (log.qp_status == int(s)))
+    for code, name in enumerate(QP_PATHS):
+        out[f"qp_path_{name}"] = jnp.sum(valid & (log.qp_path == code))
+
+    out["n_ticks"] = n
+    out["outcome"] = log.outcome
+    out["outcome_time"] = log.outcome_time
+    out["distance"] = log.distance
+    return out
+
+
+def trial_metrics(log: TickLog) -> dict[str, jax.Array]:
+    """Per-trial metrics of a batch: name -> (B,) array. See the module docstring for definitions.
+
+    Jittable; vmapped over the batch axis of `log` (B trials, T ticks).
+    """
+    return jax.vmap(_one_trial)(log)
+
+
+trial_metrics_jit = jax.jit(trial_metrics)
+
+
+def metric_columns() -> tuple[str, ...]:
+    """Names of the columns `trial_metrics` returns, in order (without running it)."""
+    cols = list(VIOLATION_COLUMNS)
+    for q in ("ldot", "omega", "theta", "vel", "pos"):
+        cols += [f"rms_{q}_{ax}" for ax in AXES]
+    cols += ["cost_mean", "cost_sum", "n_cost_nonfinite", "qp_iters_mean", "qp_iters_max"]
+    cols += [f"qp_status_{s.name}" for s in QP_STATUS]
+    cols += [f"qp_path_{p}" for p in QP_PATHS]
+    cols += ["n_ticks", "outcome", "outcome_time", "distance"]
+    return tuple(cols)

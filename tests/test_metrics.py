@@ -1,0 +1,170 @@
+"""Per-trial metrics (Tables 2-6) on hand-made tick logs with known answers."""
+
+import math
+
+import jax
+import numpy as np
+import pytest
+
+from jaxsmpc import metrics
+from jaxsmpc.logs import Outcome, TickLog
+
+
+def make_log(B=2, T=5, **over):
+    """A log of B trials × T ticks: zeros, all ticks valid, bounds ±0.5 / ±0.4, then overrides."""
+    f = dict(
+        valid=np.ones((B, T), bool),
+        omega=np.zeros((B, T, 3)),
+        omega_pred=np.zeros((B, T, 3)),
+        omega_ref=np.zeros((B, T, 3)),
+        theta=np.zeros((B, T, 3)),
+        theta_ref=np.zeros((B, T, 3)),
+        pos=np.zeros((B, T, 3)),
+        pos_ref=np.zeros((B, T, 3)),
+        vel=np.zeros((B, T, 3)),
+        vel_ref=np.zeros((B, T, 3)),
+        ldot=np.zeros((B, T, 3)),
+        cost=np.zeros((B, T)),
+        qp_status=np.zeros((B, T), np.int32),
+        qp_iters=np.zeros((B, T), np.int32),
+        qp_path=np.zeros((B, T), np.int32),
+        omega_lo=np.tile([-0.5, -0.4], (B, 1)),
+        omega_hi=np.tile([0.5, 0.4], (B, 1)),
+        outcome=np.zeros(B, np.int32),
+        outcome_time=np.zeros(B),
+        distance=np.zeros(B),
+    )
+    f["omega_pred"][:, 0] = np.nan
+    f.update(over)
+    return TickLog(**f)
+
+
+def run(log):
+    return {k: np.asarray(v) for k, v in metrics.trial_metrics_jit(log).items()}
+
+
+def test_violation_counts_use_measured_omega_and_trial_bounds():
+    om = np.zeros((2, 6, 3))
+    # trial 0: ω_x above 0.5 twice, below -0.5 once, exactly at the bound once (not a violation);
+    # ω_y above 0.4 once; a violation on an invalid tick is not counted.
+    om[0, :, 0] = [0.6, 0.51, -0.7, 0.5, 0.0, 0.9]
+    om[0, :, 1] = [0.0, 0.41, 0.0, 0.0, -0.39, 0.0]
+    # trial 1 has its own, narrower bounds.
+    om[1, :, 0] = [0.3, 0.3, -0.3, 0.0, 0.0, 0.0]
+    om[1, :, 1] = [-0.2, -0.2, -0.2, 0.0, 0.0, 0.0]
+    valid = np.ones((2, 6), bool)
+    valid[0, 5] = False
+    lo = np.array([[-0.5, -0.4], [-0.25, -0.1]])
+    hi = np.array([[0.5, 0.4], [0.25, 0.1]])
+    m = run(make_log(B=2, T=6, omega=om, valid=valid, omega_lo=lo, omega_hi=hi))
+    np.testing.assert_array_equal(m["n_viol_wx_max"], [2, 2])
+    np.testing.assert_array_equal(m["n_viol_wx_min"], [1, 1])
+    np.testing.assert_array_equal(m["n_viol_wy_max"], [1, 0])
+    np.testing.assert_array_equal(m["n_viol_wy_min"], [0, 3])
+
+
+def test_rms_of_tracking_errors_and_ldot_per_axis():
+    B, T = 2, 4
+    rng = np.random.default_rng(0)
+    ldot = rng.normal(size=(B, T, 3))
+    vel, vel_ref = rng.normal(size=(B, T, 3)), rng.normal(size=(B, T, 3))
+    pos = rng.normal(size=(B, T, 3))
+    om = rng.normal(size=(B, T, 3))
+    valid = np.ones((B, T), bool)
+    valid[1, 2:] = False
+    ldot[1, 3] = np.nan  # after the end of trial 1: must not poison it
+    m = run(make_log(B, T, ldot=ldot, vel=vel, vel_ref=vel_ref, pos=pos, omega=om, valid=valid))
+    for b, n in ((0, T), (1, 2)):
+        for i, ax in enumerate("xyz"):
+            assert m[f"rms_ldot_{ax}"][b] == pytest.approx(np.sqrt(np.mean(ldot[b, :n, i] ** 2)), rel=1e-12)
+            exp_v = np.sqrt(np.mean((vel[b, :n, i] - vel_ref[b, :n, i]) ** 2))
+            assert m[f"rms_vel_{ax}"][b] == pytest.approx(exp_v, rel=1e-12)
+            assert m[f"rms_pos_{ax}"][b] == pytest.approx(np.sqrt(np.mean(pos[b, :n, i] ** 2)), rel=1e-12)
+            assert m[f"rms_omega_{ax}"][b] == pytest.approx(np.sqrt(np.mean(om[b, :n, i] ** 2)), rel=1e-12)
+    # constant error 0.1 on x, 0 on y/z
+    m = run(make_log(1, 3, ldot=np.tile([0.1, 0.0, -0.2], (1, 3, 1))))
+    np.testing.assert_allclose([m["rms_ldot_x"][0], m["rms_ldot_y"][0], m["rms_ldot_z"][0]], [0.1, 0.0, 0.2])
+
+
+def test_yaw_error_is_wrapped():
+    th = np.zeros((1, 2, 3))
+    th_ref = np.zeros((1, 2, 3))
+    th[0, :, 2] = math.pi - 0.01
+    th_ref[0, :, 2] = -math.pi + 0.01  # true error 0.02 rad, not 2π - 0.02
+    m = run(make_log(1, 2, theta=th, theta_ref=th_ref))
+    assert m["rms_theta_z"][0] == pytest.approx(0.02, abs=1e-12)
+
+
+def test_cost_is_mean_objective_over_valid_finite_ticks():
+    cost = np.array([[-2580.0, -2584.0, np.nan, 7.0], [1.0, 2.0, 3.0, 4.0]])
+    valid = np.array([[True, True, True, False], [True, True, True, True]])
+    m = run(make_log(2, 4, cost=cost, valid=valid))
+    np.testing.assert_allclose(m["cost_mean"], [-2582.0, 2.5])
+    np.testing.assert_allclose(m["cost_sum"], [-5164.0, 10.0])
+    np.testing.assert_array_equal(m["n_cost_nonfinite"], [1, 0])
+
+
+def test_qp_statistics_and_paths():
+    S = metrics.QP_STATUS
+    codes = [int(s) for s in S]
+    st = np.array([[codes[0], codes[0], codes[1], codes[-1], codes[1]]], np.int32)
+    it = np.array([[10, 20, 30, 40, 500]], np.int32)
+    path = np.array([[0, 1, 1, 3, 2]], np.int32)
+    valid = np.array([[True, True, True, True, False]])
+    m = run(make_log(1, 5, qp_status=st, qp_iters=it, qp_path=path, valid=valid))
+    assert m["qp_iters_mean"][0] == pytest.approx(25.0)
+    assert m["qp_iters_max"][0] == 40
+    names = [s.name for s in S]
+    assert m[f"qp_status_{names[0]}"][0] == 2
+    assert m[f"qp_status_{names[1]}"][0] == 1
+    assert m[f"qp_status_{names[-1]}"][0] == 1
+    assert sum(m[f"qp_status_{n}"][0] for n in names) == 4
+    counts = [m[f"qp_path_{p}"][0] for p in metrics.QP_PATHS]
+    assert counts[:4] == [1, 2, 0, 1]
+
+
+def test_outcome_passthrough_and_empty_trial():
+    valid = np.array([[True, True], [False, False]])
+    m = run(
+        make_log(
+            2,
+            2,
+            valid=valid,
+            outcome=np.array([Outcome.GOAL, Outcome.FALL], np.int32),
+            outcome_time=np.array([12.5, 0.0]),
+            distance=np.array([3.2, 0.0]),
+        )
+    )
+    np.testing.assert_array_equal(m["outcome"], [Outcome.GOAL, Outcome.FALL])
+    np.testing.assert_allclose(m["outcome_time"], [12.5, 0.0])
+    np.testing.assert_allclose(m["distance"], [3.2, 0.0])
+    np.testing.assert_array_equal(m["n_ticks"], [2, 0])
+    assert np.isnan(m["rms_omega_x"][1]) and np.isnan(m["cost_mean"][1])
+    assert m["rms_omega_x"][0] == 0.0
+
+
+def test_columns_listed_match_computed():
+    m = run(make_log(1, 2))
+    assert sorted(m) == sorted(metrics.metric_columns())
+    assert len(set(metrics.metric_columns())) == len(metrics.metric_columns())
+    assert all(v.shape == (1,) for v in m.values())
+
+
+def test_vmap_is_per_trial_independent():
+    """A NaN-filled trial next to a normal one leaves the normal one's metrics unchanged."""
+    rng = np.random.default_rng(1)
+    om = rng.normal(size=(2, 5, 3))
+    alone = run(make_log(1, 5, omega=om[:1]))
+    om[1] = np.nan
+    both = run(make_log(2, 5, omega=om))
+    for k in alone:
+        np.testing.assert_array_equal(both[k][0], alone[k][0])
+
+
+def test_jit_matches_eager():
+    rng = np.random.default_rng(2)
+    log = make_log(3, 7, omega=rng.normal(size=(3, 7, 3)), ldot=rng.normal(size=(3, 7, 3)))
+    eager = metrics.trial_metrics(log)
+    jitted = jax.jit(metrics.trial_metrics)(log)
+    for k in eager:
+        np.testing.assert_allclose(np.asarray(eager[k]), np.asarray(jitted[k]))
