@@ -1,0 +1,424 @@
+"""Batched OSQP-type ADMM for dense QPs: min ½xᵀPx + qᵀx s.t. l <= Ax <= u.
+
+Stellato, Banjac, Goulart, Bemporad, Boyd (2020), "OSQP: an operator splitting solver for
+quadratic programs", Math. Prog. Comp. 12:637-672. Step numbers below refer to its Algorithm 1;
+scaling is its Section 5.1 (modified Ruiz equilibration + cost scaling), ρ adaptation Section 5.2,
+infeasibility certificates Section 3.4 (eq. 25-26), termination Section 3.4 (eq. 24).
+
+The batch runs in one ``lax.while_loop``: every pass does ``check_every`` ADMM iterations for all
+elements (fixed shapes), then checks termination per element; finished elements are frozen by
+masks and the loop ends when every element is done or ``max_iter`` is reached.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from jaxsmpc.qp._types import BlockRows, Settings, Solution, Status
+
+_MIN_SCALING = 1e-4
+_MAX_SCALING = 1e4
+_RHO_EQ_TOL = 1e-4  # rows with u - l below this (scaled) are treated as equalities
+_TINY = 1e-30
+
+
+# ----------------------------------------------------------------------------- structured A
+# One problem's A is (blocks (G, r, k), dense (m_d, n)); a dense A is (zeros (1, 0, n), A).
+
+
+def _mv(Ab, Ad, x):
+    """A x, (m,)."""
+    g, r, k = Ab.shape
+    xb = jnp.einsum("grk,gk->gr", Ab, x.reshape(g, k)).reshape(g * r)
+    return jnp.concatenate([xb, Ad @ x])
+
+
+def _rmv(Ab, Ad, y):
+    """Aᵀ y, (n,)."""
+    g, r, k = Ab.shape
+    yb = y[: g * r].reshape(g, r)
+    return jnp.einsum("grk,gr->gk", Ab, yb).reshape(g * k) + Ad.T @ y[g * r :]
+
+
+def _gram(Ab, Ad, rho):
+    """Aᵀ diag(ρ) A, (n, n): block-diagonal part from the block rows plus the dense rows."""
+    g, r, k = Ab.shape
+    rb = rho[: g * r].reshape(g, r)
+    bk = jnp.einsum("grk,gr,grj->gkj", Ab, rb, Ab)
+    eye = jnp.eye(g, dtype=Ab.dtype)
+    block = jnp.einsum("gh,gkj->gkhj", eye, bk).reshape(g * k, g * k)
+    return block + Ad.T @ (rho[g * r :, None] * Ad)
+
+
+def _row_norms(Ab, Ad):
+    g, r, k = Ab.shape
+    nb = jnp.max(jnp.abs(Ab), axis=2, initial=0.0).reshape(g * r)
+    return jnp.concatenate([nb, jnp.max(jnp.abs(Ad), axis=1, initial=0.0)])
+
+
+def _col_norms(Ab, Ad):
+    g, r, k = Ab.shape
+    nb = jnp.max(jnp.abs(Ab), axis=1, initial=0.0).reshape(g * k)
+    return jnp.maximum(nb, jnp.max(jnp.abs(Ad), axis=0, initial=0.0))
+
+
+def _scale_rows_cols(Ab, Ad, e, d):
+    """diag(e) A diag(d)."""
+    g, r, k = Ab.shape
+    Ab = e[: g * r].reshape(g, r, 1) * Ab * d.reshape(g, 1, k)
+    Ad = e[g * r :, None] * Ad * d[None, :]
+    return Ab, Ad
+
+
+def _inf_norm(v):
+    return jnp.max(jnp.abs(v), initial=0.0)
+
+
+def _limit(v):
+    return jnp.where(v < _MIN_SCALING, 1.0, jnp.minimum(v, _MAX_SCALING))
+
+
+# ----------------------------------------------------------------------------- per problem
+
+
+def _setup(P, q, Ab, Ad, l, u, s: Settings):
+    """Sanitise, equilibrate (Ruiz + cost scaling) and classify rows of one problem."""
+    dt = P.dtype
+    finite = (
+        jnp.all(jnp.isfinite(P))
+        & jnp.all(jnp.isfinite(q))
+        & jnp.all(jnp.isfinite(Ab))
+        & jnp.all(jnp.isfinite(Ad))
+        & ~jnp.any(jnp.isnan(l))
+        & ~jnp.any(jnp.isnan(u))
+    )
+    n = q.shape[0]
+    P = jnp.where(finite, 0.5 * (P + P.T), jnp.eye(n, dtype=dt))
+    q = jnp.where(finite, q, 0.0)
+    Ab = jnp.where(finite, Ab, 0.0)
+    Ad = jnp.where(finite, Ad, 0.0)
+    inf = jnp.asarray(jnp.inf, dt)
+    l = jnp.where(finite, jnp.where(l <= -s.infinity, -inf, l), 0.0)
+    u = jnp.where(finite, jnp.where(u >= s.infinity, inf, u), 0.0)
+    bounds_ok = jnp.all(l <= u)
+
+    def ruiz(_, c):
+        P_, q_, Ab_, Ad_, D, E, cs = c
+        dD = 1.0 / jnp.sqrt(_limit(jnp.maximum(jnp.max(jnp.abs(P_), axis=0), _col_norms(Ab_, Ad_))))
+        dE = 1.0 / jnp.sqrt(_limit(_row_norms(Ab_, Ad_)))
+        P_ = dD[:, None] * P_ * dD[None, :]
+        q_ = dD * q_
+        Ab_, Ad_ = _scale_rows_cols(Ab_, Ad_, dE, dD)
+        gamma = 1.0 / _limit(jnp.maximum(jnp.mean(jnp.max(jnp.abs(P_), axis=0)), _inf_norm(q_)))
+        return P_ * gamma, q_ * gamma, Ab_, Ad_, D * dD, E * dE, cs * gamma
+
+    m = l.shape[0]
+    init = (P, q, Ab, Ad, jnp.ones(n, dt), jnp.ones(m, dt), jnp.ones((), dt))
+    Ps, qs, Abs, Ads, D, E, c = lax.fori_loop(0, s.scaling, ruiz, init)
+    ls, us = E * l, E * u
+    is_free = jnp.isinf(ls) & jnp.isinf(us)
+    is_eq = (us - ls) < _RHO_EQ_TOL
+    prob = dict(P=Ps, q=qs, Ab=Abs, Ad=Ads, l=ls, u=us, D=D, E=E, c=c, free=is_free, eq=is_eq)
+    return prob, finite, bounds_ok
+
+
+def _rho_vec(prob, rho, s: Settings):
+    return jnp.where(
+        prob["free"], s.rho_min, jnp.where(prob["eq"], s.rho_eq_scale * rho, rho)
+    ).astype(prob["q"].dtype)
+
+
+def _factor(prob, rho_vec, s: Settings):
+    """Cholesky factor (or inverse) of P + σI + Aᵀdiag(ρ)A; the KKT system of step 3, reduced."""
+    n = prob["q"].shape[0]
+    K = prob["P"] + s.sigma * jnp.eye(n, dtype=prob["q"].dtype) + _gram(prob["Ab"], prob["Ad"], rho_vec)
+    L = jnp.linalg.cholesky(K)
+    if s.kkt_solver == "inverse":
+        return jax.scipy.linalg.cho_solve((L, True), jnp.eye(n, dtype=K.dtype))
+    return L
+
+
+def _kkt_solve(F, rhs, s: Settings):
+    if s.kkt_solver == "inverse":
+        return F @ rhs
+    return jax.scipy.linalg.cho_solve((F, True), rhs)
+
+
+def _admm_step(prob, F, rho_vec, x, z, y, s: Settings):
+    """Algorithm 1, steps 3-6, for the reduced (x-only) form of the linear system."""
+    Ab, Ad = prob["Ab"], prob["Ad"]
+    rhs = s.sigma * x - prob["q"] + _rmv(Ab, Ad, rho_vec * z - y)
+    xt = _kkt_solve(F, rhs, s)
+    zt = _mv(Ab, Ad, xt)
+    x_new = s.alpha * xt + (1.0 - s.alpha) * x
+    zr = s.alpha * zt + (1.0 - s.alpha) * z
+    z_new = jnp.clip(zr + y / rho_vec, prob["l"], prob["u"])
+    y_new = y + rho_vec * (zr - z_new)
+    return x_new, z_new, y_new
+
+
+def _chunk(prob, F, rho_vec, x, z, y, s: Settings):
+    """``check_every`` iterations; returns the last iterate and the last differences δx, δy."""
+
+    def body(_, c):
+        return _admm_step(prob, F, rho_vec, *c, s)
+
+    x, z, y = lax.fori_loop(0, s.check_every - 1, body, (x, z, y))
+    x1, z1, y1 = _admm_step(prob, F, rho_vec, x, z, y, s)
+    return x1, z1, y1, x1 - x, y1 - y
+
+
+def _residuals(prob, x, z, y):
+    """Unscaled and scaled residuals and their normalisers (eq. 24)."""
+    P, q, Ab, Ad, D, E, c = (prob[k] for k in ("P", "q", "Ab", "Ad", "D", "E", "c"))
+    Ax, Px, Aty = _mv(Ab, Ad, x), P @ x, _rmv(Ab, Ad, y)
+    Einv, Dinv = 1.0 / E, 1.0 / D
+    out = dict(
+        prim=_inf_norm(Einv * (Ax - z)),
+        prim_norm=jnp.maximum(_inf_norm(Einv * Ax), _inf_norm(Einv * z)),
+        dual=_inf_norm(Dinv * (Px + q + Aty)) / c,
+        dual_norm=jnp.maximum(
+            jnp.maximum(_inf_norm(Dinv * Px), _inf_norm(Dinv * Aty)), _inf_norm(Dinv * q)
+        )
+        / c,
+        prim_s=_inf_norm(Ax - z),
+        prim_norm_s=jnp.maximum(_inf_norm(Ax), _inf_norm(z)),
+        dual_s=_inf_norm(Px + q + Aty),
+        dual_norm_s=jnp.maximum(jnp.maximum(_inf_norm(Px), _inf_norm(Aty)), _inf_norm(q)),
+    )
+    return out
+
+
+def _primal_infeasible(prob, dy, s: Settings):
+    """Certificate δy (eq. 25): ‖Aᵀδy‖∞ <= ε‖δy‖∞ and uᵀδy₊ + lᵀδy₋ < -ε‖δy‖∞ (unscaled)."""
+    E, D, l, u = prob["E"], prob["D"], prob["l"], prob["u"]
+    dyu = E * dy
+    nrm = _inf_norm(dyu)
+    aty = _inf_norm(_rmv(prob["Ab"], prob["Ad"], dy) / D)
+    support = jnp.sum(jnp.where(jnp.isfinite(u), u * jnp.maximum(dy, 0.0), 0.0)) + jnp.sum(
+        jnp.where(jnp.isfinite(l), l * jnp.minimum(dy, 0.0), 0.0)
+    )
+    tol = s.eps_prim_inf * nrm
+    signs = jnp.all(jnp.where(jnp.isinf(u), dyu <= tol, True) & jnp.where(jnp.isinf(l), dyu >= -tol, True))
+    return (nrm > _TINY) & (aty <= tol) & (support < -tol) & signs
+
+
+def _dual_infeasible(prob, dx, s: Settings):
+    """Certificate δx (eq. 26): ‖Pδx‖ <= ε‖δx‖, qᵀδx < -ε‖δx‖, Aδx in the recession cone."""
+    D, E, c, l, u = prob["D"], prob["E"], prob["c"], prob["l"], prob["u"]
+    nrm = _inf_norm(D * dx)
+    tol = s.eps_dual_inf * nrm
+    pdx = _inf_norm((prob["P"] @ dx) / D) / c
+    qdx = jnp.dot(prob["q"], dx) / c
+    adx = _mv(prob["Ab"], prob["Ad"], dx) / E
+    cone = jnp.all(
+        jnp.where(jnp.isfinite(u), adx <= tol, True) & jnp.where(jnp.isfinite(l), adx >= -tol, True)
+    )
+    return (nrm > _TINY) & (pdx <= tol) & (qdx < -tol) & cone
+
+
+# ----------------------------------------------------------------------------- batched driver
+
+
+@functools.partial(jax.jit, static_argnames=("s",))
+def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings):
+    """All arguments carry one leading batch axis B."""
+    vm = jax.vmap
+    prob, finite, bounds_ok = vm(lambda *a: _setup(*a, s))(P, q, Ab, Ad, l, u)
+    dt = q.dtype
+    B = q.shape[0]
+
+    # Warm start, mapped to the scaled variables (x̄ = D⁻¹x, ȳ = cE⁻¹y, z̄ = Ez).
+    def start(pr, x0, y0, z0, has_z0):
+        x0 = jnp.where(jnp.isfinite(x0), x0, 0.0) / pr["D"]
+        y0 = jnp.where(jnp.isfinite(y0), y0, 0.0) * pr["c"] / pr["E"]
+        z_ax = jnp.clip(_mv(pr["Ab"], pr["Ad"], x0), pr["l"], pr["u"])
+        z0 = jnp.where(has_z0 & jnp.isfinite(z0), z0 * pr["E"], z_ax)
+        return x0, jnp.clip(z0, pr["l"], pr["u"]), y0
+
+    x, z, y = vm(start, in_axes=(0, 0, 0, 0, None))(prob, x0, y0, z0, has_z0)
+    rho = jnp.full((B,), s.rho, dt)
+    rho_vec = vm(lambda pr, r: _rho_vec(pr, r, s))(prob, rho)
+    F = vm(lambda pr, rv: _factor(pr, rv, s))(prob, rho_vec)
+
+    status0 = jnp.where(
+        ~finite, Status.NON_FINITE, jnp.where(~bounds_ok, Status.PRIMAL_INFEASIBLE, Status.UNSOLVED)
+    ).astype(jnp.int32)
+    zero = jnp.zeros((B,), dt)
+    state = dict(
+        x=x, z=z, y=y, rho=rho, rho_vec=rho_vec, F=F,
+        status=status0, done=status0 != Status.UNSOLVED,
+        iters=jnp.zeros((B,), jnp.int32), nfact=jnp.ones((B,), jnp.int32),
+        prim=zero, dual=zero, it=jnp.zeros((), jnp.int32),
+    )  # fmt: skip
+
+    def cond(st):
+        return (st["it"] < s.max_iter) & ~jnp.all(st["done"])
+
+    def body(st):
+        done = st["done"]
+        x1, z1, y1, dx, dy = vm(lambda pr, F_, rv, x_, z_, y_: _chunk(pr, F_, rv, x_, z_, y_, s))(
+            prob, st["F"], st["rho_vec"], st["x"], st["z"], st["y"]
+        )
+        it = st["it"] + s.check_every
+        res = vm(_residuals)(prob, x1, z1, y1)
+        converged = (res["prim"] <= s.eps_abs + s.eps_rel * res["prim_norm"]) & (
+            res["dual"] <= s.eps_abs + s.eps_rel * res["dual_norm"]
+        )
+        pinf = vm(lambda pr, d: _primal_infeasible(pr, d, s))(prob, dy)
+        dinf = vm(lambda pr, d: _dual_infeasible(pr, d, s))(prob, dx)
+        fin = (
+            jnp.all(jnp.isfinite(x1), axis=1)
+            & jnp.all(jnp.isfinite(y1), axis=1)
+            & jnp.all(jnp.isfinite(z1), axis=1)
+        )
+        new_status = jnp.select(
+            [~fin, converged, pinf, dinf, it >= s.max_iter],
+            [Status.NON_FINITE, Status.SOLVED, Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE,
+             Status.MAX_ITER],
+            Status.UNSOLVED,
+        ).astype(jnp.int32)  # fmt: skip
+        # The certificate replaces the iterate it certifies.
+        x1 = jnp.where((new_status == Status.DUAL_INFEASIBLE)[:, None], dx, x1)
+        y1 = jnp.where((new_status == Status.PRIMAL_INFEASIBLE)[:, None], dy, y1)
+        keep = done[:, None]
+        upd = dict(
+            x=jnp.where(keep, st["x"], x1),
+            z=jnp.where(keep, st["z"], z1),
+            y=jnp.where(keep, st["y"], y1),
+            status=jnp.where(done, st["status"], new_status),
+            prim=jnp.where(done, st["prim"], res["prim"]),
+            dual=jnp.where(done, st["dual"], res["dual"]),
+            iters=jnp.where(done, st["iters"], it),
+        )
+        done_new = done | (new_status != Status.UNSOLVED)
+        rho, rho_vec, F, nfact = st["rho"], st["rho_vec"], st["F"], st["nfact"]
+        if s.adaptive_rho:
+            # Section 5.2: ρ ← ρ·sqrt((‖r_prim‖/max(‖Ax‖,‖z‖)) / (‖r_dual‖/max(‖Px‖,‖Aᵀy‖,‖q‖))).
+            ratio = (res["prim_s"] / (res["prim_norm_s"] + _TINY)) / (
+                res["dual_s"] / (res["dual_norm_s"] + _TINY) + _TINY
+            )
+            rho_new = jnp.clip(rho * jnp.sqrt(ratio), s.rho_min, s.rho_max)
+            change = ~done_new & (
+                (rho_new > s.adaptive_rho_tolerance * rho) | (rho_new < rho / s.adaptive_rho_tolerance)
+            )
+            rho = jnp.where(change, rho_new, rho)
+
+            def refactor(args):
+                rho_vec, F = args
+                rv = vm(lambda pr, r: _rho_vec(pr, r, s))(prob, rho)
+                Fn = vm(lambda pr, r: _factor(pr, r, s))(prob, rv)
+                return (
+                    jnp.where(change[:, None], rv, rho_vec),
+                    jnp.where(change[:, None, None], Fn, F),
+                )
+
+            rho_vec, F = lax.cond(jnp.any(change), refactor, lambda a: a, (rho_vec, F))
+            nfact = nfact + change.astype(jnp.int32)
+        return dict(upd, done=done_new, rho=rho, rho_vec=rho_vec, F=F, nfact=nfact, it=it)
+
+    st = lax.while_loop(cond, body, state)
+
+    D, E, c = prob["D"], prob["E"], prob["c"]
+    xs = D * st["x"]
+    ys = E * st["y"] / c[:, None]
+    zs = st["z"] / E
+    Psan = jnp.where(finite[:, None, None], P, 0.0)
+    qsan = jnp.where(finite[:, None], q, 0.0)
+    obj = 0.5 * jnp.einsum("bi,bij,bj->b", xs, Psan, xs) + jnp.einsum("bi,bi->b", qsan, xs)
+    obj = jnp.where(st["status"] == Status.SOLVED, obj, jnp.where(st["status"] == Status.MAX_ITER, obj, jnp.nan))
+    nan = jnp.asarray(jnp.nan, dt)
+    bad = (st["status"] == Status.NON_FINITE)
+    return Solution(
+        x=jnp.where(bad[:, None], nan, xs),
+        y=jnp.where(bad[:, None], nan, ys),
+        z=jnp.where(bad[:, None], nan, zs),
+        status=st["status"],
+        iterations=st["iters"],
+        prim_res=jnp.where(bad, jnp.inf, st["prim"]),
+        dual_res=jnp.where(bad, jnp.inf, st["dual"]),
+        objective=obj,
+        rho=st["rho"],
+        refactorizations=st["nfact"],
+    )
+
+
+def solve(P, q, A, l, u, *, settings: Settings | None = None, warm_start: Any = None) -> Solution:
+    """Solve min ½xᵀPx + qᵀx s.t. l <= Ax <= u for one problem or a batch.
+
+    Shapes: P (..., n, n) positive semidefinite, q (..., n), A (..., m, n) dense or a
+    :class:`BlockRows`, l and u (..., m) (l = u for equalities, ±inf or |·| >= settings.infinity
+    for absent bounds). Leading batch axes broadcast against each other. The working precision
+    is the dtype of the inputs (float32 or float64). ``warm_start``: a :class:`Solution` or a
+    tuple (x, y) or (x, y, z) of unscaled iterates with the batch shape.
+
+    Works under ``jit`` and ``vmap``; never raises on data: a NaN/inf in P, q, A or NaN in l, u
+    gives ``Status.NON_FINITE`` (and NaN x, y, z) for that problem only.
+    """
+    s = Settings() if settings is None else settings
+    if not isinstance(s, Settings):
+        raise TypeError(f"settings must be a jaxsmpc.qp.Settings, got {type(s).__name__}")
+    structured = isinstance(A, BlockRows)
+    P, q, l, u = (jnp.asarray(a) for a in (P, q, l, u))
+    if structured:
+        Ab, Ad = jnp.asarray(A.blocks), jnp.asarray(A.dense)
+        mats = (Ab, Ad)
+    else:
+        Ad = jnp.asarray(A)
+        mats = (Ad,)
+    dt = jnp.result_type(P, q, *mats, l, u)
+    if not jnp.issubdtype(dt, jnp.floating):
+        dt = jnp.result_type(dt, jnp.float32)
+    n = q.shape[-1]
+    if P.ndim < 2 or P.shape[-2:] != (n, n):
+        raise ValueError(f"P has shape {P.shape}; expected (..., {n}, {n}) to match q {q.shape}")
+    if structured:
+        if Ab.ndim < 3:
+            raise ValueError(f"BlockRows.blocks has shape {Ab.shape}; expected (..., G, r, k)")
+        g, r, k = Ab.shape[-3:]
+        if g * k != n:
+            raise ValueError(f"BlockRows.blocks {Ab.shape}: G*k = {g * k} must equal n = {n}")
+        if Ad.ndim < 2 or Ad.shape[-1] != n:
+            raise ValueError(f"BlockRows.dense has shape {Ad.shape}; expected (..., m_d, {n})")
+        m = g * r + Ad.shape[-2]
+        batch_shapes = [Ab.shape[:-3], Ad.shape[:-2]]
+    else:
+        if Ad.ndim < 2 or Ad.shape[-1] != n:
+            raise ValueError(f"A has shape {Ad.shape}; expected (..., m, {n})")
+        m = Ad.shape[-2]
+        batch_shapes = [Ad.shape[:-2]]
+    for name, v in (("l", l), ("u", u)):
+        if v.ndim < 1 or v.shape[-1] != m:
+            raise ValueError(f"{name} has shape {v.shape}; expected (..., {m}) for A with {m} rows")
+    batch = jnp.broadcast_shapes(P.shape[:-2], q.shape[:-1], l.shape[:-1], u.shape[:-1], *batch_shapes)
+    B = math.prod(batch)
+
+    def flat(a, tail):
+        return jnp.broadcast_to(a.astype(dt), (*batch, *tail)).reshape(B, *tail)
+
+    Pf, qf, lf, uf = flat(P, (n, n)), flat(q, (n,)), flat(l, (m,)), flat(u, (m,))
+    if structured:
+        Abf, Adf = flat(Ab, (g, r, k)), flat(Ad, (m - g * r, n))
+    else:
+        Abf, Adf = jnp.zeros((B, 1, 0, n), dt), flat(Ad, (m, n))
+
+    if warm_start is None:
+        x0, y0, z0, has_z0 = jnp.zeros((B, n), dt), jnp.zeros((B, m), dt), jnp.zeros((B, m), dt), False
+    else:
+        if isinstance(warm_start, Solution):
+            parts = (warm_start.x, warm_start.y, warm_start.z)
+        else:
+            parts = tuple(warm_start)
+            if len(parts) not in (2, 3):
+                raise ValueError("warm_start must be a Solution or a tuple (x, y) or (x, y, z)")
+        x0, y0 = flat(jnp.asarray(parts[0]), (n,)), flat(jnp.asarray(parts[1]), (m,))
+        has_z0 = len(parts) == 3
+        z0 = flat(jnp.asarray(parts[2]), (m,)) if has_z0 else jnp.zeros((B, m), dt)
+    sol = _solve_flat(Pf, qf, Abf, Adf, lf, uf, x0, y0, z0, jnp.asarray(has_z0), s)
+    return jax.tree.map(lambda a: a.reshape(*batch, *a.shape[1:]), sol)

@@ -1,0 +1,138 @@
+"""Data types of the QP solver: status codes, settings, structured constraint rows, solution."""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+from typing import Any, NamedTuple
+
+import jax.numpy as jnp
+
+
+class Status(enum.IntEnum):
+    """Per-problem outcome of :func:`jaxsmpc.qp.solve` (an int32 array in the solution)."""
+
+    UNSOLVED = 0  #: never checked (only seen if ``max_iter`` < ``check_every``)
+    SOLVED = 1  #: scaled absolute + relative residuals below tolerance
+    MAX_ITER = 2  #: iteration cap reached before convergence
+    PRIMAL_INFEASIBLE = 3  #: certificate y with Aᵀy ≈ 0, uᵀy₊ + lᵀy₋ < 0 (or some l > u)
+    DUAL_INFEASIBLE = 4  #: certificate x with Px ≈ 0, qᵀx < 0, Ax in the recession cone
+    NON_FINITE = 5  #: NaN/inf in P, q, A, NaN in l, u, or a non-finite iterate
+
+
+class BlockRows(NamedTuple):
+    """Constraint matrix with block-diagonal rows followed by dense rows.
+
+    ``x`` (length n = G·k) is split into G consecutive groups of k variables. Row order:
+    first the G·r block rows (group g's r rows act only on ``x[g*k:(g+1)*k]``, with
+    coefficients ``blocks[..., g, :, :]``), then the m_d dense rows ``dense[..., :, :]``.
+    ``l`` and ``u`` of a problem using it have shape ``(..., G*r + m_d)``.
+
+    blocks: (..., G, r, k)
+    dense:  (..., m_d, n)
+    """
+
+    blocks: Any
+    dense: Any
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        *batch, g, r, k = jnp.shape(self.blocks)
+        m_d = jnp.shape(self.dense)[-2]
+        return (*batch, g * r + m_d, g * k)
+
+    def todense(self):
+        """The same matrix as a dense array of shape (..., G·r + m_d, G·k)."""
+        blocks = jnp.asarray(self.blocks)
+        *batch, g, r, k = blocks.shape
+        eye = jnp.eye(g, dtype=blocks.dtype)
+        # (..., g, r, h, k): row block g, column block h
+        full = jnp.einsum("gh,...grk->...grhk", eye, blocks)
+        full = full.reshape(*batch, g * r, g * k)
+        return jnp.concatenate([full, jnp.asarray(self.dense, blocks.dtype)], axis=-2)
+
+
+_KKT_SOLVERS = ("cholesky", "inverse")
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """Static hyper-parameters of the ADMM (OSQP, Stellato et al. 2020, Algorithm 1).
+
+    Termination (OSQP eq. 24): the unscaled residuals satisfy
+    ``‖Ax − z‖∞ ≤ eps_abs + eps_rel·max(‖Ax‖∞, ‖z‖∞)`` and
+    ``‖Px + q + Aᵀy‖∞ ≤ eps_abs + eps_rel·max(‖Px‖∞, ‖Aᵀy‖∞, ‖q‖∞)``, checked every
+    ``check_every`` iterations.
+
+    ``kkt_solver``: "cholesky" keeps the Cholesky factor of P + σI + Aᵀdiag(ρ)A and does two
+    triangular solves per iteration; "inverse" forms that matrix's inverse from the same factor
+    (once per ρ) and does one matrix-vector product per iteration, which is much faster for
+    large batches on a GPU.
+    """
+
+    max_iter: int = 4000
+    check_every: int = 10
+    eps_abs: float = 1e-3
+    eps_rel: float = 1e-3
+    eps_prim_inf: float = 1e-5
+    eps_dual_inf: float = 1e-5
+    rho: float = 0.1
+    sigma: float = 1e-6
+    alpha: float = 1.6
+    scaling: int = 10
+    adaptive_rho: bool = True
+    adaptive_rho_tolerance: float = 5.0
+    rho_eq_scale: float = 1e3
+    rho_min: float = 1e-6
+    rho_max: float = 1e6
+    infinity: float = 1e20
+    kkt_solver: str = "cholesky"
+    polish_iters: int = 0
+
+    def __post_init__(self):
+        def need(ok: bool, field: str, rule: str):
+            if not ok:
+                raise ValueError(
+                    f"Settings.{field} = {getattr(self, field)!r} is out of range: must be {rule}"
+                )
+
+        for f in ("max_iter", "check_every"):
+            need(isinstance(getattr(self, f), int) and getattr(self, f) >= 1, f, "an integer >= 1")
+        for f in ("scaling", "polish_iters"):
+            need(isinstance(getattr(self, f), int) and getattr(self, f) >= 0, f, "an integer >= 0")
+        for f in ("eps_abs", "eps_rel"):
+            need(0.0 <= getattr(self, f) < 1.0, f, "in [0, 1)")
+        need(self.eps_abs > 0.0 or self.eps_rel > 0.0, "eps_abs", "> 0 when eps_rel is 0")
+        for f in ("eps_prim_inf", "eps_dual_inf"):
+            need(0.0 < getattr(self, f) < 1.0, f, "in (0, 1)")
+        need(0.0 < self.sigma < 1.0, "sigma", "in (0, 1)")
+        need(0.0 < self.alpha < 2.0, "alpha", "in (0, 2)")
+        need(0.0 < self.rho_min <= self.rho_max, "rho_min", "in (0, rho_max]")
+        need(self.rho_min <= self.rho <= self.rho_max, "rho", "in [rho_min, rho_max]")
+        need(self.rho_eq_scale >= 1.0, "rho_eq_scale", ">= 1")
+        need(self.adaptive_rho_tolerance >= 1.0, "adaptive_rho_tolerance", ">= 1")
+        need(self.infinity >= 1.0, "infinity", ">= 1")
+        need(self.kkt_solver in _KKT_SOLVERS, "kkt_solver", f"one of {_KKT_SOLVERS}")
+
+
+class Solution(NamedTuple):
+    """Result of :func:`jaxsmpc.qp.solve`; every field has the problem's batch shape in front.
+
+    x: (..., n) primal solution; y: (..., m) multipliers of l <= Ax <= u (y_i > 0 at an active
+    upper bound, < 0 at an active lower bound, so Px + q + Aᵀy = 0); z: (..., m) = Ax projected
+    on [l, u]. status: (...) int32 :class:`Status`; iterations: (...) int32; prim_res, dual_res:
+    (...) unscaled ∞-norm residuals ‖Ax − z‖∞ and ‖Px + q + Aᵀy‖∞; objective: ½xᵀPx + qᵀx;
+    rho: (...) final scalar ρ; refactorizations: (...) number of KKT factorisations. On a
+    certificate status, x (dual infeasible) or y (primal infeasible) holds the certificate.
+    """
+
+    x: Any
+    y: Any
+    z: Any
+    status: Any
+    iterations: Any
+    prim_res: Any
+    dual_res: Any
+    objective: Any
+    rho: Any
+    refactorizations: Any
