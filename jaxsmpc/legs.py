@@ -1,0 +1,177 @@
+"""Leg control at 250 Hz (§3.4.2, §3.4.6, §3.4.8): swing trajectories, leg kinematics, joint torques.
+
+HyQ's legs (LF, RF, LH, RH) each have HAA, HFE and KFE joints. In the trunk frame, leg i's HAA
+axis is ∓x (left/right), HFE and KFE axes are +y after the HAA rotation, and the links hang along
+-z at zero angles (the URDF's chain):
+
+    p_foot = p_HAA + R_x(-s_i q_HAA) [-l1 sin q_HFE - l2 sin(q_HFE + q_KFE), 0,
+                                     -l0 - l1 cos q_HFE - l2 cos(q_HFE + q_KFE)]
+
+with s_i = +1 for left legs and -1 for right legs, l0/l1/l2 the HAA-HFE offset, thigh and shin.
+Front knees bend with q_KFE < 0, hind knees with q_KFE > 0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+
+@dataclasses.dataclass(frozen=True)
+class LegGeometry:
+    """Static leg geometry (URDF `hyq_no_sensors.urdf`), trunk frame, legs LF, RF, LH, RH."""
+
+    hip: tuple = ((0.3735, 0.207, 0.0), (0.3735, -0.207, 0.0), (-0.3735, 0.207, 0.0), (-0.3735, -0.207, 0.0))
+    side: tuple = (1.0, -1.0, 1.0, -1.0)
+    knee: tuple = (-1.0, -1.0, 1.0, 1.0)
+    l0: float = 0.08
+    l1: float = 0.35
+    l2: float = 0.346
+    foot_radius: float = 0.02175
+
+
+def foot_position_leg(q, hip, side, l0, l1, l2):
+    """Foot (sphere centre) position in the trunk frame for one leg; q: (3,) -> (3,)."""
+    haa, hfe, kfe = q[0], q[1], q[2]
+    vx = -l1 * jnp.sin(hfe) - l2 * jnp.sin(hfe + kfe)
+    vz = -l0 - l1 * jnp.cos(hfe) - l2 * jnp.cos(hfe + kfe)
+    a = -side * haa
+    c, s = jnp.cos(a), jnp.sin(a)
+    return jnp.asarray(hip) + jnp.stack([vx, -s * vz, c * vz])
+
+
+def forward_kinematics(geom: LegGeometry, q):
+    """Foot positions in the trunk frame. q: (4, 3) joint angles -> (4, 3)."""
+    hip = jnp.asarray(geom.hip, dtype=q.dtype)
+    side = jnp.asarray(geom.side, dtype=q.dtype)
+    fk = lambda qi, h, s: foot_position_leg(qi, h, s, geom.l0, geom.l1, geom.l2)
+    return jax.vmap(fk)(q, hip, side)
+
+
+def jacobian(geom: LegGeometry, q):
+    """Foot Jacobians ∂p_foot/∂q_leg in the trunk frame. q: (4, 3) -> (4, 3, 3)."""
+    hip = jnp.asarray(geom.hip, dtype=q.dtype)
+    side = jnp.asarray(geom.side, dtype=q.dtype)
+    fk = lambda qi, h, s: foot_position_leg(qi, h, s, geom.l0, geom.l1, geom.l2)
+    return jax.vmap(jax.jacfwd(fk))(q, hip, side)
+
+
+def inverse_kinematics(geom: LegGeometry, p):
+    """Joint angles that put each foot at ``p`` (4, 3), trunk frame. Returns (q (4, 3), reachable (4,)).
+
+    Unreachable targets are clamped to the workspace boundary (knee straight / folded), so the result
+    is always finite; ``reachable`` says whether the target was inside it.
+    """
+    hip = jnp.asarray(geom.hip, dtype=p.dtype)
+    side = jnp.asarray(geom.side, dtype=p.dtype)
+    knee = jnp.asarray(geom.knee, dtype=p.dtype)
+    d = p - hip
+    py, pz = d[:, 1], d[:, 2]
+    a = jnp.arctan2(py, -pz)  # a = -s q_HAA rotates the leg plane onto the sagittal plane
+    haa = -side * a
+    rho = jnp.sqrt(py**2 + pz**2)
+    x = -d[:, 0]
+    z = rho - geom.l0
+    l1, l2 = geom.l1, geom.l2
+    d2 = x**2 + z**2
+    cos_k = (d2 - l1**2 - l2**2) / (2.0 * l1 * l2)
+    reachable = (cos_k <= 1.0) & (cos_k >= -1.0)
+    cos_k = jnp.clip(cos_k, -1.0 + 1e-9, 1.0 - 1e-9)
+    kfe = knee * jnp.arccos(cos_k)
+    hfe = jnp.arctan2(x, z) - jnp.arctan2(l2 * jnp.sin(kfe), l1 + l2 * jnp.cos(kfe))
+    return jnp.stack([haa, hfe, kfe], axis=-1), reachable
+
+
+# ----------------------------------------------------------------------------------------------
+# Swing trajectory (§3.4.2): two cubic-spline halves of an ellipse in the horizontal frame.
+
+
+def _cubic(u):
+    """Cubic with zero end velocities: value, d/du, d²/du² of 3u² - 2u³ on u ∈ [0, 1]."""
+    return 3 * u**2 - 2 * u**3, 6 * u - 6 * u**2, 6 - 12 * u
+
+
+def swing_trajectory(p0, pf, apex_z, s, swing_time):
+    """Foot reference of a swing at progress ``s`` ∈ [0, 1] from lift-off ``p0`` to touchdown ``pf``.
+
+    The horizontal path is one cubic from p0 to pf; the vertical path is two cubics, p0_z → apex_z
+    on s ∈ [0, ½] and apex_z → pf_z on s ∈ [½, 1], all with zero velocity at their ends, so the foot
+    lifts, peaks at mid-swing and sets down vertically (the two halves of the ellipse of §3.4.2).
+    Returns (position, velocity, acceleration), each (..., 3); time derivatives use ds/dt = 1/swing_time.
+    p0, pf: (..., 3); apex_z, s: (...,).
+    """
+    s = jnp.clip(s, 0.0, 1.0)
+    h, dh, ddh = _cubic(s)
+    xy = p0[..., :2] + (pf[..., :2] - p0[..., :2]) * h[..., None]
+    vxy = (pf[..., :2] - p0[..., :2]) * (dh / swing_time)[..., None]
+    axy = (pf[..., :2] - p0[..., :2]) * (ddh / swing_time**2)[..., None]
+    first = s < 0.5
+    u = jnp.where(first, 2 * s, 2 * s - 1)
+    g, dg, ddg = _cubic(u)
+    za = jnp.where(first, p0[..., 2], apex_z)
+    zb = jnp.where(first, apex_z, pf[..., 2])
+    z = za + (zb - za) * g
+    vz = (zb - za) * dg * 2.0 / swing_time
+    az = (zb - za) * ddg * 4.0 / swing_time**2
+    pos = jnp.concatenate([xy, z[..., None]], axis=-1)
+    vel = jnp.concatenate([vxy, vz[..., None]], axis=-1)
+    acc = jnp.concatenate([axy, az[..., None]], axis=-1)
+    return pos, vel, acc
+
+
+# ----------------------------------------------------------------------------------------------
+# Joint torques (§3.4.6, §3.4.8-3.4.9 in their simple forms).
+
+
+@dataclasses.dataclass(frozen=True)
+class LegControlParams:
+    """Static leg-controller gains.
+
+    Swing legs are feedback-linearised in joint space: τ = M_aa (q̈_d + Kp e + Kd ė) + h_a, with
+    the per-leg 3×3 joint-space inertia M_aa and bias h_a (Coriolis + gravity) from the simulator,
+    so the gains are accelerations per radian: ``swing_omega`` is the closed-loop natural
+    frequency [rad/s], ``swing_zeta`` the damping ratio. Stance legs apply τ = -Jᵀ F + h_a plus a
+    light joint damping ``stance_kd`` [N·m·s/rad].
+    """
+
+    swing_omega: float = 45.0
+    swing_zeta: float = 1.0
+    stance_kd: float = 2.0
+    torque_limit: float = 150.0
+
+    def __post_init__(self):
+        if not 0.0 < self.swing_omega <= 200.0:
+            raise ValueError(f"swing_omega must be in (0, 200] rad/s, got {self.swing_omega}")
+        if not 0.0 < self.swing_zeta <= 3.0:
+            raise ValueError(f"swing_zeta must be in (0, 3], got {self.swing_zeta}")
+        if not 0.0 <= self.stance_kd <= 100.0:
+            raise ValueError(f"stance_kd must be in [0, 100], got {self.stance_kd}")
+        if not 0.0 < self.torque_limit <= 1000.0:
+            raise ValueError(f"torque_limit must be in (0, 1000] N·m, got {self.torque_limit}")
+
+
+def swing_torque(params: LegControlParams, m_leg, bias, q, dq, q_d, dq_d, ddq_d):
+    """Inverse-dynamics feed-forward plus PD for swing legs (§3.4.6). Shapes (4, 3); m_leg (4, 3, 3)."""
+    kp = params.swing_omega**2
+    kd = 2.0 * params.swing_zeta * params.swing_omega
+    acc = ddq_d + kp * (q_d - q) + kd * (dq_d - dq)
+    return jnp.einsum("lij,lj->li", m_leg, acc) + bias
+
+
+def stance_torque(params: LegControlParams, jac_world, grf, bias, dq):
+    """τ = -Jᵀ F + h_a - K_d q̇ for stance legs: the foot pushes the ground with -F (eq 54 via Jᵀ).
+
+    jac_world: (4, 3, 3) foot Jacobians in the world frame; grf: (4, 3) world-frame GRFs.
+    """
+    return -jnp.einsum("lji,lj->li", jac_world, grf) + bias - params.stance_kd * dq
+
+
+def leg_inertia_wrench(m_ua_legs, ddq_d):
+    """W_leg = M_ua q̈_d (eq 55): the wrench the legs' desired accelerations put on the base.
+
+    m_ua_legs: (6, 12) base-joint block of the mass matrix; ddq_d: (12,). Returns (6,) in the
+    simulator's base coordinates (linear part first for a MuJoCo free joint).
+    """
+    return m_ua_legs @ ddq_d

@@ -1,0 +1,51 @@
+"""Nominal footholds (eq 26) and terrain-aware adaptation away from edges."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsmpc import footholds as fh
+
+
+def _box_terrain(xy, x0=0.5, height=0.15):
+    """Flat ground with a box of ``height`` for x > x0 (a pallet front edge), exact normals."""
+    h = jnp.where(xy[..., 0] > x0, height, 0.0)
+    n = jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0]), xy.shape[:-1] + (3,))
+    return h, n
+
+
+def test_nominal_foothold_eq26():
+    hip = jnp.array([[0.37, 0.3], [0.37, -0.3], [-0.37, 0.3], [-0.37, -0.3]])
+    v = jnp.array([0.15, 0.0])
+    dt = jnp.array([0.1, 0.0, 0.0, 0.1])
+    p = fh.nominal_footholds(hip, v, v, dt, stance_time=0.464, raibert_gain=0.0)
+    np.testing.assert_allclose(p[:, 0], hip[:, 0] + 0.5 * 0.464 * 0.15 + dt * 0.15, atol=1e-12)
+    np.testing.assert_allclose(p[:, 1], hip[:, 1], atol=1e-12)
+
+
+def test_adaptation_avoids_edges_and_keeps_flat_footholds():
+    params = fh.FootholdParams()
+    hip = jnp.array([[0.5, 0.2, 0.6], [0.9, -0.2, 0.6], [-0.2, 0.2, 0.6], [0.1, -0.2, 0.6]])
+    nominal = jnp.array([[0.51, 0.3], [0.8, -0.3], [-0.2, 0.3], [0.49, -0.3]])  # two right at the edge
+    out = jax.jit(lambda n, h: fh.adapt_footholds(params, _box_terrain, n, h))(nominal, hip)
+    # a flat-ground foothold far from edges stays where it was
+    np.testing.assert_allclose(out[2, :2], nominal[2], atol=1e-9)
+    np.testing.assert_allclose(out[1, :2], nominal[1], atol=1e-9)
+    # footholds near the edge move at least edge_radius away from it and sit on the surface there
+    for i in (0, 3):
+        assert abs(float(out[i, 0]) - 0.5) >= params.edge_radius - 1e-9
+        expected_h = 0.15 if float(out[i, 0]) > 0.5 else 0.0
+        assert abs(float(out[i, 2]) - expected_h) < 1e-12
+    # no candidate search: the nominal footholds are returned on the surface
+    plain = fh.adapt_footholds(fh.FootholdParams(adapt=False), _box_terrain, nominal, hip)
+    np.testing.assert_allclose(plain[:, :2], nominal)
+
+
+def test_reach_limit_moves_foothold_towards_hip():
+    params = fh.FootholdParams(w_distance=1.0)
+    hip = jnp.array([[0.0, 0.0, 0.6]] * 4)
+    nominal = jnp.array([[0.45, 0.0]] * 4)  # 0.75 m from the hip: beyond reach_max
+    out = fh.adapt_footholds(params, lambda xy: (jnp.zeros(xy.shape[:-1]), jnp.broadcast_to(jnp.array([0.0, 0, 1]), xy.shape[:-1] + (3,))), nominal, hip)
+    reach = jnp.linalg.norm(out - hip, axis=1)
+    assert bool(jnp.all(reach <= params.reach_max + 0.01))
+    assert bool(jnp.all(out[:, 0] < 0.45))

@@ -1,0 +1,45 @@
+"""CoM reference (eq 29-33): plane fit, attitude from the terrain, ZOH horizon."""
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsmpc import reference as ref
+
+
+def test_plane_fit_recovers_tilted_plane():
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-1, 1, (4, 2))
+    c = np.array([0.3, 0.2, -0.1])
+    z = c[0] + xy @ c[1:]
+    coef = ref.fit_plane(jnp.asarray(np.c_[xy, z]))
+    np.testing.assert_allclose(coef, c, atol=1e-5)
+
+
+def test_reference_on_tilted_plane():
+    # terrain rising 0.2 m per m forward: pitch nose-up of atan(0.2), roll 0
+    feet = jnp.array([[0.4, 0.3], [0.4, -0.3], [-0.4, 0.3], [-0.4, -0.3]])
+    plane = lambda xy: 0.1 + 0.2 * xy[..., 0]
+    feet3 = jnp.concatenate([feet, plane(feet)[:, None]], axis=1)
+    N = 12
+    x_ref, theta = ref.com_reference(
+        pos=jnp.array([0.0, 0.05, 0.7]), yaw=jnp.array(0.0), vel_cmd=jnp.array([0.15, 0.0]),
+        yaw_rate_cmd=jnp.array(0.0), feet_horizon=jnp.broadcast_to(feet3, (N, 4, 3)),
+        com_height=0.55, horizon=N, ts=0.04)
+    assert x_ref.shape == (N, 12) and theta.shape == (N, 3)
+    np.testing.assert_allclose(theta[:, 1], -np.arctan(0.2), atol=1e-6)
+    np.testing.assert_allclose(theta[:, 0], 0.0, atol=1e-6)
+    dt = 0.04 * np.arange(1, N + 1)
+    np.testing.assert_allclose(x_ref[:, 3], 0.15 * dt, atol=1e-12)  # eq 31 with r_x = 0
+    np.testing.assert_allclose(x_ref[:, 4], 0.05, atol=1e-12)
+    np.testing.assert_allclose(x_ref[:, 5], 0.1 + 0.2 * x_ref[:, 3] + 0.55 / np.cos(np.arctan(0.2)), atol=1e-6)
+    np.testing.assert_allclose(x_ref[:, 6:9], 0.0)  # ω_d = 0 (eq 33)
+    np.testing.assert_allclose(x_ref[:, 9:], np.tile([0.15, 0.0, 0.0], (N, 1)))
+
+
+def test_reference_roll_and_yaw():
+    feet = jnp.array([[0.4, 0.3], [0.4, -0.3], [-0.4, 0.3], [-0.4, -0.3]])
+    feet3 = jnp.concatenate([feet, (0.1 * feet[:, 1])[:, None]], axis=1)  # left side higher
+    x_ref, theta = ref.com_reference(jnp.zeros(3), jnp.array(0.3), jnp.array([0.15, 0.0]), jnp.array(0.5),
+                                     jnp.broadcast_to(feet3, (3, 4, 3)), 0.55, 3, 0.04)
+    assert bool(jnp.all(theta[:, 0] > 0.05))
+    np.testing.assert_allclose(theta[:, 2], 0.3 + 0.5 * 0.04 * np.arange(1, 4), atol=1e-12)  # eq 29
