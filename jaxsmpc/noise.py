@@ -1,0 +1,123 @@
+"""Estimate the ω noise variance Σw from the prediction error of nominal-MPC trials (thesis eq 87-88).
+
+The thesis runs the nominal MPC (no ω bounds, no L̇ weighting: preset ``MPC``), takes the prediction
+error ``e_k = ω_k − ω_{k|k−1}`` (eq 87: the measured angular velocity at tick k minus the one the
+MPC predicted for it at tick k−1) and uses its per-axis sample variance as Σw_trial (eq 88,
+MATLAB ``var``: normalised by n − 1). It found [59.25, 5.00, 0.74]·1e-3 rad²/s² on one trial and
+lowered the first entry to 10e-3 (eq 89) because the SMPC became infeasible.
+
+`prediction_error_stats(log)` computes, on device, the pooled per-axis mean and variance of e_k
+over all valid ticks of all trials in a `TickLog` (ticks where ω_{k|k−1} is not finite, such as
+k = 0, are left out), and the per-trial variances. ``jaxsmpc estimate-noise`` runs such trials with
+the closed loop and writes ``sigma_w = [x, y, z]`` to a TOML file (default
+``results/noise/sigma_w.toml``) that a sweep file uses as ``sigma_w = "file:results/noise/sigma_w.toml"``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsmpc.logs import TickLog
+
+
+def prediction_errors(log: TickLog) -> tuple[jax.Array, jax.Array]:
+    """e_k = ω_k − ω_{k|k−1} (eq 87), (B, T, 3), and its mask (B, T, 3): valid tick, finite error."""
+    err = log.omega - log.omega_pred
+    mask = log.valid.astype(bool)[..., None] & jnp.isfinite(err)
+    return err, mask
+
+
+@jax.jit
+def prediction_error_stats(log: TickLog) -> dict[str, jax.Array]:
+    """Pooled and per-trial statistics of the prediction error (eq 87-88).
+
+    Returns ``mean`` (3,), ``var`` (3,) the pooled sample variance (ddof = 1) over every counted
+    tick of every trial — Σw_trial of eq 88 —, ``n`` (3,) samples per axis, and ``var_trial``
+    (B, 3), ``n_trial`` (B, 3) per trial. A variance with fewer than 2 samples is NaN.
+    """
+    err, mask = prediction_errors(log)
+    e = jnp.where(mask, err, 0.0)
+
+    def mean_var(e, mask, axis):
+        n = jnp.sum(mask, axis=axis)
+        mean = jnp.sum(e, axis=axis) / jnp.maximum(n, 1)
+        dev = jnp.where(mask, e - jnp.expand_dims(mean, axis), 0.0)
+        var = jnp.sum(dev**2, axis=axis) / jnp.maximum(n - 1, 1)
+        return jnp.where(n > 0, mean, jnp.nan), jnp.where(n > 1, var, jnp.nan), n
+
+    mean, var, n = mean_var(e.reshape(-1, 3), mask.reshape(-1, 3), 0)
+    _, var_t, n_t = mean_var(e, mask, 1)
+    return {"mean": mean, "var": var, "n": n, "var_trial": var_t, "n_trial": n_t}
+
+
+def estimate(log: TickLog) -> dict[str, Any]:
+    """Host-side dict ready for `jaxsmpc.results.write_noise_estimate`."""
+    s = jax.device_get(prediction_error_stats(log))
+    return {
+        "sigma_w": [float(x) for x in s["var"]],
+        "mean": [float(x) for x in s["mean"]],
+        "n_samples": int(np.min(s["n"])),
+        "trials": int(np.shape(log.valid)[0]),
+        "sigma_w_trial": np.asarray(s["var_trial"]).tolist(),
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# CLI
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--trials", type=int, default=1, help="nominal-MPC trials (the thesis used 1)")
+    parser.add_argument("--course", default="pallets", help="pallets or flat")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="other trial setting, TOML value (e.g. speed=0.2); repeatable")
+    parser.add_argument("--loop", action="append", default=[], metavar="KEY=VALUE",
+                        help="closed-loop option of LoopConfig, TOML value (e.g. duration=20.0); repeatable")
+    parser.add_argument("--out", default="results/noise/sigma_w.toml", help="where to write the estimate")
+
+
+def _kv(items: list[str], flag: str) -> dict[str, Any]:
+    import tomllib
+
+    out = {}
+    for it in items:
+        if "=" not in it:
+            raise ValueError(f"{flag} {it!r}: expected KEY=VALUE")
+        k, v = it.split("=", 1)
+        try:
+            out[k.strip()] = tomllib.loads(f"v = {v}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[k.strip()] = v  # a bare string
+    return out
+
+
+def main(args: argparse.Namespace) -> int:
+    from jaxsmpc import results, sweep
+
+    try:
+        fixed = _kv(args.set, "--set")
+        if "preset" in fixed and fixed["preset"] != "MPC":
+            raise sweep.StudyError("--set preset: the estimate uses the nominal MPC (eq 87); leave preset out")
+        fixed.update(course=args.course, preset="MPC", start_phase="spread")
+        doc = {"study": {"name": "noise", "trials": args.trials, "batch_size": args.trials, "store_traces": False},
+               "loop": _kv(args.loop, "--loop"), "fixed": fixed}
+        study = sweep.parse_study(doc, default_name="noise")
+        runner = sweep.default_runner(study.loop)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    (chunk,) = sweep.plan_chunks(study)
+    log = runner(sweep.settings_batch(study, chunk, pad_to=len(chunk.trials)))
+    est = estimate(log)
+    est["course"] = args.course
+    results.write_noise_estimate(args.out, est)
+    sw = ", ".join(f"{x:.4g}" for x in est["sigma_w"])
+    print(f"Σw = [{sw}] rad²/s² from {est['n_samples']} ticks of {est['trials']} trial(s) -> {args.out}")
+    print(f'use it in a sweep file:  sigma_w = "file:{args.out}"')
+    return 0

@@ -1,0 +1,91 @@
+"""`jaxsmpc report` on sweeps run with the fake runner: table values, pivots, plots, CLI."""
+
+import io
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import stats
+
+from jaxsmpc import cli, report, results, sweep
+from test_sweep import FakeRunner, quiet, study_from
+
+
+@pytest.fixture(scope="module")
+def thesis_like(tmp_path_factory):
+    out = tmp_path_factory.mktemp("thesis")
+    s = study_from(
+        """
+        [study]
+        name = "th"
+        trials = 4
+        batch_size = 12
+        [fixed]
+        start_phase = "spread"
+        [grid]
+        preset = ["MPC", "MPC-C", "SMPC"]
+        """
+    )
+    sweep.run_study(s, out, runner=FakeRunner(), progress=quiet)
+    return out
+
+
+@pytest.fixture(scope="module")
+def grid(tmp_path_factory):
+    out = tmp_path_factory.mktemp("grid")
+    s = study_from(
+        """
+        [study]
+        name = "g"
+        trials = 3
+        batch_size = 16
+        [grid]
+        preset = ["SMPC", "SMPC-L"]
+        sigma_w_scale = [0.5, 1.0, 2.0]
+        p = [0.01, 0.1]
+        """
+    )
+    sweep.run_study(s, out, runner=FakeRunner(), progress=quiet)
+    return out
+
+
+def test_thesis_tables_values(thesis_like):
+    buf = io.StringIO()
+    rep = report.write_report(thesis_like, stream=buf)
+    df = results.load(thesis_like)
+    t2 = pd.read_csv(rep / "table2.csv", index_col=0)
+    assert list(t2.columns) == ["MPC", "MPC-C", "SMPC"]  # thesis column order
+    x = df.loc[df["preset"] == "SMPC", "n_viol_wx_max"].to_numpy(float)
+    assert float(t2.loc["n ω_x,max mean", "SMPC"]) == pytest.approx(x.mean(), rel=1e-3)
+    assert float(t2.loc["n ω_x,max σ", "SMPC"]) == pytest.approx(x.std(ddof=1), rel=1e-2)
+    lo, hi = (float(v) for v in t2.loc["n ω_x,max 95% CI", "SMPC"].strip("[]").split(","))
+    half = stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x))
+    assert lo == pytest.approx(x.mean() - half, rel=1e-2, abs=1e-2) and hi == pytest.approx(x.mean() + half, rel=1e-2)
+    t4 = pd.read_csv(rep / "table4.csv", index_col=0)  # ×10⁻³
+    w = df.loc[df["preset"] == "MPC", "rms_omega_x"].mean() * 1e3
+    assert float(t4.loc["RMS ω_x mean", "MPC"]) == pytest.approx(w, rel=1e-3)
+    md = (rep / "tables.md").read_text()
+    assert "Table 2" in md and "Table 6" in md and "| parameter | MPC | MPC-C | SMPC |" in md
+    for png in ("violations_cost.png", "omega_trace.png"):
+        assert (rep / png).stat().st_size > 5000
+    assert "Table 3" in buf.getvalue()
+
+
+def test_grid_pivots_and_heatmaps(grid):
+    rep = report.write_report(grid, stream=io.StringIO())
+    df = report.add_derived(results.load(grid))
+    pv = pd.read_csv(rep / "pivot_cost_mean__SMPC-L.csv", index_col=0)
+    assert pv.shape == (3, 2)
+    exp = df[(df.preset == "SMPC-L") & (df.sigma_w_scale == 2.0) & (df.p == 0.1)]["cost_mean"].mean()
+    assert pv.loc[2.0, "0.1"] == pytest.approx(exp)
+    for f in ("heatmap_n_viol_total__SMPC.png", "heatmap_cost_mean__SMPC-L.png", "n_viol_total_vs_settings.png",
+              "cost_mean_vs_settings.png"):
+        assert (rep / f).stat().st_size > 5000, f
+    t2 = pd.read_csv(rep / "table2.csv", index_col=0)
+    assert len(t2.columns) == 12  # one column per grid point
+
+
+def test_cli_report(thesis_like, capsys):
+    assert cli.main(["report", str(thesis_like)]) == 0
+    assert "Table 2" in capsys.readouterr().out
+    assert cli.main(["report", str(thesis_like / "nope")]) == 2
