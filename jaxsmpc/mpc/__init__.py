@@ -1,0 +1,46 @@
+"""The thesis's MPC and SMPC (chapter 4) as batched QPs: model, chance tightening, the six controllers.
+
+Public surface: `MPCParams` (static), `ControllerSettings` (array data, batchable) with `preset`,
+`make_settings`, `settings_from_columns`, `stack_settings`; `solve` (one robot), `solve_batch`,
+`build_qp`; `chance_tightening`, `truncate_tightening`; `Path`, `Infeasible`, `Tightening`.
+"""
+
+from jaxsmpc.mpc.chance import Tightening, chance_tightening, quantile_factor, truncate_tightening
+from jaxsmpc.mpc.controller import (
+    QP,
+    MPCOutput,
+    Path,
+    Problem,
+    WarmStart,
+    build,
+    build_qp,
+    solve,
+    solve_batch,
+)
+from jaxsmpc.mpc.model import (
+    Condensed,
+    DiscreteModel,
+    angular_momentum_rate,
+    condense,
+    discretise,
+    rollout,
+)
+from jaxsmpc.mpc.settings import (
+    PRESETS,
+    ControllerSettings,
+    Infeasible,
+    MPCParams,
+    make_settings,
+    preset,
+    settings_from_columns,
+    stack_settings,
+    validate_settings,
+)
+
+__all__ = [
+    "PRESETS", "QP", "Condensed", "ControllerSettings", "DiscreteModel", "Infeasible", "MPCOutput",
+    "MPCParams", "Path", "Problem", "Tightening", "WarmStart", "angular_momentum_rate", "build",
+    "build_qp", "chance_tightening", "condense", "discretise", "make_settings", "preset",
+    "quantile_factor", "rollout", "settings_from_columns", "solve", "solve_batch", "stack_settings",
+    "truncate_tightening", "validate_settings",
+]  # fmt: skip

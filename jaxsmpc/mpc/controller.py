@@ -1,0 +1,377 @@
+"""The six MPC/SMPC controllers of the thesis as one batched QP: cost eq 75, constraints eq 50-52, 65-69, 80-82.
+
+Decision variables (n = 12·N + n_s, grouped by 3 for `jaxsmpc.qp.BlockRows`):
+  ũ = u / f_s   (N steps × 4 feet × 3), the GRFs in units of f_s = `MPCParams.unit_force` (N);
+  s ≥ 0         (n_s = 2N rounded up to a multiple of 3) slacks of the ω_x, ω_y bounds per step.
+Rows: per group 5 block rows — for a foot-step, the friction pyramid and normal-force bounds of
+eq 50 (stance) or the same rows pinned to 0 (swing, eq 52); for a slack group, 0 ≤ s ≤ s_max
+(s_max = 0 pins the slacks, ∞ frees them); then 4N dense rows, the upper and lower ω bounds of
+eq 65-69 at steps 1..N, tightened by λ (eq 80-81) and relaxed by the slack:
+    ω_j − s_j ≤ ω_max − λ_j,    ω_j + s_j ≥ ω_min + λ_j,    ω_j = ω_free,j + (S^u)_ω,j u.
+Objective, the thesis's QP form of eq 75 (the convention of QuadProg++, whose value is J_c of
+Table 6): ½ūᵀHū + fᵀū with H = S^uᵀQ̄S^u + R̄ + Σ_k S_skew,kᵀ R_L S_skew,k, f = S^uᵀQ̄(x_free − x̄_d),
+x_free = S^x x_0 + S^g d̄_g; so eq 75's J = 2·objective + ‖x_free − x̄_d‖²_Q̄. Plus the slack
+penalty ρ_s Σ s + ½ ε Σ s² (zero when the slacks are pinned).
+"""
+
+from __future__ import annotations
+
+import enum
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsmpc import qp
+from jaxsmpc.mpc import model as mdl
+from jaxsmpc.mpc.chance import chance_tightening, truncate_tightening
+from jaxsmpc.mpc.settings import ControllerSettings, Infeasible, MPCParams, validate_settings
+
+ROWS_PER_GROUP = 5
+GROUP = 3
+
+
+class Path(enum.IntEnum):
+    """Which problem produced the applied GRFs (one integer per robot and tick)."""
+
+    NOMINAL = 0  # no ω bounds in the problem (MPC, MPC-L)
+    CONSTRAINED = 1  # hard ω bounds, no tightening (MPC-C, MPC-CL)
+    TIGHTENED = 2  # hard chance-tightened ω bounds (SMPC, SMPC-L)
+    SOFTENED = 3  # ω bounds softened (infeasible="soften") and some slack above slack_tol
+    FALLBACK = 4  # the hard problem was not solved; the untightened, softened problem was
+
+
+class QP(NamedTuple):
+    """One MPC QP, min ½xᵀPx + qᵀx s.t. l ≤ Ax ≤ u, in the scaled variables (see the module docstring)."""
+
+    P: jax.Array  # (n, n)
+    q: jax.Array  # (n,)
+    A: qp.BlockRows  # blocks (G, 5, 3), dense (4N, n)
+    l: jax.Array  # (G·5 + 4N,)
+    u: jax.Array  # (G·5 + 4N,)
+
+
+class Problem(NamedTuple):
+    """A built QP plus what is needed to turn its solution into the MPC's outputs."""
+
+    qp: QP
+    l_fallback: jax.Array  # bounds of the fallback problem (λ = 0, slacks free)
+    u_fallback: jax.Array
+    x_free: jax.Array  # (N·12,) S^x x_0 + S^g d̄_g
+    Su: jax.Array  # (N·12, N·12) in newtons
+    cost_offset: jax.Array  # ½‖x_free − x̄_d‖²_Q̄ (objective + offset = ½ J of eq 75)
+    tightening: jax.Array  # (N, 2) λ of the upper ω_x, ω_y bounds per step (eq 90 layout)
+    bounds_mode: jax.Array  # () int Path of the first solve (NOMINAL/CONSTRAINED/TIGHTENED)
+
+
+class WarmStart(NamedTuple):
+    """ADMM iterates of the previous tick, shifted one step along the horizon (solver units)."""
+
+    x: jax.Array  # (n,)
+    y: jax.Array  # (m,)
+    z: jax.Array  # (m,)
+
+
+class MPCOutput(NamedTuple):
+    """Outputs for one robot (leading batch axes in front when batched)."""
+
+    grf: jax.Array  # (4, 3) first-step GRFs [LF, RF, LH, RH], world frame, N (swing feet exactly 0)
+    wrench: jax.Array  # (6,) W_MPC of eq 54: [Σ p_i × F_i, Σ F_i] of the first step
+    omega_pred: jax.Array  # (3,) ω predicted at the next tick, ω_{k+1|k} (for eq 87)
+    u_plan: jax.Array  # (N, 12) planned GRFs over the horizon, N
+    x_pred: jax.Array  # (N, 12) predicted states x_1..x_N under u_plan (noise-free)
+    tightening: jax.Array  # (N, 2) λ applied to the ω_x, ω_y bounds per step (0 if not tightened)
+    slack_max: jax.Array  # () largest ω-bound slack in the solution used, rad/s
+    status: jax.Array  # () int jaxsmpc.qp.Status of the solution used
+    iterations: jax.Array  # () int ADMM iterations, all solves of this tick
+    path: jax.Array  # () int Path
+    cost: jax.Array  # () QP objective ½ūᵀHū + fᵀū of eq 75 (Table 6's J_c), slack penalty excluded
+    prim_res: jax.Array  # () primal residual of the QP solution used (solver units)
+    warm_start: WarmStart  # feed to the next tick's solve
+
+
+# --------------------------------------------------------------------------------------- build
+
+
+def _omega_selector(n: int, dtype) -> jax.Array:
+    """Row indices of ω_x, ω_y of x_1..x_N in x̄: (N, 2)."""
+    return (jnp.arange(n)[:, None] * mdl.NX + mdl.OMEGA.start + jnp.arange(2)[None, :])
+
+
+def n_slacks(horizon: int) -> int:
+    return -(-2 * horizon // GROUP) * GROUP
+
+
+def build(
+    params: MPCParams,
+    settings: ControllerSettings,
+    x0: jax.Array,
+    x_ref: jax.Array,
+    theta_ref: jax.Array,
+    contact: jax.Array,
+    feet: jax.Array,
+) -> Problem:
+    """Build the QP of one robot (no batch axes; vmap for many).
+
+    x0 (12,) measured state; x_ref (N, 12) x_d at steps 1..N; theta_ref (N, 3) Θ_d[k] for the
+    linearisation at steps 0..N-1; contact (N, 4) bool; feet (N, 4, 3) foot positions relative to
+    the CoM in the world frame at steps 0..N-1.
+    """
+    n_y = params.horizon
+    dtype = jnp.result_type(x0, x_ref, theta_ref, feet, jnp.float32)
+    x0, x_ref, theta_ref, feet = (jnp.asarray(a, dtype) for a in (x0, x_ref, theta_ref, feet))
+    contact = jnp.asarray(contact, bool)
+    fs = params.unit_force
+    nu = n_y * mdl.NU
+    ns = n_slacks(n_y)
+    n = nu + ns
+    inf = jnp.asarray(jnp.inf, dtype)
+
+    m = mdl.discretise(theta_ref, feet, contact, ts=params.ts, mass=params.mass,
+                       inertia_body=jnp.asarray(params.inertia, dtype), gravity=params.gravity)  # fmt: skip
+    c = mdl.condense(m)
+    x_free = c.Sx @ x0 + c.Sg @ jnp.full((n_y,), m.g, dtype)
+
+    # Cost (eq 75, 86) in newtons, then in the scaled force unit.
+    qbar = jnp.tile(jnp.asarray(params.Q, dtype), n_y)
+    err = x_free - x_ref.reshape(-1)
+    wsu = c.Su * qbar[:, None]
+    h = c.Su.T @ wsu + params.R * jnp.eye(nu, dtype=dtype)
+    sk = mdl.skew_stack(feet, contact)  # (N, 3, 12)
+    r_l = jnp.asarray(settings.R_L, dtype)
+    hl = r_l * jnp.einsum("kai,kaj->kij", sk, sk)  # (N, 12, 12), block diagonal
+    h = h + jnp.einsum("kl,kij->kilj", jnp.eye(n_y, dtype=dtype), hl).reshape(nu, nu)
+    f = wsu.T @ err
+    cost_offset = 0.5 * jnp.dot(err, qbar * err)
+    P = jnp.zeros((n, n), dtype)
+    P = P.at[:nu, :nu].set(fs * fs * h)
+    P = P.at[nu:, nu:].set(params.soft_weight * jnp.eye(ns, dtype=dtype))
+    q = jnp.concatenate([fs * f, jnp.full((ns,), params.soft_penalty, dtype)])
+
+    # Block rows: friction pyramid + normal-force bounds (eq 50), swing feet pinned (eq 52).
+    mu = params.mu
+    pyramid = jnp.array([[1, 0, -mu], [1, 0, mu], [0, 1, -mu], [0, 1, mu], [0, 0, 1]], dtype)
+    lo_st = jnp.array([-jnp.inf, 0.0, -jnp.inf, 0.0, params.f_min / fs], dtype)
+    hi_st = jnp.array([0.0, jnp.inf, 0.0, jnp.inf, params.f_max / fs], dtype)
+    st = contact.reshape(-1)[:, None]
+    l_force = jnp.where(st, lo_st, 0.0)
+    u_force = jnp.where(st, hi_st, 0.0)
+    slack_block = jnp.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, 0], [0, 0, 0]], dtype)
+    g_s = ns // GROUP
+    blocks = jnp.concatenate(
+        [jnp.broadcast_to(pyramid, (n_y * 4, 5, 3)), jnp.broadcast_to(slack_block, (g_s, 5, 3))]
+    )
+
+    # ω bounds (eq 65-69) with tightening λ (eq 80-81, truncated as eq 91).
+    sel = _omega_selector(n_y, dtype).reshape(-1)  # (2N,) rows of ω_x, ω_y at steps 1..N
+    su_w = c.Su[sel] * fs  # (2N, nu)
+    w_free = x_free[sel]
+    c_omega = jnp.zeros((4, mdl.NX), dtype)
+    c_omega = c_omega.at[0, 6].set(1).at[1, 7].set(1).at[2, 6].set(-1).at[3, 7].set(-1)  # eq 68
+    gs = jnp.kron(jnp.eye(n_y, dtype=dtype), c_omega) @ c.Sw  # C̄_ω S^w, (4N, 3N)
+    sw = jnp.asarray(settings.sigma_w, dtype)
+    p = jnp.asarray(settings.p, dtype)
+    lam = chance_tightening(gs, sw, p, jnp.asarray(settings.tightening)).reshape(n_y, 4)
+    lam = truncate_tightening(lam, jnp.asarray(settings.truncation))
+    bounds = jnp.asarray(settings.omega_bounds, bool)
+    lam = jnp.where(jnp.asarray(settings.chance, bool), lam, 0.0)
+    lam_hi, lam_lo = lam[:, :2].reshape(-1), lam[:, 2:].reshape(-1)
+    hi = jnp.tile(jnp.asarray(settings.omega_hi, dtype), n_y)
+    lo = jnp.tile(jnp.asarray(settings.omega_lo, dtype), n_y)
+    eye_s = jnp.eye(2 * n_y, ns, dtype=dtype)
+    dense = jnp.concatenate(
+        [jnp.concatenate([su_w, -eye_s], 1), jnp.concatenate([su_w, eye_s], 1)], 0
+    )  # (4N, n)
+
+    def omega_rows(lam_hi, lam_lo):
+        u_w = jnp.where(bounds, hi - lam_hi - w_free, inf)
+        l_w = jnp.where(bounds, lo + lam_lo - w_free, -inf)
+        big = jnp.full((2 * n_y,), inf, dtype)
+        return jnp.concatenate([-big, l_w]), jnp.concatenate([u_w, big])
+
+    def bounds_vec(lam_hi, lam_lo, slack_free):
+        s_max = jnp.where(slack_free & bounds, inf, 0.0)
+        s_max = jnp.where(jnp.arange(ns) < 2 * n_y, s_max, 0.0).reshape(g_s, 3)
+        l_s = jnp.concatenate([jnp.zeros((g_s, 3), dtype), jnp.full((g_s, 2), -inf, dtype)], 1)
+        u_s = jnp.concatenate([s_max, jnp.full((g_s, 2), inf, dtype)], 1)
+        l_o, u_o = omega_rows(lam_hi, lam_lo)
+        lb = jnp.concatenate([l_force.reshape(-1), l_s.reshape(-1), l_o])
+        ub = jnp.concatenate([u_force.reshape(-1), u_s.reshape(-1), u_o])
+        return lb, ub
+
+    soften = jnp.asarray(settings.infeasible) == Infeasible.SOFTEN
+    lb, ub = bounds_vec(lam_hi, lam_lo, soften)
+    zero = jnp.zeros_like(lam_hi)
+    lb_fb, ub_fb = bounds_vec(zero, zero, jnp.asarray(True))
+    mode = jnp.where(bounds, jnp.where(settings.chance, Path.TIGHTENED, Path.CONSTRAINED), Path.NOMINAL)
+    return Problem(
+        qp=QP(P, q, qp.BlockRows(blocks, dense), lb, ub),
+        l_fallback=lb_fb,
+        u_fallback=ub_fb,
+        x_free=x_free,
+        Su=c.Su,
+        cost_offset=cost_offset,
+        tightening=lam[:, :2],
+        bounds_mode=mode.astype(jnp.int32),
+    )
+
+
+def build_qp(params, settings, x0, x_ref, theta_ref, contact, feet) -> QP:
+    """The QP (P, q, A, l, u) of one robot, as `build` (vmap for a batch)."""
+    return build(params, settings, x0, x_ref, theta_ref, contact, feet).qp
+
+
+# --------------------------------------------------------------------------------------- solve
+
+
+def _shift(params: MPCParams, sol_x, sol_y, sol_z) -> WarmStart:
+    """Shift an ADMM iterate one step along the horizon (the last step is repeated)."""
+    n_y = params.horizon
+    nu = n_y * mdl.NU
+    ns = n_slacks(n_y)
+    g_s = ns // GROUP
+    nb = (n_y * 4 + g_s) * ROWS_PER_GROUP
+
+    def shift_steps(a, per_step):  # a (n_y * per_step,) along the horizon
+        a = a.reshape(n_y, per_step)
+        return jnp.concatenate([a[1:], a[-1:]]).reshape(-1)
+
+    def shift_slack(a):  # a (ns,), first 2N entries per step (x, y)
+        return jnp.concatenate([shift_steps(a[: 2 * n_y], 2), a[2 * n_y :]])
+
+    x = jnp.concatenate([shift_steps(sol_x[:nu], mdl.NU), shift_slack(sol_x[nu:])])
+
+    def shift_rows(v):
+        force = shift_steps(v[: n_y * 4 * ROWS_PER_GROUP], 4 * ROWS_PER_GROUP)
+        sl = v[n_y * 4 * ROWS_PER_GROUP : nb].reshape(g_s, ROWS_PER_GROUP)
+        sl_main = shift_slack(sl[:, :3].reshape(-1)).reshape(g_s, 3)
+        sl = jnp.concatenate([sl_main, sl[:, 3:]], 1).reshape(-1)
+        dense = v[nb:].reshape(2, n_y, 2)
+        dense = jnp.concatenate([dense[:, 1:], dense[:, -1:]], 1).reshape(-1)
+        return jnp.concatenate([force, sl, dense])
+
+    return WarmStart(x, shift_rows(sol_y), shift_rows(sol_z))
+
+
+def _finish(params: MPCParams, prob: Problem, sol, path, iterations, contact, feet) -> MPCOutput:
+    n_y = params.horizon
+    nu = n_y * mdl.NU
+    dtype = prob.x_free.dtype
+    x = sol.x
+    ok = jnp.all(jnp.isfinite(x))
+    # A non-finite solution (the solver marks it NON_FINITE) is replaced by the static weight split
+    # over the stance feet, so the closed loop stays finite; the status records it.
+    n_st = jnp.maximum(jnp.sum(contact, axis=1, keepdims=True), 1)
+    split = jnp.zeros((n_y, 4, 3), dtype).at[..., 2].set(params.mass * abs(params.gravity) / n_st)
+    u = jnp.where(ok, params.unit_force * x[:nu].reshape(n_y, 4, 3), split)
+    u = jnp.where(contact[..., None], u, 0.0)  # eq 52 exactly for the applied forces
+    slack = jnp.where(ok, x[nu : nu + 2 * n_y], 0.0)
+    x_pred = (prob.x_free + prob.Su @ u.reshape(-1)).reshape(n_y, mdl.NX)
+    grf = u[0]
+    p0 = jnp.where(contact[0][:, None], feet[0], 0.0)
+    wrench = jnp.concatenate([jnp.sum(jnp.cross(p0, grf), 0), jnp.sum(grf, 0)])  # eq 54
+    u_s = x[:nu]
+    cost = 0.5 * u_s @ (prob.qp.P[:nu, :nu] @ u_s) + prob.qp.q[:nu] @ u_s
+    slack_max = jnp.max(slack, initial=0.0)
+    return MPCOutput(
+        grf=grf,
+        wrench=wrench,
+        omega_pred=x_pred[0, mdl.OMEGA],
+        u_plan=u.reshape(n_y, mdl.NU),
+        x_pred=x_pred,
+        tightening=prob.tightening,
+        slack_max=slack_max,
+        status=sol.status.astype(jnp.int32),
+        iterations=iterations.astype(jnp.int32),
+        path=path.astype(jnp.int32),
+        cost=jnp.where(ok, cost, jnp.nan),
+        prim_res=sol.prim_res,
+        warm_start=_shift(params, x, sol.y, sol.z),
+    )
+
+
+def solve_batch(
+    params: MPCParams,
+    settings: ControllerSettings,
+    x0: jax.Array,
+    x_ref: jax.Array,
+    theta_ref: jax.Array,
+    contact: jax.Array,
+    feet: jax.Array,
+    warm_start: WarmStart | None = None,
+) -> MPCOutput:
+    """Build and solve the MPC for a batch of robots (one leading axis B on every argument).
+
+    Shapes: settings fields (B, ...), x0 (B, 12), x_ref (B, N, 12), theta_ref (B, N, 3),
+    contact (B, N, 4), feet (B, N, 4, 3), warm_start fields (B, ...) or None. Variants, Σw, p,
+    tightening kind, truncation and the infeasibility mode are array data, so one compiled
+    program serves a batch that mixes the six controllers. The fallback QP (infeasible="fallback")
+    is solved only when some robot of the batch needs it (a `lax.cond` on the whole batch).
+    Never raises on data: each robot's outcome is in its status and path. Concrete (not traced)
+    settings are validated first (`validate_settings`), so bad values fail before any compute.
+    """
+    if not any(isinstance(v, jax.core.Tracer) for v in jax.tree.leaves(settings)):
+        batch = validate_settings(settings, params.horizon)
+        if len(batch) != 1:
+            raise ValueError(f"settings: expected one leading batch axis, got batch shape {batch}")
+    prob = jax.vmap(lambda s, *a: build(params, s, *a))(settings, x0, x_ref, theta_ref, contact, feet)
+    ws = None if warm_start is None else (warm_start.x, warm_start.y, warm_start.z)
+    qps = prob.qp
+    sol = qp.solve(qps.P, qps.q, qps.A, qps.l, qps.u, settings=params.qp_settings, warm_start=ws)
+    iters = sol.iterations
+    first_ok = sol.status == qp.Status.SOLVED
+    soften = jnp.asarray(settings.infeasible) == Infeasible.SOFTEN
+    path = jnp.where(
+        soften & (prob.bounds_mode != Path.NOMINAL) & (_slack_max(params, sol.x) > params.slack_tol),
+        Path.SOFTENED,
+        prob.bounds_mode,
+    )
+    if params.fallback:
+        need = (
+            (jnp.asarray(settings.infeasible) == Infeasible.FALLBACK)
+            & (prob.bounds_mode != Path.NOMINAL)
+            & ~first_ok
+        )
+
+        def second(_):
+            return qp.solve(qps.P, qps.q, qps.A, prob.l_fallback, prob.u_fallback,
+                            settings=params.qp_settings, warm_start=ws)  # fmt: skip
+
+        sol2 = jax.lax.cond(jnp.any(need), second, lambda _: sol, None)
+        sol = jax.tree.map(lambda a, b: jnp.where(need.reshape(need.shape + (1,) * (a.ndim - 1)), b, a), sol, sol2)
+        iters = iters + jnp.where(need, sol2.iterations, 0)
+        path = jnp.where(need, Path.FALLBACK, path)
+    return jax.vmap(lambda pr, so, pa, it, c, f: _finish(params, pr, so, pa, it, c, f))(
+        prob, sol, path, iters, jnp.asarray(contact, bool), jnp.asarray(feet)
+    )
+
+
+def _slack_max(params: MPCParams, x: jax.Array) -> jax.Array:
+    nu = params.horizon * mdl.NU
+    return jnp.max(x[..., nu : nu + 2 * params.horizon], axis=-1)
+
+
+def solve(
+    params: MPCParams,
+    settings: ControllerSettings,
+    x0: jax.Array,
+    x_ref: jax.Array,
+    theta_ref: jax.Array,
+    contact: jax.Array,
+    feet: jax.Array,
+    warm_start: WarmStart | None = None,
+) -> MPCOutput:
+    """Build and solve the MPC of ONE robot (shapes as `build`); vmap it for a batch.
+
+    Under vmap the fallback QP of infeasible="fallback" is evaluated for every robot; call
+    `solve_batch` instead to solve it only when some robot needs it.
+    """
+    add = lambda a: jnp.asarray(a)[None]  # noqa: E731
+    out = solve_batch(
+        params,
+        jax.tree.map(add, settings),
+        add(x0), add(x_ref), add(theta_ref), add(contact), add(feet),
+        None if warm_start is None else jax.tree.map(add, warm_start),
+    )  # fmt: skip
+    return jax.tree.map(lambda a: a[0], out)
