@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
@@ -263,9 +264,6 @@ def parse_study(doc: Mapping[str, Any], *, default_name: str = "study", source: 
     loop = doc.get("loop", {})
     if not isinstance(loop, dict):
         raise StudyError("[loop] must be a table")
-    for k, v in loop.items():
-        if isinstance(v, dict):
-            raise StudyError(f"loop.{k}: nested tables are not loop options")
 
     base = _defaults()
     fixed = doc.get("fixed", {})
@@ -408,21 +406,90 @@ def _setting_columns(s: Mapping[str, Any]) -> dict[str, Any]:
 # Running
 
 
+def _with_overrides(default: Any, where: str, over: Mapping[str, Any]) -> Any:
+    """`dataclasses.replace` of a frozen config, recursing into nested dataclass fields (TOML subtables)."""
+    names = {f.name: f for f in dataclasses.fields(default)}
+    kw = {}
+    for k, v in over.items():
+        if k not in names:
+            raise StudyError(f"{where}.{k}: unknown option; allowed: {', '.join(sorted(names))}")
+        cur = getattr(default, k)
+        if isinstance(v, dict):
+            if not dataclasses.is_dataclass(cur):
+                raise StudyError(f"{where}.{k}: expected a value, got a table")
+            v = _with_overrides(cur, f"{where}.{k}", v)
+        elif isinstance(v, list):
+            v = tuple(v)
+        kw[k] = v
+    try:
+        return dataclasses.replace(default, **kw)
+    except (TypeError, ValueError) as e:
+        raise StudyError(f"{where}: {e}") from None
+
+
+def loop_config(loop: Mapping[str, Any], course: str) -> Any:
+    """The `jaxsmpc.closed_loop.LoopConfig` of a study's [loop] table for one course (validated)."""
+    from jaxsmpc import closed_loop
+
+    if "course" in loop:
+        raise StudyError("loop.course: the course is a trial setting; set it in [fixed] or [grid]")
+    return _with_overrides(closed_loop.LoopConfig(course=course), "loop", loop)
+
+
 def default_runner(loop: Mapping[str, Any]) -> Runner:
-    """`jaxsmpc.closed_loop.run_batch` with a `LoopConfig` built from the study's [loop] table."""
+    """`jaxsmpc.closed_loop.run_batch` with a `LoopConfig` from the study's [loop] table.
+
+    One config per course (the course is static in the closed loop). When the settings arrive
+    sharded over several devices (see `run_study`), the loop's inputs are placed with the same
+    batch-axis sharding so that one jitted program runs spread over all the devices.
+    """
     try:
         from jaxsmpc import closed_loop
     except ImportError as e:
         raise StudyError(f"the closed loop is not available ({e}); cannot run a sweep") from None
-    names = {f.name for f in dataclasses.fields(closed_loop.LoopConfig)}
-    for k in loop:
-        if k not in names:
-            raise StudyError(f"loop.{k}: unknown loop option; allowed: {', '.join(sorted(names))}")
-    try:
-        config = closed_loop.LoopConfig(**loop)
-    except (TypeError, ValueError) as e:
-        raise StudyError(f"[loop]: {e}") from None
-    return lambda settings: closed_loop.run_batch(config, settings)
+    loop_config(loop, "flat")  # validate before any compute
+    configs: dict[str, Any] = {}
+
+    def run(settings: dict[str, Any]) -> TickLog:
+        course = str(np.asarray(settings["course"])[0])
+        if course not in configs:
+            configs[course] = loop_config(loop, course)
+        cfg = configs[course]
+        sharding = getattr(settings.get("p"), "sharding", None)
+        if sharding is None or len(sharding.device_set) < 2:
+            return closed_loop.run_batch(cfg, settings)
+        return _run_batch_sharded(closed_loop, cfg, settings, sharding.mesh)
+
+    return run
+
+
+def _shard_tree(tree: Any, mesh: jax.sharding.Mesh, batch: int) -> Any:
+    """device_put every leaf with a leading batch axis along mesh axis 'batch'; replicate the rest."""
+
+    def put(a):
+        a = jnp.asarray(a)
+        spec = (
+            jax.sharding.PartitionSpec("batch", *([None] * (a.ndim - 1)))
+            if a.ndim and a.shape[0] == batch
+            else jax.sharding.PartitionSpec()
+        )
+        return jax.device_put(a, jax.sharding.NamedSharding(mesh, spec))
+
+    return jax.tree.map(put, tree)
+
+
+def _run_batch_sharded(closed_loop: Any, cfg: Any, settings: dict[str, Any], mesh: jax.sharding.Mesh) -> TickLog:
+    """`closed_loop.run_batch` with its inputs (trials, initial sim state) sharded along the batch."""
+    from jaxsmpc import sim
+
+    # The same three steps as closed_loop.run_batch, with the inputs placed on the mesh.
+
+    trial, keys = closed_loop.trial_inputs(cfg, settings)
+    b = int(np.shape(keys)[0])
+    run, _, m, terrain = closed_loop._program(cfg)
+    keys = _shard_tree(keys, mesh, b)
+    data0 = _shard_tree(sim.reset(m, keys, terrain=terrain), mesh, b)
+    return run(_shard_tree(trial, mesh, b), data0)
 
 
 def _place(settings: dict[str, np.ndarray], devices: list) -> dict[str, Any]:

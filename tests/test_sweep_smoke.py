@@ -1,0 +1,70 @@
+"""End to end with the real closed loop: `jaxsmpc sweep sweeps/smoke.toml` then `jaxsmpc report`.
+
+The time of this module is dominated by the compile of the closed loop (once per process).
+"""
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from jaxsmpc import cli, metrics, results, sweep
+
+try:
+    import jaxsmpc.closed_loop  # noqa: F401
+
+    HAVE_LOOP = True
+    WHY = ""
+except ImportError as e:  # only reason to skip: the closed loop cannot be imported
+    HAVE_LOOP = False
+    WHY = f"jaxsmpc.closed_loop is not importable: {e}"
+
+pytestmark = pytest.mark.skipif(not HAVE_LOOP, reason=WHY)
+
+SMOKE = Path(__file__).resolve().parents[1] / "sweeps" / "smoke.toml"
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("smoke")
+    assert cli.main(["sweep", str(SMOKE), "--out", str(out)]) == 0
+    return out
+
+
+def test_smoke_sweep_rows(smoke_run):
+    study = sweep.load_study(SMOKE)
+    df = results.load(smoke_run)
+    assert len(df) == study.n_trials
+    assert list(df["preset"]) == [s["preset"] for s in study.settings for _ in range(study.trials)]
+    for c in metrics.metric_columns():
+        assert c in df.columns
+    assert (df["n_ticks"] > 0).all()
+    ok = df["outcome_name"] != "NON_FINITE"
+    assert ok.all(), df[["preset", "trial", "outcome_name", "outcome_time"]]
+    for c in ("rms_omega_x", "rms_theta_y", "rms_vel_x", "rms_ldot_y", "cost_mean", "qp_iters_mean"):
+        assert np.isfinite(df[c]).all(), c
+    assert (df["tc_ms"] > 0).all()
+    # the four violation counts never exceed the valid ticks
+    for c in metrics.VIOLATION_COLUMNS:
+        assert (df[c] <= df["n_ticks"]).all()
+    status = [c for c in df.columns if c.startswith("qp_status_")]
+    np.testing.assert_array_equal(df[status].sum(axis=1), df["n_ticks"])
+    tr = results.load_traces(smoke_run)
+    assert set(tr["setting_id"]) == set(range(len(study.settings)))
+
+
+def test_smoke_same_seeds_same_rows(smoke_run, tmp_path):
+    assert cli.main(["sweep", str(SMOKE), "--out", str(tmp_path)]) == 0
+    a, b = results.load(smoke_run), results.load(tmp_path)
+    drop = ["batch_wall_s", "tc_ms", "tc_trial_ms", "includes_compile"]
+    pd.testing.assert_frame_equal(a.drop(columns=drop), b.drop(columns=drop))
+
+
+def test_smoke_report(smoke_run, capsys):
+    assert cli.main(["report", str(smoke_run)]) == 0
+    out = capsys.readouterr().out
+    assert "Table 2" in out and "Table 6" in out
+    assert (smoke_run / "report" / "tables.md").is_file()
+    assert (smoke_run / "report" / "omega_trace.png").stat().st_size > 5000
