@@ -19,6 +19,7 @@ import pandas as pd
 from jaxsmpc import results
 from jaxsmpc.logs import Outcome
 
+MAX_TABLE_COLUMNS = 12  # more groups than this: thesis tables go to CSV only
 PRESET_ORDER = ("MPC", "MPC-C", "SMPC", "MPC-L", "MPC-CL", "SMPC-L")
 
 # (table title, [(column, label, scale)]) in the thesis's row order.
@@ -277,13 +278,21 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None) -> P
 
     md = [f"# Report: {out.name}", "", f"{len(df)} trials; groups by {', '.join(by)}; "
           "mean, σ (sample) and 95 % confidence interval of the mean (t-distribution).", ""]
+    n_groups = len(df.groupby(by))
+    wide = n_groups > MAX_TABLE_COLUMNS
+    if wide:
+        note = (f"{n_groups} groups: Tables 2-6 are in the CSV files only (one column per group); "
+                "see the pivot tables below.")
+        md += [note, ""]
+        print(note, file=stream)
     for name, title, rows in TABLES:
         t = thesis_table(df, by, rows)
         if t.empty:
             continue
-        md += [f"## {title}", "", markdown(t), ""]
         results.write_csv(rep / f"{name}.csv", t)
-        print(f"\n{title}\n{t.to_string()}", file=stream)
+        if not wide:
+            md += [f"## {title}", "", markdown(t), ""]
+            print(f"\n{title}\n{t.to_string()}", file=stream)
 
     metrics = [c for _, _, rows in TABLES for c, _, _ in rows if c in df.columns] + ["n_viol_total"]
     results.write_csv(rep / "summary.csv", results.summary(_order(df, by), by=by, metrics=metrics))

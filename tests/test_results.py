@@ -70,3 +70,30 @@ def test_atomic_parquet_and_load_refuses_duplicates(tmp_path):
         results.load(tmp_path)
     with pytest.raises(FileNotFoundError):
         results.load(tmp_path / "nothing")
+
+
+def test_estimate_noise_cli(tmp_path, monkeypatch, capsys):
+    """The CLI runs nominal-MPC trials through the runner and writes a file a sweep can use."""
+    from jaxsmpc import cli, sweep
+    from test_sweep import FakeRunner
+
+    seen = []
+
+    def fake_default_runner(loop):
+        seen.append(dict(loop))
+        r = FakeRunner()
+        return lambda s: (seen.append(sorted(set(map(str, s["preset"])))), r(s))[1]
+
+    monkeypatch.setattr(sweep, "default_runner", fake_default_runner)
+    out = tmp_path / "sigma_w.toml"
+    assert cli.main(["estimate-noise", "--trials", "3", "--course", "flat", "--loop", "duration=2.0",
+                     "--set", "speed=0.2", "--out", str(out)]) == 0
+    assert seen == [{"duration": 2.0}, ["MPC"]]
+    est = results.read_noise_estimate(out)
+    assert len(est["sigma_w"]) == 3 and all(v > 0 for v in est["sigma_w"]) and est["trials"] == 3
+    assert "file:" in capsys.readouterr().out
+    monkeypatch.chdir(tmp_path)
+    s = sweep.parse_study({"fixed": {"sigma_w": "file:sigma_w.toml"}})
+    assert s.settings[0]["sigma_w"] == tuple(est["sigma_w"])
+    assert cli.main(["estimate-noise", "--set", "preset='SMPC'"]) == 2
+    assert cli.main(["estimate-noise", "--set", "p=3"]) == 2
