@@ -150,11 +150,20 @@ def _kkt_solve(F, rhs, s: Settings):
     return jax.scipy.linalg.cho_solve((F, True), rhs)
 
 
+def _residual_rhs(s: Settings, dtype) -> bool:
+    return (dtype == jnp.float32) if s.residual_rhs is None else s.residual_rhs
+
+
 def _admm_step(prob, F, rho_vec, x, z, y, s: Settings):
     """Algorithm 1, steps 3-6, for the reduced (x-only) form of the linear system."""
     Ab, Ad = prob["Ab"], prob["Ad"]
-    rhs = s.sigma * x - prob["q"] + _rmv(Ab, Ad, rho_vec * z - y)
-    xt = _kkt_solve(F, rhs, s)
+    if _residual_rhs(s, x.dtype):
+        # K(x̃ − x) = −(Px + q + Aᵀy) + Aᵀρ(z − Ax): same step, right-hand side -> 0
+        r = -(prob["P"] @ x + prob["q"]) + _rmv(Ab, Ad, rho_vec * (z - _mv(Ab, Ad, x)) - y)
+        xt = x + _kkt_solve(F, r, s)
+    else:
+        rhs = s.sigma * x - prob["q"] + _rmv(Ab, Ad, rho_vec * z - y)
+        xt = _kkt_solve(F, rhs, s)
     zt = _mv(Ab, Ad, xt)
     x_new = s.alpha * xt + (1.0 - s.alpha) * x
     zr = s.alpha * zt + (1.0 - s.alpha) * z
@@ -192,6 +201,15 @@ def _residuals(prob, x, z, y):
         dual_s=_inf_norm(Px + q + Aty),
         dual_norm_s=jnp.maximum(jnp.maximum(_inf_norm(Px), _inf_norm(Aty)), _inf_norm(q)),
     )
+    # duality gap xᵀPx + qᵀx + uᵀy₊ + lᵀy₋ (unscaled: all terms carry 1/c)
+    l, u = prob["l"], prob["u"]
+    xPx, qx = jnp.dot(x, Px) / c, jnp.dot(q, x) / c
+    supp = (
+        jnp.sum(jnp.where(jnp.isfinite(u), u * jnp.maximum(y, 0.0), 0.0))
+        + jnp.sum(jnp.where(jnp.isfinite(l), l * jnp.minimum(y, 0.0), 0.0))
+    ) / c
+    out["gap"] = jnp.abs(xPx + qx + supp)
+    out["gap_norm"] = jnp.maximum(jnp.maximum(jnp.abs(xPx), jnp.abs(qx)), jnp.abs(supp))
     return out
 
 
@@ -271,6 +289,8 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings):
         converged = (res["prim"] <= s.eps_abs + s.eps_rel * res["prim_norm"]) & (
             res["dual"] <= s.eps_abs + s.eps_rel * res["dual_norm"]
         )
+        if s.eps_gap is not None:
+            converged = converged & (res["gap"] <= s.eps_gap + s.eps_rel * res["gap_norm"])
         pinf = vm(lambda pr, d: _primal_infeasible(pr, d, s))(prob, dy)
         dinf = vm(lambda pr, d: _dual_infeasible(pr, d, s))(prob, dx)
         fin = (

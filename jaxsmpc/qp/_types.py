@@ -68,6 +68,16 @@ class Settings:
     triangular solves per iteration; "inverse" forms that matrix's inverse from the same factor
     (once per ρ) and does one matrix-vector product per iteration, which is much faster for
     large batches on a GPU.
+
+    ``residual_rhs``: solve for the step x̃ − x from the current residuals
+    (−(Px + q + Aᵀy) + Aᵀρ(z − Ax), one extra product with P and A per iteration) instead of
+    for x̃ itself. The right-hand side then shrinks to zero at convergence, so rounding no longer
+    floors the residuals near ε_mach·1e3·ρ‖z‖ (equality rows); None means on for float32 and off
+    for float64, where the plain form is accurate enough.
+
+    ``eps_gap``: when set, SOLVED also needs the duality gap
+    |xᵀPx + qᵀx + uᵀy₊ + lᵀy₋| <= eps_gap·(1 + max(|xᵀPx|, |qᵀx|, |uᵀy₊ + lᵀy₋|)·eps_rel/eps_gap)
+    i.e. eps_gap + eps_rel·max(...) (the third optimality condition that mpc_qpbenchmark checks).
     """
 
     max_iter: int = 4000
@@ -87,7 +97,8 @@ class Settings:
     rho_max: float = 1e6
     infinity: float = 1e20
     kkt_solver: str = "cholesky"
-    polish_iters: int = 0
+    residual_rhs: bool | None = None
+    eps_gap: float | None = None
 
     def __post_init__(self):
         def need(ok: bool, field: str, rule: str):
@@ -98,7 +109,7 @@ class Settings:
 
         for f in ("max_iter", "check_every"):
             need(isinstance(getattr(self, f), int) and getattr(self, f) >= 1, f, "an integer >= 1")
-        for f in ("scaling", "polish_iters"):
+        for f in ("scaling",):
             need(isinstance(getattr(self, f), int) and getattr(self, f) >= 0, f, "an integer >= 0")
         for f in ("eps_abs", "eps_rel"):
             need(0.0 <= getattr(self, f) < 1.0, f, "in [0, 1)")
@@ -112,6 +123,8 @@ class Settings:
         need(self.rho_eq_scale >= 1.0, "rho_eq_scale", ">= 1")
         need(self.adaptive_rho_tolerance >= 1.0, "adaptive_rho_tolerance", ">= 1")
         need(self.infinity >= 1.0, "infinity", ">= 1")
+        need(self.residual_rhs in (None, True, False), "residual_rhs", "None, True or False")
+        need(self.eps_gap is None or 0.0 < self.eps_gap < 1.0, "eps_gap", "None or in (0, 1)")
         need(self.kkt_solver in _KKT_SOLVERS, "kkt_solver", f"one of {_KKT_SOLVERS}")
 
 

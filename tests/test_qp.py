@@ -1,0 +1,221 @@
+"""The batched ADMM QP solver against clarabel, its NumPy reference and its own contracts."""
+
+import clarabel
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from jaxsmpc.qp import BlockRows, Settings, Solution, Status, solve
+from jaxsmpc.qp import reference
+from jaxsmpc.qp.problems import hyq_like_batch, random_qp
+
+TIGHT = Settings(eps_abs=1e-9, eps_rel=1e-9, max_iter=20000)
+
+
+def clarabel_solve(P, q, A, l, u):
+    """Reference solution of l <= Ax <= u by clarabel (equalities as a zero cone)."""
+    eq = l == u
+    lo = np.isfinite(l) & ~eq
+    up = np.isfinite(u) & ~eq
+    M = np.vstack([A[eq], A[up], -A[lo]])
+    b = np.concatenate([u[eq], u[up], -l[lo]])
+    cones = [clarabel.ZeroConeT(int(eq.sum())), clarabel.NonnegativeConeT(int(up.sum() + lo.sum()))]
+    st = clarabel.DefaultSettings()
+    st.verbose = False
+    st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = 1e-10
+    sol = clarabel.DefaultSolver(sp.csc_matrix(np.triu(P)), q, sp.csc_matrix(M), b, cones, st).solve()
+    assert str(sol.status) == "Solved"
+    return np.array(sol.x), sol.obj_val
+
+
+@pytest.fixture(scope="module")
+def random_batch():
+    rng = np.random.default_rng(7)
+    probs = [random_qp(rng, 20, 40, n_eq=5, active=0.6) for _ in range(6)]
+    return [np.stack(a) for a in zip(*probs)]
+
+
+@pytest.fixture(scope="module")
+def random_solution(random_batch):
+    P, q, A, l, u, _, _ = random_batch
+    return solve(P, q, A, l, u, settings=TIGHT)
+
+
+def test_settings_reject_out_of_range_values():
+    with pytest.raises(ValueError, match="eps_abs"):
+        Settings(eps_abs=-1e-3)
+    with pytest.raises(ValueError, match="alpha"):
+        Settings(alpha=2.5)
+    with pytest.raises(ValueError, match="max_iter"):
+        Settings(max_iter=0)
+    with pytest.raises(ValueError, match="kkt_solver"):
+        Settings(kkt_solver="lu")
+
+
+def test_shape_errors_name_the_argument():
+    with pytest.raises(ValueError, match="^l has shape"):
+        solve(np.eye(3), np.zeros(3), np.ones((2, 3)), np.zeros(4), np.ones(2))
+
+
+def test_matches_clarabel_with_equalities_and_many_active_rows(random_batch, random_solution):
+    P, q, A, l, u, x_star, _ = random_batch
+    sol = random_solution
+    assert sol.x.shape == (6, 20) and sol.status.shape == (6,)
+    assert np.all(np.asarray(sol.status) == Status.SOLVED)
+    active = np.isclose(A @ x_star[..., None], u[..., None], atol=1e-12) | np.isclose(
+        A @ x_star[..., None], l[..., None], atol=1e-12
+    )
+    assert active.sum() >= 6 * 20  # many active rows (equalities + active inequalities)
+    for i in range(6):
+        xc, obj = clarabel_solve(P[i], q[i], A[i], l[i], u[i])
+        np.testing.assert_allclose(sol.x[i], xc, atol=1e-6)
+        np.testing.assert_allclose(sol.x[i], x_star[i], atol=1e-6)
+        np.testing.assert_allclose(sol.objective[i], obj, rtol=1e-7, atol=1e-7)
+    # KKT: stationarity with the returned multipliers and feasibility
+    stat = np.einsum("bij,bj->bi", P, sol.x) + q + np.einsum("bji,bj->bi", A, sol.y)
+    assert np.abs(stat).max() < 1e-6
+    assert np.all(np.asarray(sol.prim_res) < 1e-8) and np.all(np.asarray(sol.dual_res) < 1e-8)
+
+
+def test_float32_inputs_solve_in_float32(random_batch, random_solution):
+    P, q, A, l, u, x_star, _ = random_batch
+    f32 = [jnp.asarray(a, jnp.float32) for a in (P, q, A, l, u)]
+    sol = solve(*f32, settings=Settings(eps_abs=1e-5, eps_rel=1e-5))
+    assert sol.x.dtype == jnp.float32 and sol.y.dtype == jnp.float32
+    assert np.all(np.asarray(sol.status) == Status.SOLVED)
+    np.testing.assert_allclose(sol.x, x_star, atol=2e-3 * (1 + np.abs(x_star).max()))
+
+
+def test_numpy_reference_takes_the_same_path(random_batch, random_solution):
+    P, q, A, l, u, _, _ = random_batch
+    x, y, z, iters, ok = reference.solve(P[0], q[0], A[0], l[0], u[0], eps_abs=1e-9, eps_rel=1e-9,
+                                         max_iter=20000)
+    assert ok
+    assert iters == int(random_solution.iterations[0])
+    np.testing.assert_allclose(x, random_solution.x[0], atol=1e-8)
+    np.testing.assert_allclose(y, random_solution.y[0], atol=1e-8)
+
+
+def _infeasible_and_unbounded(n=4, m=3):
+    """Same-shape problems: (primal infeasible) x0 >= 1 and x0 <= 0; (dual infeasible) P = 0,
+    q = -1 on a direction no row bounds; (l > u) an empty box."""
+    P = np.eye(n)
+    A = np.zeros((m, n))
+    A[0, 0] = A[1, 0] = 1.0
+    A[2, 1] = 1.0
+    lo = np.array([1.0, -np.inf, -1.0])
+    up = np.array([np.inf, 0.0, 1.0])
+    pinf = (P, np.ones(n), A, lo, up)
+    Pz = np.zeros((n, n))
+    Pz[1, 1] = 1.0
+    q = np.array([0.0, 0.0, -1.0, 0.0])  # x2 unbounded below in cost, no row touches x2
+    dinf = (Pz, q, A, np.array([-1.0, -1.0, -1.0]), np.array([1.0, 1.0, 1.0]))
+    empty = (P, np.ones(n), A, np.array([0.0, -1.0, 2.0]), np.array([1.0, 1.0, 1.0]))
+    return pinf, dinf, empty
+
+
+def test_infeasible_and_unbounded_are_flagged():
+    pinf, dinf, empty = _infeasible_and_unbounded()
+    s = Settings(eps_abs=1e-6, eps_rel=1e-6)
+    r = solve(*pinf, settings=s)
+    assert int(r.status) == Status.PRIMAL_INFEASIBLE
+    # the certificate: Aᵀy ≈ 0 and uᵀy₊ + lᵀy₋ < 0
+    A, lo, up = pinf[2], pinf[3], pinf[4]
+    yc = np.asarray(r.y) / np.abs(np.asarray(r.y)).max()
+    assert np.abs(A.T @ yc).max() < 1e-4
+    support = np.sum(np.where(np.isfinite(up), up, 0) * np.maximum(yc, 0)) + np.sum(
+        np.where(np.isfinite(lo), lo, 0) * np.minimum(yc, 0))
+    assert support < -0.1
+    r = solve(*dinf, settings=s)
+    assert int(r.status) == Status.DUAL_INFEASIBLE
+    xc = np.asarray(r.x) / np.abs(np.asarray(r.x)).max()
+    assert abs(xc[2]) == pytest.approx(1.0) and dinf[1] @ xc < 0
+    assert int(solve(*empty, settings=s).status) == Status.PRIMAL_INFEASIBLE
+
+
+def test_mixed_batch_keeps_each_problem_its_own_outcome():
+    rng = np.random.default_rng(3)
+    feas = [random_qp(rng, 4, 3, n_eq=1, active=0.5)[:5] for _ in range(2)]
+    pinf, dinf, empty = _infeasible_and_unbounded()
+    nan = list(feas[0])
+    nan[1] = nan[1].copy()
+    nan[1][2] = np.nan
+    inf_P = list(feas[1])
+    inf_P[0] = inf_P[0].copy()
+    inf_P[0][0, 0] = np.inf
+    batch = [feas[0], pinf, feas[1], dinf, nan, empty, inf_P]
+    stacked = [np.stack(a) for a in zip(*batch)]
+    r = solve(*stacked, settings=TIGHT)
+    expect = [Status.SOLVED, Status.PRIMAL_INFEASIBLE, Status.SOLVED, Status.DUAL_INFEASIBLE,
+              Status.NON_FINITE, Status.PRIMAL_INFEASIBLE, Status.NON_FINITE]
+    assert list(np.asarray(r.status)) == expect
+    for i in (0, 2):
+        alone = solve(*batch[i], settings=TIGHT)
+        np.testing.assert_allclose(r.x[i], alone.x, atol=1e-9)
+        assert int(r.iterations[i]) == int(alone.iterations)
+    assert np.all(np.isnan(np.asarray(r.x[4]))) and np.all(np.isfinite(np.asarray(r.x)[[0, 2]]))
+
+
+def test_jit_and_vmap_agree_with_the_batched_call(random_batch, random_solution):
+    P, q, A, l, u, _, _ = random_batch
+    f = jax.jit(jax.vmap(lambda *a: solve(*a, settings=TIGHT)))
+    r = f(P, q, A, l, u)
+    assert isinstance(r, Solution)
+    np.testing.assert_allclose(r.x, random_solution.x, atol=1e-9)
+    np.testing.assert_array_equal(r.status, random_solution.status)
+
+
+def test_warm_start_cuts_iterations(random_batch):
+    P, q, A, l, u, _, _ = random_batch
+    s = Settings(eps_abs=1e-6, eps_rel=1e-6, check_every=5)
+    cold = solve(P, q, A, l, u, settings=s)
+    q2 = q + 1e-3 * np.random.default_rng(0).standard_normal(q.shape)
+    cold2 = solve(P, q2, A, l, u, settings=s)
+    warm2 = solve(P, q2, A, l, u, settings=s, warm_start=cold)
+    assert np.all(np.asarray(warm2.status) == Status.SOLVED)
+    assert np.all(np.asarray(warm2.iterations) < np.asarray(cold2.iterations))
+    np.testing.assert_allclose(warm2.x, cold2.x, atol=1e-4)
+    # a tuple (x, y) works too, and NaN in a warm start is ignored
+    xw = np.asarray(cold.x).copy()
+    xw[1, 0] = np.nan
+    r = solve(P, q2, A, l, u, settings=s, warm_start=(xw, cold.y))
+    assert np.all(np.asarray(r.status) == Status.SOLVED)
+
+
+@pytest.fixture(scope="module")
+def hyq_batch():
+    return hyq_like_batch(jax.random.key(1), 3)
+
+
+def test_block_rows_match_the_dense_path(hyq_batch):
+    P, q, A, l, u = hyq_batch
+    assert A.blocks.shape == (3, 48, 5, 3) and A.dense.shape == (3, 48, 144)
+    dense = A.todense()
+    assert dense.shape == (3, 288, 144) == A.shape
+    # group g's rows touch only its 3 variables
+    g = 7
+    np.testing.assert_array_equal(dense[0, 5 * g:5 * g + 5, 3 * g:3 * g + 3], A.blocks[0, g])
+    assert np.all(np.asarray(dense[0, 5 * g:5 * g + 5, :3 * g]) == 0)
+    s = Settings(eps_abs=1e-6, eps_rel=1e-6)
+    rb = solve(P, q, A, l, u, settings=s)
+    rd = solve(P, q, dense, l, u, settings=s)
+    assert np.all(np.asarray(rb.status) == Status.SOLVED)
+    np.testing.assert_array_equal(rb.iterations, rd.iterations)
+    np.testing.assert_allclose(rb.x, rd.x, atol=1e-7 * float(np.abs(rd.x).max()))
+    np.testing.assert_allclose(rb.y, rd.y, atol=1e-9)
+
+
+def test_mpc_shaped_qp_in_float32_reaches_the_float64_objective(hyq_batch):
+    P, q, A, l, u = hyq_batch
+    ref = solve(P, q, A, l, u, settings=Settings(eps_abs=1e-6, eps_rel=1e-6))
+    f32 = jax.tree.map(lambda a: a.astype(jnp.float32), (P, q, A, l, u))
+    for kkt in ("cholesky", "inverse"):
+        r = solve(*f32, settings=Settings(kkt_solver=kkt))
+        assert np.all(np.asarray(r.status) == Status.SOLVED)
+        np.testing.assert_allclose(r.objective, ref.objective, rtol=1e-3)
+        # feasibility in the original units (N for forces, rad/s for ω)
+        Ax = np.einsum("bij,bj->bi", np.asarray(A.todense()), np.asarray(r.x, float))
+        viol = np.maximum(np.asarray(l) - Ax, Ax - np.asarray(u)).max(axis=1)
+        assert np.all(viol <= 1e-3 + 1e-3 * np.abs(Ax).max(axis=1))
