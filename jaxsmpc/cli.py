@@ -14,6 +14,7 @@ import sys
 # name -> (module, one-line help). Add a line here when a subcommand lands.
 COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("jaxsmpc.bench", "benchmarks: qp, mpc, closed-loop"),
+    "stand": ("jaxsmpc.stand", "standing demo: joint PD + gravity compensation holds HyQ in MJX"),
     "sweep": ("jaxsmpc.sweep", "run a study file (sweeps/*.toml) into a parquet dataset"),
     "report": ("jaxsmpc.report", "thesis-style tables and plots of a sweep's results"),
     "estimate-noise": ("jaxsmpc.noise", "estimate Σw from nominal-MPC prediction errors (eq 87-88)"),

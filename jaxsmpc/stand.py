@@ -1,0 +1,206 @@
+"""Standing demo: a joint PD stand controller with gravity compensation holds HyQ in MJX.
+
+The controller (`stand_torques`) is
+
+    τ = Kp (q_d - q) - Kd q̇ + τ_g,     τ_g = h_j - J_c,jᵀ f,    f = argmin |f|  s.t.  J_c,bᵀ f = h_b
+
+where h = qfrc_bias (gravity and Coriolis forces of MJX, split into its 6 base rows h_b and 12
+joint rows h_j) and J_c = [J_c,b  J_c,j] stacks the translational Jacobians of the four feet.
+f are the foot forces that carry the whole robot in static equilibrium (min-norm, so shared
+nearly evenly), and τ_g the joint torques that produce them: without this feed-forward a pure
+joint PD with Kp = 300 sags about 7 cm under the 61 kg trunk. The controller runs at 250 Hz
+(torques held over the physics substeps), as the leg controller of the thesis does (§3.4.9).
+
+`jaxsmpc stand` runs a batch of trials for a few seconds and prints the trunk height, its error
+against the nominal standing height, and the contacts of each trial.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from jaxsmpc import sim
+from sims.hyq import constants as C
+
+
+@dataclasses.dataclass(frozen=True)
+class StandConfig:
+    """kp [N·m/rad], kd [N·m·s/rad] of every joint; control_dt: controller period [s]."""
+
+    kp: float = 300.0
+    kd: float = 10.0
+    control_dt: float = 0.004
+
+    def __post_init__(self):
+        if not 0.0 <= self.kp <= 5000.0:
+            raise ValueError(f"StandConfig.kp = {self.kp!r}: allowed [0, 5000] N·m/rad")
+        if not 0.0 <= self.kd <= 200.0:
+            raise ValueError(f"StandConfig.kd = {self.kd!r}: allowed [0, 200] N·m·s/rad")
+        if not 1e-4 <= self.control_dt <= 0.04:
+            raise ValueError(f"StandConfig.control_dt = {self.control_dt!r}: allowed [1e-4, 0.04] s")
+
+
+def foot_jacobians(m: mjx.Model, d: mjx.Data) -> jax.Array:
+    """Translational Jacobians of the four foot centres, stacked (12, nv), from d's kinematics."""
+    bodies = np.array([mjx.name2id(m, mujoco.mjtObj.mjOBJ_BODY, C.LEG_BODIES[leg][2]) for leg in C.LEGS])
+    feet = sim.foot_positions(m, d)
+    jacp = [mjx.jac(m, d, feet[i], int(bodies[i]))[0].T for i in range(C.NUM_LEGS)]  # (3, nv)
+    return jnp.concatenate(jacp, axis=0)
+
+
+def gravity_compensation(m: mjx.Model, d: mjx.Data) -> jax.Array:
+    """Joint torques τ_g (12,) that hold the robot in static equilibrium on its four feet."""
+    jc = foot_jacobians(m, d)  # (12, 18)
+    h = d.qfrc_bias
+    jb, jj = jc[:, :6], jc[:, 6:]
+    f = jnp.linalg.pinv(jb.T) @ h[:6]  # min-norm foot forces, (12,)
+    return h[6:] - jj.T @ f
+
+
+def stand_torques(m: mjx.Model, d: mjx.Data, q_des: jax.Array, cfg: StandConfig) -> jax.Array:
+    """Joint PD around ``q_des`` (12,) plus `gravity_compensation`; (12,) N·m, clipped to ±150."""
+    q, qd = sim.joint_positions(d), sim.joint_velocities(d)
+    tau = cfg.kp * (q_des - q) - cfg.kd * qd + gravity_compensation(m, d)
+    return jnp.clip(tau, -C.TORQUE_LIMIT, C.TORQUE_LIMIT)
+
+
+class StandTrace(NamedTuple):
+    """Per-control-tick trace of one trial (leading axis: ticks)."""
+
+    height: jax.Array  # trunk frame origin height [m]
+    foot_contact: jax.Array  # (4,) bool
+    non_foot_contact: jax.Array  # bool
+    finite: jax.Array  # bool
+
+
+def make_rollout(m: mjx.Model, cfg: StandConfig, ticks: int):
+    """A jitted ``(data (B,), q_des (12,)) -> (data, StandTrace (B, ticks, ...))`` over ``ticks``
+    control periods, each `cfg.control_dt` long (a whole number of physics steps)."""
+    dt = float(m.opt.timestep)
+    substeps = int(round(cfg.control_dt / dt))
+    if substeps < 1 or abs(substeps * dt - cfg.control_dt) > 1e-9:
+        raise ValueError(
+            f"StandConfig.control_dt = {cfg.control_dt}: must be a whole multiple of the timestep {dt}"
+        )
+
+    def one(d, q_des):
+        def tick(d, _):
+            tau = stand_torques(m, d, q_des, cfg)
+            d = jax.lax.fori_loop(0, substeps, lambda _, d: sim.step(m, d, tau), d)
+            out = StandTrace(
+                sim.base_position(d)[2], sim.foot_contacts(m, d), sim.non_foot_contact(m, d), sim.is_finite(d)
+            )
+            return d, out
+
+        return jax.lax.scan(tick, d, None, length=ticks)
+
+    return jax.jit(jax.vmap(one, in_axes=(0, None)))
+
+
+# ---------------------------------------------------------------------------------------------
+# command line
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--trials", type=int, default=4, help="batch size (default 4)")
+    parser.add_argument("--duration", type=float, default=3.0, help="simulated seconds (default 3)")
+    parser.add_argument("--scene", default="flat", choices=sim.SCENES, help="course (default flat)")
+    parser.add_argument("--seed", type=int, default=0, help="base seed of the trials")
+    parser.add_argument("--jitter", type=float, default=0.02, help="start joint jitter [rad] (default 0.02)")
+    parser.add_argument("--kp", type=float, default=StandConfig.kp)
+    parser.add_argument("--kd", type=float, default=StandConfig.kd)
+    parser.add_argument("--timestep", type=float, default=sim.SimConfig.timestep, help="physics step [s]")
+
+
+def run(
+    trials: int = 4,
+    duration: float = 3.0,
+    scene: str = "flat",
+    seed: int = 0,
+    jitter: float = 0.02,
+    stand: StandConfig = StandConfig(),
+    config: sim.SimConfig = sim.SimConfig(),
+    chunk: float = 0.5,
+    progress=None,
+) -> dict:
+    """Run the stand demo; returns per-trial numpy results and timings (see `main`)."""
+    if not 1 <= trials <= 100000:
+        raise ValueError(f"trials = {trials}: allowed 1..100000")
+    if not 0.0 < duration <= 600.0:
+        raise ValueError(f"duration = {duration}: allowed (0, 600] s")
+    from sims import scenes
+
+    say = progress or (lambda s: None)
+    t0 = time.perf_counter()
+    _, m = sim.load(scene, config)
+    terrain = scenes.terrain(scene)
+    keys = jax.random.split(jax.random.PRNGKey(seed), trials)
+    d = sim.reset(m, keys, terrain=terrain, joint_jitter=jitter)
+    # same shapes as the trials' reset, so this reuses its compiled program
+    nominal = np.asarray(sim.reset(m, keys, terrain=terrain, joint_jitter=0.0).qpos[0, 2])
+    ticks_total = int(round(duration / stand.control_dt))
+    ticks_chunk = max(1, min(ticks_total, int(round(chunk / stand.control_dt))))
+    rollout = make_rollout(m, stand, ticks_chunk)
+    q_des = jnp.asarray(C.STAND_JOINT_POSE, d.qpos.dtype)
+    say(f"loaded {scene} ({trials} trials, dt {config.timestep * 1e3:g} ms) in {time.perf_counter() - t0:.1f} s; compiling")
+    t1 = time.perf_counter()
+    rollout = rollout.lower(d, q_des).compile()
+    compile_s = time.perf_counter() - t1
+    say(f"compiled in {compile_s:.1f} s")
+    traces, done = [], 0
+    t2 = time.perf_counter()
+    while done < ticks_total:
+        d, tr = rollout(d, q_des)
+        traces.append(jax.device_get(tr))
+        done += ticks_chunk
+        h = traces[-1].height[:, -1]
+        say(f"  t = {done * stand.control_dt:5.2f} s   trunk height {h.min():.4f} .. {h.max():.4f} m")
+    run_s = time.perf_counter() - t2
+    tr = jax.tree_util.tree_map(lambda *x: np.concatenate(x, axis=1)[:, :ticks_total], *traces)
+    sim_s = ticks_total * stand.control_dt
+    return dict(
+        nominal=float(nominal),
+        height=tr.height[:, -1],
+        min_height=tr.height.min(axis=1),
+        max_height=tr.height.max(axis=1),
+        feet_in_contact=tr.foot_contact[:, -1].sum(axis=1),
+        non_foot_contact=tr.non_foot_contact.any(axis=1),
+        finite=tr.finite.all(axis=1),
+        compile_s=compile_s,
+        run_s=run_s,
+        sim_s=sim_s,
+        trials=trials,
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    stand = StandConfig(kp=args.kp, kd=args.kd)
+    config = sim.SimConfig(timestep=args.timestep)
+    print(f"jaxsmpc stand: HyQ joint PD + gravity compensation, {args.trials} trials, {args.duration:g} s, {jax.default_backend()}")
+    r = run(args.trials, args.duration, args.scene, args.seed, args.jitter, stand, config, progress=print)
+    print(f"\nnominal trunk height {r['nominal']:.4f} m (feet touching the ground)")
+    print(" trial  height [m]  error [cm]  min..max [m]      feet  other contact")
+    for i in range(r["trials"]):
+        err = (r["height"][i] - r["nominal"]) * 100
+        print(
+            f" {i:5d}  {r['height'][i]:9.4f}  {err:+9.2f}  {r['min_height'][i]:.4f}..{r['max_height'][i]:.4f}"
+            f"    {int(r['feet_in_contact'][i])}/4   {'YES' if r['non_foot_contact'][i] else 'no'}"
+        )
+    worst = np.max(np.abs(r["height"] - r["nominal"]))
+    ok = bool(worst < 0.02 and not r["non_foot_contact"].any() and r["finite"].all())
+    rate = r["sim_s"] * r["trials"] / r["run_s"]
+    print(
+        f"\n{'PASS' if ok else 'FAIL'}: worst height error {worst * 100:.2f} cm (limit 2 cm), "
+        f"non-foot contacts in {int(r['non_foot_contact'].sum())} trials"
+    )
+    print(f"wall time: compile {r['compile_s']:.1f} s, run {r['run_s']:.2f} s ({rate:.1f} robot-s per wall-s)")
+    return 0 if ok else 1

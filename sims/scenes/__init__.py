@@ -1,0 +1,33 @@
+"""Course scenes (flat ground, the pallet course) as data, their exact terrain, and their MJCF.
+
+    from sims.scenes import course, terrain, terrain_height_normal
+    t = terrain("pallets")                       # arrays, pass into jit
+    h, n = terrain_height_normal(t, xy)          # xy (..., 2) -> (...,), (..., 3)
+    course("pallets").goal_x                     # goal line [m]
+
+Regenerate the stored XML after editing the course data: ``python -m sims.scenes``.
+"""
+
+from sims.scenes.courses import (
+    COURSES,
+    Box,
+    Course,
+    Terrain,
+    course,
+    scene_xml,
+    terrain,
+    terrain_height_normal,
+    write_scenes,
+)
+
+__all__ = [
+    "COURSES",
+    "Box",
+    "Course",
+    "Terrain",
+    "course",
+    "scene_xml",
+    "terrain",
+    "terrain_height_normal",
+    "write_scenes",
+]

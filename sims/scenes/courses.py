@@ -1,0 +1,234 @@
+"""The courses as data (pallet boxes, goal line), their exact terrain height/normal, and their MJCF.
+
+One source of truth: `COURSES` holds each course; `terrain(course)` turns it into arrays for
+`terrain_height_normal`, and `scene_xml(course)` writes the scene MJCF that ``python -m sims.scenes``
+stores as ``sims/scenes/<name>.xml`` (a test checks that the stored files equal a fresh rendering,
+and that ray casts on the MuJoCo model agree with `terrain_height_normal`).
+
+Coordinates: world x is the walking direction, z up, ground plane z = 0. HyQ starts with its trunk
+at x = 0 and walks +x at 0.15 m/s (Table 1 of the thesis).
+
+Pallet course (SPEC.md "Scenario"): three EUR-pallet-sized boxes, 1.2 m across the walking
+direction (world y) by 0.8 m along it (world x) before yaw, so the feet (|y| ≈ 0.32 m) stay well
+inside the sides at any yaw. Top heights 0.08, 0.12 (centre of the tilted one) and 0.16 m; yaw
++8°, -12°, +5°; the middle one is rolled by 3.5° (its top spans 0.083-0.157 m across y). Centres
+1.6 m apart leave about 0.8 m of ground between pallets along the centre line, so HyQ (feet
+0.74 m apart front to hind) steps from the ground onto each pallet and back down. The goal line
+is crossed by the CoM once the hind feet are past the last pallet.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+_EPS_VERTICAL = 1e-9  # faces with |n_z| below this are treated as vertical
+
+
+@dataclasses.dataclass(frozen=True)
+class Box:
+    """A box obstacle resting on (and sunk into) the ground.
+
+    ``x, y``: position of the centre of its top face; ``top``: height of that centre [m];
+    ``length`` along its local x, ``width`` along its local y [m]; orientation ZYX Euler angles
+    ``yaw, pitch, roll`` [rad], R = Rz(yaw) Ry(pitch) Rx(roll). The box extends ``depth`` below
+    the ground so a tilted bottom never lifts above z = 0.
+    """
+
+    x: float
+    y: float
+    top: float
+    length: float = 0.8
+    width: float = 1.2
+    yaw: float = 0.0
+    pitch: float = 0.0
+    roll: float = 0.0
+    depth: float = 0.1
+
+    @property
+    def rotation(self) -> np.ndarray:
+        cy, sy = math.cos(self.yaw), math.sin(self.yaw)
+        cp, sp = math.cos(self.pitch), math.sin(self.pitch)
+        cr, sr = math.cos(self.roll), math.sin(self.roll)
+        rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+        ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+        rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+        return rz @ ry @ rx
+
+    @property
+    def half_size(self) -> np.ndarray:
+        return np.array([self.length / 2, self.width / 2, (self.top + self.depth) / 2])
+
+    @property
+    def center(self) -> np.ndarray:
+        """Centre of the box solid (the top-face centre minus half the height along local z)."""
+        return np.array([self.x, self.y, self.top]) - self.rotation[:, 2] * self.half_size[2]
+
+    @property
+    def quat(self) -> np.ndarray:
+        """Orientation as a unit quaternion (w, x, y, z), MuJoCo's convention."""
+        r = self.rotation
+        w = math.sqrt(max(0.0, 1.0 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
+        return np.array([w, (r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w), (r[1, 0] - r[0, 1]) / (4 * w)])
+
+    def faces(self) -> tuple[np.ndarray, np.ndarray]:
+        """Outward unit normals (6, 3) and offsets (6,): the solid is {p : n·p <= d for all faces}."""
+        r, h, c = self.rotation, self.half_size, self.center
+        normals = np.concatenate([r.T, -r.T])  # +x, +y, +z, -x, -y, -z faces
+        offsets = normals @ c + np.concatenate([h, h])
+        return normals, offsets
+
+
+@dataclasses.dataclass(frozen=True)
+class Course:
+    """A scene: obstacles on flat ground, and the goal line x that the CoM must cross."""
+
+    name: str
+    boxes: tuple[Box, ...]
+    goal_x: float
+    friction: float = 1.0  # ground and obstacle sliding friction in the simulator
+
+
+_DEG = math.pi / 180.0
+
+COURSES: dict[str, Course] = {
+    "flat": Course("flat", (), goal_x=5.5),
+    "pallets": Course(
+        "pallets",
+        (
+            Box(x=1.3, y=0.0, top=0.08, yaw=8 * _DEG),
+            Box(x=2.9, y=0.05, top=0.12, yaw=-12 * _DEG, roll=3.5 * _DEG),
+            Box(x=4.5, y=-0.05, top=0.16, yaw=5 * _DEG),
+        ),
+        goal_x=5.5,
+    ),
+}
+
+
+def course(name: str) -> Course:
+    """The course called ``name`` (one of `COURSES`)."""
+    if name not in COURSES:
+        raise ValueError(f"course {name!r}: unknown; allowed: {', '.join(COURSES)}")
+    return COURSES[name]
+
+
+class Terrain(NamedTuple):
+    """A course as arrays (a pytree, so it can be passed into jit/vmap). B boxes.
+
+    normals: (B, 6, 3) outward face normals; offsets: (B, 6); the solid of box b is
+    {p : normals[b] @ p <= offsets[b]}. The ground is the plane z = 0.
+    """
+
+    normals: jnp.ndarray
+    offsets: jnp.ndarray
+
+
+def terrain(c: Course | str, dtype=None) -> Terrain:
+    """Arrays of a course for `terrain_height_normal` (dtype: JAX's default float unless given)."""
+    c = course(c) if isinstance(c, str) else c
+    faces = [b.faces() for b in c.boxes]
+    normals = np.array([f[0] for f in faces]).reshape(len(faces), 6, 3)
+    offsets = np.array([f[1] for f in faces]).reshape(len(faces), 6)
+    return Terrain(jnp.asarray(normals, dtype=dtype), jnp.asarray(offsets, dtype=dtype))
+
+
+def terrain_height_normal(t: Terrain, xy: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Exact terrain height and upward unit normal at horizontal points.
+
+    xy: (..., 2). Returns height (...,) and normal (..., 3). The terrain is the upper surface of
+    the union of the ground z = 0 and the boxes; a box's upper surface at (x, y) is the lowest of
+    its upward-facing face planes there (exact for tilted boxes, including the strip where a
+    tilted side face leans out past the top face). Where a box and the ground tie, the ground's
+    normal (0, 0, 1) is reported. Jittable and vmappable; no branches on values.
+    """
+    xy = jnp.asarray(xy)
+    up = jnp.zeros(xy.shape[:-1] + (3,), xy.dtype).at[..., 2].set(1.0)
+    ground = jnp.zeros(xy.shape[:-1], xy.dtype)
+    if t.normals.shape[0] == 0:
+        return ground, up
+    n, d = t.normals, t.offsets  # (B, 6, 3), (B, 6)
+    p = xy[..., None, None, :]  # (..., 1, 1, 2)
+    rhs = d - jnp.sum(n[..., :2] * p, axis=-1)  # (..., B, 6): n_z z <= rhs
+    nz = n[..., 2]
+    upper = nz > _EPS_VERTICAL
+    lower = nz < -_EPS_VERTICAL
+    safe_nz = jnp.where(upper | lower, nz, 1.0)
+    bound = rhs / safe_nz
+    z_top = jnp.min(jnp.where(upper, bound, jnp.inf), axis=-1)  # (..., B)
+    z_bot = jnp.max(jnp.where(lower, bound, -jnp.inf), axis=-1)
+    sides_ok = jnp.all(jnp.where(upper | lower, True, rhs >= 0.0), axis=-1)
+    inside = sides_ok & (z_top >= z_bot)
+    box_height = jnp.where(inside, z_top, -jnp.inf)  # (..., B)
+    face = jnp.argmin(jnp.where(upper, bound, jnp.inf), axis=-1)  # (..., B) active top face
+    box_normal = jnp.take_along_axis(
+        jnp.broadcast_to(n, box_height.shape + (6, 3)), face[..., None, None], axis=-2
+    )[..., 0, :]  # (..., B, 3)
+    best = jnp.argmax(box_height, axis=-1)  # (..., )
+    best_height = jnp.take_along_axis(box_height, best[..., None], axis=-1)[..., 0]
+    best_normal = jnp.take_along_axis(box_normal, best[..., None, None], axis=-2)[..., 0, :]
+    on_box = best_height > ground
+    height = jnp.where(on_box, best_height, ground)
+    normal = jnp.where(on_box[..., None], best_normal, up)
+    return height, normal
+
+
+def _fmt(v) -> str:
+    return " ".join(f"{float(x):.10g}" for x in np.atleast_1d(v))
+
+
+def scene_xml(c: Course | str) -> str:
+    """The MJCF of a course: the HyQ model (included from ../hyq/hyq.xml), ground, obstacles."""
+    c = course(c) if isinstance(c, str) else c
+    f = f"{c.friction:.10g} 0.005 0.0001"
+    boxes = "\n".join(
+        f'    <geom name="pallet{i}" class="terrain" type="box" pos="{_fmt(b.center)}" '
+        f'quat="{_fmt(b.quat)}" size="{_fmt(b.half_size)}" material="pallet"/>'
+        for i, b in enumerate(c.boxes)
+    )
+    return f"""<!-- Scene "{c.name}" of jaxsmpc. GENERATED by `python -m sims.scenes` from
+     sims/scenes/courses.py (COURSES["{c.name}"]); edit the course data there, not this file. -->
+<mujoco model="hyq_{c.name}">
+  <include file="../hyq/hyq.xml"/>
+
+  <statistic center="2 0 0.4" extent="3"/>
+  <visual>
+    <headlight diffuse="0.6 0.6 0.6" ambient="0.3 0.3 0.3" specular="0 0 0"/>
+    <global azimuth="-120" elevation="-20" offwidth="1280" offheight="720"/>
+  </visual>
+  <asset>
+    <texture name="grid" type="2d" builtin="checker" rgb1="0.55 0.6 0.65" rgb2="0.45 0.5 0.55"
+             width="512" height="512" mark="edge" markrgb="0.8 0.8 0.8"/>
+    <material name="grid" texture="grid" texrepeat="1 1" texuniform="true" reflectance="0.1"/>
+    <material name="pallet" rgba="0.72 0.55 0.35 1"/>
+  </asset>
+  <default>
+    <default class="terrain">
+      <geom contype="0" conaffinity="1" condim="3" friction="{f}" group="0"/>
+    </default>
+  </default>
+
+  <worldbody>
+    <light name="sun" pos="2 -2 4" dir="-0.3 0.3 -1" directional="true"/>
+    <camera name="track" mode="trackcom" pos="0.6 -2.6 1.2" xyaxes="1 0 0 0 0.42 0.91"/>
+    <geom name="ground" class="terrain" type="plane" size="0 0 0.05" material="grid"/>
+{boxes}
+  </worldbody>
+</mujoco>
+"""
+
+
+def write_scenes(directory=None) -> list[str]:
+    """Write every course's MJCF into ``directory`` (default: this package). Returns the paths."""
+    import pathlib
+
+    directory = pathlib.Path(directory or pathlib.Path(__file__).parent)
+    paths = []
+    for name, c in COURSES.items():
+        path = directory / f"{name}.xml"
+        path.write_text(scene_xml(c))
+        paths.append(str(path))
+    return paths
