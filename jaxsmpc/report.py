@@ -226,7 +226,9 @@ def plot_bars(df: pd.DataFrame, by: list[str], metrics: list[str], path: Path) -
     for ax, m in zip(axes[0], metrics, strict=True):
         mean = s[(m, "mean")].to_numpy()
         err = (s[(m, "ci_hi")] - s[(m, "mean")]).fillna(0).to_numpy()
-        ax.bar(range(len(labels)), mean, yerr=err, capsize=3)
+        ax.errorbar(range(len(labels)), mean, yerr=err, fmt="o", capsize=4)
+        ax.margins(x=0.15)
+        ax.grid(alpha=0.3)
         ax.set_xticks(range(len(labels)), labels, rotation=45, ha="right", fontsize=7)
         ax.set_title(m, fontsize=9)
     fig.tight_layout()
@@ -234,7 +236,7 @@ def plot_bars(df: pd.DataFrame, by: list[str], metrics: list[str], path: Path) -
 
 
 def plot_omega_trace(traces: pd.DataFrame, df: pd.DataFrame, path: Path, t0: float | None = None,
-                     span: float | None = None) -> bool:
+                     span: float = 12.0) -> bool:
     """ω_x and ω_y of the first trial of one setting per controller, with the bounds (Figure 15)."""
     if traces.empty:
         return False
@@ -244,7 +246,7 @@ def plot_omega_trace(traces: pd.DataFrame, df: pd.DataFrame, path: Path, t0: flo
     for _, row in first.iterrows():
         tr = traces[traces["setting_id"] == row["setting_id"]]
         if t0 is not None:
-            tr = tr[(tr["time"] >= t0) & (tr["time"] <= t0 + (span or 12.0))]
+            tr = tr[(tr["time"] >= t0) & (tr["time"] <= t0 + span)]
         for ax, a in zip(axes, "xy", strict=True):
             ax.plot(tr["time"], tr[f"omega_{a}"], lw=0.9, label=row["preset"])
     for ax, a in zip(axes, "xy", strict=True):
@@ -264,7 +266,8 @@ def plot_omega_trace(traces: pd.DataFrame, df: pd.DataFrame, path: Path, t0: flo
 # --------------------------------------------------------------------------------------------
 
 
-def write_report(out: str | Path, by: list[str] | None = None, stream=None) -> Path:
+def write_report(out: str | Path, by: list[str] | None = None, stream=None, trace_start: float | None = None,
+                 trace_span: float = 12.0) -> Path:
     """Tables to `stream` (default stdout) and DIR/report/; plots as PNG. Returns the report folder."""
     stream = stream or sys.stdout
     out = Path(out)
@@ -309,7 +312,7 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None) -> P
         plot_against(df, by, m, rep / f"{m}_vs_settings.png")
     plot_bars(df, by, ["n_viol_wx_max", "n_viol_wx_min", "n_viol_wy_max", "n_viol_wy_min", "cost_mean"],
               rep / "violations_cost.png")
-    plot_omega_trace(results.load_traces(out), df, rep / "omega_trace.png")
+    plot_omega_trace(results.load_traces(out), df, rep / "omega_trace.png", trace_start, trace_span)
     results.write_text(rep / "tables.md", "\n".join(md) + "\n")
     print(f"\nreport written to {rep}/", file=stream)
     return rep
@@ -318,11 +321,13 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None) -> P
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dir", help="a study folder written by jaxsmpc sweep (e.g. results/smoke)")
     parser.add_argument("--by", nargs="+", help="columns to group by (default: the swept settings)")
+    parser.add_argument("--trace-start", type=float, help="start [s] of the ω trace window (default: whole trial)")
+    parser.add_argument("--trace-span", type=float, default=12.0, help="length [s] of the ω trace window (Figure 15: 12)")
 
 
 def main(args: argparse.Namespace) -> int:
     try:
-        write_report(args.dir, by=args.by)
+        write_report(args.dir, by=args.by, trace_start=args.trace_start, trace_span=args.trace_span)
     except (FileNotFoundError, KeyError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

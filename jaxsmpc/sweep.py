@@ -148,7 +148,7 @@ VALIDATORS: dict[str, Callable[[str, Any], Any]] = {
     "truncation": lambda w, v: _num(w, v, 1, 12, integer=True),
     "infeasible": lambda w, v: _choice(w, v, CHOICES["infeasible"]),
     "omega_max": lambda w, v: _vec(w, v, 2, 0.0, lo_open=True),
-    "speed": lambda w, v: _num(w, v, 0.0, 1.0),
+    "speed": lambda w, v: _num(w, v, 0.0, 0.5),
     "start_phase": _start_phase,
     "seed": lambda w, v: _num(w, v, 0, 2**31 - 1, integer=True),
     "course": lambda w, v: _choice(w, v, CHOICES["course"]),
@@ -510,12 +510,13 @@ def _place(settings: dict[str, np.ndarray], devices: list) -> dict[str, Any]:
 def _trace_frame(study: Study, chunk: Chunk, log: TickLog) -> pd.DataFrame:
     """Long table of the ticks of the chunk's first-trial-of-a-setting elements."""
     frames = []
+    ts = float(study.loop.get("mpc", {}).get("ts", TS))
     for b, (sid, t) in enumerate(chunk.trials):
         if t != 0:
             continue
         valid = np.asarray(log.valid[b]).astype(bool)
         ticks = np.nonzero(valid)[0]
-        d = {"setting_id": sid, "trial": t, "tick": ticks, "time": ticks * TS}
+        d = {"setting_id": sid, "trial": t, "tick": ticks, "time": ticks * ts}
         for f in TRACE_FIELDS:
             a = np.asarray(getattr(log, f)[b])[ticks]
             for i, ax in enumerate("xyz"):

@@ -86,6 +86,6 @@ def test_grid_pivots_and_heatmaps(grid):
 
 
 def test_cli_report(thesis_like, capsys):
-    assert cli.main(["report", str(thesis_like)]) == 0
+    assert cli.main(["report", str(thesis_like), "--trace-start", "0.2", "--trace-span", "0.4"]) == 0
     assert "Table 2" in capsys.readouterr().out
     assert cli.main(["report", str(thesis_like / "nope")]) == 2

@@ -354,3 +354,20 @@ def test_failure_in_one_trial_stays_in_its_row(tmp_path):
     assert set(a.loc[badrow, "outcome_name"]) == {"NON_FINITE"} and a.loc[badrow, "rms_omega_x"].isna().all()
     cols = [c for c in _compare_cols(a) if c != "includes_compile"]
     pd.testing.assert_frame_equal(a.loc[~badrow, cols], b.loc[~badrow, cols])
+
+
+def test_loop_table_is_validated_against_loop_config():
+    cl = pytest.importorskip("jaxsmpc.closed_loop", reason="jaxsmpc.closed_loop is not importable")
+    cfg = sweep.loop_config({"duration": 2.0, "mpc": {"horizon": 12, "fallback": False}}, "flat")
+    assert isinstance(cfg, cl.LoopConfig) and cfg.course == "flat" and cfg.duration == 2.0
+    assert cfg.mpc.fallback is False
+    for loop, needle in [
+        ({"durration": 2.0}, "loop.durration: unknown option; allowed:"),
+        ({"duration": -1.0}, "duration"),
+        ({"course": "flat"}, "loop.course: the course is a trial setting"),
+        ({"mpc": {"horizn": 3}}, "loop.mpc.horizn: unknown option"),
+        ({"duration": {"x": 1}}, "loop.duration: expected a value, got a table"),
+    ]:
+        with pytest.raises(sweep.StudyError, match=None) as e:
+            sweep.default_runner(loop)
+        assert needle in str(e.value), (loop, str(e.value))

@@ -3,7 +3,9 @@
 The time of this module is dominated by the compile of the closed loop (once per process).
 """
 
-import importlib.util
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -68,3 +70,22 @@ def test_smoke_report(smoke_run, capsys):
     assert "Table 2" in out and "Table 6" in out
     assert (smoke_run / "report" / "tables.md").is_file()
     assert (smoke_run / "report" / "omega_trace.png").stat().st_size > 5000
+
+
+@pytest.mark.skipif(not os.environ.get("JAXSMPC_SLOW_TESTS"), reason="compiles the closed loop a second time "
+                    "(4 host devices, minutes on 2 cores); set JAXSMPC_SLOW_TESTS=1 to run it")
+def test_smoke_on_four_devices_equals_one(smoke_run, tmp_path):
+    """Issue 8, CPU part: the same study sharded over 4 forced host devices gives the same rows.
+
+    The sharding machinery itself is checked on every run by tests/test_sweep_devices.py.
+    """
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    p = subprocess.run([sys.executable, "-m", "jaxsmpc.cli", "sweep", str(SMOKE), "--out", str(tmp_path)],
+                       env=env, capture_output=True, text=True, timeout=1800)
+    assert p.returncode == 0, p.stderr[-3000:]
+    a, b = results.load(tmp_path), results.load(smoke_run)
+    assert set(a["n_devices"]) == {4} and set(b["n_devices"]) == {1}
+    ints = [c for c in metrics.metric_columns() if c.startswith(("n_", "qp_status_", "qp_path_")) or c == "outcome"]
+    pd.testing.assert_frame_equal(a[ints], b[ints])
+    floats = [c for c in metrics.metric_columns() if c not in ints]
+    np.testing.assert_allclose(a[floats].to_numpy(float), b[floats].to_numpy(float), rtol=1e-6, atol=1e-9)
