@@ -67,7 +67,7 @@ def add_derived(df: pd.DataFrame) -> pd.DataFrame:
 def group_keys(df: pd.DataFrame, swept: list[str]) -> list[str]:
     keys = [k for k in swept if k in df.columns and k not in ("seed", "start_phase")]
     vec = [c for c in df.columns if any(c.startswith(f"{k}_") for k in swept if k not in df.columns)]
-    keys += [c for c in vec if df[c].nunique() > 1 and not c.startswith("sigma_w_eff_")]
+    keys += [c for c in vec if c not in keys and df[c].nunique() > 1 and not c.startswith("sigma_w_eff_")]
     return keys or ["preset"]
 
 
@@ -184,8 +184,11 @@ def plot_against(df: pd.DataFrame, keys: list[str], metric: str, path: Path) -> 
                 yerr = np.vstack([(mean - lo).fillna(0), (hi - mean).fillna(0)])
                 lab = f"{hue[0]}={hk[0] if isinstance(hk, tuple) else hk}" if hue else None
                 ax.errorbar(s.index, mean, yerr=yerr, marker="o", capsize=3, label=lab)
-            if x in ("p", "sigma_w_scale"):
+            xs = np.sort(g[x].unique())
+            if x in ("p", "sigma_w_scale") and xs.min() > 0:
                 ax.set_xscale("log")
+                ax.minorticks_off()
+            ax.set_xticks(xs, [fmt(v) for v in xs], rotation=45, fontsize=7)
             ax.set_xlabel(x)
             ax.set_ylabel(metric)
             ax.set_title(_label(pk))

@@ -488,7 +488,8 @@ def _run_batch_sharded(closed_loop: Any, cfg: Any, settings: dict[str, Any], mes
     b = int(np.shape(keys)[0])
     run, _, m, terrain = closed_loop._program(cfg)
     keys = _shard_tree(keys, mesh, b)
-    data0 = _shard_tree(sim.reset(m, keys, terrain=terrain), mesh, b)
+    m_all = jax.device_put(m, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec()))  # replicated
+    data0 = _shard_tree(sim.reset(m_all, keys, terrain=terrain), mesh, b)
     return run(_shard_tree(trial, mesh, b), data0)
 
 

@@ -89,3 +89,10 @@ def test_cli_report(thesis_like, capsys):
     assert cli.main(["report", str(thesis_like), "--trace-start", "0.2", "--trace-span", "0.4"]) == 0
     assert "Table 2" in capsys.readouterr().out
     assert cli.main(["report", str(thesis_like / "nope")]) == 2
+
+
+def test_group_keys_for_vector_settings():
+    df = pd.DataFrame({"preset": ["SMPC"] * 4, "sigma_w_x": [0.01, 0.01, 0.05, 0.05], "sigma_w_y": [0.005] * 4,
+                       "sigma_w_scale": [1.0, 2.0, 1.0, 2.0], "sigma_w_eff_x": [0.01, 0.02, 0.05, 0.1]})
+    assert report.group_keys(df, ["sigma_w", "sigma_w_scale"]) == ["sigma_w_scale", "sigma_w_x"]
+    assert report.group_keys(df, []) == ["preset"]
