@@ -27,19 +27,20 @@ def standing():
     )  # fmt: skip
 
 
-def trotting():
-    """A trot (diagonal pairs, both pairs in stance for a while) with a roll reference the ω_x bound limits."""
-    t = np.arange(N) * 0.04
-    ph = (np.arange(N) + 3) % 18
+def trotting(k=0):
+    """A trot (diagonal pairs, both pairs in stance for a while) with a roll reference the ω_x bound
+    limits; k shifts it by k MPC ticks (the next tick's problem)."""
+    t = (np.arange(N) + k) * 0.04
+    ph = (np.arange(N) + 3 + k) % 18
     a, b = ph < 12, ((ph + 9) % 18) < 12
     x0 = np.zeros(12)
-    x0[[5, 9, 6]] = 0.58, 0.15, 0.2
+    x0[[3, 5, 9, 6]] = 0.15 * 0.04 * k, 0.58, 0.15, 0.2
     x_ref = np.tile(x0, (N, 1))
     x_ref[:, 3] = 0.15 * (t + 0.04)
     x_ref[:, 0] = 0.25
     theta_ref = np.zeros((N, 3))
     theta_ref[:, 0] = np.linspace(0.0, 0.1, N)
-    feet = np.tile(FEET0, (N, 1, 1)) - np.array([0.15, 0, 0]) * t[:, None, None]
+    feet = np.tile(FEET0, (N, 1, 1)) - np.array([0.15, 0, 0]) * (t - 0.04 * k)[:, None, None]
     return dict(x0=x0, x_ref=x_ref, theta_ref=theta_ref, contact=np.stack([a, b, b, a], 1), feet=feet)
 
 
@@ -61,21 +62,29 @@ def idx(label):
     return LABELS.index(label)
 
 
+def make_inputs(k=0):
+    scenes = {"trot": trotting(k), "stand": standing()}
+    return {key: np.stack([scenes[c[3]][key] for c in CASES]) for key in scenes["trot"]}
+
+
 @pytest.fixture(scope="module")
 def batch():
-    scenes = {"trot": trotting(), "stand": standing()}
     settings = mpc.stack_settings([mpc.preset(n, **o) for _, n, o, _ in CASES])
-    inputs = {k: np.stack([scenes[c[3]][k] for c in CASES]) for k in scenes["trot"]}
+    inputs = make_inputs()
     traces = []
 
-    def run(s, x0, x_ref, theta_ref, contact, feet):
+    def run(s, ws, x0, x_ref, theta_ref, contact, feet):
         traces.append(1)
-        out = mpc.solve_batch(PARAMS, s, x0, x_ref, theta_ref, contact, feet)
+        out = mpc.solve_batch(PARAMS, s, x0, x_ref, theta_ref, contact, feet, warm_start=ws)
         prob = jax.vmap(lambda s_, *a: mpc.build(PARAMS, s_, *a))(s, x0, x_ref, theta_ref, contact, feet)
         return out, prob
 
-    out, prob = jax.jit(run)(settings, **inputs)
-    return dict(out=out, prob=prob, inputs=inputs, settings=settings, traces=traces)
+    run = jax.jit(run)
+    # A zero warm start is the solver's cold start (x = 0, y = 0, z = clip(A·0)), so one compiled
+    # program serves cold and warm-started ticks.
+    cold = mpc.cold_start(PARAMS, (len(CASES),))
+    out, prob = run(settings, cold, **inputs)
+    return dict(out=out, prob=prob, inputs=inputs, settings=settings, traces=traces, run=run, cold=cold)
 
 
 def reference_solve(P, q, A, l, u):
@@ -285,12 +294,28 @@ def test_infeasibility_paths(batch):
     assert out.slack_max[soft] > 0.1
     assert out.status[fb] == qp.Status.SOLVED and out.path[fb] == mpc.Path.FALLBACK
     # The fallback is the untightened problem: MPC-C's solution (its bounds are feasible here).
-    np.testing.assert_allclose(out.x_pred[fb], out.x_pred[idx("MPC-C/trot")], atol=1e-3)
-    assert out.iterations[fb] > out.iterations[idx("MPC-C/trot")]
+    d = out.x_pred[fb] - out.x_pred[idx("MPC-C/trot")]
+    assert np.sum(np.asarray(PARAMS.Q) * np.asarray(d) ** 2) < 1e-2
+    np.testing.assert_allclose(out.cost[fb], out.cost[idx("MPC-C/trot")], rtol=1e-5)
+    assert out.iterations[hard] == 0  # crossed bounds are seen before iterating (l > u)
     # Softening where the hard problem is feasible changes nothing (exact penalty).
     i = idx("SMPC-L/chebyshev/soften")
     assert out.status[i] == qp.Status.SOLVED
     assert out.path[i] in (mpc.Path.TIGHTENED, mpc.Path.SOFTENED)
+
+
+def test_warm_start_of_the_next_tick(batch):
+    """The shifted solution of one tick warm-starts the next: same optimum, fewer iterations."""
+    run, s = batch["run"], batch["settings"]
+    nxt = make_inputs(k=1)
+    cold, _ = run(s, batch["cold"], **nxt)
+    warm, _ = run(s, batch["out"].warm_start, **nxt)
+    assert len(batch["traces"]) == 1  # no recompilation
+    ok = np.asarray(cold.status) == qp.Status.SOLVED
+    assert ok.sum() >= len(CASES) - 1
+    np.testing.assert_array_equal(np.asarray(warm.status), np.asarray(cold.status))
+    np.testing.assert_allclose(np.asarray(warm.cost)[ok], np.asarray(cold.cost)[ok], rtol=1e-5)
+    assert np.sum(np.asarray(warm.iterations)) < 0.8 * np.sum(np.asarray(cold.iterations))
 
 
 def test_standing_outputs(batch):

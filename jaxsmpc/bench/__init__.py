@@ -9,7 +9,9 @@ import argparse
 import importlib
 
 # name -> (module, one-line help). Add a line here when a benchmark lands.
-BENCHMARKS: dict[str, tuple[str, str]] = {}
+BENCHMARKS: dict[str, tuple[str, str]] = {
+    "mpc": ("jaxsmpc.bench.mpc", "MPC QPs: batched build vs solve time by batch size"),
+}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -14,6 +14,7 @@ from jaxsmpc.mpc.controller import (
     WarmStart,
     build,
     build_qp,
+    cold_start,
     solve,
     solve_batch,
 )
@@ -40,7 +41,7 @@ from jaxsmpc.mpc.settings import (
 __all__ = [
     "PRESETS", "QP", "Condensed", "ControllerSettings", "DiscreteModel", "Infeasible", "MPCOutput",
     "MPCParams", "Path", "Problem", "Tightening", "WarmStart", "angular_momentum_rate", "build",
-    "build_qp", "chance_tightening", "condense", "discretise", "make_settings", "preset",
+    "build_qp", "cold_start", "chance_tightening", "condense", "discretise", "make_settings", "preset",
     "quantile_factor", "rollout", "settings_from_columns", "solve", "solve_batch", "stack_settings",
     "truncate_tightening", "validate_settings",
 ]  # fmt: skip

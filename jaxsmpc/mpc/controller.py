@@ -184,18 +184,24 @@ def build(
         [jnp.concatenate([su_w, -eye_s], 1), jnp.concatenate([su_w, eye_s], 1)], 0
     )  # (4N, n)
 
-    def omega_rows(lam_hi, lam_lo):
+    def omega_rows(lam_hi, lam_lo, slack_free):
         u_w = jnp.where(bounds, hi - lam_hi - w_free, inf)
         l_w = jnp.where(bounds, lo + lam_lo - w_free, -inf)
+        # With the slacks pinned both rows are ω_j itself: give each the two-sided bounds, so
+        # crossed bounds (λ > (ω_max − ω_min)/2, §4.3.1) show as l > u and the solver reports
+        # PRIMAL_INFEASIBLE at once instead of iterating to a certificate.
         big = jnp.full((2 * n_y,), inf, dtype)
-        return jnp.concatenate([-big, l_w]), jnp.concatenate([u_w, big])
+        l_up = jnp.where(slack_free, -big, l_w)
+        u_lo = jnp.where(slack_free, big, u_w)
+        return jnp.concatenate([l_up, l_w]), jnp.concatenate([u_w, u_lo])
 
     def bounds_vec(lam_hi, lam_lo, slack_free):
-        s_max = jnp.where(slack_free & bounds, inf, 0.0)
+        slack_free = slack_free & bounds
+        s_max = jnp.where(slack_free, inf, 0.0)
         s_max = jnp.where(jnp.arange(ns) < 2 * n_y, s_max, 0.0).reshape(g_s, 3)
         l_s = jnp.concatenate([jnp.zeros((g_s, 3), dtype), jnp.full((g_s, 2), -inf, dtype)], 1)
         u_s = jnp.concatenate([s_max, jnp.full((g_s, 2), inf, dtype)], 1)
-        l_o, u_o = omega_rows(lam_hi, lam_lo)
+        l_o, u_o = omega_rows(lam_hi, lam_lo, slack_free)
         lb = jnp.concatenate([l_force.reshape(-1), l_s.reshape(-1), l_o])
         ub = jnp.concatenate([u_force.reshape(-1), u_s.reshape(-1), u_o])
         return lb, ub
@@ -254,14 +260,34 @@ def _shift(params: MPCParams, sol_x, sol_y, sol_z) -> WarmStart:
     return WarmStart(x, shift_rows(sol_y), shift_rows(sol_z))
 
 
+def cold_start(params: MPCParams, batch: tuple[int, ...] = (), dtype=None) -> WarmStart:
+    """A warm start of zeros, which is the solver's cold start (x = 0, y = 0, z = clip(A·0)).
+
+    Use it as the first tick's warm start where the structure must be fixed (a `lax.scan` carry):
+    x (*batch, n), y and z (*batch, m) with n = 12N + n_s, m = 5G + 4N.
+    """
+    n_y = params.horizon
+    ns = n_slacks(n_y)
+    n = n_y * mdl.NU + ns
+    m = (n_y * 4 + ns // GROUP) * ROWS_PER_GROUP + 4 * n_y
+    dtype = jnp.zeros(()).dtype if dtype is None else dtype
+    return WarmStart(jnp.zeros((*batch, n), dtype), jnp.zeros((*batch, m), dtype), jnp.zeros((*batch, m), dtype))
+
+
 def _finish(params: MPCParams, prob: Problem, sol, path, iterations, contact, feet) -> MPCOutput:
     n_y = params.horizon
     nu = n_y * mdl.NU
     dtype = prob.x_free.dtype
     x = sol.x
-    ok = jnp.all(jnp.isfinite(x))
-    # A non-finite solution (the solver marks it NON_FINITE) is replaced by the static weight split
-    # over the stance feet, so the closed loop stays finite; the status records it.
+    failed = (
+        (sol.status == qp.Status.PRIMAL_INFEASIBLE)
+        | (sol.status == qp.Status.DUAL_INFEASIBLE)
+        | (sol.status == qp.Status.NON_FINITE)
+    )
+    ok = jnp.all(jnp.isfinite(x)) & ~failed
+    # Without a solution (infeasible, non-finite) the applied GRFs are the static weight split over
+    # the stance feet, so the closed loop stays finite; status records it and cost is NaN.
+    # (MAX_ITER keeps the last ADMM iterate.)
     n_st = jnp.maximum(jnp.sum(contact, axis=1, keepdims=True), 1)
     split = jnp.zeros((n_y, 4, 3), dtype).at[..., 2].set(params.mass * abs(params.gravity) / n_st)
     u = jnp.where(ok, params.unit_force * x[:nu].reshape(n_y, 4, 3), split)

@@ -65,8 +65,8 @@ class MPCParams:
     f_max: float = 1000.0
     Q: tuple[float, ...] = Q_EQ86
     R: float = 1e-10
-    soft_penalty: float = 1e3
-    soft_weight: float = 1e-2
+    soft_penalty: float = 200.0
+    soft_weight: float = 1.0
     slack_tol: float = 1e-3
     force_scale: float | None = None
     fallback: bool = True
