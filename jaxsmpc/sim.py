@@ -187,8 +187,9 @@ def reset(
     keys: (B, 2) uint32 PRNG keys (or (B,) new-style keys). ``joint_jitter`` [rad] adds a uniform
     per-trial offset in [-jitter, jitter] to every joint of the standing pose (0: all trials
     identical). The trunk is placed level at ``xy`` with heading ``yaw`` and lifted so the lowest
-    foot touches ``terrain`` (None: flat ground). Velocities are zero; derived fields are
-    computed (mjx.forward), so accessors work at once. Returns Data with a leading (B,) axis.
+    foot touches ``terrain`` (None: flat ground). Velocities are zero; poses, CoM and bias forces
+    are computed, so accessors and controllers work at once; contact flags read False until the
+    first `step` runs collision. Returns Data with a leading (B,) axis.
     """
     if not 0.0 <= float(joint_jitter) <= 0.2:
         raise ValueError(f"joint_jitter = {joint_jitter!r}: allowed [0, 0.2] rad")
@@ -209,9 +210,16 @@ def _reset_batch(m, keys, terrain, joint_jitter, xy, yaw):
         noise = jax.random.uniform(key, (C.NUM_JOINTS,), dtype, -1.0, 1.0) * joint_jitter
         q = jnp.asarray(C.STAND_JOINT_POSE, dtype) + noise
         qpos = standing_qpos(m, terrain, q, xy, yaw)
-        return mjx.forward(m, d0.replace(qpos=qpos))
+        return _rest_fields(m, d0.replace(qpos=qpos))
 
     return jax.vmap(one)(keys)
+
+
+def _rest_fields(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+    # poses, CoM, velocities and bias forces (qfrc_bias) of a state at rest; collision and the
+    # constraint solver are left to the first step (a full mjx.forward here would double the
+    # compile time of a reset for nothing a controller reads)
+    return mjx.rne(m, refresh(m, d))
 
 
 def step(m: mjx.Model, d: mjx.Data, tau: jax.Array) -> mjx.Data:

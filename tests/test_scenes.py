@@ -1,0 +1,117 @@
+"""Course data, the exact terrain function, and the stored scene MJCF against each other."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from sims import scenes
+from sims.hyq import constants as C
+
+PALLETS = scenes.course("pallets")
+
+
+def _hn(name, xy):
+    h, n = scenes.terrain_height_normal(scenes.terrain(name), jnp.asarray(xy, jnp.float64))
+    return np.asarray(h), np.asarray(n)
+
+
+def test_stored_xml_is_generated_from_course_data():
+    for name, c in scenes.COURSES.items():
+        assert C.model_path(name).read_text() == scenes.scene_xml(c), f"regenerate: python -m sims.scenes ({name})"
+
+
+def test_pallet_course_matches_spec():
+    boxes = PALLETS.boxes
+    assert len(boxes) == 3
+    assert all({b.length, b.width} == {0.8, 1.2} for b in boxes)
+    assert len({round(b.yaw, 6) for b in boxes}) == 3  # different yaw
+    tilted = [b for b in boxes if b.roll != 0.0 or b.pitch != 0.0]
+    assert len(tilted) == 1 and max(abs(tilted[0].roll), abs(tilted[0].pitch)) <= 6 * math.pi / 180
+    for b in boxes:  # every point of every top face lies in [0.08, 0.16] m
+        corners = np.array([[sx * b.length / 2, sy * b.width / 2, 0.0] for sx in (-1, 1) for sy in (-1, 1)])
+        z = b.top + (corners @ b.rotation.T)[:, 2]
+        assert z.min() >= 0.08 - 1e-9 and z.max() <= 0.16 + 1e-9
+    xs = [b.x for b in boxes]
+    assert xs == sorted(xs) and xs[0] > 0.37 + 0.5  # ground under HyQ's front feet at the start
+    # ground between the pallets along the walking line, and the goal past the last one
+    for b0, b1 in zip(boxes, boxes[1:]):
+        x = np.linspace(b0.x, b1.x, 400)
+        h, _ = _hn("pallets", np.stack([x, np.zeros_like(x)], -1))
+        assert (h == 0.0).any()
+    h, _ = _hn("pallets", [[PALLETS.goal_x - 0.45, y] for y in (-0.35, 0.0, 0.35)])
+    np.testing.assert_array_equal(h, 0.0)
+
+
+def test_heights_and_normals_at_chosen_points():
+    b0, b1, b2 = PALLETS.boxes
+    # flat yawed boxes: top height and +z normal at the centre and near a corner (local frame)
+    for b in (b0, b2):
+        u, v = 0.38, -0.55  # inside the 0.4 x 0.6 half extents
+        xy = [b.x + math.cos(b.yaw) * u - math.sin(b.yaw) * v, b.y + math.sin(b.yaw) * u + math.cos(b.yaw) * v]
+        h, n = _hn("pallets", [[b.x, b.y], xy])
+        np.testing.assert_allclose(h, [b.top, b.top], atol=1e-12)
+        np.testing.assert_allclose(n, [[0, 0, 1]] * 2, atol=1e-12)
+        # just outside the long side in the yawed frame: ground
+        u = 0.41
+        xy = [b.x + math.cos(b.yaw) * u, b.y + math.sin(b.yaw) * u]
+        h, n = _hn("pallets", [xy])
+        assert h[0] == 0.0 and np.allclose(n[0], [0, 0, 1])
+    # rolled box: along its local y the top rises by tan(roll) per metre of horizontal distance
+    r, yaw = b1.roll, b1.yaw
+    for s in (-0.5, 0.0, 0.3, 0.55):
+        xy = [b1.x - math.sin(yaw) * s, b1.y + math.cos(yaw) * s]
+        h, n = _hn("pallets", [xy])
+        np.testing.assert_allclose(h[0], b1.top + s * math.tan(r), atol=1e-12)
+        np.testing.assert_allclose(n[0], [math.sin(yaw) * math.sin(r), -math.cos(yaw) * math.sin(r), math.cos(r)], atol=1e-12)
+    # past the high edge, the leaning side face (not the top plane) bounds the solid
+    s_edge, z_edge, delta = 0.6 * math.cos(r), b1.top + 0.6 * math.sin(r), 0.002
+    s = s_edge + delta
+    h, n = _hn("pallets", [[b1.x - math.sin(yaw) * s, b1.y + math.cos(yaw) * s]])
+    np.testing.assert_allclose(h[0], z_edge - delta / math.tan(r), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(n[0]), 1.0)
+    # flat course and far away: ground
+    h, n = _hn("flat", [[1.3, 0.0], [-5, 7]])
+    np.testing.assert_array_equal(h, 0.0)
+    np.testing.assert_array_equal(n, [[0, 0, 1]] * 2)
+
+
+def test_jit_vmap_and_broadcasting_agree():
+    t = scenes.terrain("pallets")
+    xy = jax.random.uniform(jax.random.PRNGKey(1), (7, 5, 2), jnp.float64, -1.0, 6.0)
+    h, n = scenes.terrain_height_normal(t, xy)
+    assert h.shape == (7, 5) and n.shape == (7, 5, 3)
+    hv, nv = jax.jit(jax.vmap(jax.vmap(scenes.terrain_height_normal, (None, 0)), (None, 0)))(t, xy)
+    np.testing.assert_allclose(hv, h, atol=1e-12)
+    np.testing.assert_allclose(nv, n, atol=1e-12)
+    np.testing.assert_allclose(jnp.linalg.norm(n, axis=-1), 1.0, atol=1e-12)
+
+
+def test_mujoco_ray_casts_match_terrain_function():
+    m = mujoco.MjModel.from_xml_path(str(C.model_path("pallets")))
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    rng = np.random.default_rng(0)
+    # random points over the course plus dense lines across each pallet's edges
+    pts = [rng.uniform([0.0, -1.0], [6.0, 1.0], (300, 2))]
+    for b in PALLETS.boxes:
+        x = np.linspace(b.x - 0.7, b.x + 0.7, 141)
+        pts += [np.stack([x, np.full_like(x, b.y + 0.2)], -1), np.stack([np.full_like(x, b.x + 0.1), x - b.x + b.y], -1)]
+    pts = np.concatenate(pts)
+    group = np.array([1, 0, 0, 0, 0, 0], np.uint8)  # terrain geoms only (robot geoms: groups 1, 3)
+    geomid = np.zeros(1, np.int32)
+    ray_h = np.empty(len(pts))
+    for i, (x, y) in enumerate(pts):
+        dist = mujoco.mj_ray(m, d, np.array([x, y, 1.0]), np.array([0.0, 0.0, -1.0]), group, 1, -1, geomid)
+        ray_h[i] = 1.0 - dist
+    h, _ = _hn("pallets", pts)
+    np.testing.assert_allclose(ray_h, h, atol=1e-9)
+    assert (h > 0).sum() > 100 and (h == 0).sum() > 100
+
+
+def test_unknown_course_is_a_clear_error():
+    with pytest.raises(ValueError, match="course 'rocks': unknown"):
+        scenes.course("rocks")

@@ -1,0 +1,157 @@
+"""The simulation layer: load, batched reset, torque step, accessors; MJX against MuJoCo C."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from jaxsmpc import sim
+from sims import scenes
+from sims.hyq import constants as C
+
+
+@pytest.fixture(scope="module")
+def pallets():
+    mj, m = sim.load("pallets", sim.SimConfig())
+    return mj, m, scenes.terrain("pallets")
+
+
+@pytest.fixture(scope="module")
+def jit_step():
+    return jax.jit(jax.vmap(sim.step, in_axes=(None, 0, 0)))
+
+
+@pytest.fixture(scope="module")
+def jit_observe():
+    return jax.jit(jax.vmap(sim.observe, in_axes=(None, 0)))
+
+
+@pytest.fixture(scope="module")
+def reset3(pallets):
+    mj, m, t = pallets
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+    return sim.reset(m, keys, terrain=t, joint_jitter=0.05)
+
+
+def test_config_and_load_validate_inputs():
+    with pytest.raises(ValueError, match="SimConfig.timestep"):
+        sim.SimConfig(timestep=0.5)
+    with pytest.raises(ValueError, match="SimConfig.solver"):
+        sim.SimConfig(solver="pgs")
+    with pytest.raises(ValueError, match="SimConfig.contact_solref"):
+        sim.SimConfig(timestep=0.004, contact_solref=(0.005, 1.0))
+    with pytest.raises(ValueError, match="scene 'moon'"):
+        sim.load("moon")
+
+
+def test_load_applies_config_and_keeps_contacts_few(pallets):
+    cfg = sim.SimConfig(timestep=0.004, iterations=3, ls_iterations=5, cone="elliptic", contact_solref=(0.03, 1.0))
+    mj, m = sim.load("flat", cfg)
+    assert mj.opt.timestep == 0.004 and mj.opt.iterations == 3 and mj.opt.ls_iterations == 5
+    assert mj.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+    np.testing.assert_allclose(mj.geom_solref[:, 0], 0.03)
+    # every candidate contact pairs one robot geom with one terrain geom; no self-collision
+    mj, m, _ = pallets
+    d = mujoco.MjData(mj)
+    robot = {mj.geom(n).id for n in (*C.FOOT_GEOMS, *C.NON_FOOT_GEOMS)}
+    terrain = {mj.geom("ground").id} | {mj.geom(f"pallet{i}").id for i in range(3)}
+    from mujoco.mjx._src import collision_driver
+
+    pairs = list(collision_driver.geom_pairs(mj))
+    assert len(pairs) == len(robot) * len(terrain)
+    for g1, g2, _ in pairs:
+        assert len({g1, g2} & robot) == 1 and len({g1, g2} & terrain) == 1
+    assert mjx_ncon(m) <= 56
+
+
+def mjx_ncon(m):
+    from mujoco import mjx
+
+    return mjx.make_data(m)._impl.contact.dist.shape[0]
+
+
+def test_reset_stands_on_the_terrain(pallets, reset3):
+    mj, m, t = pallets
+    d = reset3
+    assert d.qpos.shape == (3, 19)
+    np.testing.assert_allclose(d.qpos[:, 3:7], [[1, 0, 0, 0]] * 3)
+    np.testing.assert_array_equal(d.qvel, 0.0)
+    assert not np.allclose(d.qpos[0, 7:], d.qpos[1, 7:])  # per-trial jitter
+    assert np.max(np.abs(d.qpos[:, 7:] - C.STAND_JOINT_POSE)) <= 0.05
+    again = sim.reset(m, jax.random.split(jax.random.PRNGKey(0), 3), terrain=t, joint_jitter=0.05)
+    np.testing.assert_array_equal(again.qpos, d.qpos)  # seeded
+    feet = jax.vmap(sim.foot_positions, in_axes=(None, 0))(m, d)
+    bottoms = feet[..., 2] - C.FOOT_RADIUS
+    np.testing.assert_allclose(bottoms.min(axis=1), 0.0, atol=1e-12)  # lowest foot touches
+    assert jax.typeof(d.time).weak_type is False
+    # standing on top of the last (highest) pallet: feet touch its top
+    top = scenes.course("pallets").boxes[2]
+    d = sim.reset(m, jax.random.split(jax.random.PRNGKey(1), 3), terrain=t, xy=(top.x, top.y), yaw=top.yaw)
+    feet = jax.vmap(sim.foot_positions, in_axes=(None, 0))(m, d)
+    np.testing.assert_allclose(feet[..., 2] - C.FOOT_RADIUS, top.top, atol=1e-12)
+    np.testing.assert_allclose(jax.vmap(sim.base_euler)(d)[:, 2], top.yaw, atol=1e-12)
+    with pytest.raises(ValueError, match="joint_jitter"):
+        sim.reset(m, jax.random.split(jax.random.PRNGKey(0), 2), joint_jitter=1.0)
+
+
+def test_step_does_not_recompile_and_contacts_are_feet(pallets, reset3, jit_step, jit_observe):
+    mj, m, _ = pallets
+    tau = jnp.zeros((3, 12))
+    d = reset3
+    for _ in range(3):
+        d = jit_step(m, d, tau)
+    assert jit_step._cache_size() == 1  # reset output and step output have the same types
+    obs = jit_observe(m, d)
+    assert obs.foot_contact.shape == (3, 4) and obs.non_foot_contact.shape == (3,)
+    assert bool(obs.foot_contact.any(axis=1).all()) and not bool(obs.non_foot_contact.any())
+    assert bool(jax.vmap(sim.is_finite)(d).all())
+    # a trunk lying on the ground is a non-foot contact
+    low = d.replace(qpos=d.qpos.at[:, 2].set(0.05))
+    low = jit_step(m, low, tau)
+    assert bool(jax.vmap(sim.non_foot_contact, in_axes=(None, 0))(m, low).all())
+
+
+def test_accessors_against_mujoco_c(pallets, jit_observe):
+    mj, m, _ = pallets
+    rng = np.random.default_rng(3)
+    md = mujoco.MjData(mj)
+    md.qpos[:3] = [0.4, -0.2, 0.7]
+    md.qpos[3:7] = Rotation.from_euler("ZYX", [0.7, 0.2, -0.3]).as_quat(scalar_first=True)
+    md.qpos[7:] = C.STAND_JOINT_POSE + rng.uniform(-0.2, 0.2, 12)
+    md.qvel[:] = rng.normal(size=18)
+    mujoco.mj_forward(mj, md)
+    mujoco.mj_subtreeVel(mj, md)
+    from mujoco import mjx
+
+    d = mjx.put_data(mj, md)
+    # stale derived fields must not matter: observe() recomputes them
+    d = d.replace(site_xpos=jnp.zeros_like(d.site_xpos), subtree_com=jnp.zeros_like(d.subtree_com))
+    obs = jax.tree_util.tree_map(lambda x: x[0], jit_observe(m, jax.tree_util.tree_map(lambda x: x[None], d)))
+    R = md.xmat[mj.body("trunk").id].reshape(3, 3)
+    np.testing.assert_allclose(obs.theta, [-0.3, 0.2, 0.7], atol=1e-12)  # (roll, pitch, yaw)
+    np.testing.assert_allclose(obs.omega, R @ md.qvel[3:6], atol=1e-12)
+    np.testing.assert_allclose(obs.base_vel, md.qvel[:3])
+    np.testing.assert_allclose(obs.com_pos, md.subtree_com[mj.body("trunk").id], atol=1e-12)
+    np.testing.assert_allclose(obs.com_vel, md.subtree_linvel[mj.body("trunk").id], atol=1e-10)
+    np.testing.assert_allclose(obs.feet, [md.site(s).xpos for s in C.FOOT_SITES], atol=1e-12)
+    np.testing.assert_allclose(obs.q, md.qpos[7:])
+    np.testing.assert_allclose(obs.qd, md.qvel[6:])
+    np.testing.assert_allclose(sim.quat_to_rotation(obs.base_quat), R, atol=1e-12)
+
+
+def test_mjx_step_matches_mujoco_c(pallets, reset3, jit_step):
+    mj, m, _ = pallets
+    from mujoco import mjx
+
+    d = reset3  # element 0 is compared; the batch of 3 reuses the compiled step
+    tau = jnp.asarray(np.random.default_rng(0).uniform(-40, 40, (3, 12)))
+    md = mujoco.MjData(mj)
+    md.qpos[:] = np.asarray(d.qpos[0])
+    for k in range(20):
+        md.ctrl[:] = np.asarray(tau[0])
+        mujoco.mj_step(mj, md)
+        d = jit_step(m, d, tau)
+        np.testing.assert_allclose(np.asarray(d.qpos[0]), md.qpos, atol=1e-4, err_msg=f"step {k}")
+    np.testing.assert_allclose(np.asarray(d.qvel[0]), md.qvel, atol=1e-2)
