@@ -617,8 +617,11 @@ def run_study(
     ran, times = [], []
     t_start = time.perf_counter()
     for j, c in enumerate(todo):
+        first = j == 0 or c.course != todo[j - 1].course
+        if first:
+            say(f"  chunk {j + 1}/{len(todo)} ({c.course}): compiling the closed loop and running {len(c.trials)} trials ...")
         rows, traces, wall = run_chunk(study, c, runner, pad_to, devices)
-        rows["includes_compile"] = j == 0 or c.course != todo[j - 1].course
+        rows["includes_compile"] = first
         if not traces.empty:
             results.write_parquet(results.chunk_path(out, c.name, results.TRACES_DIR), traces)
         results.write_parquet(results.chunk_path(out, c.name), rows)  # last: marks the chunk done
