@@ -12,6 +12,12 @@ Objective, the thesis's QP form of eq 75 (the convention of QuadProg++, whose va
 Table 6): ½ūᵀHū + fᵀū with H = S^uᵀQ̄S^u + R̄ + Σ_k S_skew,kᵀ R_L S_skew,k, f = S^uᵀQ̄(x_free − x̄_d),
 x_free = S^x x_0 + S^g d̄_g; so eq 75's J = 2·objective + ‖x_free − x̄_d‖²_Q̄. Plus the slack
 penalty ρ_s Σ s + ½ ε Σ s² (zero when the slacks are pinned).
+
+SMPC (eq 82): u is not a feedback policy (§4.2), so the noise does not depend on ū and E[J] is the
+nominal cost plus a constant; the SMPC differs from MPC-C only through the tightening λ.
+Scaling: forces enter the QP in units of f_s = m·|g|/4 (≈ 213 N), so the variables, the force
+bounds and the ω-row coefficients are O(1) and the cost Hessian's entries are O(1-10) rather than
+O(1e-4); outputs are converted back to newtons. The objective value is unchanged by the scaling.
 """
 
 from __future__ import annotations
@@ -128,8 +134,10 @@ def build(
     n = nu + ns
     inf = jnp.asarray(jnp.inf, dtype)
 
-    m = mdl.discretise(theta_ref, feet, contact, ts=params.ts, mass=params.mass,
-                       inertia_body=jnp.asarray(params.inertia, dtype), gravity=params.gravity)  # fmt: skip
+    ib = jnp.asarray(params.inertia, dtype)
+    ib = 0.5 * (ib + ib.T)  # eq 85 is printed slightly asymmetric (0.0284 / 0.02838, ...)
+    m = mdl.discretise(theta_ref, feet, contact, ts=params.ts, mass=params.mass, inertia_body=ib,
+                       gravity=params.gravity)  # fmt: skip
     c = mdl.condense(m)
     x_free = c.Sx @ x0 + c.Sg @ jnp.full((n_y,), m.g, dtype)
 
