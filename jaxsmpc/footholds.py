@@ -27,8 +27,15 @@ class FootholdParams:
     around the nominal foothold. ``edge_radius``: ring radius at which the height difference to
     the candidate is measured (edges and roughness). Weights multiply the cost terms:
     edge [per m of height difference], slope [1 - n_z], distance [per m² to nominal],
-    reach [per m beyond the reach limits]. ``raibert_gain`` adds k (ṙ - ṙ_d) to the nominal
-    foothold (a velocity-feedback term common to eq 26's heuristics; 0 reproduces eq 26).
+    reach [per m beyond the reach limits], shin [per m the shin dips below ``shin_clearance``
+    above the terrain]. ``raibert_gain`` adds k (ṙ - ṙ_d) to the nominal
+    foothold (0 reproduces eq 26 with ℓ_s = T_st ṙ_d). Eq 26 alone only places the foot at the
+    symmetric point of the stance (½ T_st ṙ), which leaves the lateral motion of a trot neutrally
+    stable; the default k ≈ ½ T_st + √(h/g) is the velocity feedback of Raibert's heuristic as
+    used by MIT's Cheetah controllers, and keeps HyQ from drifting sideways. Leg collision (a VFA
+    criterion): the knee is placed by two-link geometry (``thigh``, ``shin``, HFE ``hip_drop``
+    below the HAA) in the vertical plane through hip and foot, front knees pointing backward and
+    hind knees forward as on HyQ, and the shin is checked against the terrain.
     """
 
     search_radius: float = 0.12
@@ -41,7 +48,12 @@ class FootholdParams:
     w_reach: float = 1000.0
     reach_max: float = 0.70
     reach_min: float = 0.30
-    raibert_gain: float = 0.05
+    raibert_gain: float = 0.45
+    w_shin: float = 2000.0
+    shin_clearance: float = 0.04
+    thigh: float = 0.35
+    shin: float = 0.346
+    hip_drop: float = 0.08
     adapt: bool = True
 
     def __post_init__(self):
@@ -78,11 +90,32 @@ def _ring(radius, n=8):
     return radius * jnp.stack([jnp.cos(a), jnp.sin(a)], axis=-1)
 
 
-def foothold_cost(params: FootholdParams, height_normal, cand_xy, nominal_xy, hip_world):
+def shin_points(params: FootholdParams, foot, hip, heading, knee_dir, n: int = 6):
+    """Points along the shin (knee → 80 % of the way to the foot) for feet ``foot`` (C, 3).
+
+    hip: (3,) HAA position; heading: (2,) unit forward direction; knee_dir: +1 knee ahead of the
+    hip-foot line (HyQ's hind legs), -1 behind (front legs). Returns (C, n, 3).
+    """
+    hfe = hip - jnp.array([0.0, 0.0, params.hip_drop])
+    d = foot - hfe[None, :]
+    length = jnp.linalg.norm(d, axis=-1, keepdims=True)
+    u = d / jnp.maximum(length, 1e-6)
+    a = (length**2 + params.thigh**2 - params.shin**2) / (2 * length)
+    perp = jnp.sqrt(jnp.maximum(params.thigh**2 - a**2, 0.0))
+    fwd = jnp.concatenate([heading, jnp.zeros(1)])
+    nrm = fwd[None, :] - jnp.sum(u * fwd[None, :], axis=-1, keepdims=True) * u  # in the plane, ⊥ u
+    nrm = nrm / jnp.maximum(jnp.linalg.norm(nrm, axis=-1, keepdims=True), 1e-6)
+    knee = hfe[None, :] + a * u + knee_dir * perp * nrm
+    t = jnp.linspace(0.0, 0.8, n)
+    return knee[:, None, :] + t[None, :, None] * (foot - knee)[:, None, :]
+
+
+def foothold_cost(params: FootholdParams, height_normal, cand_xy, nominal_xy, hip_world, heading=None,
+                  knee_dir=None):
     """Heuristic cost of candidate footholds (the VFA criteria of §3.4.3). Lower is better.
 
-    cand_xy: (C, 2); nominal_xy: (2,); hip_world: (3,) predicted HAA position at touchdown.
-    Returns (cost (C,), height (C,)).
+    cand_xy: (C, 2); nominal_xy: (2,); hip_world: (3,) predicted HAA position at touchdown;
+    heading (2,) and knee_dir () enable the shin-collision term. Returns (cost (C,), height (C,)).
     """
     h, n = height_normal(cand_xy)
     ring = cand_xy[:, None, :] + _ring(params.edge_radius)[None, :, :]
@@ -96,24 +129,34 @@ def foothold_cost(params: FootholdParams, height_normal, cand_xy, nominal_xy, hi
     reach = jnp.linalg.norm(foot - hip_world[None, :], axis=1)
     reach_pen = jnp.maximum(reach - params.reach_max, 0.0) + jnp.maximum(params.reach_min - reach, 0.0)
     cost = params.w_edge * edge + params.w_slope * slope + params.w_distance * dist2 + params.w_reach * reach_pen
+    if heading is not None:
+        pts = shin_points(params, foot, hip_world, heading, knee_dir)
+        h_pts, _ = height_normal(pts[..., :2].reshape(-1, 2))
+        dip = jnp.maximum(h_pts.reshape(pts.shape[:2]) + params.shin_clearance - pts[..., 2], 0.0)
+        cost = cost + params.w_shin * jnp.max(dip, axis=1)
     return cost, h
 
 
-def adapt_footholds(params: FootholdParams, height_normal, nominal_xy, hip_world):
+KNEE_DIR = (-1.0, -1.0, 1.0, 1.0)  # HyQ: front knees point backward, hind knees forward
+
+
+def adapt_footholds(params: FootholdParams, height_normal, nominal_xy, hip_world, heading=None):
     """Terrain-aware footholds: the cheapest candidate around each nominal foothold.
 
-    nominal_xy: (4, 2); hip_world: (4, 3) predicted HAA positions at touchdown.
+    nominal_xy: (4, 2); hip_world: (4, 3) predicted HAA positions at touchdown; heading: (2,)
+    unit forward direction of the trunk (enables the shin-collision criterion; legs LF, RF, LH, RH).
     Returns (4, 3) footholds on the terrain surface (z = terrain height, not the foot centre).
     """
     offsets = params.offsets()
+    knee = jnp.asarray(KNEE_DIR, dtype=nominal_xy.dtype)
 
-    def one(nom, hip):
+    def one(nom, hip, kd):
         cand = nom[None, :] + offsets
-        cost, h = foothold_cost(params, height_normal, cand, nom, hip)
+        cost, h = foothold_cost(params, height_normal, cand, nom, hip, heading, kd if heading is not None else None)
         i = jnp.argmin(cost)
         return jnp.concatenate([cand[i], h[i][None]])
 
     if not params.adapt:
         h, _ = height_normal(nominal_xy)
         return jnp.concatenate([nominal_xy, h[:, None]], axis=1)
-    return jax.vmap(one)(nominal_xy, hip_world)
+    return jax.vmap(one)(nominal_xy, hip_world, knee)

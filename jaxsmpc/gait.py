@@ -92,13 +92,19 @@ def time_to_liftoff(gait: GaitParams, phase):
     return jnp.where(dt > 0.0, dt, dt + gait.period)
 
 
-def contact_sequence(gait: GaitParams, t, start_phase, horizon: int, ts: float):
+def contact_sequence(gait: GaitParams, t, start_phase, horizon: int, ts: float, whole_interval: bool = False):
     """Contact sequence over the MPC horizon, sampled (ZOH) at ``t + k Ts``, k = 0..N-1 (eq 28, 52).
 
-    Returns (horizon, 4) bool: True where leg i is scheduled in stance during interval k.
+    Returns (horizon, 4) bool: True where leg i is scheduled in stance during interval k. With
+    ``whole_interval`` a leg counts as in contact for interval k only if it is in stance at both
+    ends of it, [t + k Ts, t + (k+1) Ts) (requires Ts < swing time): the MPC then never plans force
+    on a foot that lifts off or has not yet landed within the interval.
     """
     tk = jnp.asarray(t) + ts * jnp.arange(horizon)
-    return in_stance(gait, leg_phases(gait, tk, start_phase))
+    c = in_stance(gait, leg_phases(gait, tk, start_phase))
+    if whole_interval:
+        c = c & in_stance(gait, leg_phases(gait, tk + ts * (1.0 - 1e-6), start_phase))
+    return c
 
 
 def stance_changes(gait: GaitParams, t, start_phase, cycles: int = 2):

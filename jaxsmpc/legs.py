@@ -18,18 +18,20 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from sims.hyq import constants as hyq
+
 
 @dataclasses.dataclass(frozen=True)
 class LegGeometry:
-    """Static leg geometry (URDF `hyq_no_sensors.urdf`), trunk frame, legs LF, RF, LH, RH."""
+    """Static leg geometry (`sims.hyq.constants`), trunk frame, legs LF, RF, LH, RH."""
 
-    hip: tuple = ((0.3735, 0.207, 0.0), (0.3735, -0.207, 0.0), (-0.3735, 0.207, 0.0), (-0.3735, -0.207, 0.0))
+    hip: tuple = tuple(tuple(float(v) for v in h) for h in hyq.HIP_POSITIONS)
     side: tuple = (1.0, -1.0, 1.0, -1.0)
     knee: tuple = (-1.0, -1.0, 1.0, 1.0)
-    l0: float = 0.08
-    l1: float = 0.35
-    l2: float = 0.346
-    foot_radius: float = 0.02175
+    l0: float = float(hyq.LINK_LENGTHS[0])
+    l1: float = float(hyq.LINK_LENGTHS[1])
+    l2: float = float(hyq.LINK_LENGTHS[2])
+    foot_radius: float = float(hyq.FOOT_RADIUS)
 
 
 def foot_position_leg(q, hip, side, l0, l1, l2):
@@ -166,6 +168,15 @@ def stance_torque(params: LegControlParams, jac_world, grf, bias, dq):
     jac_world: (4, 3, 3) foot Jacobians in the world frame; grf: (4, 3) world-frame GRFs.
     """
     return -jnp.einsum("lji,lj->li", jac_world, grf) + bias - params.stance_kd * dq
+
+
+def limit_torque(tau, limit):
+    """Scale each leg's torque vector (4, 3) so its largest joint torque is at most ``limit``.
+
+    Unlike a per-joint clip, this keeps the direction of the foot force a stance leg applies.
+    """
+    peak = jnp.max(jnp.abs(tau), axis=-1, keepdims=True)
+    return tau * jnp.minimum(1.0, limit / jnp.maximum(peak, 1e-12))
 
 
 def leg_inertia_wrench(m_ua_legs, ddq_d):

@@ -49,3 +49,21 @@ def test_reach_limit_moves_foothold_towards_hip():
     reach = jnp.linalg.norm(out - hip, axis=1)
     assert bool(jnp.all(reach <= params.reach_max + 0.01))
     assert bool(jnp.all(out[:, 0] < 0.45))
+
+
+def test_shin_collision_keeps_hind_foot_away_from_a_step_ahead():
+    # a hind leg (knee ahead of the foot) standing before a 0.16 m step at x = 0.15: its shin would
+    # cross the step's face if the foot stayed close to it
+    params = fh.FootholdParams(search_radius=0.16, grid=17)
+    step = lambda xy: _box_terrain(xy, x0=0.15, height=0.16)
+    hip = jnp.array([[0.0, 0.0, 0.62]] * 4)
+    nominal = jnp.array([[0.02, 0.0]] * 4)
+    out = fh.adapt_footholds(params, step, nominal, hip, heading=jnp.array([1.0, 0.0]))
+    pts = fh.shin_points(params, out, hip[0], jnp.array([1.0, 0.0]), 1.0)
+    h, _ = step(pts[..., :2].reshape(-1, 2))
+    clear = pts[..., 2].reshape(-1) - h
+    # hind legs (knee forward) moved back from the step; their shins clear the terrain
+    assert bool(jnp.all(out[2:, 0] < 0.02 - 1e-9))
+    assert float(clear.reshape(4, -1)[2:].min()) >= params.shin_clearance - 0.01
+    # the front legs (knee backward) are not bothered by a step ahead
+    np.testing.assert_allclose(out[:2, :2], nominal[:2], atol=1e-9)
