@@ -293,8 +293,9 @@ def parse_study(doc: Mapping[str, Any], *, default_name: str = "study", source: 
     for i, c in enumerate(cases):
         nc = {}
         for k, v in c.items():
-            if k in grid:
-                raise StudyError(f"cases[{i}].{k}: also swept in [grid]; set it in one place")
+            if k in grid or k in fixed:
+                where = "swept in [grid]" if k in grid else "set in [fixed]"
+                raise StudyError(f"cases[{i}].{k}: also {where}; set it in one place")
             nc[k] = validate_setting(k, v, f"cases[{i}].{k}")
         norm_cases.append(nc)
 

@@ -141,6 +141,8 @@ def quiet(_):
         ("[study]\nname='a b'", "study.name"),
         ("[fixed]\np=0.01\n[grid]\np=[0.01,0.02]", "grid.p: also set in [fixed]"),
         ("[grid]\np=[0.01,0.01]", "grid.p: duplicated values"),
+        ("[fixed]\np=0.01\n[[cases]]\np=0.02", "cases[0].p: also set in [fixed]"),
+        ("[grid]\np=[0.01]\n[[cases]]\np=0.02", "cases[0].p: also swept in [grid]"),
         ("[[cases]]\npreset='MPC'\n[[cases]]\npreset='MPC'", "some settings occur twice"),
     ],
 )
