@@ -22,7 +22,8 @@ Definitions (index k runs over the valid MPC ticks of one trial, n = their numbe
   constant-free QP objective can be, so this is the same quantity averaged over the ticks of a
   trial. Numbers compare with the thesis only insofar as the QP is scaled the same (Q, R, R_L of
   eq 86, N = 12, Ts = 40 ms, SI units). ``cost_sum`` is the sum over ticks. Ticks whose objective
-  is not finite are left out of both and counted in ``n_cost_nonfinite``.
+  is not finite (the MPC reports NaN when the QP failed) are left out of both and counted in
+  ``n_cost_nonfinite``.
 - QP statistics: ``qp_iters_mean``, ``qp_iters_max`` over valid ticks; ``qp_status_<NAME>`` the
   number of valid ticks ending in each `jaxsmpc.qp.Status`; ``qp_path_<name>`` the number of
   valid ticks that took each MPC path (nominal, tightened, softened, fallback).
