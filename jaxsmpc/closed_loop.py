@@ -1,0 +1,594 @@
+"""The closed loop of the thesis's control architecture (§3.4, Figure 11) as one jitted program.
+
+One MPC tick (25 Hz, Ts = 40 ms) of a batch of trials:
+
+    state from the simulator (ground truth, optional seeded noise)
+    → gait phases and contact sequence over the horizon (eq 27-28)
+    → footholds: nominal (eq 26-28) adapted on the exact terrain (§3.4.3)
+    → CoM reference (eq 29-33), plane fitted to the terrain under the feet
+    → batched MPC/SMPC (`jaxsmpc.mpc.solve_batch`, warm-started from the previous tick)
+    → inner `lax.scan` over leg-control steps (250 Hz): swing trajectories + IK + inverse-dynamics
+      feed-forward + PD for swing legs, τ = -Jᵀ F (+ leg bias) for stance legs with the held GRFs
+      and the current Jacobians, optional leg-inertia compensation (eq 55-56); each leg step runs
+      `physics_substeps` MJX steps
+    → outcome checks (goal line, fall, non-finite); a finished trial is frozen and masked.
+
+The outer `lax.scan` runs over ticks and returns a `jaxsmpc.logs.TickLog`. Trials are batched
+with `vmap` inside the tick, so everything has static shapes and one compiled program serves a
+batch that mixes controller presets, noise settings, start phases and seeds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from collections.abc import Mapping
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from jaxsmpc import footholds as fh
+from jaxsmpc import gait as gt
+from jaxsmpc import legs as lg
+from jaxsmpc import mpc
+from jaxsmpc import reference as rf
+from jaxsmpc import sim
+from jaxsmpc.logs import TRIAL_SETTINGS, Outcome, TickLog
+from sims import scenes
+from sims.hyq import constants as hyq
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopConfig:
+    """Static settings of the closed loop (one compiled program per distinct config).
+
+    course: 'pallets' or 'flat'; duration: time limit of a trial [s] (rounded up to whole ticks);
+    leg_rate: leg-control rate [Hz] (250 in the thesis), an integer divisor of 1/Ts·… such that
+    Ts·leg_rate and 1/(leg_rate·timestep) are integers; mpc: `jaxsmpc.mpc.MPCParams` (Ts, N, ...);
+    sim: `jaxsmpc.sim.SimConfig`; gait, footholds, legs: parameters of those modules.
+    com_height: CoM height above the plane fitted under the feet [m]; step_height: swing apex
+    above the highest of lift-off, touchdown and the terrain in between [m]; lateral_anchor: hold
+    the reference's world y at the start value (a straight course) instead of eq 31's r_y;
+    leg_inertia: add the legs' wrench M_ua q̈_d to the MPC wrench (eq 55-56);
+    foothold_freeze: swing progress after which a swing leg's foothold is no longer adapted.
+    Noise on the state the controller sees (std per component; 0 = ground truth): noise_omega
+    [rad/s], noise_vel [m/s], noise_theta [rad], noise_pos [m].
+    Fall: trunk height above the terrain below ``fall_height`` [m], |roll| or |pitch| above
+    ``fall_angle`` [rad], or a trunk/shin contact.
+    """
+
+    course: str = "pallets"
+    duration: float = 45.0
+    leg_rate: float = 250.0
+    mpc: mpc.MPCParams = dataclasses.field(default_factory=mpc.MPCParams)
+    sim: sim.SimConfig = dataclasses.field(default_factory=sim.SimConfig)
+    gait: gt.GaitParams = dataclasses.field(default_factory=gt.GaitParams)
+    footholds: fh.FootholdParams = dataclasses.field(default_factory=fh.FootholdParams)
+    legs: lg.LegControlParams = dataclasses.field(default_factory=lg.LegControlParams)
+    com_height: float = 0.56
+    step_height: float = 0.10
+    lateral_anchor: bool = True
+    leg_inertia: bool = False
+    foothold_freeze: float = 0.6
+    noise_omega: float = 0.0
+    noise_vel: float = 0.0
+    noise_theta: float = 0.0
+    noise_pos: float = 0.0
+    fall_height: float = 0.30
+    fall_angle: float = 0.7
+
+    def __post_init__(self):
+        def need(ok, field, rule):
+            if not ok:
+                raise ValueError(f"LoopConfig.{field} = {getattr(self, field)!r} is out of range: must be {rule}")
+
+        need(self.course in sim.SCENES, "course", f"one of {', '.join(sim.SCENES)}")
+        need(0.0 < self.duration <= 600.0, "duration", "in (0, 600] s")
+        ts = self.mpc.ts
+        need(abs(ts * self.leg_rate - round(ts * self.leg_rate)) < 1e-9 and round(ts * self.leg_rate) >= 1,
+             "leg_rate", f"a rate with an integer number of leg steps per MPC step (Ts = {ts} s)")
+        sub = 1.0 / (self.leg_rate * self.sim.timestep)
+        need(abs(sub - round(sub)) < 1e-6 and round(sub) >= 1, "leg_rate",
+             f"a rate with an integer number of physics steps per leg step (timestep {self.sim.timestep} s)")
+        need(0.3 <= self.com_height <= 0.7, "com_height", "in [0.3, 0.7] m")
+        need(0.0 <= self.step_height <= 0.3, "step_height", "in [0, 0.3] m")
+        need(0.0 <= self.foothold_freeze <= 1.0, "foothold_freeze", "in [0, 1]")
+        for f in ("noise_omega", "noise_vel", "noise_theta", "noise_pos"):
+            need(0.0 <= getattr(self, f) <= 1.0, f, "in [0, 1]")
+        need(0.0 < self.fall_height < 0.6, "fall_height", "in (0, 0.6) m")
+        need(0.0 < self.fall_angle <= math.pi / 2, "fall_angle", "in (0, π/2] rad")
+
+    @property
+    def ticks(self) -> int:
+        """Number of MPC ticks of a trial."""
+        return int(math.ceil(self.duration / self.mpc.ts - 1e-9))
+
+    @property
+    def leg_steps(self) -> int:
+        """Leg-control steps per MPC tick."""
+        return int(round(self.mpc.ts * self.leg_rate))
+
+    @property
+    def physics_substeps(self) -> int:
+        """Physics steps per leg-control step."""
+        return int(round(1.0 / (self.leg_rate * self.sim.timestep)))
+
+
+class Trial(NamedTuple):
+    """Per-trial inputs of the loop (leading batch axis B)."""
+
+    settings: mpc.ControllerSettings
+    speed: jax.Array  # (B,) V_f,x
+    start_phase: jax.Array  # (B,)
+    key: jax.Array  # (B, 2) PRNG keys
+
+
+class Carry(NamedTuple):
+    """Closed-loop state of one trial (batched with a leading axis in the scan)."""
+
+    data: mjx.Data
+    t: jax.Array  # () time since the start command
+    liftoff: jax.Array  # (4, 3) foot centre at the latest lift-off (the swing start)
+    target: jax.Array  # (4, 3) current foothold of each leg (terrain surface)
+    apex: jax.Array  # (4,) swing apex height of each leg
+    grf: jax.Array  # (4, 3) GRFs held between MPC ticks
+    warm: mpc.WarmStart
+    omega_pred: jax.Array  # (3,) ω_{k|k-1}
+    done: jax.Array  # () bool
+    outcome: jax.Array  # () int Outcome
+    outcome_time: jax.Array  # ()
+    x_start: jax.Array  # () CoM x at the start
+    y_start: jax.Array  # () CoM y at the start
+    key: jax.Array  # (2,)
+
+
+class _Static(NamedTuple):
+    """Arrays derived once per config (closed over by the jitted program)."""
+
+    neutral: np.ndarray  # (4, 2) standing foot positions relative to the CoM, trunk frame
+    com_offset: np.ndarray  # (3,) CoM relative to the trunk origin at the standing pose, trunk frame
+
+
+def _geometry() -> lg.LegGeometry:
+    return lg.LegGeometry()
+
+
+def _standing_static(geom: lg.LegGeometry, mj_model) -> _Static:
+    import mujoco
+
+    d = mujoco.MjData(mj_model)
+    d.qpos[7:19] = hyq.STAND_JOINT_POSE
+    mujoco.mj_forward(mj_model, d)
+    trunk = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_BODY, hyq.TRUNK_BODY)
+    com = np.array(d.subtree_com[trunk]) - np.array(d.qpos[:3])
+    feet = np.asarray(lg.forward_kinematics(geom, jnp.asarray(hyq.STAND_JOINT_POSE.reshape(4, 3))))
+    return _Static(neutral=feet[:, :2] - com[None, :2], com_offset=com)
+
+
+# --------------------------------------------------------------------------------------------
+# helpers (one trial)
+
+
+def _rot_z(yaw):
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    return jnp.array([[c, -s], [s, c]])
+
+
+def _apex(cfg: LoopConfig, height_normal, p0, pf_centre):
+    """Swing apex per leg: step_height above the highest of lift-off, touchdown, terrain between."""
+    u = jnp.linspace(-0.1, 1.1, 13)
+    path = p0[:, None, :2] + (pf_centre[:, None, :2] - p0[:, None, :2]) * u[None, :, None]
+    h, _ = height_normal(path.reshape(-1, 2))
+    top = jnp.max(h.reshape(4, -1), axis=1) + hyq.FOOT_RADIUS
+    return jnp.maximum(jnp.maximum(p0[:, 2], pf_centre[:, 2]), top) + cfg.step_height
+
+
+def _leg_wrench_forces(m, d, rot, feet_rel, stance, ddq_d):
+    """ΔF (4, 3) on the stance feet that produces the legs' wrench W_leg = M_ua q̈_d (eq 55-56)."""
+    qm = mjx.full_m(m, d)
+    w = qm[0:6, 6:18] @ ddq_d  # free joint: force (world), torque (body frame, about the base)
+    w = jnp.concatenate([w[:3], rot @ w[3:6]])
+    cols = []
+    for i in range(4):
+        s = jnp.array([[0.0, -feet_rel[i, 2], feet_rel[i, 1]],
+                       [feet_rel[i, 2], 0.0, -feet_rel[i, 0]],
+                       [-feet_rel[i, 1], feet_rel[i, 0], 0.0]])  # fmt: skip
+        cols.append(jnp.concatenate([jnp.eye(3), s]) * stance[i])
+    g = jnp.concatenate(cols, axis=1)  # (6, 12)
+    df = g.T @ jnp.linalg.solve(g @ g.T + 1e-3 * jnp.eye(6), w)
+    return df.reshape(4, 3)
+
+
+def _leg_step(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_phase):
+    """One 250 Hz leg-control step of one trial followed by its physics substeps."""
+    g = cfg.gait
+    d = carry.data
+    phase = gt.leg_phases(g, carry.t, start_phase)
+    stance = gt.in_stance(g, phase)
+    s = gt.swing_progress(g, phase)
+    q = d.qpos[7:19].reshape(4, 3)
+    dq = d.qvel[6:18].reshape(4, 3)
+    base = d.qpos[0:3]
+    rot = sim.quat_to_rotation(d.qpos[3:7])
+    v_base = d.qvel[0:3]
+    w = rot @ d.qvel[3:6]
+    feet = base + lg.forward_kinematics(geom, q) @ rot.T
+    jac = lg.jacobian(geom, q)
+    jac_w = jnp.einsum("ij,ljk->lik", rot, jac)
+    liftoff = jnp.where(stance[:, None], feet, carry.liftoff)
+
+    # swing: world-frame trajectory to the foothold -> trunk frame -> IK
+    centre = carry.target.at[:, 2].add(hyq.FOOT_RADIUS)
+    pos_d, vel_d, acc_d = lg.swing_trajectory(liftoff, centre, carry.apex, s, g.swing_time)
+    rel = (pos_d - base) @ rot
+    q_d, _ = lg.inverse_kinematics(geom, rel)
+    v_rel = (vel_d - v_base - jnp.cross(w, pos_d - base)) @ rot
+    a_rel = acc_d @ rot
+    j_d = lg.jacobian(geom, q_d)
+    jtj = jnp.einsum("lki,lkj->lij", j_d, j_d) + 1e-4 * jnp.eye(3)
+    dq_d = jnp.linalg.solve(jtj, jnp.einsum("lki,lk->li", j_d, v_rel)[..., None])[..., 0]
+    ddq_d = jnp.linalg.solve(jtj, jnp.einsum("lki,lk->li", j_d, a_rel)[..., None])[..., 0]
+    ddq_d = jnp.where(stance[:, None], 0.0, ddq_d)
+
+    qm = mjx.full_m(m, d)
+    idx = 6 + jnp.arange(12).reshape(4, 3)
+    m_leg = qm[idx[:, :, None], idx[:, None, :]]  # (4, 3, 3)
+    bias = d.qfrc_bias[6:18].reshape(4, 3)
+    tau_sw = lg.swing_torque(cfg.legs, m_leg, bias, q, dq, q_d, dq_d, ddq_d)
+    grf = carry.grf
+    if cfg.leg_inertia:
+        grf = grf + _leg_wrench_forces(m, d, rot, feet - base, stance, ddq_d.reshape(-1))
+    tau_st = lg.stance_torque(cfg.legs, jac_w, grf, bias, dq)
+    tau = jnp.where(stance[:, None], lg.limit_torque(tau_st, cfg.legs.torque_limit),
+                    jnp.clip(tau_sw, -cfg.legs.torque_limit, cfg.legs.torque_limit)).reshape(-1)
+
+    def physics(dd, _):
+        return sim.step(m, dd, tau), None
+
+    d, _ = jax.lax.scan(physics, d, None, length=cfg.physics_substeps)
+    return carry._replace(data=d, t=carry.t + 1.0 / cfg.leg_rate, liftoff=liftoff)
+
+
+class _Plan(NamedTuple):
+    x0: jax.Array
+    x_ref: jax.Array
+    theta_ref: jax.Array
+    contact: jax.Array
+    feet: jax.Array
+    target: jax.Array
+    apex: jax.Array
+    theta: jax.Array
+    omega: jax.Array
+    pos: jax.Array
+    vel: jax.Array
+    nonfoot: jax.Array
+    key: jax.Array
+
+
+def _plan(cfg: LoopConfig, geom, static: _Static, m, terrain, carry: Carry, speed, start_phase):
+    """State → gait → footholds → reference → MPC inputs, for one trial at an MPC tick."""
+    g, p = cfg.gait, cfg.mpc
+    n, ts = p.horizon, p.ts
+    height_normal = functools.partial(scenes.terrain_height_normal, terrain)
+    obs = sim.observe(m, carry.data)
+    key, k1, k2, k3, k4 = jax.random.split(carry.key, 5)
+    dt = obs.com_pos.dtype
+    theta = obs.theta + cfg.noise_theta * jax.random.normal(k1, (3,), dt)
+    omega = obs.omega + cfg.noise_omega * jax.random.normal(k2, (3,), dt)
+    pos = obs.com_pos + cfg.noise_pos * jax.random.normal(k3, (3,), dt)
+    vel = obs.com_vel + cfg.noise_vel * jax.random.normal(k4, (3,), dt)
+    yaw = theta[2]
+    x0 = jnp.concatenate([theta, pos, omega, vel])
+
+    phase = gt.leg_phases(g, carry.t, start_phase)
+    stance = gt.in_stance(g, phase)
+    s = gt.swing_progress(g, phase)
+    contact = gt.contact_sequence(g, carry.t, start_phase, n, ts, whole_interval=True)  # (N, 4)
+    dt_td = gt.time_to_touchdown(g, phase)  # (4,)
+
+    # footholds (eq 26-28) around the neutral points under the hips, horizontal frame
+    v_cmd = jnp.stack([speed, jnp.zeros_like(speed)])
+    rz = _rot_z(yaw)
+    neutral = pos[None, :2] + jnp.asarray(static.neutral) @ rz.T
+    nominal = fh.nominal_footholds(neutral, vel[:2], v_cmd, dt_td, g.stance_time, cfg.footholds.raibert_gain)
+    hip_xy = obs.base_pos[None, :2] + jnp.asarray(hyq.HIP_POSITIONS)[:, :2] @ rz.T + dt_td[:, None] * v_cmd[None]
+    ground_td, _ = height_normal(nominal)
+    hip_z = ground_td + cfg.com_height + (obs.base_pos[2] - obs.com_pos[2])
+    hip = jnp.concatenate([hip_xy, hip_z[:, None]], axis=1)
+    new_target = fh.adapt_footholds(cfg.footholds, height_normal, nominal, hip,
+                                    heading=jnp.stack([jnp.cos(yaw), jnp.sin(yaw)]))
+    keep = (~stance) & (s > cfg.foothold_freeze)
+    target = jnp.where(keep[:, None], carry.target, new_target)
+
+    # foot positions over the horizon: the planted foot until the next touchdown, then the foothold
+    contact_pt = obs.feet.at[:, 2].add(-hyq.FOOT_RADIUS)
+    tk = ts * jnp.arange(n)
+    landed = tk[:, None] >= dt_td[None, :] - 1e-9  # (N, 4)
+    feet_world = jnp.where(landed[..., None], target[None], contact_pt[None])
+    plane_pts = jnp.where((landed | ~stance[None, :])[..., None], target[None], contact_pt[None])
+
+    lat = carry.y_start if cfg.lateral_anchor else None
+    x_ref, _ = rf.com_reference(pos, yaw, v_cmd, jnp.zeros_like(speed), plane_pts, cfg.com_height, n, ts,
+                                lateral_anchor=lat)
+    theta_ref = jnp.concatenate([theta[None], x_ref[:-1, 0:3]], axis=0)  # linearisation at steps 0..N-1
+    com_k = jnp.concatenate([pos[None], x_ref[:-1, 3:6]], axis=0)
+    feet_rel = feet_world - com_k[:, None, :]
+
+    p0 = jnp.where(stance[:, None], obs.feet, carry.liftoff)
+    apex = _apex(cfg, height_normal, p0, target.at[:, 2].add(hyq.FOOT_RADIUS))
+    apex = jnp.where(keep, carry.apex, apex)
+    return _Plan(x0, x_ref, theta_ref, contact, feet_rel, target, apex, obs.theta, obs.omega, obs.com_pos,
+                 obs.com_vel, obs.non_foot_contact, key)
+
+
+def _outcome(cfg: LoopConfig, terrain, goal_x, carry: Carry, nonfoot):
+    """(finished, outcome) of one trial after a tick, from the ground-truth state."""
+    d = carry.data
+    finite = sim.is_finite(d)
+    base = d.qpos[0:3]
+    theta = sim.base_euler(d)
+    h, _ = scenes.terrain_height_normal(terrain, base[:2])
+    fell = (base[2] - h < cfg.fall_height) | (jnp.abs(theta[0]) > cfg.fall_angle) | (jnp.abs(theta[1]) > cfg.fall_angle)
+    fell = fell | nonfoot
+    goal = base[0] >= goal_x
+    out = jnp.where(~finite, Outcome.NON_FINITE, jnp.where(fell, Outcome.FALL, jnp.where(goal, Outcome.GOAL, Outcome.TIMEOUT)))
+    return (~finite) | fell | goal, out.astype(jnp.int32)
+
+
+def _freeze(done, old, new):
+    return jax.tree.map(lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (a.ndim - done.ndim)), a, b), old, new)
+
+
+def _sanitize(x):
+    return jnp.where(jnp.isfinite(x), x, 0.0)
+
+
+# --------------------------------------------------------------------------------------------
+# the program
+
+
+class Diagnostics(NamedTuple):
+    """Extra per-tick signals for tests and tuning (B, T, ...), sampled at the start of each tick."""
+
+    feet: jax.Array  # (B, T, 4, 3) foot sphere centres
+    target: jax.Array  # (B, T, 4, 3) footholds planned at the tick (terrain surface)
+    grf: jax.Array  # (B, T, 4, 3) GRFs applied over the tick
+    stance: jax.Array  # (B, T, 4) bool scheduled stance at the tick
+    foot_contact: jax.Array  # (B, T, 4) bool measured foot contact at the tick
+    qpos: jax.Array  # (B, T, 19) MuJoCo qpos (for rendering)
+
+
+@functools.lru_cache(maxsize=8)
+def _program(cfg: LoopConfig, diagnostics: bool = False):
+    """(jitted run function, mj model, mjx model, terrain) for one config."""
+    mj_model, m = sim.load(cfg.course, cfg.sim)
+    terrain = scenes.terrain(cfg.course)
+    geom = _geometry()
+    static = _standing_static(geom, mj_model)
+    goal_x = scenes.course(cfg.course).goal_x
+
+    def tick(carry: Carry, trial: Trial):
+        plan = jax.vmap(lambda c, sp, ph: _plan(cfg, geom, static, m, terrain, c, sp, ph))(
+            carry, trial.speed, trial.start_phase)
+        out = mpc.solve_batch(cfg.mpc, trial.settings, plan.x0, plan.x_ref, plan.theta_ref, plan.contact,
+                              plan.feet, carry.warm)
+        grf = jnp.where(jnp.isfinite(out.grf), out.grf, 0.0)
+        warm = jax.tree.map(_sanitize, out.warm_start)
+        c = carry._replace(target=plan.target, apex=plan.apex, grf=grf, warm=warm, key=plan.key)
+
+        def leg(cc, _):
+            return jax.vmap(lambda x, ph: _leg_step(cfg, geom, m, x, ph))(cc, trial.start_phase), None
+
+        c, _ = jax.lax.scan(leg, c, None, length=cfg.leg_steps)
+        nonfoot = jax.vmap(lambda dd: sim.non_foot_contact(m, dd))(c.data)
+        fin, oc = jax.vmap(lambda cc, nf: _outcome(cfg, terrain, goal_x, cc, nf))(c, nonfoot | plan.nonfoot)
+        c = c._replace(omega_pred=out.omega_pred)
+        newly = fin & ~carry.done
+        c = c._replace(done=carry.done | fin, outcome=jnp.where(newly, oc, carry.outcome),
+                       outcome_time=jnp.where(newly, c.t, carry.outcome_time))
+        c = _freeze(carry.done, carry, c)
+
+        feet_app = plan.feet[:, 0]
+        contact0 = plan.contact[:, 0]
+        ldot = jnp.sum(jnp.cross(jnp.where(contact0[..., None], feet_app, 0.0), grf), axis=1)
+        row = dict(
+            valid=~carry.done, omega=plan.omega, omega_pred=carry.omega_pred, omega_ref=jnp.zeros_like(plan.omega),
+            theta=plan.theta, theta_ref=plan.x_ref[:, 0, 0:3], pos=plan.pos, pos_ref=plan.x_ref[:, 0, 3:6],
+            vel=plan.vel, vel_ref=plan.x_ref[:, 0, 9:12], ldot=ldot, cost=out.cost, qp_status=out.status,
+            qp_iters=out.iterations, qp_path=out.path,
+        )
+        if diagnostics:
+            obs = jax.vmap(lambda dd: sim.observe(m, dd))(carry.data)
+            row.update(diag_feet=obs.feet, diag_target=plan.target, diag_grf=grf,
+                       diag_stance=jax.vmap(lambda t, ph: gt.in_stance(cfg.gait, gt.leg_phases(cfg.gait, t, ph)))(
+                           carry.t, trial.start_phase),
+                       diag_foot_contact=obs.foot_contact, diag_qpos=carry.data.qpos)
+        return c, row
+
+    def run(trial: Trial, data0: mjx.Data):
+        b = trial.speed.shape[0]
+        dt = data0.qpos.dtype
+        obs = jax.vmap(lambda dd: sim.observe(m, dd))(data0)
+        n, nrow = _qp_sizes(cfg.mpc)
+        carry = Carry(
+            data=data0,
+            t=jnp.zeros(b, dt),
+            liftoff=obs.feet,
+            target=obs.feet.at[..., 2].add(-hyq.FOOT_RADIUS),
+            apex=obs.feet[..., 2] + cfg.step_height,
+            grf=jnp.zeros((b, 4, 3), dt),
+            warm=mpc.WarmStart(jnp.zeros((b, n), dt), jnp.zeros((b, nrow), dt), jnp.zeros((b, nrow), dt)),
+            omega_pred=jnp.full((b, 3), jnp.nan, dt),
+            done=jnp.zeros(b, bool),
+            outcome=jnp.full(b, int(Outcome.TIMEOUT), jnp.int32),
+            outcome_time=jnp.full(b, cfg.ticks * cfg.mpc.ts, dt),
+            x_start=obs.com_pos[:, 0],
+            y_start=obs.com_pos[:, 1],
+            key=trial.key,
+        )
+        final, rows = _scan_ticks(tick, carry, trial, cfg.ticks)
+        rows = {k: jnp.swapaxes(v, 0, 1) for k, v in rows.items()}
+        diag = {k[5:]: rows.pop(k) for k in list(rows) if k.startswith("diag_")}
+        end_x = jnp.where(final.done, rows["pos"][jnp.arange(b), _last_valid(rows["valid"]), 0],
+                          jax.vmap(lambda dd: sim.observe(m, dd).com_pos[0])(final.data))
+        log = TickLog(
+            **rows,
+            omega_lo=jnp.asarray(trial.settings.omega_lo, dt),
+            omega_hi=jnp.asarray(trial.settings.omega_hi, dt),
+            outcome=final.outcome,
+            outcome_time=final.outcome_time,
+            distance=end_x - final.x_start,
+        )
+        return (log, Diagnostics(**diag)) if diagnostics else log
+
+    return jax.jit(run), mj_model, m, terrain
+
+
+def _scan_ticks(tick, carry, trial, ticks):
+    return jax.lax.scan(lambda c, _: tick(c, trial), carry, None, length=ticks)
+
+
+def _last_valid(valid):
+    t = valid.shape[1]
+    return jnp.maximum(t - 1 - jnp.argmax(valid[:, ::-1], axis=1), 0)
+
+
+def _qp_sizes(params: mpc.MPCParams) -> tuple[int, int]:
+    """(n, m) of the MPC's QP: decision variables and rows (as `jaxsmpc.mpc.build` lays them out)."""
+    from jaxsmpc.mpc import controller as ctl
+
+    n_y = params.horizon
+    ns = ctl.n_slacks(n_y)
+    n = 12 * n_y + ns
+    groups = n // ctl.GROUP
+    m = groups * ctl.ROWS_PER_GROUP + 4 * n_y
+    return n, m
+
+
+# --------------------------------------------------------------------------------------------
+# public entry point
+
+
+def trial_inputs(config: LoopConfig, settings: Mapping[str, Any]) -> tuple[Trial, jax.Array]:
+    """Validate the per-trial columns (`jaxsmpc.logs.TRIAL_SETTINGS`) and build the loop inputs.
+
+    Returns (Trial, reset keys (B, 2)). Raises ValueError naming the column on bad input.
+    """
+    if "preset" not in settings:
+        raise ValueError("settings: the 'preset' column is required (it sets the batch size)")
+    unknown = set(settings) - set(TRIAL_SETTINGS)
+    if unknown:
+        raise ValueError(f"settings: unknown column(s) {sorted(unknown)}; known: {sorted(TRIAL_SETTINGS)}")
+    b = len(np.asarray(settings["preset"], dtype=object).ravel())
+
+    def col(name, dtype=np.float64):
+        a = np.asarray(settings[name]) if name in settings else np.full(b, TRIAL_SETTINGS[name][0])
+        if a.shape != (b,):
+            raise ValueError(f"{name}: expected shape ({b},), got {a.shape}")
+        return a.astype(dtype) if dtype is not None else a
+
+    course = col("course", None)
+    if np.any(course != config.course):
+        raise ValueError(f"course: every trial of a batch must use the config's course {config.course!r}, "
+                         f"got {sorted(set(map(str, course)))}")  # fmt: skip
+    speed = col("speed")
+    if np.any(~np.isfinite(speed) | (speed < 0.0) | (speed > 0.5)):
+        raise ValueError(f"speed = {speed.tolist()} is out of range: must be in [0, 0.5] m/s")
+    phase = col("start_phase")
+    if np.any(~np.isfinite(phase) | (phase < 0.0) | (phase >= 1.0)):
+        raise ValueError(f"start_phase = {phase.tolist()} is out of range: must be in [0, 1)")
+    seed = col("seed", None)
+    if not np.issubdtype(np.asarray(seed).dtype, np.integer) or np.any(seed < 0):
+        raise ValueError(f"seed = {np.asarray(seed).tolist()} is out of range: must be integers >= 0")
+    mpc_cols = {k: v for k, v in settings.items() if k not in ("speed", "start_phase", "seed", "course")}
+    ctrl = mpc.settings_from_columns(mpc_cols, horizon=config.mpc.horizon)
+    keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seed, jnp.uint32))
+    noise_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
+    trial = Trial(jax.tree.map(jnp.asarray, ctrl), jnp.asarray(speed), jnp.asarray(phase), noise_keys)
+    return trial, keys
+
+
+def run_batch(config: LoopConfig, settings: Mapping[str, Any], diagnostics: bool = False):
+    """Run a batch of closed-loop trials on ``config.course``; one row of ``settings`` per trial.
+
+    settings: columns named as in `jaxsmpc.logs.TRIAL_SETTINGS` (each with a leading batch axis B;
+    missing ones take their defaults; 'preset' is required). Returns a `TickLog` of shape (B, T)
+    with T = ``config.ticks``; with ``diagnostics=True``, ``(TickLog, Diagnostics)``. Compiles once
+    per config (and batch size).
+    """
+    trial, keys = trial_inputs(config, settings)
+    run, _, m, terrain = _program(config, bool(diagnostics))
+    data0 = sim.reset(m, keys, terrain=terrain)
+    return run(trial, data0)
+
+
+# --------------------------------------------------------------------------------------------
+# `jaxsmpc course`: goal rates per controller preset on a course
+
+
+def course_settings(presets, trials: int, course: str, speed: float = 0.15) -> dict[str, np.ndarray]:
+    """Columns for ``trials`` trials of each preset, differing by start phase (k / trials) and seed."""
+    presets = list(presets)
+    phase = np.arange(trials) / trials
+    return {
+        "preset": np.repeat(np.array(presets), trials),
+        "start_phase": np.tile(phase, len(presets)),
+        "seed": np.tile(np.arange(trials), len(presets)),
+        "speed": np.full(len(presets) * trials, speed),
+        "course": np.full(len(presets) * trials, course),
+    }
+
+
+def goal_table(log: TickLog, presets, trials: int) -> list[dict[str, Any]]:
+    """Per preset: counts of each outcome, mean time to the goal, mean distance."""
+    out = np.asarray(log.outcome).reshape(len(presets), trials)
+    tt = np.asarray(log.outcome_time).reshape(len(presets), trials)
+    dist = np.asarray(log.distance).reshape(len(presets), trials)
+    rows = []
+    for i, name in enumerate(presets):
+        goal = out[i] == Outcome.GOAL
+        rows.append(dict(
+            preset=name, trials=trials, goal=int(goal.sum()), fall=int((out[i] == Outcome.FALL).sum()),
+            timeout=int((out[i] == Outcome.TIMEOUT).sum()), non_finite=int((out[i] == Outcome.NON_FINITE).sum()),
+            goal_time=float(tt[i][goal].mean()) if goal.any() else float("nan"),
+            distance=float(dist[i].mean()),
+            fall_times=[round(float(x), 2) for x in tt[i][out[i] == Outcome.FALL]],
+        ))  # fmt: skip
+    return rows
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--course", default="pallets", choices=sim.SCENES, help="scene (default pallets)")
+    parser.add_argument("--trials", type=int, default=10, help="trials per preset (start phases k/trials)")
+    parser.add_argument("--presets", default=",".join(mpc.PRESETS),
+                        help="comma-separated controller presets (default: all six)")
+    parser.add_argument("--duration", type=float, default=45.0, help="time limit per trial [s]")
+    parser.add_argument("--speed", type=float, default=0.15, help="forward speed command [m/s]")
+
+
+def main(args) -> int:
+    import time
+
+    presets = [p.strip() for p in args.presets.split(",") if p.strip()]
+    for p in presets:
+        if p not in mpc.PRESETS:
+            raise SystemExit(f"--presets: unknown preset {p!r}; allowed: {', '.join(mpc.PRESETS)}")
+    if not 1 <= args.trials <= 10000:
+        raise SystemExit(f"--trials = {args.trials}: must be in 1..10000")
+    cfg = LoopConfig(course=args.course, duration=args.duration)
+    cols = course_settings(presets, args.trials, args.course, args.speed)
+    t0 = time.perf_counter()
+    log = run_batch(cfg, cols)
+    jax.block_until_ready(log)
+    wall = time.perf_counter() - t0
+    print(f"course {args.course}: {len(presets)} presets x {args.trials} trials, {args.duration:g} s limit, "
+          f"speed {args.speed:g} m/s; {wall:.1f} s wall (compile included) on {jax.default_backend()}")  # fmt: skip
+    print(f"{'preset':8s} {'goal':>6s} {'fall':>5s} {'timeout':>8s} {'nan':>4s} {'t_goal[s]':>10s} {'dist[m]':>8s}  fall times")
+    for r in goal_table(log, presets, args.trials):
+        print(f"{r['preset']:8s} {r['goal']:>3d}/{r['trials']:<2d} {r['fall']:>5d} {r['timeout']:>8d} {r['non_finite']:>4d} "
+              f"{r['goal_time']:>10.2f} {r['distance']:>8.2f}  {r['fall_times']}")  # fmt: skip
+    return 0
