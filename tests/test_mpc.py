@@ -54,6 +54,7 @@ CASES += [
     ("SMPC/untruncated/soften", "SMPC", dict(truncation=12, infeasible="soften"), "trot"),
     ("SMPC/untruncated/fallback", "SMPC", dict(truncation=12, infeasible="fallback"), "trot"),
     ("SMPC-L/chebyshev/soften", "SMPC-L", dict(tightening="chebyshev", p=0.3, infeasible="soften"), "trot"),
+    ("SMPC/nan-state", "SMPC", {}, "nan"),
 ]
 LABELS = [c[0] for c in CASES]
 
@@ -63,7 +64,10 @@ def idx(label):
 
 
 def make_inputs(k=0):
-    scenes = {"trot": trotting(k), "stand": standing()}
+    nan = standing()
+    nan["x0"] = nan["x0"].copy()
+    nan["x0"][7] = np.nan
+    scenes = {"trot": trotting(k), "stand": standing(), "nan": nan}
     return {key: np.stack([scenes[c[3]][key] for c in CASES]) for key in scenes["trot"]}
 
 
@@ -214,7 +218,7 @@ def test_one_compiled_program_serves_all_presets(batch):
     assert not np.allclose(out.u_plan[idx("MPC/trot")], out.u_plan[idx("MPC-L/trot")], atol=1.0)
 
 
-@pytest.mark.parametrize("label", [lb for lb in LABELS if lb != "SMPC/untruncated"])
+@pytest.mark.parametrize("label", [lb for lb in LABELS if lb not in ("SMPC/untruncated", "SMPC/nan-state")])
 def test_qp_matches_reference_and_satisfies_constraints(batch, label):
     i = idx(label)
     out, prob = element(batch["out"], i), element(batch["prob"], i)
@@ -312,10 +316,19 @@ def test_warm_start_of_the_next_tick(batch):
     warm, _ = run(s, batch["out"].warm_start, **nxt)
     assert len(batch["traces"]) == 1  # no recompilation
     ok = np.asarray(cold.status) == qp.Status.SOLVED
-    assert ok.sum() >= len(CASES) - 1
+    assert ok.sum() == len(CASES) - 2
     np.testing.assert_array_equal(np.asarray(warm.status), np.asarray(cold.status))
     np.testing.assert_allclose(np.asarray(warm.cost)[ok], np.asarray(cold.cost)[ok], rtol=1e-5)
     assert np.sum(np.asarray(warm.iterations)) < 0.8 * np.sum(np.asarray(cold.iterations))
+
+
+def test_non_finite_state_is_recorded_not_propagated(batch):
+    out = element(batch["out"], idx("SMPC/nan-state"))
+    assert out.status == qp.Status.NON_FINITE
+    assert np.all(np.isfinite(out.grf)) and np.all(np.isfinite(out.warm_start.x))
+    np.testing.assert_allclose(out.grf[:, 2], PARAMS.mass * abs(PARAMS.gravity) / 4)  # weight split
+    assert np.isnan(out.cost)
+    assert np.sum(np.asarray(batch["out"].status) == qp.Status.SOLVED) == len(CASES) - 2
 
 
 def test_standing_outputs(batch):

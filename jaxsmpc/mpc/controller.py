@@ -321,7 +321,8 @@ def _finish(params: MPCParams, prob: Problem, sol, path, iterations, contact, fe
         path=path.astype(jnp.int32),
         cost=jnp.where(ok, cost, jnp.nan),
         prim_res=sol.prim_res,
-        warm_start=_shift(params, x, sol.y, sol.z),
+        # After a failure (certificate in y, or non-finite) the next tick starts cold.
+        warm_start=_shift(params, *(jnp.where(ok, v, 0.0) for v in (x, sol.y, sol.z))),
     )
 
 
