@@ -11,6 +11,7 @@ import importlib
 # name -> (module, one-line help). Add a line here when a benchmark lands.
 BENCHMARKS: dict[str, tuple[str, str]] = {
     "mpc": ("jaxsmpc.bench.mpc", "MPC QPs: batched build vs solve time by batch size"),
+    "qp": ("jaxsmpc.bench.qp", "QP solver: accuracy on a QP test set, CPU latency, batched throughput"),
 }
 
 
