@@ -62,8 +62,8 @@ class SimConfig:
     ls_iterations: int = 8
     cone: str = "pyramidal"
     impratio: float = 1.0
-    contact_solref: tuple[float, float] = (0.02, 1.0)
-    contact_solimp: tuple[float, float, float, float, float] = (0.9, 0.95, 0.001, 0.5, 2.0)
+    contact_solref: tuple[float, float] = (0.01, 1.0)
+    contact_solimp: tuple[float, float, float, float, float] = (0.9, 0.99, 0.001, 0.5, 2.0)
     integrator: str = "euler"
 
     def __post_init__(self):

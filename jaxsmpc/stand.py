@@ -130,9 +130,15 @@ def run(
     stand: StandConfig = StandConfig(),
     config: sim.SimConfig = sim.SimConfig(),
     chunk: float = 0.5,
+    settle: float = 0.5,
     progress=None,
 ) -> dict:
-    """Run the stand demo; returns per-trial numpy results and timings (see `main`)."""
+    """Run the stand demo; returns per-trial numpy results and timings (see `main`).
+
+    ``height`` is the final trunk height, ``min_height``/``max_height`` its extremes after the
+    first ``settle`` seconds (a jittered start has the feet at different heights, and the robot
+    settles onto all four first); ``nominal`` is the trunk height of the unjittered pose with the
+    feet just touching."""
     if not 1 <= trials <= 100000:
         raise ValueError(f"trials = {trials}: allowed 1..100000")
     if not 0.0 < duration <= 600.0:
@@ -167,11 +173,12 @@ def run(
     run_s = time.perf_counter() - t2
     tr = jax.tree_util.tree_map(lambda *x: np.concatenate(x, axis=1)[:, :ticks_total], *traces)
     sim_s = ticks_total * stand.control_dt
+    skip = min(int(round(settle / stand.control_dt)), ticks_total - 1)
     return dict(
         nominal=float(nominal),
         height=tr.height[:, -1],
-        min_height=tr.height.min(axis=1),
-        max_height=tr.height.max(axis=1),
+        min_height=tr.height[:, skip:].min(axis=1),
+        max_height=tr.height[:, skip:].max(axis=1),
         feet_in_contact=tr.foot_contact[:, -1].sum(axis=1),
         non_foot_contact=tr.non_foot_contact.any(axis=1),
         finite=tr.finite.all(axis=1),
@@ -188,12 +195,12 @@ def main(args: argparse.Namespace) -> int:
     print(f"jaxsmpc stand: HyQ joint PD + gravity compensation, {args.trials} trials, {args.duration:g} s, {jax.default_backend()}")
     r = run(args.trials, args.duration, args.scene, args.seed, args.jitter, stand, config, progress=print)
     print(f"\nnominal trunk height {r['nominal']:.4f} m (feet touching the ground)")
-    print(" trial  height [m]  error [cm]  min..max [m]      feet  other contact")
+    print(" trial  height [m]  error [cm]  min..max after 0.5 s [m]  feet  other contact")
     for i in range(r["trials"]):
         err = (r["height"][i] - r["nominal"]) * 100
         print(
             f" {i:5d}  {r['height'][i]:9.4f}  {err:+9.2f}  {r['min_height'][i]:.4f}..{r['max_height'][i]:.4f}"
-            f"    {int(r['feet_in_contact'][i])}/4   {'YES' if r['non_foot_contact'][i] else 'no'}"
+            f"            {int(r['feet_in_contact'][i])}/4   {'YES' if r['non_foot_contact'][i] else 'no'}"
         )
     worst = np.max(np.abs(r["height"] - r["nominal"]))
     ok = bool(worst < 0.02 and not r["non_foot_contact"].any() and r["finite"].all())

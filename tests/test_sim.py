@@ -52,6 +52,14 @@ def test_load_applies_config_and_keeps_contacts_few(pallets):
     assert mj.opt.timestep == 0.004 and mj.opt.iterations == 3 and mj.opt.ls_iterations == 5
     assert mj.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
     np.testing.assert_allclose(mj.geom_solref[:, 0], 0.03)
+    # the MJCF as stored carries the default config (for MuJoCo C users of the XML files)
+    raw = mujoco.MjModel.from_xml_path(str(C.model_path("pallets")))
+    default = sim.SimConfig()
+    assert raw.opt.timestep == default.timestep and raw.opt.iterations == default.iterations
+    assert raw.opt.ls_iterations == default.ls_iterations and raw.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
+    assert raw.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL and raw.opt.impratio == default.impratio
+    np.testing.assert_allclose(raw.geom_solref, np.broadcast_to(default.contact_solref, raw.geom_solref.shape))
+    np.testing.assert_allclose(raw.geom_solimp, np.broadcast_to(default.contact_solimp, raw.geom_solimp.shape))
     # every candidate contact pairs one robot geom with one terrain geom; no self-collision
     mj, m, _ = pallets
     d = mujoco.MjData(mj)

@@ -19,7 +19,9 @@ def test_stand_holds_height_for_3s(result):
     assert r["trials"] == 4 and r["sim_s"] == pytest.approx(3.0)
     assert r["finite"].all()
     np.testing.assert_array_less(np.abs(r["height"] - r["nominal"]), 0.02)
+    # after settling onto all four feet (0.5 s), the height stays within 2 cm all along
     np.testing.assert_array_less(np.abs(r["min_height"] - r["nominal"]), 0.02)
+    np.testing.assert_array_less(np.abs(r["max_height"] - r["nominal"]), 0.02)
     np.testing.assert_array_equal(r["feet_in_contact"], 4)
     assert not r["non_foot_contact"].any()
     # the nominal is the touching-feet standing height of the SRDF pose

@@ -2,9 +2,10 @@
 
 For each candidate `SimConfig` (in one process, same machine), a batch of HyQ trials on a scene:
 
-- stand: the `jaxsmpc.stand` controller (250 Hz) holds the standing pose for ``--duration`` s;
-  reported: final trunk-height error vs the touching-feet nominal, drift of the trunk height
-  over the last half of the run, deepest foot penetration, non-foot contacts, NaN;
+- stand: the `jaxsmpc.stand` controller (250 Hz) holds the standing pose for ``--duration`` s
+  from feet just touching; reported: final trunk-height error vs that nominal, drift of the
+  trunk height over the last half of the run, deepest foot penetration at the end (steady
+  state) and over the run (settling), non-foot contacts, NaN;
 - drop: the same controller after a drop of ``--drop`` m (trunk and feet lifted): deepest foot
   penetration and the trunk-height overshoot at impact, i.e. the stiff-contact stress case;
 - cost: wall time of the jitted, vmapped rollout per physics step and per simulated second
@@ -29,7 +30,6 @@ CANDIDATES: dict[str, sim.SimConfig] = {
     "2ms N4/8 mujoco-default contact": sim.SimConfig(
         timestep=0.002, contact_solref=(0.02, 1.0), contact_solimp=(0.9, 0.95, 0.001, 0.5, 2.0)
     ),
-    "2ms N4/8 ref 0.01 dmax 0.95": sim.SimConfig(timestep=0.002, contact_solref=(0.01, 1.0)),
     "2ms N4/8 ref 0.01 dmax 0.99": sim.SimConfig(timestep=0.002, **_STIFF),
     "2ms N4/8 ref 0.005 dmax 0.99": sim.SimConfig(
         timestep=0.002, contact_solref=(0.005, 1.0), contact_solimp=(0.9, 0.99, 0.001, 0.5, 2.0)
@@ -40,7 +40,6 @@ CANDIDATES: dict[str, sim.SimConfig] = {
     "2ms N1/4 ref 0.01 dmax 0.99": sim.SimConfig(timestep=0.002, iterations=1, ls_iterations=4, **_STIFF),
     "2ms N10/20 ref 0.01 dmax 0.99": sim.SimConfig(timestep=0.002, iterations=10, ls_iterations=20, **_STIFF),
     "2ms N4/8 elliptic ref 0.01 dmax 0.99": sim.SimConfig(timestep=0.002, cone="elliptic", **_STIFF),
-    "2ms CG8/8 ref 0.01 dmax 0.99": sim.SimConfig(timestep=0.002, solver="cg", iterations=8, ls_iterations=8, **_STIFF),
 }
 
 
@@ -85,18 +84,19 @@ def measure(name: str, config: sim.SimConfig, scene: str, trials: int, duration:
     _, m = sim.load(scene, config)
     terrain = scenes.terrain(scene)
     keys = jax.random.split(jax.random.PRNGKey(0), trials)
-    d = sim.reset(m, keys, terrain=terrain, joint_jitter=0.02)
-    nominal = float(sim.reset(m, keys, terrain=terrain, joint_jitter=0.0).qpos[0, 2])
+    d = sim.reset(m, keys, terrain=terrain, joint_jitter=0.0)
+    nominal = float(d.qpos[0, 2])
     ticks = int(round(duration / cfg.control_dt))
     roll = _rollout(m, cfg, ticks)
     q_des = jnp.asarray(C.STAND_JOINT_POSE, d.qpos.dtype)
     t = time.perf_counter()
     roll = roll.lower(d, q_des).compile()
     compile_s = time.perf_counter() - t
-    jax.block_until_ready(roll(d, q_des))  # warm
-    t = time.perf_counter()
-    _, (h, pen, nfc, fin) = jax.block_until_ready(roll(d, q_des))
-    run_s = time.perf_counter() - t
+    run_s = np.inf
+    for _ in range(3):  # best of 3: the machine may be shared
+        t = time.perf_counter()
+        _, (h, pen, nfc, fin) = jax.block_until_ready(roll(d, q_des))
+        run_s = min(run_s, time.perf_counter() - t)
     h, pen, nfc, fin = map(np.asarray, (h, pen, nfc, fin))
     half = ticks // 2
     # drop: same pose lifted by `drop`
@@ -108,7 +108,8 @@ def measure(name: str, config: sim.SimConfig, scene: str, trials: int, duration:
         name=name,
         err_cm=float(np.max(np.abs(h[:, -1] - nominal)) * 100),
         drift_mm=float(np.max(np.abs(h[:, -1] - h[:, half])) * 1000),
-        pen_mm=float(-np.min(pen) * 1000),
+        pen_mm=float(-np.min(pen[:, -1]) * 1000),
+        pen_max_mm=float(-np.min(pen) * 1000),
         drop_pen_mm=float(-np.min(pend) * 1000),
         drop_err_cm=float(np.max(np.abs(hd[:, -1] - nominal)) * 100),
         ok=bool(fin.all() and not nfc.any() and np.asarray(find).all() and not np.asarray(nfcd).any()),
@@ -129,14 +130,14 @@ def main(args: argparse.Namespace) -> int:
         f"{'float64' if jax.config.jax_enable_x64 else 'float32'}"
     )
     head = (
-        f"{'candidate':38s} {'err cm':>7s} {'drift mm':>8s} {'pen mm':>7s} {'drop pen':>8s} "
+        f"{'candidate':38s} {'err cm':>7s} {'drift mm':>8s} {'pen mm':>7s} {'pen max':>7s} {'drop pen':>8s} "
         f"{'drop err':>8s} {'ok':>3s} {'us/step':>8s} {'wall s/sim s':>12s} {'compile s':>9s}"
     )
     print(head)
     for n in names:
         r = measure(n, CANDIDATES[n], args.scene, args.trials, args.duration, args.drop)
         print(
-            f"{r['name']:38s} {r['err_cm']:7.2f} {r['drift_mm']:8.2f} {r['pen_mm']:7.2f} "
+            f"{r['name']:38s} {r['err_cm']:7.2f} {r['drift_mm']:8.2f} {r['pen_mm']:7.2f} {r['pen_max_mm']:7.2f} "
             f"{r['drop_pen_mm']:8.2f} {r['drop_err_cm']:8.2f} {'yes' if r['ok'] else 'NO':>3s} "
             f"{r['us_per_step']:8.0f} {r['s_per_sim_s']:12.3f} {r['compile_s']:9.1f}",
             flush=True,

@@ -207,7 +207,8 @@ def scene_xml(c: Course | str) -> str:
   </asset>
   <default>
     <default class="terrain">
-      <geom contype="0" conaffinity="1" condim="3" friction="{f}" group="0"/>
+      <geom contype="0" conaffinity="1" condim="3" friction="{f}" group="0"
+            solref="0.01 1" solimp="0.9 0.99 0.001 0.5 2"/>
     </default>
   </default>
 
