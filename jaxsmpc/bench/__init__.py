@@ -12,6 +12,7 @@ import importlib
 BENCHMARKS: dict[str, tuple[str, str]] = {
     "mpc": ("jaxsmpc.bench.mpc", "MPC QPs: batched build vs solve time by batch size"),
     "qp": ("jaxsmpc.bench.qp", "QP solver: accuracy on a QP test set, CPU latency, batched throughput"),
+    "physics": ("jaxsmpc.bench.physics", "physics timestep/solver/contact settings: stability, penetration, cost"),
 }
 
 
