@@ -29,15 +29,32 @@ def test_stand_holds_height_for_3s(result):
 
 
 def test_gravity_compensation_carries_the_weight():
-    _, m = sim.load("flat")
-    d = sim.reset(m, jax.random.split(jax.random.PRNGKey(0), 4))  # same shapes as the demo's reset
+    import mujoco
+    from mujoco import mjx
+
+    mj, m = sim.load("flat")
+    md = mujoco.MjData(mj)
+    md.qpos[:] = np.concatenate([[0, 0, 0.6, 1, 0, 0, 0], C.STAND_JOINT_POSE])
+    mujoco.mj_forward(mj, md)  # at rest: qfrc_bias is the gravity force
+    d = mjx.put_data(mj, md)
 
     @jax.jit
     def forces(d):
         jc = stand.foot_jacobians(m, d)
-        return jnp.linalg.pinv(jc[:, :6].T) @ d.qfrc_bias[:6]
+        return jnp.linalg.pinv(jc[:, :6].T) @ d.qfrc_bias[:6], stand.gravity_compensation(m, d), jc
 
-    f = forces(jax.tree_util.tree_map(lambda x: x[0], d))
+    f, tau_g, jc_mjx = forces(d)
+    # the joint torques that produce those foot forces balance the joint rows of the bias
+    feet = [md.site(s).xpos for s in C.FOOT_SITES]
+    jc = []
+    for p, leg in zip(feet, C.LEGS):
+        jacp = np.zeros((3, mj.nv))
+        mujoco.mj_jac(mj, md, jacp, None, p, mj.body(C.LEG_BODIES[leg][2]).id)
+        jc.append(jacp)
+    jc = np.concatenate(jc)  # MuJoCo C's foot Jacobians
+    np.testing.assert_allclose(jc_mjx, jc, atol=1e-12)
+    np.testing.assert_allclose(jc[:, :6].T @ np.asarray(f), md.qfrc_bias[:6], atol=1e-9)  # base rows
+    np.testing.assert_allclose(jc[:, 6:].T @ np.asarray(f) + np.asarray(tau_g), md.qfrc_bias[6:], atol=1e-9)
     fz = f.reshape(4, 3)[:, 2]
     # ground pushes up on the feet with the whole weight (qfrc_bias at rest = gravity)
     assert float(fz.sum()) == pytest.approx(C.TOTAL_MASS * C.GRAVITY, rel=1e-6)
