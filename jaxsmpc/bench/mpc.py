@@ -29,6 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="batch sizes (robots per batch) to time")  # fmt: skip
     parser.add_argument("--repeat", type=int, default=5, help="timed runs per batch size (median reported)")
     parser.add_argument("--eps", type=float, default=None, help="ADMM eps_abs = eps_rel (default: MPCParams')")
+    parser.add_argument("--kkt-solver", choices=["cholesky", "inverse"], default=None,
+                        help="ADMM linear-system method (default: MPCParams'; 'inverse' suits large GPU batches)")  # fmt: skip
     parser.add_argument("--reference", type=int, default=8,
                         help="QPs solved one by one by the reference solver (Clarabel); 0 = skip")  # fmt: skip
     parser.add_argument("--seed", type=int, default=0)
@@ -90,6 +92,10 @@ def main(args: argparse.Namespace) -> int:
         params = dataclasses.replace(
             params, qp_settings=dataclasses.replace(params.qp_settings, eps_abs=args.eps, eps_rel=args.eps)
         )
+    if args.kkt_solver is not None:
+        params = dataclasses.replace(
+            params, qp_settings=dataclasses.replace(params.qp_settings, kkt_solver=args.kkt_solver)
+        )
     dtype = jnp.zeros(()).dtype
     device = jax.devices()[0]
     info = dict(
@@ -106,8 +112,9 @@ def main(args: argparse.Namespace) -> int:
     solve_all = jax.jit(lambda s, *a: mpc.solve_batch(params, s, *a))
 
     rows = []
-    header = (f"{'batch':>6} {'build ms':>10} {'solve ms':>10} {'total ms':>10} {'build/solve':>11} "
+    header = (f"{'batch':>6} {'build ms':>17} {'solve ms':>19} {'total ms':>19} {'build/solve':>11} "
               f"{'µs/robot':>9} {'iters mean/max':>15} {'solved':>7} {'compile s':>9}")  # fmt: skip
+    print("times: median | best of --repeat runs (on a shared machine, best is the cleaner figure)")
     print(header)
     for b in args.batch:
         sc = scenes(b, args.seed)
@@ -121,14 +128,15 @@ def main(args: argparse.Namespace) -> int:
         row = dict(
             batch=b, build_s=t_build, solve_s=t_solve, total_s=t_total,
             build_min_s=m_build, solve_min_s=m_solve, total_min_s=m_total,
-            build_fraction=t_build / (t_build + t_solve),
-            us_per_robot=1e6 * t_total / b, iters_mean=float(iters.mean()), iters_max=int(iters.max()),
-            solved_fraction=solved, compile_s=c_build - t_build + c_solve - t_solve + c_total - t_total,
+            build_fraction=m_build / (m_build + m_solve),
+            us_per_robot=1e6 * m_total / b, iters_mean=float(iters.mean()), iters_max=int(iters.max()),
+            solved_fraction=solved, compile_s=max(0.0, c_build - m_build + c_solve - m_solve + c_total - m_total),
         )  # fmt: skip
         rows.append(row)
-        print(f"{b:>6} {1e3 * t_build:>10.2f} {1e3 * t_solve:>10.2f} {1e3 * t_total:>10.2f} "
-              f"{t_build / t_solve:>11.3f} {row['us_per_robot']:>9.1f} "
-              f"{row['iters_mean']:>8.0f}/{row['iters_max']:<6d} {solved:>7.2f} {row['compile_s']:>9.1f}")  # fmt: skip
+        print(f"{b:>6} {1e3 * t_build:>8.2f} |{1e3 * m_build:>7.2f} {1e3 * t_solve:>9.2f} |{1e3 * m_solve:>8.2f} "
+              f"{1e3 * t_total:>9.2f} |{1e3 * m_total:>8.2f} {m_build / m_solve:>11.3f} "
+              f"{1e6 * m_total / b:>9.1f} {row['iters_mean']:>8.0f}/{row['iters_max']:<6d} {solved:>7.2f} "
+              f"{row['compile_s']:>9.1f}")  # fmt: skip
 
     ref = None
     if args.reference > 0:
