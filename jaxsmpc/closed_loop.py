@@ -42,14 +42,21 @@ from sims import scenes
 from sims.hyq import constants as hyq
 
 
+# State weights of the closed loop: eq 86's, except the horizontal position and velocity weights
+# (1 in eq 86, 20 here). With eq 86's weights the MPC trades horizontal velocity for attitude and
+# the trot drifts until it falls (measured on flat ground, see the module's tests).
+Q_WALK = (200.0, 200.0, 50.0, 20.0, 20.0, 50.0, 1.0, 1.0, 1.0, 20.0, 20.0, 50.0)
+
+
 @dataclasses.dataclass(frozen=True)
 class LoopConfig:
     """Static settings of the closed loop (one compiled program per distinct config).
 
     course: 'pallets' or 'flat'; duration: time limit of a trial [s] (rounded up to whole ticks);
-    leg_rate: leg-control rate [Hz] (250 in the thesis), an integer divisor of 1/Ts·… such that
-    Ts·leg_rate and 1/(leg_rate·timestep) are integers; mpc: `jaxsmpc.mpc.MPCParams` (Ts, N, ...);
-    sim: `jaxsmpc.sim.SimConfig`; gait, footholds, legs: parameters of those modules.
+    leg_rate: leg-control rate [Hz] (250 in the thesis), such that Ts·leg_rate and
+    1/(leg_rate·timestep) are integers; mpc: `jaxsmpc.mpc.MPCParams` (Ts, N, ...; default: eq 86
+    with the `Q_WALK` state weights); sim: `jaxsmpc.sim.SimConfig`; gait, footholds, legs:
+    parameters of those modules.
     com_height: CoM height above the plane fitted under the feet [m]; step_height: swing apex
     above the highest of lift-off, touchdown and the terrain in between [m]; lateral_anchor: hold
     the reference's world y at the start value (a straight course) instead of eq 31's r_y;
@@ -64,7 +71,7 @@ class LoopConfig:
     course: str = "pallets"
     duration: float = 45.0
     leg_rate: float = 250.0
-    mpc: mpc.MPCParams = dataclasses.field(default_factory=mpc.MPCParams)
+    mpc: mpc.MPCParams = dataclasses.field(default_factory=lambda: mpc.MPCParams(Q=Q_WALK))
     sim: sim.SimConfig = dataclasses.field(default_factory=sim.SimConfig)
     gait: gt.GaitParams = dataclasses.field(default_factory=gt.GaitParams)
     footholds: fh.FootholdParams = dataclasses.field(default_factory=fh.FootholdParams)
@@ -166,7 +173,10 @@ def _standing_static(geom: lg.LegGeometry, mj_model) -> _Static:
     trunk = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_BODY, hyq.TRUNK_BODY)
     com = np.array(d.subtree_com[trunk]) - np.array(d.qpos[:3])
     feet = np.asarray(lg.forward_kinematics(geom, jnp.asarray(hyq.STAND_JOINT_POSE.reshape(4, 3))))
-    return _Static(neutral=feet[:, :2] - com[None, :2], com_offset=com)
+    # The neutral points are the standing feet centred on the CoM: HyQ's CoM sits ~4 cm ahead of
+    # the hips' centre, and in a trot's diagonal support the CoM must stay on the support line
+    # (no GRF has a moment about it), so footholds centred on the hips make it fall forward.
+    return _Static(neutral=feet[:, :2] - feet[:, :2].mean(axis=0, keepdims=True), com_offset=com)
 
 
 # --------------------------------------------------------------------------------------------
@@ -449,7 +459,20 @@ def _program(cfg: LoopConfig, diagnostics: bool = False):
 
 
 def _scan_ticks(tick, carry, trial, ticks):
-    return jax.lax.scan(lambda c, _: tick(c, trial), carry, None, length=ticks)
+    """Scan ``tick`` over the ticks; once every trial of the batch has ended, the remaining ticks
+    skip the controller and the physics (a batch-level `lax.cond`) and log invalid rows."""
+    _, row_shape = jax.eval_shape(tick, carry, trial)
+
+    def skip(c):
+        row = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), row_shape)
+        row["valid"] = jnp.zeros_like(row["valid"])
+        row["omega_pred"] = jnp.full_like(row["omega_pred"], jnp.nan)
+        return c, row
+
+    def body(c, _):
+        return jax.lax.cond(jnp.all(c.done), skip, lambda cc: tick(cc, trial), c)
+
+    return jax.lax.scan(body, carry, None, length=ticks)
 
 
 def _last_valid(valid):
