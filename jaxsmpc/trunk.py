@@ -146,7 +146,7 @@ class QP(NamedTuple):
 class TrunkOutput(NamedTuple):
     """Result for one robot (leading batch axes in front when batched)."""
 
-    tau: jax.Array  # (12,) τ_tc in leg order (swing legs: the QP's value, not meant to be applied)
+    tau: jax.Array  # (12,) τ_tc in leg order, within ±torque_limit (swing legs: the QP's value, not applied)
     vdot: jax.Array  # (18,) v̇
     force: jax.Array  # (4, 3) F, world frame (swing feet 0)
     wrench: jax.Array  # (6,) W_com = G F of the solution [torque; force]
@@ -285,7 +285,8 @@ def solve(params: TrunkParams, m: mjx.Model, d: mjx.Data, grf, stance, ddq_d, le
     tau_qp = joint_torques(dyn, vdot, force)
     tau_jt = dyn.h[6:18] - dyn.Jc[:, 6:18].T @ grf.reshape(12)
     tau = jnp.where(ok, tau_qp, tau_jt)
-    tau = jnp.where(jnp.isfinite(tau), tau, 0.0)
+    # a MAX_ITER iterate (or the fallback) may exceed the limits the QP would hold: clip
+    tau = jnp.clip(jnp.where(jnp.isfinite(tau), tau, 0.0), -params.torque_limit, params.torque_limit)
     return TrunkOutput(tau=tau, vdot=vdot, force=force.reshape(4, 3), wrench=prob.G @ force, wrench_d=prob.w_d,
                        status=sol.status, iterations=sol.iterations, fallback=~ok)
 
