@@ -1,43 +1,143 @@
-"""`jaxsmpc bench closed-loop`: simulated robot-seconds per wall-second of the closed loop, by batch.
+"""`jaxsmpc bench closed-loop`: throughput of the full closed loop by batch size, with its split.
 
-Every batch size runs the same course and duration in one process, batch 1 first as the baseline;
-compile time is reported separately (AOT ``lower().compile()``), and the run is timed after it.
+Per batch size, in one process: the full loop (gait, footholds, reference, batched MPC/SMPC QP,
+250 Hz leg control, MJX physics) on a mix of the six controller presets; then, as the baselines
+that bound it, the same number of bare MJX physics steps (joint PD towards the standing pose, no
+controller) and the same number of batched MPC solves (`jaxsmpc.mpc.solve_batch` on trotting
+robots, split into QP build and QP solve). Reported: simulated robot-seconds per wall-second,
+physics steps/s, QPs/s, the share of the loop's time that physics and the MPC explain, compile
+time (ahead-of-time ``lower().compile()``) and the compiled program's device memory per trial.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
+import os
 import time
 
-import jax
 import numpy as np
 
+PRESETS = ("MPC", "MPC-C", "SMPC", "MPC-L", "MPC-CL", "SMPC-L")
 
-def add_arguments(parser) -> None:
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--course", default="flat", choices=["flat", "pallets"])
     parser.add_argument("--duration", type=float, default=2.0, help="simulated seconds per trial")
-    parser.add_argument("--batch", default="1,4", help="comma-separated batch sizes (1 is the baseline)")
+    parser.add_argument("--batch", type=int, nargs="+", default=[1, 4], help="batch sizes")
+    parser.add_argument("--no-split", action="store_true", help="time the full loop only")
+    parser.add_argument("--json", metavar="FILE", default=None, help="also write the figures as JSON")
 
 
-def main(args) -> int:
-    from jaxsmpc import closed_loop as cl
+def _timed_compile(fn, *args):
+    t0 = time.perf_counter()
+    compiled = fn.lower(*args).compile()
+    return compiled, time.perf_counter() - t0
+
+
+def _run(compiled, *args):
+    import jax
+
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(compiled(*args))
+    return out, time.perf_counter() - t0
+
+
+def _memory_bytes(compiled) -> float:
+    try:
+        ma = compiled.memory_analysis()
+        return float(ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes)
+    except Exception:  # not every backend reports it
+        return float("nan")
+
+
+def _physics_program(cfg, m, steps: int):
+    """Bare MJX: `steps` physics steps of a joint PD towards the standing pose, batched."""
+    import jax
+    import jax.numpy as jnp
+
     from jaxsmpc import sim
+    from sims.hyq import constants as hyq
 
-    sizes = sorted({int(b) for b in args.batch.split(",")} | {1})
+    q_des = jnp.asarray(hyq.STAND_JOINT_POSE)
+
+    def one(d):
+        def body(d, _):
+            q, qd = d.qpos[7:], d.qvel[6:]
+            tau = 300.0 * (q_des - q) - 10.0 * qd
+            return sim.step(m, d, tau), None
+
+        d, _ = jax.lax.scan(body, d, None, length=steps)
+        return d.qpos
+
+    return jax.jit(jax.vmap(one))
+
+
+def main(args: argparse.Namespace) -> int:
+    import jax
+    import jax.numpy as jnp
+
+    from jaxsmpc import closed_loop as cl
+    from jaxsmpc import mpc, sim
+    from jaxsmpc.bench import mpc as bmpc
+
+    if any(b < 1 for b in args.batch) or args.duration <= 0:
+        raise SystemExit("--batch sizes must be >= 1 and --duration > 0")
     cfg = cl.LoopConfig(course=args.course, duration=args.duration)
     run, _, m, terrain = cl._program(cfg)
-    print(f"closed loop on {args.course}, {cfg.ticks} ticks of {cfg.mpc.ts * 1e3:g} ms, device {jax.devices()[0]}")
-    print(f"{'batch':>6s} {'compile[s]':>11s} {'run[s]':>8s} {'robot-s/wall-s':>15s} {'vs batch 1':>11s}")
-    base = None
-    for b in sizes:
-        cols = cl.course_settings(["MPC"], b, args.course)
+    ticks = cfg.ticks
+    phys_steps = ticks * cfg.leg_steps * cfg.physics_substeps
+    dev = jax.devices()[0]
+    info = dict(backend=jax.default_backend(), device=str(dev.device_kind), dtype=str(jnp.zeros(()).dtype),
+                jax=jax.__version__, cpu_count=os.cpu_count(), course=args.course, duration=args.duration,
+                ticks=ticks, physics_steps_per_trial=phys_steps, timestep=float(m.opt.timestep))  # fmt: skip
+    print(f"jaxsmpc bench closed-loop — {info['backend']} ({info['device']}), {info['dtype']}, "
+          f"{args.course}, {args.duration:g} s per trial = {ticks} MPC ticks, {phys_steps} physics steps")
+    print(f"{'batch':>6} {'compile s':>9} {'run s':>8} {'robot-s/s':>10} {'phys steps/s':>13} {'QP/s':>9} "
+          f"{'MiB/trial':>9} {'QP it':>10} | {'bare phys s':>11} {'MPC build s':>11} {'MPC solve s':>11} {'explained':>9}")
+    solve_all = jax.jit(lambda s, *a: mpc.solve_batch(cfg.mpc, s, *a))
+    build = jax.jit(jax.vmap(lambda s, *a: mpc.build_qp(cfg.mpc, s, *a)))
+    rows = []
+    for b in args.batch:
+        cols = cl.course_settings(list(PRESETS), max(1, -(-b // len(PRESETS))), args.course)
+        cols = {k: np.asarray(v)[:b] for k, v in cols.items()}
         trial, keys = cl.trial_inputs(cfg, cols)
         data0 = sim.reset(m, keys, terrain=terrain)
-        t0 = time.perf_counter()
-        compiled = run.lower(trial, data0).compile()
-        t1 = time.perf_counter()
-        jax.block_until_ready(compiled(trial, data0))
-        t2 = time.perf_counter()
-        rate = b * cfg.ticks * cfg.mpc.ts / (t2 - t1)
-        base = rate if base is None else base
-        print(f"{b:>6d} {t1 - t0:>11.1f} {t2 - t1:>8.2f} {rate:>15.3f} {rate / base:>10.2f}x")
+        compiled, t_compile = _timed_compile(run, trial, data0)
+        log, t_run = _run(compiled, trial, data0)
+        valid = np.asarray(log.valid)
+        sim_s = float(valid.sum()) * cfg.mpc.ts  # ticks actually simulated (fallen trials stop)
+        row = dict(batch=b, compile_s=t_compile, run_s=t_run, robot_s_per_s=sim_s / t_run,
+                   physics_steps_per_s=sim_s / cfg.mpc.ts * cfg.leg_steps * cfg.physics_substeps / t_run,
+                   qp_per_s=float(valid.sum()) / t_run, mem_mib_per_trial=_memory_bytes(compiled) / b / 2**20,
+                   simulated_fraction=float(valid.mean()),
+                   qp_iters_mean=float(np.asarray(log.qp_iters)[valid].mean()) if valid.any() else float("nan"),
+                   qp_iters_max=int(np.asarray(log.qp_iters)[valid].max()) if valid.any() else 0)  # fmt: skip
+        if not args.no_split:
+            phys = _physics_program(cfg, m, phys_steps)
+            pc, _ = _timed_compile(phys, data0)
+            _, t_phys = _run(pc, data0)
+            sc = bmpc.scenes(b, 0)
+            inputs = [jnp.asarray(sc[k]) for k in ("x0", "x_ref", "theta_ref", "contact", "feet")]
+            sc_c, _ = _timed_compile(solve_all, trial.settings, *inputs)
+            bc, _ = _timed_compile(build, trial.settings, *inputs)
+            _run(sc_c, trial.settings, *inputs)
+            _, t_mpc = _run(sc_c, trial.settings, *inputs)
+            _, t_build = _run(bc, trial.settings, *inputs)
+            t_mpc_all, t_build_all = t_mpc * ticks, t_build * ticks
+            row.update(bare_physics_s=t_phys, mpc_build_s=t_build_all, mpc_solve_s=max(t_mpc_all - t_build_all, 0.0),
+                       explained=(t_phys + t_mpc_all) / t_run)  # fmt: skip
+        rows.append(row)
+        split = (f"{row['bare_physics_s']:>11.2f} {row['mpc_build_s']:>11.2f} {row['mpc_solve_s']:>11.2f} "
+                 f"{row['explained']:>8.0%}") if not args.no_split else ""  # fmt: skip
+        print(f"{b:>6} {t_compile:>9.1f} {t_run:>8.2f} {row['robot_s_per_s']:>10.2f} "
+              f"{row['physics_steps_per_s']:>13.0f} {row['qp_per_s']:>9.0f} {row['mem_mib_per_trial']:>9.2f} "
+              f"{row['qp_iters_mean']:>5.0f}/{row['qp_iters_max']:<4d} | {split}",
+              flush=True)  # fmt: skip
+    print("bare phys / MPC: the same number of bare MJX steps and of batched MPC solves, timed alone; "
+          "explained = their sum over the loop's run time (the rest is legs, planning, logging).")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(dict(info=info, rows=rows), fh, indent=2)
+        print(f"wrote {args.json}")
     return 0
