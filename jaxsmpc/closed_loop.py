@@ -44,7 +44,8 @@ from sims.hyq import constants as hyq
 
 # State weights of the closed loop: eq 86's, except the horizontal position and velocity weights
 # (1 in eq 86, 20 here). With eq 86's weights the MPC trades horizontal velocity for attitude and
-# the trot drifts until it falls (measured on flat ground, see the module's tests).
+# the trot drifts until it falls (measured on flat ground with the moment arms about the anchored
+# reference, see ``LoopConfig.arms_on_anchor``; not re-measured since that fix).
 Q_WALK = (200.0, 200.0, 50.0, 20.0, 20.0, 50.0, 1.0, 1.0, 1.0, 20.0, 20.0, 50.0)
 
 
@@ -62,6 +63,21 @@ class LoopConfig:
     the reference's world y at the start value (a straight course) instead of eq 31's r_y;
     leg_inertia: add the legs' wrench M_ua q̈_d to the MPC wrench (eq 55-56);
     foothold_freeze: swing progress after which a swing leg's foothold is no longer adapted.
+    arms_on_anchor: False (default): the foot moment arms p_i[k] of eq 42/74 at steps k ≥ 1 are
+    taken about eq 31's CoM reference (the measured CoM moved with the commanded velocity), also
+    when ``lateral_anchor`` holds the reference's y; True takes them about the anchored reference.
+    The arms must be about where the CoM will be: with the anchored arms, a trunk δy off the
+    anchor had every arm but the first off by δy, the MPC mispredicted the roll rate (ω_x
+    prediction error rms 0.4-1.1 rad/s against 0.04-0.05 with eq 31's arms, flat ground), the
+    lateral error fed itself and the trot fell sideways after 2.7-5.3 s.
+    start_hold: a leg whose start phase is mid-swing stays on the ground until its scheduled
+    touchdown (`jaxsmpc.gait.start_hold`) instead of jumping to the middle of its swing (at start
+    phase 0.75 that jump threw HyQ after 0.64 s).
+    foothold_rigid_velocity: the footholds' velocity terms (eq 26, 28 and the velocity feedback)
+    use the CoM velocity of the rigid trunk (trunk twist at the CoM) instead of the whole-body CoM
+    velocity, which carries the swing legs' momentum (up to ~0.3 m/s in a swing; with it the first
+    steps after the start overshoot their footholds, roll reaches 0.17 rad and touchdowns miss by
+    up to 3.3 cm). The MPC's state keeps the whole-body CoM velocity.
     Noise on the state the controller sees (std per component; 0 = ground truth): noise_omega
     [rad/s], noise_vel [m/s], noise_theta [rad], noise_pos [m].
     Fall: trunk height above the terrain below ``fall_height`` [m], |roll| or |pitch| above
@@ -81,6 +97,9 @@ class LoopConfig:
     lateral_anchor: bool = True
     leg_inertia: bool = False
     foothold_freeze: float = 0.6
+    arms_on_anchor: bool = False
+    start_hold: bool = True
+    foothold_rigid_velocity: bool = True
     noise_omega: float = 0.0
     noise_vel: float = 0.0
     noise_theta: float = 0.0
@@ -217,9 +236,8 @@ def _leg_step(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_phas
     """One 250 Hz leg-control step of one trial followed by its physics substeps."""
     g = cfg.gait
     d = carry.data
-    phase = gt.leg_phases(g, carry.t, start_phase)
-    stance = gt.in_stance(g, phase)
-    s = gt.swing_progress(g, phase)
+    hold = gt.start_hold(g, start_phase) if cfg.start_hold else None
+    _, stance, s, _ = gt.schedule(g, carry.t, start_phase, hold)
     q = d.qpos[7:19].reshape(4, 3)
     dq = d.qvel[6:18].reshape(4, 3)
     base = d.qpos[0:3]
@@ -292,19 +310,22 @@ def _plan(cfg: LoopConfig, geom, static: _Static, m, terrain, carry: Carry, spee
     pos = obs.com_pos + cfg.noise_pos * jax.random.normal(k3, (3,), dt)
     vel = obs.com_vel + cfg.noise_vel * jax.random.normal(k4, (3,), dt)
     yaw = theta[2]
+    # footholds: velocity of the CoM as a point of the rigid trunk (the swing legs' momentum, up to
+    # 0.3 m/s of the whole-body CoM velocity in a swing, left out; measurement noise kept)
+    vel_fh = vel
+    if cfg.foothold_rigid_velocity:
+        vel_fh = obs.base_vel + jnp.cross(obs.omega, obs.com_pos - obs.base_pos) + (vel - obs.com_vel)
     x0 = jnp.concatenate([theta, pos, omega, vel])
 
-    phase = gt.leg_phases(g, carry.t, start_phase)
-    stance = gt.in_stance(g, phase)
-    s = gt.swing_progress(g, phase)
-    contact = gt.contact_sequence(g, carry.t, start_phase, n, ts, whole_interval=True)  # (N, 4)
-    dt_td = gt.time_to_touchdown(g, phase)  # (4,)
+    hold = gt.start_hold(g, start_phase) if cfg.start_hold else None
+    _, stance, s, dt_td = gt.schedule(g, carry.t, start_phase, hold)  # dt_td: time to the next touchdown
+    contact = gt.contact_sequence(g, carry.t, start_phase, n, ts, whole_interval=True, hold=hold)  # (N, 4)
 
     # footholds (eq 26-28) around the neutral points under the hips, horizontal frame
     v_cmd = jnp.stack([speed, jnp.zeros_like(speed)])
     rz = _rot_z(yaw)
     neutral = pos[None, :2] + jnp.asarray(static.neutral) @ rz.T
-    nominal = fh.nominal_footholds(neutral, vel[:2], v_cmd, dt_td, g.stance_time, cfg.footholds.raibert_gain)
+    nominal = fh.nominal_footholds(neutral, vel_fh[:2], v_cmd, dt_td, g.stance_time, cfg.footholds.raibert_gain)
     hip_xy = obs.base_pos[None, :2] + jnp.asarray(hyq.HIP_POSITIONS)[:, :2] @ rz.T + dt_td[:, None] * v_cmd[None]
     ground_td, _ = height_normal(nominal)
     hip_z = ground_td + cfg.com_height + (obs.base_pos[2] - obs.com_pos[2])
@@ -325,7 +346,11 @@ def _plan(cfg: LoopConfig, geom, static: _Static, m, terrain, carry: Carry, spee
     x_ref, _ = rf.com_reference(pos, yaw, v_cmd, jnp.zeros_like(speed), plane_pts, cfg.com_height, n, ts,
                                 lateral_anchor=lat)
     theta_ref = jnp.concatenate([theta[None], x_ref[:-1, 0:3]], axis=0)  # linearisation at steps 0..N-1
-    com_k = jnp.concatenate([pos[None], x_ref[:-1, 3:6]], axis=0)
+    if cfg.arms_on_anchor or not cfg.lateral_anchor:
+        x_arm = x_ref
+    else:
+        x_arm, _ = rf.com_reference(pos, yaw, v_cmd, jnp.zeros_like(speed), plane_pts, cfg.com_height, n, ts)
+    com_k = jnp.concatenate([pos[None], x_arm[:-1, 3:6]], axis=0)
     feet_rel = feet_world - com_k[:, None, :]
 
     p0 = jnp.where(stance[:, None], obs.feet, carry.liftoff)
@@ -414,7 +439,8 @@ def _program(cfg: LoopConfig, diagnostics: bool = False):
         if diagnostics:
             obs = jax.vmap(lambda dd: sim.observe(m, dd))(carry.data)
             row.update(diag_feet=obs.feet, diag_target=plan.target, diag_grf=grf,
-                       diag_stance=jax.vmap(lambda t, ph: gt.in_stance(cfg.gait, gt.leg_phases(cfg.gait, t, ph)))(
+                       diag_stance=jax.vmap(lambda t, ph: gt.schedule(
+                           cfg.gait, t, ph, gt.start_hold(cfg.gait, ph) if cfg.start_hold else None)[1])(
                            carry.t, trial.start_phase),
                        diag_foot_contact=obs.foot_contact, diag_qpos=carry.data.qpos)
         return c, row
@@ -535,17 +561,28 @@ def trial_inputs(config: LoopConfig, settings: Mapping[str, Any]) -> tuple[Trial
     return trial, keys
 
 
-def run_batch(config: LoopConfig, settings: Mapping[str, Any], diagnostics: bool = False):
+def run_batch(config: LoopConfig, settings: Mapping[str, Any], diagnostics: bool = False, start_xy=None):
     """Run a batch of closed-loop trials on ``config.course``; one row of ``settings`` per trial.
 
     settings: columns named as in `jaxsmpc.logs.TRIAL_SETTINGS` (each with a leading batch axis B;
-    missing ones take their defaults; 'preset' is required). Returns a `TickLog` of shape (B, T)
-    with T = ``config.ticks``; with ``diagnostics=True``, ``(TickLog, Diagnostics)``. Compiles once
-    per config (and batch size).
+    missing ones take their defaults; 'preset' is required). ``start_xy`` (optional (B, 2)): the
+    trunk's start position per trial [m] (default: the course start, the origin). Returns a
+    `TickLog` of shape (B, T) with T = ``config.ticks``; with ``diagnostics=True``,
+    ``(TickLog, Diagnostics)``. Compiles once per config (and batch size).
     """
     trial, keys = trial_inputs(config, settings)
+    b = keys.shape[0]
+    xy = np.zeros((b, 2)) if start_xy is None else np.asarray(start_xy, float)
+    if xy.shape != (b, 2) or not np.all(np.isfinite(xy)) or np.any(np.abs(xy) > 50.0):
+        raise ValueError(f"start_xy: expected finite (B, 2) = ({b}, 2) positions within ±50 m, got {xy.tolist()}")
     run, _, m, terrain = _program(config, bool(diagnostics))
-    data0 = sim.reset(m, keys, terrain=terrain)
+    rows = [np.nonzero(np.all(xy == u, axis=1))[0] for u in np.unique(xy, axis=0)]
+    parts = [sim.reset(m, keys[r], terrain=terrain, xy=xy[r[0]]) for r in rows]
+    if len(parts) == 1:
+        data0 = parts[0]
+    else:
+        order = np.argsort(np.concatenate(rows))
+        data0 = jax.tree.map(lambda *a: jnp.concatenate(a)[order], *parts)
     return run(trial, data0)
 
 

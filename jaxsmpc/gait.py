@@ -92,18 +92,53 @@ def time_to_liftoff(gait: GaitParams, phase):
     return jnp.where(dt > 0.0, dt, dt + gait.period)
 
 
-def contact_sequence(gait: GaitParams, t, start_phase, horizon: int, ts: float, whole_interval: bool = False):
+def start_hold(gait: GaitParams, start_phase):
+    """Per-leg time [s] until which a leg that would start mid-swing stays in stance (4,) (0 for the others).
+
+    A trial starts from a standing pose with every foot on the ground; a leg whose phase at t = 0 is
+    in swing would have to jump to the middle of its swing trajectory, so it stays on the ground
+    until its scheduled touchdown and joins the gait there (its first swing is skipped).
+    """
+    phase = leg_phases(gait, 0.0, start_phase)
+    return jnp.where(in_stance(gait, phase), 0.0, (1.0 - phase) / gait.step_frequency)
+
+
+def schedule(gait: GaitParams, t, start_phase, hold=None):
+    """(phase, stance, swing progress, time to touchdown), each (..., 4), with the start hold.
+
+    ``hold``: `start_hold` of the trial (None: no hold). A held leg is in stance, with progress 0,
+    and lands next one full cycle after its hold ends.
+    """
+    phase = leg_phases(gait, t, start_phase)
+    stance = in_stance(gait, phase)
+    s = swing_progress(gait, phase)
+    td = time_to_touchdown(gait, phase)
+    if hold is not None:
+        held = jnp.asarray(t)[..., None] < hold
+        stance = stance | held
+        s = jnp.where(held, 0.0, s)
+        td = jnp.where(held, hold - jnp.asarray(t)[..., None] + gait.period, td)
+    return phase, stance, s, td
+
+
+def contact_sequence(gait: GaitParams, t, start_phase, horizon: int, ts: float, whole_interval: bool = False,
+                     hold=None):
     """Contact sequence over the MPC horizon, sampled (ZOH) at ``t + k Ts``, k = 0..N-1 (eq 28, 52).
 
     Returns (horizon, 4) bool: True where leg i is scheduled in stance during interval k. With
     ``whole_interval`` a leg counts as in contact for interval k only if it is in stance at both
     ends of it, [t + k Ts, t + (k+1) Ts) (requires Ts < swing time): the MPC then never plans force
-    on a foot that lifts off or has not yet landed within the interval.
+    on a foot that lifts off or has not yet landed within the interval. ``hold``: `start_hold`.
     """
     tk = jnp.asarray(t) + ts * jnp.arange(horizon)
-    c = in_stance(gait, leg_phases(gait, tk, start_phase))
+
+    def at(tt):
+        c = in_stance(gait, leg_phases(gait, tt, start_phase))
+        return c if hold is None else c | (tt[:, None] < hold)
+
+    c = at(tk)
     if whole_interval:
-        c = c & in_stance(gait, leg_phases(gait, tk + ts * (1.0 - 1e-6), start_phase))
+        c = c & at(tk + ts * (1.0 - 1e-6))
     return c
 
 

@@ -22,19 +22,53 @@ def _columns(course, phases, presets=None):
     }
 
 
+# One compiled program serves every closed-loop test: a 10 s batch on the pallet scene with four
+# MPC trials (start phases 0, 0.25, 0.5, 0.75) on the flat ground 2.5 m beside the pallets (the
+# scene's ground plane is infinite and the pallets end at |y| < 0.75 m) and two trials (MPC and
+# SMPC) on the pallet course itself.
+FLAT = slice(0, 4)
+PALLETS = slice(4, 6)
+FLAT_Y = 2.5
+
+
 @pytest.fixture(scope="module")
-def flat_run():
-    cfg = cl.LoopConfig(course="flat", duration=10.0)
-    log, diag = cl.run_batch(cfg, _columns("flat", [0.0, 0.25, 0.5, 0.75]), diagnostics=True)
+def loop_run():
+    cfg = cl.LoopConfig(course="pallets", duration=10.0)
+    cols = _columns("pallets", [0.0, 0.25, 0.5, 0.75, 0.0, 0.5], ["MPC"] * 5 + ["SMPC"])
+    xy = np.zeros((6, 2))
+    xy[FLAT, 1] = FLAT_Y
+    log, diag = cl.run_batch(cfg, cols, diagnostics=True, start_xy=xy)
     jax.block_until_ready(log)
     return cfg, log, diag
 
 
-KNOWN_FALL = ("HyQ trots but falls sideways after ~3-6 s on flat ground: the lateral velocity drifts "
-              "and grows in the diagonal-support phases (see the closed-loop report)")
+def _part(tree, sl):
+    return jax.tree.map(lambda a: a[sl] if np.ndim(a) and np.shape(a)[0] == 6 else a, tree)
 
 
-@pytest.mark.xfail(reason=KNOWN_FALL, strict=False)
+@pytest.fixture(scope="module")
+def flat_run(loop_run):
+    cfg, log, diag = loop_run
+    return cfg, _part(log, FLAT), _part(diag, FLAT)
+
+
+@pytest.fixture(scope="module")
+def pallet_run(loop_run):
+    cfg, log, _ = loop_run
+    return cfg, _part(log, PALLETS)
+
+
+def test_flat_trials_start_on_flat_ground(flat_run):
+    _, log, diag = flat_run
+    feet = np.asarray(diag.feet)[np.asarray(log.valid)]  # (n, 4, 3)
+    contact = np.asarray(diag.foot_contact)[np.asarray(log.valid)]
+    np.testing.assert_allclose(np.asarray(log.pos)[:, 0, 1], FLAT_Y, atol=0.05)
+    assert np.all(np.abs(feet[..., 1] - FLAT_Y) < 0.6)  # far from the pallets (|y| < 0.75 m)
+    assert contact.sum() > 1000
+    # feet touch down on the ground plane only (pallet tops are >= 0.08 m high)
+    assert np.all(feet[..., 2][contact] < 0.03)
+
+
 def test_flat_trot_no_fall_and_speed(flat_run):
     cfg, log, _ = flat_run
     assert log.valid.shape == (4, cfg.ticks)
@@ -50,6 +84,16 @@ def test_flat_trot_no_fall_and_speed(flat_run):
     assert np.all(np.isfinite(np.asarray(log.cost)))
 
 
+def test_flat_roll_rate_predicted(flat_run):
+    # the MPC's one-tick prediction of ω matches the simulator: with moment arms about the wrong
+    # CoM (the anchored reference) the ω_x error rms was 0.4-1.1 rad/s and the trot fell sideways
+    _, log, _ = flat_run
+    v = np.asarray(log.valid)[:, 1:]
+    err = (np.asarray(log.omega_pred) - np.asarray(log.omega))[:, 1:][v]
+    rms = np.sqrt(np.mean(err**2, axis=0))
+    assert np.all(rms < 0.15), f"ω prediction error rms {rms} rad/s"
+
+
 def _touchdown_errors(log, diag, before_end: float = 1.0):
     """Horizontal touchdown errors |foot - foothold| of every swing that ended at least
     ``before_end`` seconds before its trial's outcome (a falling robot's last steps are excluded)."""
@@ -63,7 +107,6 @@ def _touchdown_errors(log, diag, before_end: float = 1.0):
     return np.linalg.norm(feet[b, k + 1, leg, :2] - target[b, k, leg, :2], axis=-1)
 
 
-@pytest.mark.xfail(reason=KNOWN_FALL, strict=False)
 def test_flat_swing_feet_land_on_footholds_for_ten_seconds(flat_run):
     _, log, diag = flat_run
     err = _touchdown_errors(log, diag, before_end=0.0)
@@ -92,14 +135,6 @@ def test_flat_log_contract(flat_run):
     np.testing.assert_allclose(np.asarray(log.vel_ref)[..., 0][v], SPEED)
     np.testing.assert_allclose(np.asarray(log.omega_hi), [[0.5, 0.4]] * b)
     assert np.asarray(log.qp_status).dtype.kind == "i"
-
-
-@pytest.fixture(scope="module")
-def pallet_run():
-    cfg = cl.LoopConfig(course="pallets", duration=6.0)
-    log = cl.run_batch(cfg, _columns("pallets", [0.0, 0.5], ["MPC", "SMPC"]))
-    jax.block_until_ready(log)
-    return cfg, log
 
 
 def test_pallet_course_runs_without_nan(pallet_run):

@@ -62,3 +62,22 @@ def test_bad_parameters_rejected():
         g.GaitParams(duty_factor=1.2)
     with pytest.raises(ValueError, match="step_frequency"):
         g.GaitParams(step_frequency=0.0)
+
+
+def test_start_hold_keeps_mid_swing_legs_down_until_their_touchdown():
+    p = g.GaitParams()
+    hold = np.asarray(g.start_hold(p, 0.75))  # LF, RH start at phase 0.75 (mid-swing)
+    np.testing.assert_allclose(hold, [0.25 / 1.4, 0.0, 0.0, 0.25 / 1.4], atol=1e-12)
+    assert np.all(np.asarray(g.start_hold(p, 0.5)) == 0.0)  # every leg starts in stance
+    t = np.array([0.0, 0.1, 0.17, 0.2])
+    _, stance, s, td = (np.asarray(a) for a in g.schedule(p, jnp.asarray(t), 0.75, jnp.asarray(hold)))
+    assert np.all(stance[:3, [0, 3]]) and np.all(s[:3, [0, 3]] == 0.0)
+    # after the hold the schedule is the plain one
+    plain = [np.asarray(a) for a in g.schedule(p, jnp.asarray(t), 0.75)]
+    np.testing.assert_array_equal(stance[3], plain[1][3])
+    np.testing.assert_allclose(td[0, 0], hold[0] + p.period)  # lands one cycle after the hold ends
+    np.testing.assert_allclose(td[:, 1], plain[3][:, 1])  # unheld legs unchanged
+    c = np.asarray(g.contact_sequence(p, 0.0, 0.75, 12, 0.04, whole_interval=True, hold=jnp.asarray(hold)))
+    c0 = np.asarray(g.contact_sequence(p, 0.0, 0.75, 12, 0.04, whole_interval=True))
+    assert np.all(c[:, 0] | ~c0[:, 0]) and np.all(c[:4, 0]) and not np.any(c0[:4, 0])
+    np.testing.assert_array_equal(c[:, 1], c0[:, 1])
