@@ -219,3 +219,76 @@ def test_mpc_shaped_qp_in_float32_reaches_the_float64_objective(hyq_batch):
         Ax = np.einsum("bij,bj->bi", np.asarray(A.todense()), np.asarray(r.x, float))
         viol = np.maximum(np.asarray(l) - Ax, Ax - np.asarray(u)).max(axis=1)
         assert np.all(viol <= 1e-3 + 1e-3 * np.abs(Ax).max(axis=1))
+
+
+def _dot_precisions(fn, *args):
+    """The precision of every dot_general in fn's jaxpr, sub-jaxprs (jit, while, cond) included."""
+    found = []
+
+    def walk(jaxpr):
+        for eqn in jaxpr.eqns:
+            if eqn.primitive.name == "dot_general":
+                found.append(eqn.params["precision"])
+            for v in eqn.params.values():
+                for sub in v if isinstance(v, (tuple, list)) else (v,):
+                    sub = getattr(sub, "jaxpr", sub)
+                    if hasattr(sub, "eqns"):
+                        walk(sub)
+
+    walk(jax.make_jaxpr(fn)(*args).jaxpr)
+    return found
+
+
+def test_every_contraction_runs_at_full_precision(hyq_batch):
+    # JAX's default float32 dot on recent GPUs is TF32 (~5e-4 relative rounding): the residuals of
+    # the 1e-3 termination test and the residual-form step must not depend on that default.
+    P, q, A, l, u = jax.tree.map(lambda a: a[:1].astype(jnp.float32), hyq_batch)
+    highest = (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)
+    for kkt in ("cholesky", "inverse"):
+        s = Settings(kkt_solver=kkt, eps_gap=1e-3, max_iter=20)
+        for a in (A, A.todense()):
+            precisions = _dot_precisions(lambda *x: solve(*x, settings=s), P, q, a, l, u)
+            assert len(precisions) >= 8
+            assert all(p == highest for p in precisions), set(precisions)
+    # BlockRows.todense copies the entries exactly (no contraction that a backend may round)
+    assert _dot_precisions(lambda b, d: BlockRows(b, d).todense(), A.blocks, A.dense) == []
+
+
+def test_float32_solved_status_holds_in_float64_for_a_gpu_built_mpc_qp():
+    """Status SOLVED on the HyQ MPC QP in float32 means OSQP eq. 24 holds in float64, for the QP
+    solved: ½xᵀPx with P's symmetric part, even when P is asymmetric at float32/TF32 level (as a
+    GPU build with TF32 products leaves SuᵀQ̄Su); the benchmark's check agrees."""
+    from jaxsmpc.bench.qp import MPC_TUNED, converged_1e3, headline_qps
+
+    (P, q, A, l, u), _ = headline_qps("mpc", 12, 5, jnp.float32)
+    P = np.asarray(P)
+    # an antisymmetric part with entries up to 2^-12·max|P| (0.6 here; this QP built with
+    # TF32-rounded products, emulated on the CPU, gets up to 0.5-1.2)
+    R = np.random.default_rng(0).uniform(-1.0, 1.0, P.shape)
+    P = (P + 2.0**-12 * np.abs(P).max() * 0.5 * (R - np.swapaxes(R, 1, 2))).astype(np.float32)
+    eps = 1e-3
+    sol = solve(jnp.asarray(P), q, A, l, u, settings=Settings(kkt_solver="inverse", eps_abs=eps, eps_rel=eps,
+                                                               **MPC_TUNED))
+    assert np.all(np.asarray(sol.status) == Status.SOLVED)
+    P64 = P.astype(np.float64)
+    Ps = 0.5 * (P64 + np.swapaxes(P64, 1, 2))
+    Ad, q64, x, y, z = (np.asarray(a, np.float64) for a in (A.todense(), q, sol.x, sol.y, sol.z))
+    nrm = lambda v: np.abs(v).max(-1)  # noqa: E731
+    Ax, Aty = np.einsum("bij,bj->bi", Ad, x), np.einsum("bij,bi->bj", Ad, y)
+
+    def ratios(PP):
+        Px = np.einsum("bij,bj->bi", PP, x)
+        prim = nrm(Ax - z) / (eps + eps * np.maximum(nrm(Ax), nrm(z)))
+        dual = nrm(Px + q64 + Aty) / (eps + eps * np.maximum(np.maximum(nrm(Px), nrm(Aty)), nrm(q64)))
+        return prim, dual
+
+    prim, dual = ratios(Ps)
+    # 1 % slack: the solver evaluates the residuals in float32 (measured within 0.2 % of the
+    # tolerance of the float64 values on this QP)
+    assert prim.max() <= 1.01 and dual.max() <= 1.01, (prim.max(), dual.max())
+    # the reported residuals are these, to float32 rounding
+    tol_p = eps + eps * np.maximum(nrm(Ax), nrm(z))
+    np.testing.assert_allclose(np.asarray(sol.prim_res), prim * tol_p, atol=0.01 * tol_p.min())
+    # the antisymmetric part matters: ‖Px + q + Aᵀy‖ on P as given fails for some element
+    assert ratios(P64)[1].max() > 1.0
+    assert np.all(converged_1e3(P, q, A.todense(), l, u, sol.x, sol.y, sol.z, eps=1.01 * eps))

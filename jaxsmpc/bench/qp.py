@@ -6,7 +6,8 @@ Parts (``--parts``), each side by side with its baselines in the same process:
             float64 and float32, next to the reference solvers' rates from the suite's CSV;
   cpu       single-QP latency against quadprog and OSQP, and batched throughput, on the HyQ MPC QP;
   gpu       throughput at ``--batches`` against vmapped jaxopt BoxOSQP and a plain dense ADMM
-            (fixed iterations, explicit inverse), float32 to 1e-3.
+            (fixed iterations, explicit inverse), float32 to 1e-3, each solver's output re-checked
+            against OSQP's eq. 24 in float64 on the host (`converged_1e3`).
 The HyQ MPC QP is built by `jaxsmpc.mpc.build_qp` (six controllers cycled, trotting robots at
 random gait phases); ``--problem synthetic`` uses `jaxsmpc.qp.problems.hyq_like_qp` instead.
 """
@@ -394,16 +395,35 @@ def plain_admm(P, q, A, l, u, iters: int, rho=0.1, sigma=1e-6, alpha=1.6):
     return x, y, z
 
 
-def converged_1e3(P, q, A, l, u, x, y, z, eps=1e-3):
-    """OSQP's termination test (eq. 24, eps_abs = eps_rel = eps) evaluated on unscaled iterates."""
-    import jax.numpy as jnp
+def converged_1e3(P, q, A, l, u, x, y, z, eps=1e-3, chunk=512):
+    """OSQP's termination test (eq. 24, eps_abs = eps_rel = eps) on unscaled iterates, per problem.
 
-    Ax, Px, Aty = A @ x, P @ x, A.T @ y
-    nrm = lambda v: jnp.max(jnp.abs(v))  # noqa: E731
-    zc = jnp.clip(Ax, l, u) if z is None else z
-    prim = nrm(Ax - zc) <= eps + eps * jnp.maximum(nrm(Ax), nrm(zc))
-    dual = nrm(Px + q + Aty) <= eps + eps * jnp.maximum(jnp.maximum(nrm(Px), nrm(Aty)), nrm(q))
-    return prim & dual & jnp.all(jnp.isfinite(x))
+    Batched (leading axis B; ``z`` may be None, then z = clip(Ax, l, u)); returns a (B,) bool
+    array. Evaluated on the host in float64, not in the solve's float32 on its device: by default
+    JAX computes float32 products on recent GPUs in TF32 (about 5e-4 relative rounding), which in
+    an ∞-norm residual of 168 terms is of the order of the 1e-3 tolerance itself. P enters as
+    ½(P + Pᵀ), the Hessian of ½xᵀPx that jaxsmpc.qp solves with: a float32 P assembled with TF32
+    products on a GPU (the MPC's SuᵀQ̄Su) is symmetric only to ~1e-3 relative, and its
+    antisymmetric part, which does not change the QP, would show up in Px.
+    """
+    P, q, A, l, u, x, y = (np.asarray(a) for a in (P, q, A, l, u, x, y))
+    z = None if z is None else np.asarray(z)
+    ok = np.zeros(q.shape[0], bool)
+    nrm = lambda v: np.max(np.abs(v), axis=-1)  # noqa: E731
+    for i in range(0, q.shape[0], chunk):
+        s = slice(i, i + chunk)
+        Pc = P[s].astype(np.float64)
+        Pc = 0.5 * (Pc + np.swapaxes(Pc, -1, -2))
+        Ac, qc, xc, yc = (a[s].astype(np.float64) for a in (A, q, x, y))
+        Ax = np.einsum("bij,bj->bi", Ac, xc)
+        Px = np.einsum("bij,bj->bi", Pc, xc)
+        Aty = np.einsum("bij,bi->bj", Ac, yc)
+        zc = np.clip(Ax, l[s], u[s]) if z is None else z[s].astype(np.float64)
+        with np.errstate(invalid="ignore"):
+            prim = nrm(Ax - zc) <= eps + eps * np.maximum(nrm(Ax), nrm(zc))
+            dual = nrm(Px + qc + Aty) <= eps + eps * np.maximum(np.maximum(nrm(Px), nrm(Aty)), nrm(qc))
+        ok[s] = prim & dual & np.all(np.isfinite(xc), axis=-1)
+    return ok
 
 
 def run_gpu(args, info, save_rows=lambda rows: None) -> dict:
@@ -417,9 +437,12 @@ def run_gpu(args, info, save_rows=lambda rows: None) -> dict:
     rows = []
     bmax = max(args.batches)
     (P, q, A, l, u), desc = headline_qps(args.problem, bmax, args.seed + 2, dt)
+    # Every solver gets the same symmetric P (a GPU build in TF32 leaves SuᵀQ̄Su asymmetric at
+    # ~1e-3 relative; jaxsmpc.qp uses ½(P + Pᵀ), the baselines would use P as given).
+    P = jax.block_until_ready(0.5 * (P + jnp.swapaxes(P, -1, -2)))
     Ad = jax.block_until_ready(A.todense())
     print(f"\n(c) throughput on {info['device']} ({info['backend']}), {desc}, float32, to 1e-3 (eps_abs = eps_rel)")
-    check = jax.jit(jax.vmap(converged_1e3))
+    host = [np.asarray(a) for a in (P, q, Ad, l, u)]  # for the float64 check on the host
 
     box = jaxopt.BoxOSQP(tol=1e-3, maxiter=1000, eq_qp_solve="lu", jit=True)
 
@@ -444,7 +467,8 @@ def run_gpu(args, info, save_rows=lambda rows: None) -> dict:
         "jaxopt BoxOSQP (vmap, maxiter 1000)":
             jax.vmap(lambda P, q, A, Ad, l, u: jaxopt_solve(P, q, Ad, jnp.maximum(l, -1e20), jnp.minimum(u, 1e20))),
     }  # fmt: skip
-    print(f"{'solver':<42} {'batch':>6} {'QP/s':>12} {'ms/batch':>10} {'converged':>10} {'iters':>7} {'compile s':>9}")
+    print("  SOLVED: the solver's own status; check: OSQP eq. 24 at 1e-3 re-evaluated in float64 on the host")
+    print(f"{'solver':<42} {'batch':>6} {'QP/s':>12} {'ms/batch':>10} {'SOLVED':>7} {'check':>7} {'iters':>7} {'compile s':>9}")
     for name, fn in solvers.items():
         f = jax.jit(fn)
         too_slow = False
@@ -467,13 +491,15 @@ def run_gpu(args, info, save_rows=lambda rows: None) -> dict:
                 xyz = out
                 conv = None
                 iters = args.baseline_iters if name.startswith("plain") else -1
-            ok = np.asarray(check(data[0], data[1], data[3], data[4], data[5], *xyz))
+            ok = converged_1e3(*(h[:b] for h in host), *xyz)
             row = dict(solver=name, batch=b, qp_per_s=b / t, ms=1e3 * t, converged=float(ok.mean()),
                        status_solved=None if conv is None else float(conv.mean()), iters_max=iters,
+                       solved_not_converged=None if conv is None else int(np.sum(conv & ~ok)),
                        compile_s=first - t)  # fmt: skip
             rows.append(row)
-            print(f"{name:<42} {b:>6} {row['qp_per_s']:>12,.0f} {row['ms']:>10.2f} {100 * row['converged']:>9.1f}% "
-                  f"{iters:>7} {row['compile_s']:>9.1f}", flush=True)  # fmt: skip
+            solved = "–" if conv is None else f"{100 * row['status_solved']:.1f}%"
+            print(f"{name:<42} {b:>6} {row['qp_per_s']:>12,.0f} {row['ms']:>10.2f} {solved:>7} "
+                  f"{100 * row['converged']:>6.1f}% {iters:>7} {row['compile_s']:>9.1f}", flush=True)  # fmt: skip
             save_rows(dict(problem=desc, rows=rows))
     return dict(problem=desc, rows=rows)
 

@@ -9,7 +9,9 @@ Precision: the working dtype is the inputs' dtype. float32 suffices to 1e-3 (abs
 relative residuals): 98 % of the mpc_qpbenchmark set and every HyQ MPC QP we generated solve
 there; in float32 the step is solved from the residuals (``Settings.residual_rhs``) so rounding
 does not floor the residuals near ε·1e3·ρ‖z‖. For 1e-6 and tighter use float64 (100 % of the
-set at 1e-6 and 1e-9). See ``jaxsmpc bench qp`` for the figures.
+set at 1e-6 and 1e-9). See ``jaxsmpc bench qp`` for the figures. Every contraction runs at
+``lax.Precision.HIGHEST``, so float32 means float32 on a GPU too, where JAX's default for float32
+products is TF32 (about 5e-4 relative rounding, the size of a 1e-3 tolerance).
 """
 
 from jaxsmpc.qp._admm import solve

@@ -26,6 +26,15 @@ _MIN_SCALING = 1e-4
 _MAX_SCALING = 1e4
 _RHO_EQ_TOL = 1e-4  # rows with u - l below this (scaled) are treated as equalities
 _TINY = 1e-30
+# Every contraction runs at full working precision. JAX's default for float32 dot products on
+# recent GPUs is TF32 (10-bit mantissa, relative rounding ~5e-4), which would put the residuals
+# of the termination test, and the residual-form step, at the level of the 1e-3 tolerance.
+_PRECISION = lax.Precision.HIGHEST
+
+
+def _dot(spec, *operands):
+    """``jnp.einsum`` at ``_PRECISION``: the one place the solver contracts arrays."""
+    return jnp.einsum(spec, *operands, precision=_PRECISION)
 
 
 # ----------------------------------------------------------------------------- structured A
@@ -35,25 +44,25 @@ _TINY = 1e-30
 def _mv(Ab, Ad, x):
     """A x, (m,)."""
     g, r, k = Ab.shape
-    xb = jnp.einsum("grk,gk->gr", Ab, x.reshape(g, k)).reshape(g * r)
-    return jnp.concatenate([xb, Ad @ x])
+    xb = _dot("grk,gk->gr", Ab, x.reshape(g, k)).reshape(g * r)
+    return jnp.concatenate([xb, _dot("ij,j->i", Ad, x)])
 
 
 def _rmv(Ab, Ad, y):
     """Aᵀ y, (n,)."""
     g, r, k = Ab.shape
     yb = y[: g * r].reshape(g, r)
-    return jnp.einsum("grk,gr->gk", Ab, yb).reshape(g * k) + Ad.T @ y[g * r :]
+    return _dot("grk,gr->gk", Ab, yb).reshape(g * k) + _dot("ij,i->j", Ad, y[g * r :])
 
 
 def _gram(Ab, Ad, rho):
     """Aᵀ diag(ρ) A, (n, n): block-diagonal part from the block rows plus the dense rows."""
     g, r, k = Ab.shape
     rb = rho[: g * r].reshape(g, r)
-    bk = jnp.einsum("grk,gr,grj->gkj", Ab, rb, Ab)
+    bk = _dot("grk,grj->gkj", Ab, rb[:, :, None] * Ab)
     eye = jnp.eye(g, dtype=Ab.dtype)
-    block = jnp.einsum("gh,gkj->gkhj", eye, bk).reshape(g * k, g * k)
-    return block + Ad.T @ (rho[g * r :, None] * Ad)
+    block = (eye[:, None, :, None] * bk[:, :, None, :]).reshape(g * k, g * k)
+    return block + _dot("ki,kj->ij", Ad, rho[g * r :, None] * Ad)
 
 
 def _row_norms(Ab, Ad):
@@ -146,7 +155,7 @@ def _factor(prob, rho_vec, s: Settings):
 
 def _kkt_solve(F, rhs, s: Settings):
     if s.kkt_solver == "inverse":
-        return F @ rhs
+        return _dot("ij,j->i", F, rhs)
     return jax.scipy.linalg.cho_solve((F, True), rhs)
 
 
@@ -159,7 +168,8 @@ def _admm_step(prob, F, rho_vec, x, z, y, s: Settings):
     Ab, Ad = prob["Ab"], prob["Ad"]
     if _residual_rhs(s, x.dtype):
         # K(x̃ − x) = −(Px + q + Aᵀy) + Aᵀρ(z − Ax): same step, right-hand side -> 0
-        r = -(prob["P"] @ x + prob["q"]) + _rmv(Ab, Ad, rho_vec * (z - _mv(Ab, Ad, x)) - y)
+        Px = _dot("ij,j->i", prob["P"], x)
+        r = -(Px + prob["q"]) + _rmv(Ab, Ad, rho_vec * (z - _mv(Ab, Ad, x)) - y)
         xt = x + _kkt_solve(F, r, s)
     else:
         rhs = s.sigma * x - prob["q"] + _rmv(Ab, Ad, rho_vec * z - y)
@@ -186,7 +196,7 @@ def _chunk(prob, F, rho_vec, x, z, y, s: Settings):
 def _residuals(prob, x, z, y):
     """Unscaled and scaled residuals and their normalisers (eq. 24)."""
     P, q, Ab, Ad, D, E, c = (prob[k] for k in ("P", "q", "Ab", "Ad", "D", "E", "c"))
-    Ax, Px, Aty = _mv(Ab, Ad, x), P @ x, _rmv(Ab, Ad, y)
+    Ax, Px, Aty = _mv(Ab, Ad, x), _dot("ij,j->i", P, x), _rmv(Ab, Ad, y)
     Einv, Dinv = 1.0 / E, 1.0 / D
     out = dict(
         prim=_inf_norm(Einv * (Ax - z)),
@@ -203,7 +213,7 @@ def _residuals(prob, x, z, y):
     )
     # duality gap xᵀPx + qᵀx + uᵀy₊ + lᵀy₋ (unscaled: all terms carry 1/c)
     l, u = prob["l"], prob["u"]
-    xPx, qx = jnp.dot(x, Px) / c, jnp.dot(q, x) / c
+    xPx, qx = _dot("i,i->", x, Px) / c, _dot("i,i->", q, x) / c
     supp = (
         jnp.sum(jnp.where(jnp.isfinite(u), u * jnp.maximum(y, 0.0), 0.0))
         + jnp.sum(jnp.where(jnp.isfinite(l), l * jnp.minimum(y, 0.0), 0.0))
@@ -232,8 +242,8 @@ def _dual_infeasible(prob, dx, s: Settings):
     D, E, c, l, u = prob["D"], prob["E"], prob["c"], prob["l"], prob["u"]
     nrm = _inf_norm(D * dx)
     tol = s.eps_dual_inf * nrm
-    pdx = _inf_norm((prob["P"] @ dx) / D) / c
-    qdx = jnp.dot(prob["q"], dx) / c
+    pdx = _inf_norm(_dot("ij,j->i", prob["P"], dx) / D) / c
+    qdx = _dot("i,i->", prob["q"], dx) / c
     adx = _mv(prob["Ab"], prob["Ad"], dx) / E
     cone = jnp.all(
         jnp.where(jnp.isfinite(u), adx <= tol, True) & jnp.where(jnp.isfinite(l), adx >= -tol, True)
@@ -351,7 +361,7 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings):
     zs = st["z"] / E
     Psan = jnp.where(finite[:, None, None], P, 0.0)
     qsan = jnp.where(finite[:, None], q, 0.0)
-    obj = 0.5 * jnp.einsum("bi,bij,bj->b", xs, Psan, xs) + jnp.einsum("bi,bi->b", qsan, xs)
+    obj = 0.5 * _dot("bi,bi->b", xs, _dot("bij,bj->bi", Psan, xs)) + _dot("bi,bi->b", qsan, xs)
     obj = jnp.where(st["status"] == Status.SOLVED, obj, jnp.where(st["status"] == Status.MAX_ITER, obj, jnp.nan))
     nan = jnp.asarray(jnp.nan, dt)
     bad = (st["status"] == Status.NON_FINITE)
@@ -372,7 +382,8 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings):
 def solve(P, q, A, l, u, *, settings: Settings | None = None, warm_start: Any = None) -> Solution:
     """Solve min ½xᵀPx + qᵀx s.t. l <= Ax <= u for one problem or a batch.
 
-    Shapes: P (..., n, n) positive semidefinite, q (..., n), A (..., m, n) dense or a
+    Shapes: P (..., n, n) positive semidefinite (only its symmetric part ½(P + Pᵀ), the Hessian of
+    ½xᵀPx, is used, also in ``dual_res``), q (..., n), A (..., m, n) dense or a
     :class:`BlockRows`, l and u (..., m) (l = u for equalities, ±inf or |·| >= settings.infinity
     for absent bounds). Leading batch axes broadcast against each other. The working precision
     is the dtype of the inputs (float32 or float64). ``warm_start``: a :class:`Solution` or a

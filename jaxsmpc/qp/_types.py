@@ -13,7 +13,7 @@ class Status(enum.IntEnum):
     """Per-problem outcome of :func:`jaxsmpc.qp.solve` (an int32 array in the solution)."""
 
     UNSOLVED = 0  #: never checked (only seen if ``max_iter`` < ``check_every``)
-    SOLVED = 1  #: scaled absolute + relative residuals below tolerance
+    SOLVED = 1  #: unscaled residuals below eps_abs + eps_rel·(their norms), OSQP eq. 24
     MAX_ITER = 2  #: iteration cap reached before convergence
     PRIMAL_INFEASIBLE = 3  #: certificate y with Aᵀy ≈ 0, uᵀy₊ + lᵀy₋ < 0 (or some l > u)
     DUAL_INFEASIBLE = 4  #: certificate x with Px ≈ 0, qᵀx < 0, Ax in the recession cone
@@ -46,8 +46,9 @@ class BlockRows(NamedTuple):
         blocks = jnp.asarray(self.blocks)
         *batch, g, r, k = blocks.shape
         eye = jnp.eye(g, dtype=blocks.dtype)
-        # (..., g, r, h, k): row block g, column block h
-        full = jnp.einsum("gh,...grk->...grhk", eye, blocks)
+        # (..., g, r, h, k): row block g, column block h. A broadcast product, not an einsum, so
+        # that no backend rounds the entries (a float32 einsum may run in TF32 on a GPU).
+        full = eye[:, None, :, None] * blocks[..., :, :, None, :]
         full = full.reshape(*batch, g * r, g * k)
         return jnp.concatenate([full, jnp.asarray(self.dense, blocks.dtype)], axis=-2)
 
@@ -134,7 +135,8 @@ class Solution(NamedTuple):
     x: (..., n) primal solution; y: (..., m) multipliers of l <= Ax <= u (y_i > 0 at an active
     upper bound, < 0 at an active lower bound, so Px + q + Aᵀy = 0); z: (..., m) = Ax projected
     on [l, u]. status: (...) int32 :class:`Status`; iterations: (...) int32; prim_res, dual_res:
-    (...) unscaled ∞-norm residuals ‖Ax − z‖∞ and ‖Px + q + Aᵀy‖∞; objective: ½xᵀPx + qᵀx;
+    (...) unscaled ∞-norm residuals ‖Ax − z‖∞ and ‖Px + q + Aᵀy‖∞ (P: its symmetric part) of the
+    returned x, y, z, the ones the termination test saw; objective: ½xᵀPx + qᵀx;
     rho: (...) final scalar ρ; refactorizations: (...) number of KKT factorisations. On a
     certificate status, x (dual infeasible) or y (primal infeasible) holds the certificate.
     """
