@@ -23,12 +23,17 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def _configure_jax(precision: str) -> None:
+def _configure_jax(precision: str, matmul: str = "highest") -> None:
     import jax
 
     if precision == "auto":
         precision = "float64" if jax.default_backend() == "cpu" else "float32"
     jax.config.update("jax_enable_x64", precision == "float64")
+    # GPUs compute float32 matrix products in TF32 by default (~5e-4 relative rounding): the
+    # MPC's condensed P = Suᵀ Q̄ Su came out visibly asymmetric that way, and the prediction of
+    # eq 63 loses digits. "highest" keeps float32 products float32.
+    if matmul != "default":
+        jax.config.update("jax_default_matmul_precision", matmul)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -39,6 +44,12 @@ def main(argv: list[str] | None = None) -> int:
         default="auto",
         help="JAX floating point precision (auto: float64 on CPU, float32 on GPU)",
     )
+    parser.add_argument(
+        "--matmul-precision",
+        choices=["highest", "high", "default"],
+        default="highest",
+        help="float32 matrix-product precision (highest: true float32; default: the backend's, TF32 on recent GPUs)",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name, (module, help_) in COMMANDS.items():
@@ -46,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
         p.set_defaults(_module=module)
         importlib.import_module(module).add_arguments(p)
     args = parser.parse_args(argv)
-    _configure_jax(args.precision)
+    _configure_jax(args.precision, args.matmul_precision)
     return int(importlib.import_module(args._module).main(args) or 0)
 
 

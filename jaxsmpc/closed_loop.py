@@ -34,9 +34,10 @@ from mujoco import mjx
 from jaxsmpc import footholds as fh
 from jaxsmpc import gait as gt
 from jaxsmpc import legs as lg
-from jaxsmpc import mpc
+from jaxsmpc import mpc, qp
 from jaxsmpc import reference as rf
 from jaxsmpc import sim
+from jaxsmpc import trunk as tc
 from jaxsmpc.logs import TRIAL_SETTINGS, Outcome, TickLog
 from sims import scenes
 from sims.hyq import constants as hyq
@@ -49,6 +50,23 @@ from sims.hyq import constants as hyq
 Q_WALK = (200.0, 200.0, 50.0, 20.0, 20.0, 50.0, 1.0, 1.0, 1.0, 20.0, 20.0, 50.0)
 
 
+# ADMM settings of the closed loop's MPC QP: `jaxsmpc.qp.Settings`' defaults at eps 1e-4 with a
+# real-time budget of 1000 iterations per tick (`jaxsmpc.mpc.MPCParams` allows 4000), warm-started
+# from the previous tick's shifted solution. A batch's solve waits for its slowest element, so the
+# budget bounds every tick's time on a GPU. A tick that hits it records Status.MAX_ITER and applies
+# the step of the latest converged plan that falls on that tick: an unconverged ADMM iterate can be
+# far off (with a 200-iteration budget, such iterates applied as GRFs at ticks 3-5 threw 2 of 10
+# pallet-course starts within 0.9 s). Measured alternatives (CPU, float64): scaling 1 and ρ = 0.01
+# cut the iterations per tick from 86 to 31 on flat-ground trots, but the trot then leaves the
+# flat-ground test's bounds (attitude > 0.15 rad, ω prediction rms > 0.15 rad/s). With eq 86's
+# R = 1e-10 the cost is nearly flat along force distributions of equal wrench (first-step GRFs of
+# 1e-4 solutions differ from Clarabel's by 39 N on average, 180 N at worst, on 16 trotting robots),
+# so the GRFs applied depend on the solver's path; R = 1e-5 (on u − u_g, `MPCParams.R_about_weight`)
+# fixes that (within 4 N after 20 iterations) but took authority from the attitude control: 0 of
+# 10 MPC trials reached the pallet course's goal, falling earlier than with R = 1e-10.
+LOOP_QP = qp.Settings(eps_abs=1e-4, eps_rel=1e-4, max_iter=1000)
+
+
 @dataclasses.dataclass(frozen=True)
 class LoopConfig:
     """Static settings of the closed loop (one compiled program per distinct config).
@@ -56,13 +74,22 @@ class LoopConfig:
     course: 'pallets' or 'flat'; duration: time limit of a trial [s] (rounded up to whole ticks);
     leg_rate: leg-control rate [Hz] (250 in the thesis), such that Ts·leg_rate and
     1/(leg_rate·timestep) are integers; mpc: `jaxsmpc.mpc.MPCParams` (Ts, N, ...; default: eq 86
-    with the `Q_WALK` state weights); sim: `jaxsmpc.sim.SimConfig`; gait, footholds, legs:
-    parameters of those modules.
+    with the `Q_WALK` state weights and the `LOOP_QP` solver settings); sim: `jaxsmpc.sim.SimConfig`;
+    gait, footholds, legs: parameters of those modules.
     com_height: CoM height above the plane fitted under the feet [m]; step_height: swing apex
     above the highest of lift-off, touchdown and the terrain in between [m]; lateral_anchor: hold
     the reference's world y at the start value (a straight course) instead of eq 31's r_y;
     leg_inertia: add the legs' wrench M_ua q̈_d to the MPC wrench (eq 55-56);
     foothold_freeze: swing progress after which a swing leg's foothold is no longer adapted.
+    speed_ramp: time [s] over which the forward speed command rises from 0 to the trial's speed
+    (0: a step at the start command). With a step, the first QP asks for the whole 0.15 m/s within
+    one 40 ms step (≈ 75 N of forward force per foot) and, in some start phases, the start
+    transient threw HyQ within 0.64 s on flat ground.
+    trunk_controller: compile the trunk controller (eq 59, `jaxsmpc.trunk`), which maps the MPC
+    wrench to stance torques in the trials whose ``stance_mapping`` column is 'wbc'; `run_batch`
+    turns it on when a batch asks for it (off, the program is smaller and compiles faster).
+    trunk: `jaxsmpc.trunk.TrunkParams`. With ``leg_inertia`` the trunk QP adds the legs' wrench
+    M_ua q̈_d to W_d (eq 56), as the Jacobian-transpose path adds it to the GRFs.
     arms_on_anchor: False (default): the foot moment arms p_i[k] of eq 42/74 at steps k ≥ 1 are
     taken about eq 31's CoM reference (the measured CoM moved with the commanded velocity), also
     when ``lateral_anchor`` holds the reference's y; True takes them about the anchored reference.
@@ -87,7 +114,8 @@ class LoopConfig:
     course: str = "pallets"
     duration: float = 45.0
     leg_rate: float = 250.0
-    mpc: mpc.MPCParams = dataclasses.field(default_factory=lambda: mpc.MPCParams(Q=Q_WALK))
+    mpc: mpc.MPCParams = dataclasses.field(
+        default_factory=lambda: mpc.MPCParams(Q=Q_WALK, qp_settings=LOOP_QP))
     sim: sim.SimConfig = dataclasses.field(default_factory=sim.SimConfig)
     gait: gt.GaitParams = dataclasses.field(default_factory=gt.GaitParams)
     footholds: fh.FootholdParams = dataclasses.field(default_factory=fh.FootholdParams)
@@ -97,6 +125,9 @@ class LoopConfig:
     lateral_anchor: bool = True
     leg_inertia: bool = False
     foothold_freeze: float = 0.6
+    speed_ramp: float = 1.0
+    trunk_controller: bool = False
+    trunk: tc.TrunkParams = dataclasses.field(default_factory=tc.TrunkParams)
     arms_on_anchor: bool = False
     start_hold: bool = True
     foothold_rigid_velocity: bool = True
@@ -123,6 +154,9 @@ class LoopConfig:
         need(0.3 <= self.com_height <= 0.7, "com_height", "in [0.3, 0.7] m")
         need(0.0 <= self.step_height <= 0.3, "step_height", "in [0, 0.3] m")
         need(0.0 <= self.foothold_freeze <= 1.0, "foothold_freeze", "in [0, 1]")
+        need(0.0 <= self.speed_ramp <= 10.0, "speed_ramp", "in [0, 10] s")
+        need(isinstance(self.trunk_controller, bool), "trunk_controller", "True or False")
+        need(isinstance(self.trunk, tc.TrunkParams), "trunk", "a jaxsmpc.trunk.TrunkParams")
         for f in ("noise_omega", "noise_vel", "noise_theta", "noise_pos"):
             need(0.0 <= getattr(self, f) <= 1.0, f, "in [0, 1]")
         need(0.0 < self.fall_height < 0.6, "fall_height", "in (0, 0.6) m")
@@ -151,6 +185,7 @@ class Trial(NamedTuple):
     speed: jax.Array  # (B,) V_f,x
     start_phase: jax.Array  # (B,)
     key: jax.Array  # (B, 2) PRNG keys
+    wbc: jax.Array  # (B,) bool: stance torques from the trunk controller (eq 59), else Jacobian transpose
 
 
 class Carry(NamedTuple):
@@ -162,6 +197,7 @@ class Carry(NamedTuple):
     target: jax.Array  # (4, 3) current foothold of each leg (terrain surface)
     apex: jax.Array  # (4,) swing apex height of each leg
     grf: jax.Array  # (4, 3) GRFs held between MPC ticks
+    plan: jax.Array  # (N, 4, 3) GRF plan of the latest tick whose QP converged, shifted to now
     warm: mpc.WarmStart
     omega_pred: jax.Array  # (3,) ω_{k|k-1}
     done: jax.Array  # () bool
@@ -232,8 +268,17 @@ def _leg_wrench_forces(m, d, rot, feet_rel, stance, ddq_d):
     return df.reshape(4, 3)
 
 
-def _leg_step(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_phase):
-    """One 250 Hz leg-control step of one trial followed by its physics substeps."""
+class _LegControl(NamedTuple):
+    """Torques of one 250 Hz leg-control step of one trial, before the stance mapping is chosen."""
+
+    tau: jax.Array  # (12,) swing legs: swing controller; stance legs: Jacobian-transpose mapping
+    stance: jax.Array  # (4,) bool scheduled stance
+    ddq_d: jax.Array  # (12,) swing-leg joint accelerations commanded (0 for stance legs)
+    liftoff: jax.Array  # (4, 3)
+
+
+def _leg_control(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_phase) -> _LegControl:
+    """One 250 Hz leg-control step of one trial: swing and Jacobian-transpose stance torques."""
     g = cfg.gait
     d = carry.data
     hold = gt.start_hold(g, start_phase) if cfg.start_hold else None
@@ -273,11 +318,28 @@ def _leg_step(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_phas
     tau_st = lg.stance_torque(cfg.legs, jac_w, grf, bias, dq)
     tau = jnp.where(stance[:, None], lg.limit_torque(tau_st, cfg.legs.torque_limit),
                     jnp.clip(tau_sw, -cfg.legs.torque_limit, cfg.legs.torque_limit)).reshape(-1)
+    return _LegControl(tau, stance, ddq_d.reshape(-1), liftoff)
+
+
+def _stance_wbc(cfg: LoopConfig, m, data, grf, ctl: _LegControl, wbc):
+    """Stance-leg torques from the trunk controller (eq 59) for the trials with ``wbc`` (batch).
+
+    Returns (τ (B, 12), failed (B,) bool): swing legs keep the swing controller's torques; a trial
+    whose trunk QP failed keeps the Jacobian-transpose torques (`jaxsmpc.trunk.solve`'s fallback)
+    and is flagged. Trials without ``wbc`` are returned unchanged (flag False).
+    """
+    out = tc.solve_batch(cfg.trunk, m, data, grf, ctl.stance, ctl.ddq_d, leg_wrench=cfg.leg_inertia)
+    use = wbc[:, None] & jnp.repeat(ctl.stance, 3, axis=1)
+    return jnp.where(use, out.tau, ctl.tau), wbc & out.fallback
+
+
+def _physics(cfg: LoopConfig, m, carry: Carry, tau, liftoff) -> Carry:
+    """The physics substeps of one leg-control step of one trial under torques ``tau`` (12,)."""
 
     def physics(dd, _):
         return sim.step(m, dd, tau), None
 
-    d, _ = jax.lax.scan(physics, d, None, length=cfg.physics_substeps)
+    d, _ = jax.lax.scan(physics, carry.data, None, length=cfg.physics_substeps)
     return carry._replace(data=d, t=carry.t + 1.0 / cfg.leg_rate, liftoff=liftoff)
 
 
@@ -322,6 +384,8 @@ def _plan(cfg: LoopConfig, geom, static: _Static, m, terrain, carry: Carry, spee
     contact = gt.contact_sequence(g, carry.t, start_phase, n, ts, whole_interval=True, hold=hold)  # (N, 4)
 
     # footholds (eq 26-28) around the neutral points under the hips, horizontal frame
+    if cfg.speed_ramp > 0.0:  # the commanded speed rises linearly from 0 over speed_ramp seconds
+        speed = speed * jnp.clip(carry.t / cfg.speed_ramp, 0.0, 1.0)
     v_cmd = jnp.stack([speed, jnp.zeros_like(speed)])
     rz = _rot_z(yaw)
     neutral = pos[None, :2] + jnp.asarray(static.neutral) @ rz.T
@@ -330,8 +394,9 @@ def _plan(cfg: LoopConfig, geom, static: _Static, m, terrain, carry: Carry, spee
     ground_td, _ = height_normal(nominal)
     hip_z = ground_td + cfg.com_height + (obs.base_pos[2] - obs.com_pos[2])
     hip = jnp.concatenate([hip_xy, hip_z[:, None]], axis=1)
+    hip_liftoff = hip.at[:, :2].add(g.stance_time * v_cmd[None])  # the hip half a step past the foot
     new_target = fh.adapt_footholds(cfg.footholds, height_normal, nominal, hip,
-                                    heading=jnp.stack([jnp.cos(yaw), jnp.sin(yaw)]))
+                                    heading=jnp.stack([jnp.cos(yaw), jnp.sin(yaw)]), hip_liftoff=hip_liftoff)
     keep = (~stance) & (s > cfg.foothold_freeze)
     target = jnp.where(keep[:, None], carry.target, new_target)
 
@@ -411,14 +476,32 @@ def _program(cfg: LoopConfig, diagnostics: bool = False):
             carry, trial.speed, trial.start_phase)
         out = mpc.solve_batch(cfg.mpc, trial.settings, plan.x0, plan.x_ref, plan.theta_ref, plan.contact,
                               plan.feet, carry.warm)
-        grf = jnp.where(jnp.isfinite(out.grf), out.grf, 0.0)
+        # A QP that missed its iteration budget (MAX_ITER) applies the step of the latest converged
+        # plan that falls on this tick, as a real-time MPC does; its iterate still warm-starts the
+        # next tick. Failed QPs (infeasible, non-finite) keep the MPC's weight split.
+        solved = out.status == qp.Status.SOLVED
+        late = out.status == qp.Status.MAX_ITER
+        shifted = jnp.concatenate([carry.plan[:, 1:], carry.plan[:, -1:]], axis=1)
+        held = jnp.where(plan.contact[:, 0, :, None], shifted[:, 0], 0.0)
+        grf = jnp.where(late[:, None, None], held, out.grf)
+        grf = jnp.where(jnp.isfinite(grf), grf, 0.0)
+        u_plan = out.u_plan.reshape(shifted.shape)
+        keep = solved & jnp.all(jnp.isfinite(u_plan), axis=(1, 2, 3))
+        new_plan = jnp.where(keep[:, None, None, None], u_plan, shifted)
         warm = jax.tree.map(_sanitize, out.warm_start)
-        c = carry._replace(target=plan.target, apex=plan.apex, grf=grf, warm=warm, key=plan.key)
+        c = carry._replace(target=plan.target, apex=plan.apex, grf=grf, plan=new_plan, warm=warm, key=plan.key)
 
-        def leg(cc, _):
-            return jax.vmap(lambda x, ph: _leg_step(cfg, geom, m, x, ph))(cc, trial.start_phase), None
+        def leg(state, _):
+            cc, n_fail = state
+            ctl = jax.vmap(lambda x, ph: _leg_control(cfg, geom, m, x, ph))(cc, trial.start_phase)
+            tau, failed = ctl.tau, jnp.zeros_like(trial.wbc)
+            if cfg.trunk_controller:  # the QP runs only in leg steps where some trial uses it
+                tau, failed = jax.lax.cond(jnp.any(trial.wbc), lambda: _stance_wbc(cfg, m, cc.data, cc.grf, ctl, trial.wbc),
+                                           lambda: (tau, failed))  # fmt: skip
+            cc = jax.vmap(lambda x, t, lo: _physics(cfg, m, x, t, lo))(cc, tau, ctl.liftoff)
+            return (cc, n_fail + failed.astype(jnp.int32)), None
 
-        c, _ = jax.lax.scan(leg, c, None, length=cfg.leg_steps)
+        (c, tc_fail), _ = jax.lax.scan(leg, (c, jnp.zeros(trial.wbc.shape, jnp.int32)), None, length=cfg.leg_steps)
         nonfoot = jax.vmap(lambda dd: sim.non_foot_contact(m, dd))(c.data)
         fin, oc = jax.vmap(lambda cc, nf: _outcome(cfg, terrain, goal_x, cc, nf))(c, nonfoot | plan.nonfoot)
         c = c._replace(omega_pred=out.omega_pred)
@@ -434,7 +517,7 @@ def _program(cfg: LoopConfig, diagnostics: bool = False):
             valid=~carry.done, omega=plan.omega, omega_pred=carry.omega_pred, omega_ref=jnp.zeros_like(plan.omega),
             theta=plan.theta, theta_ref=plan.x_ref[:, 0, 0:3], pos=plan.pos, pos_ref=plan.x_ref[:, 0, 3:6],
             vel=plan.vel, vel_ref=plan.x_ref[:, 0, 9:12], ldot=ldot, cost=out.cost, qp_status=out.status,
-            qp_iters=out.iterations, qp_path=out.path,
+            qp_iters=out.iterations, qp_path=out.path, tc_fallback=tc_fail,
         )
         if diagnostics:
             obs = jax.vmap(lambda dd: sim.observe(m, dd))(carry.data)
@@ -457,6 +540,7 @@ def _program(cfg: LoopConfig, diagnostics: bool = False):
             target=obs.feet.at[..., 2].add(-hyq.FOOT_RADIUS),
             apex=obs.feet[..., 2] + cfg.step_height,
             grf=jnp.zeros((b, 4, 3), dt),
+            plan=jnp.zeros((b, cfg.mpc.horizon, 4, 3), dt).at[..., 2].set(cfg.mpc.mass * abs(cfg.mpc.gravity) / 4),
             warm=mpc.WarmStart(jnp.zeros((b, n), dt), jnp.zeros((b, nrow), dt), jnp.zeros((b, nrow), dt)),
             omega_pred=jnp.full((b, 3), jnp.nan, dt),
             done=jnp.zeros(b, bool),
@@ -553,12 +637,25 @@ def trial_inputs(config: LoopConfig, settings: Mapping[str, Any]) -> tuple[Trial
     seed = col("seed", None)
     if not np.issubdtype(np.asarray(seed).dtype, np.integer) or np.any(seed < 0):
         raise ValueError(f"seed = {np.asarray(seed).tolist()} is out of range: must be integers >= 0")
-    mpc_cols = {k: v for k, v in settings.items() if k not in ("speed", "start_phase", "seed", "course")}
+    wbc = tc.stance_mapping_code(col("stance_mapping", None))
+    if wbc.any() and not config.trunk_controller:
+        raise ValueError("stance_mapping: 'wbc' needs a LoopConfig with trunk_controller=True "
+                         "(run_batch turns it on by itself)")  # fmt: skip
+    mpc_cols = {k: v for k, v in settings.items()
+                if k not in ("speed", "start_phase", "seed", "course", "stance_mapping")}  # fmt: skip
     ctrl = mpc.settings_from_columns(mpc_cols, horizon=config.mpc.horizon)
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seed, jnp.uint32))
     noise_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
-    trial = Trial(jax.tree.map(jnp.asarray, ctrl), jnp.asarray(speed), jnp.asarray(phase), noise_keys)
+    trial = Trial(jax.tree.map(jnp.asarray, ctrl), jnp.asarray(speed), jnp.asarray(phase), noise_keys, jnp.asarray(wbc))
     return trial, keys
+
+
+def config_for(config: LoopConfig, settings: Mapping[str, Any]) -> LoopConfig:
+    """``config`` with the trunk controller compiled in when some trial's stance_mapping is 'wbc'."""
+    if "stance_mapping" in settings and not config.trunk_controller:
+        if tc.stance_mapping_code(settings["stance_mapping"]).any():
+            return dataclasses.replace(config, trunk_controller=True)
+    return config
 
 
 def run_batch(config: LoopConfig, settings: Mapping[str, Any], diagnostics: bool = False, start_xy=None):
@@ -570,6 +667,7 @@ def run_batch(config: LoopConfig, settings: Mapping[str, Any], diagnostics: bool
     `TickLog` of shape (B, T) with T = ``config.ticks``; with ``diagnostics=True``,
     ``(TickLog, Diagnostics)``. Compiles once per config (and batch size).
     """
+    config = config_for(config, settings)
     trial, keys = trial_inputs(config, settings)
     b = keys.shape[0]
     xy = np.zeros((b, 2)) if start_xy is None else np.asarray(start_xy, float)

@@ -28,14 +28,19 @@ class FootholdParams:
     the candidate is measured (edges and roughness). Weights multiply the cost terms:
     edge [per m of height difference], slope [1 - n_z], distance [per m² to nominal],
     reach [per m beyond the reach limits], shin [per m the shin dips below ``shin_clearance``
-    above the terrain]. ``raibert_gain`` adds k (ṙ - ṙ_d) to the nominal
+    above the highest terrain within ``shin_radius`` of it (the shin capsule's radius, so a shin
+    that passes just before a step's edge counts as touching it), beyond what it dips on flat
+    ground]. ``raibert_gain`` adds k (ṙ - ṙ_d) to the nominal
     foothold (0 reproduces eq 26 with ℓ_s = T_st ṙ_d). Eq 26 alone only places the foot at the
     symmetric point of the stance (½ T_st ṙ), which leaves the lateral motion of a trot neutrally
     stable; the default k ≈ ½ T_st + √(h/g) is the velocity feedback of Raibert's heuristic as
     used by MIT's Cheetah controllers, and keeps HyQ from drifting sideways. Leg collision (a VFA
     criterion): the knee is placed by two-link geometry (``thigh``, ``shin``, HFE ``hip_drop``
     below the HAA) in the vertical plane through hip and foot, front knees pointing backward and
-    hind knees forward as on HyQ, and the shin is checked against the terrain.
+    hind knees forward as on HyQ, and the shin is checked against the terrain at touchdown and,
+    when the caller gives the hip's position at lift-off, at the end of the stance as well (the
+    hip has moved half a step past the foot by then and a hind shin leans furthest forward: on the
+    pallet course that is when a hind shin standing before a step-up caught the pallet's edge).
     """
 
     search_radius: float = 0.12
@@ -50,7 +55,8 @@ class FootholdParams:
     reach_min: float = 0.30
     raibert_gain: float = 0.45
     w_shin: float = 2000.0
-    shin_clearance: float = 0.04
+    shin_clearance: float = 0.05
+    shin_radius: float = 0.02
     thigh: float = 0.35
     shin: float = 0.346
     hip_drop: float = 0.08
@@ -63,6 +69,8 @@ class FootholdParams:
             raise ValueError(f"grid must be odd in [1, 41], got {self.grid}")
         if not 0.0 < self.edge_radius <= 0.2:
             raise ValueError(f"edge_radius must be in (0, 0.2] m, got {self.edge_radius}")
+        if not 0.0 <= self.shin_radius <= 0.1:
+            raise ValueError(f"shin_radius must be in [0, 0.1] m, got {self.shin_radius}")
         if not 0.0 < self.reach_min < self.reach_max:
             raise ValueError(f"need 0 < reach_min < reach_max, got {self.reach_min}, {self.reach_max}")
 
@@ -90,8 +98,9 @@ def _ring(radius, n=8):
     return radius * jnp.stack([jnp.cos(a), jnp.sin(a)], axis=-1)
 
 
-def shin_points(params: FootholdParams, foot, hip, heading, knee_dir, n: int = 6):
-    """Points along the shin (knee → 80 % of the way to the foot) for feet ``foot`` (C, 3).
+def shin_points(params: FootholdParams, foot, hip, heading, knee_dir, n: int = 12):
+    """Points along the shin (knee → 85 % of the way to the foot, where its collision capsule ends)
+    for feet ``foot`` (C, 3).
 
     hip: (3,) HAA position; heading: (2,) unit forward direction; knee_dir: +1 knee ahead of the
     hip-foot line (HyQ's hind legs), -1 behind (front legs). Returns (C, n, 3).
@@ -106,16 +115,34 @@ def shin_points(params: FootholdParams, foot, hip, heading, knee_dir, n: int = 6
     nrm = fwd[None, :] - jnp.sum(u * fwd[None, :], axis=-1, keepdims=True) * u  # in the plane, ⊥ u
     nrm = nrm / jnp.maximum(jnp.linalg.norm(nrm, axis=-1, keepdims=True), 1e-6)
     knee = hfe[None, :] + a * u + knee_dir * perp * nrm
-    t = jnp.linspace(0.0, 0.8, n)
+    t = jnp.linspace(0.0, 0.85, n)
     return knee[:, None, :] + t[None, :, None] * (foot - knee)[:, None, :]
 
 
+def shin_dip(params: FootholdParams, height_normal, foot, hip, heading, knee_dir):
+    """How far (m) the shin of a leg with feet ``foot`` (C, 3) and HAA at ``hip`` (3,) dips below
+    ``shin_clearance`` above the highest terrain within ``shin_radius`` of each shin point, beyond
+    what it dips on flat ground at the foot's own height; (C,)."""
+    pts = shin_points(params, foot, hip, heading, knee_dir)  # (C, n, 3)
+    disc = jnp.concatenate([jnp.zeros((1, 2), foot.dtype), _ring(params.shin_radius).astype(foot.dtype)])
+    xy = pts[..., None, :2] + disc  # (C, n, 9, 2)
+    h, _ = height_normal(xy.reshape(-1, 2))
+    top = jnp.max(h.reshape(xy.shape[:-1]), axis=-1)
+    # only terrain above the foot's own ground level counts: the points near the foot are always
+    # close to that ground (on flat ground the dip is 0 for every candidate)
+    need = params.shin_clearance - pts[..., 2]
+    dip = jnp.maximum(top + need, 0.0) - jnp.maximum(foot[:, None, 2] + need, 0.0)
+    return jnp.max(jnp.maximum(dip, 0.0), axis=1)
+
+
 def foothold_cost(params: FootholdParams, height_normal, cand_xy, nominal_xy, hip_world, heading=None,
-                  knee_dir=None):
+                  knee_dir=None, hip_liftoff=None):
     """Heuristic cost of candidate footholds (the VFA criteria of §3.4.3). Lower is better.
 
     cand_xy: (C, 2); nominal_xy: (2,); hip_world: (3,) predicted HAA position at touchdown;
-    heading (2,) and knee_dir () enable the shin-collision term. Returns (cost (C,), height (C,)).
+    heading (2,) and knee_dir () enable the shin-collision term, checked with the hip at
+    ``hip_world`` and, if given, at ``hip_liftoff`` (3,) (the predicted HAA position at the end of
+    the stance). Returns (cost (C,), height (C,)).
     """
     h, n = height_normal(cand_xy)
     ring = cand_xy[:, None, :] + _ring(params.edge_radius)[None, :, :]
@@ -130,33 +157,39 @@ def foothold_cost(params: FootholdParams, height_normal, cand_xy, nominal_xy, hi
     reach_pen = jnp.maximum(reach - params.reach_max, 0.0) + jnp.maximum(params.reach_min - reach, 0.0)
     cost = params.w_edge * edge + params.w_slope * slope + params.w_distance * dist2 + params.w_reach * reach_pen
     if heading is not None:
-        pts = shin_points(params, foot, hip_world, heading, knee_dir)
-        h_pts, _ = height_normal(pts[..., :2].reshape(-1, 2))
-        dip = jnp.maximum(h_pts.reshape(pts.shape[:2]) + params.shin_clearance - pts[..., 2], 0.0)
-        cost = cost + params.w_shin * jnp.max(dip, axis=1)
+        dip = shin_dip(params, height_normal, foot, hip_world, heading, knee_dir)
+        if hip_liftoff is not None:
+            dip = jnp.maximum(dip, shin_dip(params, height_normal, foot, hip_liftoff, heading, knee_dir))
+        cost = cost + params.w_shin * dip
     return cost, h
 
 
 KNEE_DIR = (-1.0, -1.0, 1.0, 1.0)  # HyQ: front knees point backward, hind knees forward
 
 
-def adapt_footholds(params: FootholdParams, height_normal, nominal_xy, hip_world, heading=None):
+def adapt_footholds(params: FootholdParams, height_normal, nominal_xy, hip_world, heading=None,
+                    hip_liftoff=None):
     """Terrain-aware footholds: the cheapest candidate around each nominal foothold.
 
     nominal_xy: (4, 2); hip_world: (4, 3) predicted HAA positions at touchdown; heading: (2,)
-    unit forward direction of the trunk (enables the shin-collision criterion; legs LF, RF, LH, RH).
-    Returns (4, 3) footholds on the terrain surface (z = terrain height, not the foot centre).
+    unit forward direction of the trunk (enables the shin-collision criterion; legs LF, RF, LH, RH);
+    hip_liftoff: (4, 3) predicted HAA positions at the following lift-off (the shin is checked
+    there too). Returns (4, 3) footholds on the terrain surface (z = terrain height, not the foot
+    centre).
     """
     offsets = params.offsets()
     knee = jnp.asarray(KNEE_DIR, dtype=nominal_xy.dtype)
 
-    def one(nom, hip, kd):
+    def one(nom, hip, hip_lo, kd):
         cand = nom[None, :] + offsets
-        cost, h = foothold_cost(params, height_normal, cand, nom, hip, heading, kd if heading is not None else None)
+        cost, h = foothold_cost(params, height_normal, cand, nom, hip, heading, kd if heading is not None else None,
+                                hip_lo)
         i = jnp.argmin(cost)
         return jnp.concatenate([cand[i], h[i][None]])
 
     if not params.adapt:
         h, _ = height_normal(nominal_xy)
         return jnp.concatenate([nominal_xy, h[:, None]], axis=1)
-    return jax.vmap(one)(nominal_xy, hip_world, knee)
+    if hip_liftoff is None:
+        return jax.vmap(lambda n, hp, kd: one(n, hp, None, kd))(nominal_xy, hip_world, knee)
+    return jax.vmap(one)(nominal_xy, hip_world, hip_liftoff, knee)

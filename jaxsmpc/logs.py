@@ -49,6 +49,9 @@ class TickLog(NamedTuple):
     outcome: jax.Array  # (B,) int, Outcome
     outcome_time: jax.Array  # (B,) seconds since start at which the outcome happened
     distance: jax.Array  # (B,) forward distance travelled by the CoM [m]
+    # (B, T) int: leg-control steps of the tick whose trunk-controller QP (eq 59) failed, so the
+    # stance legs fell back to the Jacobian-transpose torques; 0 for 'jt' trials; None = all 0
+    tc_fallback: jax.Array | None = None
 
 
 # Per-trial settings a sweep may vary: name -> (default, description). Every one is array data
@@ -68,4 +71,6 @@ TRIAL_SETTINGS: dict[str, tuple[object, str]] = {
     "start_phase": (0.0, "gait phase at the start command, in [0, 1)"),
     "seed": (0, "trial seed (start phase jitter, perturbations, noise)"),
     "course": ("pallets", "scene: pallets or flat (static: batches are grouped by it)"),
+    "stance_mapping": ("jt", "stance torques from the MPC's GRFs: jt (Jacobian transpose, §3.4.8) or wbc "
+                             "(the trunk controller's whole-body QP, eq 59, §3.4.9)"),
 }

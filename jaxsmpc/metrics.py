@@ -26,7 +26,9 @@ Definitions (index k runs over the valid MPC ticks of one trial, n = their numbe
   ``n_cost_nonfinite``.
 - QP statistics: ``qp_iters_mean``, ``qp_iters_max`` over valid ticks; ``qp_status_<NAME>`` the
   number of valid ticks ending in each `jaxsmpc.qp.Status`; ``qp_path_<name>`` the number of
-  valid ticks that took each MPC path (nominal, tightened, softened, fallback).
+  valid ticks that took each MPC path (nominal, tightened, softened, fallback);
+  ``trunk_qp_fallbacks`` the number of 250 Hz leg-control steps whose trunk-controller QP (eq 59,
+  stance_mapping 'wbc') failed, so the stance legs used the Jacobian-transpose torques.
 - ``n_ticks`` valid ticks, ``outcome`` (`jaxsmpc.logs.Outcome`), ``outcome_time`` [s],
   ``distance`` forward CoM distance [m].
 
@@ -132,6 +134,8 @@ def _one_trial(log: TickLog) -> dict[str, jax.Array]:
     for code, name in enumerate(QP_PATHS):
         out[f"qp_path_{name}"] = jnp.sum(valid & (log.qp_path == code))
 
+    tc_fail = jnp.zeros_like(log.qp_iters) if log.tc_fallback is None else log.tc_fallback
+    out["trunk_qp_fallbacks"] = jnp.sum(jnp.where(valid, tc_fail, 0))
     out["n_ticks"] = n
     out["outcome"] = log.outcome
     out["outcome_time"] = log.outcome_time
@@ -158,5 +162,5 @@ def metric_columns() -> tuple[str, ...]:
     cols += ["cost_mean", "cost_sum", "n_cost_nonfinite", "qp_iters_mean", "qp_iters_max"]
     cols += [f"qp_status_{s.name}" for s in QP_STATUS]
     cols += [f"qp_path_{p}" for p in QP_PATHS]
-    cols += ["n_ticks", "outcome", "outcome_time", "distance"]
+    cols += ["trunk_qp_fallbacks", "n_ticks", "outcome", "outcome_time", "distance"]
     return tuple(cols)

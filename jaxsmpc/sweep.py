@@ -54,6 +54,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "tightening": ("gaussian", "chebyshev"),
     "infeasible": ("truncate", "soften", "fallback"),
     "course": ("pallets", "flat"),
+    "stance_mapping": ("jt", "wbc"),
 }
 STUDY_KEYS = {
     "name": "study name, also the default output folder results/<name>/ (letters, digits, _ . -)",
@@ -152,6 +153,7 @@ VALIDATORS: dict[str, Callable[[str, Any], Any]] = {
     "start_phase": _start_phase,
     "seed": lambda w, v: _num(w, v, 0, 2**31 - 1, integer=True),
     "course": lambda w, v: _choice(w, v, CHOICES["course"]),
+    "stance_mapping": lambda w, v: _choice(w, v, CHOICES["stance_mapping"]),
 }
 
 
@@ -485,6 +487,7 @@ def _run_batch_sharded(closed_loop: Any, cfg: Any, settings: dict[str, Any], mes
 
     # The same three steps as closed_loop.run_batch, with the inputs placed on the mesh.
 
+    cfg = closed_loop.config_for(cfg, settings)
     trial, keys = closed_loop.trial_inputs(cfg, settings)
     b = int(np.shape(keys)[0])
     run, _, m, terrain = closed_loop._program(cfg)

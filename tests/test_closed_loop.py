@@ -132,7 +132,8 @@ def test_flat_log_contract(flat_run):
     v = np.asarray(log.valid)
     assert np.all(v[:, 0]) and np.all(np.diff(v.astype(int), axis=1) <= 0)  # valid, then frozen
     assert np.all(np.isfinite(np.asarray(log.omega_pred)[:, 1:][v[:, 1:]]))
-    np.testing.assert_allclose(np.asarray(log.vel_ref)[..., 0][v], SPEED)
+    ramp = np.minimum(np.arange(t) * cfg.mpc.ts / cfg.speed_ramp, 1.0)  # the speed command's ramp
+    np.testing.assert_allclose(np.asarray(log.vel_ref)[..., 0][v], np.broadcast_to(SPEED * ramp, (b, t))[v], atol=1e-12)
     np.testing.assert_allclose(np.asarray(log.omega_hi), [[0.5, 0.4]] * b)
     assert np.asarray(log.qp_status).dtype.kind == "i"
 
@@ -159,3 +160,47 @@ def test_bad_settings_rejected():
         cl.LoopConfig(duration=-1.0)
     with pytest.raises(ValueError, match="leg_rate"):
         cl.LoopConfig(leg_rate=333.0)
+
+
+# The trunk controller (eq 59) as the stance mapping: one 2 s flat-ground batch with the same
+# trial twice, once with each mapping (a separate compile: the program with the trunk QP in it).
+@pytest.fixture(scope="module")
+def mapping_run():
+    cfg = cl.LoopConfig(course="flat", duration=2.0)
+    cols = _columns("flat", [0.25, 0.25])
+    cols["seed"] = np.zeros(2, int)
+    cols["stance_mapping"] = np.array(["jt", "wbc"])
+    log = cl.run_batch(cfg, cols)
+    jax.block_until_ready(log)
+    return cfg, log
+
+
+def test_trunk_controller_stance_mapping_walks(mapping_run):
+    cfg, log = mapping_run
+    out = np.asarray(log.outcome)
+    assert np.all(out == int(Outcome.TIMEOUT)), out  # neither trial falls in 2 s
+    fails = np.asarray(log.tc_fallback)
+    valid = np.asarray(log.valid)
+    assert fails[0][valid[0]].sum() == 0  # the Jacobian-transpose trial never runs the trunk QP
+    steps = valid[1].sum() * cfg.leg_steps
+    assert fails[1][valid[1]].sum() <= 0.05 * steps  # the trunk QP solves in >= 95 % of its steps
+    # the same trial under the two mappings: the stance torques differ, so the trajectories do,
+    # and both walk forward at the commanded speed within 25 %
+    omega = np.asarray(log.omega)
+    assert np.max(np.abs(omega[0] - omega[1])) > 1e-3
+    vx = np.asarray(log.vel)[..., 0]
+    for b in range(2):
+        mean_vx = vx[b][valid[b]][25:].mean()  # after the first second
+        assert abs(mean_vx - SPEED) <= 0.25 * SPEED, (b, mean_vx)
+
+
+def test_stance_mapping_validated():
+    cfg = cl.LoopConfig(course="flat", duration=1.0)
+    cols = _columns("flat", [0.0])
+    cols["stance_mapping"] = np.array(["pid"])
+    with pytest.raises(ValueError, match="stance_mapping"):
+        cl.trial_inputs(cfg, cols)
+    cols["stance_mapping"] = np.array(["wbc"])
+    with pytest.raises(ValueError, match="trunk_controller"):
+        cl.trial_inputs(cfg, cols)  # run_batch would turn it on; trial_inputs only checks
+    assert cl.config_for(cfg, cols).trunk_controller

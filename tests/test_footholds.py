@@ -59,11 +59,38 @@ def test_shin_collision_keeps_hind_foot_away_from_a_step_ahead():
     hip = jnp.array([[0.0, 0.0, 0.62]] * 4)
     nominal = jnp.array([[0.02, 0.0]] * 4)
     out = fh.adapt_footholds(params, step, nominal, hip, heading=jnp.array([1.0, 0.0]))
-    pts = fh.shin_points(params, out, hip[0], jnp.array([1.0, 0.0]), 1.0)
-    h, _ = step(pts[..., :2].reshape(-1, 2))
-    clear = pts[..., 2].reshape(-1) - h
     # hind legs (knee forward) moved back from the step; their shins clear the terrain
     assert bool(jnp.all(out[2:, 0] < 0.02 - 1e-9))
-    assert float(clear.reshape(4, -1)[2:].min()) >= params.shin_clearance - 0.01
+    for leg in (2, 3):
+        assert float(fh.shin_dip(params, step, out[leg : leg + 1], hip[leg], jnp.array([1.0, 0.0]), 1.0)[0]) == 0.0
     # the front legs (knee backward) are not bothered by a step ahead
     np.testing.assert_allclose(out[:2, :2], nominal[:2], atol=1e-9)
+
+
+def test_shin_is_checked_at_lift_off_and_with_the_capsule_radius():
+    # HyQ's hind shin leans furthest forward at the end of the stance, when the hip has moved a
+    # step past the foot: a hind foot 0.12 m before an 0.08 m step clears the edge with the hip
+    # where it is at touchdown but not at lift-off (the pallet course's hind-shin falls), and only
+    # once the shin is a capsule of radius shin_radius rather than its centre line
+    params = fh.FootholdParams()
+    step = lambda xy: _box_terrain(xy, x0=0.0, height=0.08)
+    heading = jnp.array([1.0, 0.0])
+    hip = jnp.array([[-0.155, 0.0, 0.62]] * 4)
+    lift = hip.at[:, 0].add(0.07)
+    nominal = jnp.array([[-0.12, 0.0]] * 4)
+    foot = jnp.array([[-0.12, 0.0, 0.0]])
+    assert float(fh.shin_dip(params, step, foot, hip[2], heading, 1.0)[0]) == 0.0
+    assert float(fh.shin_dip(params, step, foot, lift[2], heading, 1.0)[0]) > 0.01
+    thin = fh.FootholdParams(shin_radius=0.0)
+    assert float(fh.shin_dip(thin, step, foot, lift[2], heading, 1.0)[0]) == 0.0
+    td_only = fh.adapt_footholds(params, step, nominal, hip, heading=heading)
+    both = fh.adapt_footholds(params, step, nominal, hip, heading=heading, hip_liftoff=lift)
+    np.testing.assert_allclose(td_only[2:, :2], nominal[2:], atol=1e-9)  # touchdown check alone: stays
+    assert bool(jnp.all(both[2:, 0] < -0.12 - 1e-9))  # with lift-off: moved back from the step
+    for leg in (2, 3):
+        for h in (hip, lift):
+            assert float(fh.shin_dip(params, step, both[leg : leg + 1], h[leg], heading, 1.0)[0]) == 0.0
+    # on flat ground the shin term is zero for every candidate
+    flat = lambda xy: _box_terrain(xy, x0=10.0)
+    cand = jnp.stack([jnp.linspace(-0.2, 0.2, 9), jnp.zeros(9), jnp.zeros(9)], axis=1)
+    np.testing.assert_array_equal(fh.shin_dip(params, flat, cand, lift[2], heading, 1.0), 0.0)

@@ -416,3 +416,20 @@ def test_solve_validates_hand_built_settings_before_compute():
         mpc.solve(PARAMS, bad, **sc)
     with pytest.raises(ValueError, match="sigma_w"):
         mpc.solve(PARAMS, good._replace(sigma_w=np.ones(2)), **sc)
+
+
+def test_input_weight_about_the_weight_share():
+    # A large R pulls the standing robot's support below its weight when R weighs the forces
+    # themselves (eq 75); weighing u − u_g instead keeps the support and the even split.
+    sc = {k: jnp.asarray(v)[None] for k, v in standing().items()}
+    s = mpc.stack_settings([mpc.preset("MPC")])
+    weight = PARAMS.mass * abs(PARAMS.gravity)
+    fz = {}
+    for about in (False, True):
+        params = mpc.MPCParams(R=1e-3, R_about_weight=about, qp_settings=PARAMS.qp_settings)
+        out = mpc.solve_batch(params, s, sc["x0"], sc["x_ref"], sc["theta_ref"], sc["contact"], sc["feet"])
+        assert int(out.status[0]) == int(qp.Status.SOLVED)
+        fz[about] = np.asarray(out.grf[0, :, 2])
+    assert fz[False].sum() < 0.98 * weight
+    np.testing.assert_allclose(fz[True].sum(), weight, rtol=2e-3)
+    np.testing.assert_allclose(fz[True], weight / 4, rtol=0.02)

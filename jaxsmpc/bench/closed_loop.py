@@ -26,6 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=2.0, help="simulated seconds per trial")
     parser.add_argument("--batch", type=int, nargs="+", default=[1, 4], help="batch sizes")
     parser.add_argument("--no-split", action="store_true", help="time the full loop only")
+    parser.add_argument("--stance-mapping", default="jt", choices=["jt", "wbc"],
+                        help="stance torques: jt (Jacobian transpose) or wbc (the trunk-controller QP, eq 59)")
     parser.add_argument("--json", metavar="FILE", default=None, help="also write the figures as JSON")
 
 
@@ -83,16 +85,19 @@ def main(args: argparse.Namespace) -> int:
 
     if any(b < 1 for b in args.batch) or args.duration <= 0:
         raise SystemExit("--batch sizes must be >= 1 and --duration > 0")
-    cfg = cl.LoopConfig(course=args.course, duration=args.duration)
+    cfg = cl.LoopConfig(course=args.course, duration=args.duration, trunk_controller=args.stance_mapping == "wbc")
     run, _, m, terrain = cl._program(cfg)
     ticks = cfg.ticks
     phys_steps = ticks * cfg.leg_steps * cfg.physics_substeps
     dev = jax.devices()[0]
     info = dict(backend=jax.default_backend(), device=str(dev.device_kind), dtype=str(jnp.zeros(()).dtype),
                 jax=jax.__version__, cpu_count=os.cpu_count(), course=args.course, duration=args.duration,
-                ticks=ticks, physics_steps_per_trial=phys_steps, timestep=float(m.opt.timestep))  # fmt: skip
+                ticks=ticks, physics_steps_per_trial=phys_steps, timestep=float(m.opt.timestep),
+                stance_mapping=args.stance_mapping,
+                matmul_precision=str(jax.config.jax_default_matmul_precision))  # fmt: skip
     print(f"jaxsmpc bench closed-loop — {info['backend']} ({info['device']}), {info['dtype']}, "
-          f"{args.course}, {args.duration:g} s per trial = {ticks} MPC ticks, {phys_steps} physics steps")
+          f"{args.course}, {args.duration:g} s per trial = {ticks} MPC ticks, {phys_steps} physics steps, "
+          f"stance mapping {args.stance_mapping}, matmul precision {info['matmul_precision']}")
     print(f"{'batch':>6} {'compile s':>9} {'run s':>8} {'robot-s/s':>10} {'phys steps/s':>13} {'QP/s':>9} "
           f"{'MiB/trial':>9} {'QP it':>10} | {'bare phys s':>11} {'MPC build s':>11} {'MPC solve s':>11} {'explained':>9}")
     solve_all = jax.jit(lambda s, *a: mpc.solve_batch(cfg.mpc, s, *a))
@@ -101,6 +106,7 @@ def main(args: argparse.Namespace) -> int:
     for b in args.batch:
         cols = cl.course_settings(list(PRESETS), max(1, -(-b // len(PRESETS))), args.course)
         cols = {k: np.asarray(v)[:b] for k, v in cols.items()}
+        cols["stance_mapping"] = np.full(b, args.stance_mapping)
         trial, keys = cl.trial_inputs(cfg, cols)
         data0 = sim.reset(m, keys, terrain=terrain)
         compiled, t_compile = _timed_compile(run, trial, data0)

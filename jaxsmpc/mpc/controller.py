@@ -151,6 +151,10 @@ def build(
     hl = r_l * jnp.einsum("kai,kaj->kij", sk, sk)  # (N, 12, 12), block diagonal
     h = h + jnp.einsum("kl,kij->kilj", jnp.eye(n_y, dtype=dtype), hl).reshape(nu, nu)
     f = wsu.T @ err
+    if params.R_about_weight:  # ½R|u − u_g|²: u_g = the weight shared by the stance feet, vertical
+        n_st = jnp.maximum(jnp.sum(contact, axis=1, keepdims=True), 1)
+        u_g = jnp.zeros((n_y, 4, 3), dtype).at[..., 2].set(jnp.where(contact, params.mass * abs(params.gravity) / n_st, 0.0))
+        f = f - params.R * u_g.reshape(-1)
     cost_offset = 0.5 * jnp.dot(err, qbar * err)
     P = jnp.zeros((n, n), dtype)
     P = P.at[:nu, :nu].set(fs * fs * h)

@@ -43,6 +43,10 @@ class MPCParams:
     inertia: I_B in the body frame (eq 85); the world inertia is R I_B Rᵀ (eq 41).
     mu, f_min, f_max: friction pyramid and normal-force bounds (eq 50), N.
     Q: diagonal of the state weight (eq 86); R: scalar input weight (R·1_12, eq 86).
+    R_about_weight: False (eq 75): R weighs the forces u; True: it weighs u − u_g, u_g being each
+    stance foot's share of the weight (m|g|/n_stance, vertical), so a large R regularises how the
+    wrench is split over the feet without pulling the support below the weight (J_c then carries
+    the linear term −R u_gᵀu).
     soft_penalty: exact L1 penalty per rad/s of ω-bound slack, in units of the QP objective
     (it must exceed the ω-bound multipliers for the softened problem to equal the hard one when
     that is feasible); soft_weight: small quadratic weight on the slacks (keeps the QP strictly
@@ -65,6 +69,7 @@ class MPCParams:
     f_max: float = 1000.0
     Q: tuple[float, ...] = Q_EQ86
     R: float = 1e-10
+    R_about_weight: bool = False
     soft_penalty: float = 200.0
     soft_weight: float = 1.0
     slack_tol: float = 1e-3
@@ -92,6 +97,7 @@ class MPCParams:
         need(self.force_scale is None or (_finite(self.force_scale) and self.force_scale > 0),
              "force_scale", "None or a finite number > 0 (N)")  # fmt: skip
         need(isinstance(self.fallback, bool), "fallback", "True or False")
+        need(isinstance(self.R_about_weight, bool), "R_about_weight", "True or False")
         need(isinstance(self.qp_settings, qp.Settings), "qp_settings", "a jaxsmpc.qp.Settings")
         inertia = np.asarray(self.inertia, dtype=float)
         need(inertia.shape == (3, 3) and np.all(np.isfinite(inertia))
