@@ -152,9 +152,7 @@ def build(
     h = h + jnp.einsum("kl,kij->kilj", jnp.eye(n_y, dtype=dtype), hl).reshape(nu, nu)
     f = wsu.T @ err
     if params.R_about_weight:  # ½R|u − u_g|²: u_g = the weight shared by the stance feet, vertical
-        n_st = jnp.maximum(jnp.sum(contact, axis=1, keepdims=True), 1)
-        u_g = jnp.zeros((n_y, 4, 3), dtype).at[..., 2].set(jnp.where(contact, params.mass * abs(params.gravity) / n_st, 0.0))
-        f = f - params.R * u_g.reshape(-1)
+        f = f - params.R * _weight_split(params, contact, dtype).reshape(-1)
     cost_offset = 0.5 * jnp.dot(err, qbar * err)
     P = jnp.zeros((n, n), dtype)
     P = P.at[:nu, :nu].set(fs * fs * h)
@@ -286,6 +284,13 @@ def cold_start(params: MPCParams, batch: tuple[int, ...] = (), dtype=None) -> Wa
     return WarmStart(jnp.zeros((*batch, n), dtype), jnp.zeros((*batch, m), dtype), jnp.zeros((*batch, m), dtype))
 
 
+def _weight_split(params: MPCParams, contact, dtype) -> jax.Array:
+    """(N, 4, 3): the robot's weight shared evenly by the stance feet of each step, vertical."""
+    n_st = jnp.maximum(jnp.sum(contact, axis=1, keepdims=True), 1)
+    fz = jnp.where(contact, params.mass * abs(params.gravity) / n_st, 0.0)
+    return jnp.zeros(contact.shape + (3,), dtype).at[..., 2].set(fz)
+
+
 def _finish(params: MPCParams, prob: Problem, sol, path, iterations, contact, feet) -> MPCOutput:
     n_y = params.horizon
     nu = n_y * mdl.NU
@@ -300,8 +305,7 @@ def _finish(params: MPCParams, prob: Problem, sol, path, iterations, contact, fe
     # Without a solution (infeasible, non-finite) the applied GRFs are the static weight split over
     # the stance feet, so the closed loop stays finite; status records it and cost is NaN.
     # (MAX_ITER keeps the last ADMM iterate.)
-    n_st = jnp.maximum(jnp.sum(contact, axis=1, keepdims=True), 1)
-    split = jnp.zeros((n_y, 4, 3), dtype).at[..., 2].set(params.mass * abs(params.gravity) / n_st)
+    split = _weight_split(params, contact, dtype)
     u = jnp.where(ok, params.unit_force * x[:nu].reshape(n_y, 4, 3), split)
     u = jnp.where(contact[..., None], u, 0.0)  # eq 52 exactly for the applied forces
     slack = jnp.where(ok, x[nu : nu + 2 * n_y], 0.0)
