@@ -67,6 +67,15 @@ Q_WALK = (200.0, 200.0, 50.0, 20.0, 20.0, 50.0, 1.0, 1.0, 1.0, 20.0, 20.0, 50.0)
 LOOP_QP = qp.Settings(eps_abs=1e-4, eps_rel=1e-4, max_iter=1000)
 
 
+# Friction coefficient of the closed loop's MPC: 0.4, below eq 50's μ = 0.7 and the simulated
+# feet's 1.0. Where a diagonal pair stands at different heights (stepping onto or off a pallet), the
+# lower foot slid 10-18 cm within its stance under μ = 0.7 forces applied through Jᵀ (hind feet
+# forward toward a pallet's front edge, front feet backward toward its rear edge) until the shin hit
+# the edge: the most common fall on the pallet course. Pallet course, MPC, 10 start phases, 20 s
+# (CPU): μ = 0.7 left 2 trials standing, μ = 0.4 left 5.
+MU_WALK = 0.4
+
+
 @dataclasses.dataclass(frozen=True)
 class LoopConfig:
     """Static settings of the closed loop (one compiled program per distinct config).
@@ -74,7 +83,7 @@ class LoopConfig:
     course: 'pallets' or 'flat'; duration: time limit of a trial [s] (rounded up to whole ticks);
     leg_rate: leg-control rate [Hz] (250 in the thesis), such that Ts·leg_rate and
     1/(leg_rate·timestep) are integers; mpc: `jaxsmpc.mpc.MPCParams` (Ts, N, ...; default: eq 86
-    with the `Q_WALK` state weights and the `LOOP_QP` solver settings); sim: `jaxsmpc.sim.SimConfig`;
+    with the `Q_WALK` state weights, the `LOOP_QP` solver settings and μ = `MU_WALK`); sim: `jaxsmpc.sim.SimConfig`;
     gait, footholds, legs: parameters of those modules.
     com_height: CoM height above the plane fitted under the feet [m]; step_height: swing apex
     above the highest of lift-off, touchdown and the terrain in between [m]; lateral_anchor: hold
@@ -115,7 +124,7 @@ class LoopConfig:
     duration: float = 45.0
     leg_rate: float = 250.0
     mpc: mpc.MPCParams = dataclasses.field(
-        default_factory=lambda: mpc.MPCParams(Q=Q_WALK, qp_settings=LOOP_QP))
+        default_factory=lambda: mpc.MPCParams(Q=Q_WALK, qp_settings=LOOP_QP, mu=MU_WALK))
     sim: sim.SimConfig = dataclasses.field(default_factory=sim.SimConfig)
     gait: gt.GaitParams = dataclasses.field(default_factory=gt.GaitParams)
     footholds: fh.FootholdParams = dataclasses.field(default_factory=fh.FootholdParams)
@@ -296,7 +305,8 @@ def _leg_control(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_p
 
     # swing: world-frame trajectory to the foothold -> trunk frame -> IK
     centre = carry.target.at[:, 2].add(hyq.FOOT_RADIUS)
-    pos_d, vel_d, acc_d = lg.swing_trajectory(liftoff, centre, carry.apex, s, g.swing_time)
+    pos_d, vel_d, acc_d = lg.swing_trajectory(liftoff, centre, carry.apex, s, g.swing_time,
+                                                cfg.legs.swing_xy_delay)
     rel = (pos_d - base) @ rot
     q_d, _ = lg.inverse_kinematics(geom, rel)
     v_rel = (vel_d - v_base - jnp.cross(w, pos_d - base)) @ rot
@@ -460,6 +470,8 @@ class Diagnostics(NamedTuple):
     stance: jax.Array  # (B, T, 4) bool scheduled stance at the tick
     foot_contact: jax.Array  # (B, T, 4) bool measured foot contact at the tick
     qpos: jax.Array  # (B, T, 19) MuJoCo qpos (for rendering)
+    nonfoot: jax.Array  # (B, T, 5) bool trunk / LF, RF, LH, RH shin touching the terrain at the tick's end
+    qpos_end: jax.Array  # (B, T, 19) MuJoCo qpos at the tick's end (where a fall is detected)
 
 
 @functools.lru_cache(maxsize=8)
@@ -502,7 +514,8 @@ def _program(cfg: LoopConfig, diagnostics: bool = False):
             return (cc, n_fail + failed.astype(jnp.int32)), None
 
         (c, tc_fail), _ = jax.lax.scan(leg, (c, jnp.zeros(trial.wbc.shape, jnp.int32)), None, length=cfg.leg_steps)
-        nonfoot = jax.vmap(lambda dd: sim.non_foot_contact(m, dd))(c.data)
+        nonfoot_geoms = jax.vmap(lambda dd: sim.non_foot_contacts(m, dd))(c.data)
+        nonfoot = jnp.any(nonfoot_geoms, axis=1)
         fin, oc = jax.vmap(lambda cc, nf: _outcome(cfg, terrain, goal_x, cc, nf))(c, nonfoot | plan.nonfoot)
         c = c._replace(omega_pred=out.omega_pred)
         newly = fin & ~carry.done
@@ -525,7 +538,8 @@ def _program(cfg: LoopConfig, diagnostics: bool = False):
                        diag_stance=jax.vmap(lambda t, ph: gt.schedule(
                            cfg.gait, t, ph, gt.start_hold(cfg.gait, ph) if cfg.start_hold else None)[1])(
                            carry.t, trial.start_phase),
-                       diag_foot_contact=obs.foot_contact, diag_qpos=carry.data.qpos)
+                       diag_foot_contact=obs.foot_contact, diag_qpos=carry.data.qpos,
+                       diag_nonfoot=nonfoot_geoms, diag_qpos_end=c.data.qpos)
         return c, row
 
     def run(trial: Trial, data0: mjx.Data):

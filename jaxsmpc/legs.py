@@ -95,20 +95,30 @@ def _cubic(u):
     return 3 * u**2 - 2 * u**3, 6 * u - 6 * u**2, 6 - 12 * u
 
 
-def swing_trajectory(p0, pf, apex_z, s, swing_time):
+def swing_trajectory(p0, pf, apex_z, s, swing_time, xy_delay=0.0):
     """Foot reference of a swing at progress ``s`` ∈ [0, 1] from lift-off ``p0`` to touchdown ``pf``.
 
     The horizontal path is one cubic from p0 to pf; the vertical path is two cubics, p0_z → apex_z
     on s ∈ [0, ½] and apex_z → pf_z on s ∈ [½, 1], all with zero velocity at their ends, so the foot
     lifts, peaks at mid-swing and sets down vertically (the two halves of the ellipse of §3.4.2).
+    ``xy_delay`` ∈ [0, 0.3): the horizontal cubic runs on s ∈ [xy_delay, 1 - xy_delay] only, so the
+    foot first rises and last sets down in place, as on the ellipse, whose height at a fifth of the
+    way across is 80 % of the apex (62 % with no delay, 79 % at a delay of 0.15): a foot stepping
+    up onto a box clears its front edge by that much more.
     Returns (position, velocity, acceleration), each (..., 3); time derivatives use ds/dt = 1/swing_time.
     p0, pf: (..., 3); apex_z, s: (...,).
     """
     s = jnp.clip(s, 0.0, 1.0)
-    h, dh, ddh = _cubic(s)
+    span = 1.0 - 2.0 * xy_delay
+    sx = jnp.clip((s - xy_delay) / span, 0.0, 1.0)
+    h, dh, ddh = _cubic(sx)
+    t_xy = swing_time * span
     xy = p0[..., :2] + (pf[..., :2] - p0[..., :2]) * h[..., None]
-    vxy = (pf[..., :2] - p0[..., :2]) * (dh / swing_time)[..., None]
-    axy = (pf[..., :2] - p0[..., :2]) * (ddh / swing_time**2)[..., None]
+    vxy = (pf[..., :2] - p0[..., :2]) * (dh / t_xy)[..., None]
+    axy = (pf[..., :2] - p0[..., :2]) * (ddh / t_xy**2)[..., None]
+    moving = ((s > xy_delay) & (s < 1.0 - xy_delay))[..., None]
+    vxy = jnp.where(moving, vxy, 0.0)
+    axy = jnp.where(moving, axy, 0.0)
     first = s < 0.5
     u = jnp.where(first, 2 * s, 2 * s - 1)
     g, dg, ddg = _cubic(u)
@@ -135,12 +145,16 @@ class LegControlParams:
     the per-leg 3×3 joint-space inertia M_aa and bias h_a (Coriolis + gravity) from the simulator,
     so the gains are accelerations per radian: ``swing_omega`` is the closed-loop natural
     frequency [rad/s], ``swing_zeta`` the damping ratio. Stance legs apply τ = -Jᵀ F + h_a plus a
-    light joint damping ``stance_kd`` [N·m·s/rad].
+    light joint damping ``stance_kd`` [N·m·s/rad]. ``swing_xy_delay``: see `swing_trajectory`;
+    0.15 (against 0) stopped front feet catching a pallet's front edge in the swing onto it
+    (pallet course, MPC, 10 start phases, 22 s, CPU: trials standing at the end 2 against 1, no
+    foot-on-edge trips against 1); on flat ground 10 of 10 trot 10 s at the commanded speed.
     """
 
     swing_omega: float = 45.0
     swing_zeta: float = 1.0
     stance_kd: float = 2.0
+    swing_xy_delay: float = 0.15
     torque_limit: float = 150.0
 
     def __post_init__(self):
@@ -150,6 +164,8 @@ class LegControlParams:
             raise ValueError(f"swing_zeta must be in (0, 3], got {self.swing_zeta}")
         if not 0.0 <= self.stance_kd <= 100.0:
             raise ValueError(f"stance_kd must be in [0, 100], got {self.stance_kd}")
+        if not 0.0 <= self.swing_xy_delay < 0.3:
+            raise ValueError(f"swing_xy_delay must be in [0, 0.3), got {self.swing_xy_delay}")
         if not 0.0 < self.torque_limit <= 1000.0:
             raise ValueError(f"torque_limit must be in (0, 1000] N·m, got {self.torque_limit}")
 

@@ -330,9 +330,14 @@ def foot_contacts(m: mjx.Model, d: mjx.Data) -> jax.Array:
     return _geom_in_contact(m, d, foot_geom_ids(m))
 
 
+def non_foot_contacts(m: mjx.Model, d: mjx.Data) -> jax.Array:
+    """(5,) bool: the trunk and each shin (LF, RF, LH, RH) touches the terrain."""
+    return _geom_in_contact(m, d, non_foot_geom_ids(m))
+
+
 def non_foot_contact(m: mjx.Model, d: mjx.Data) -> jax.Array:
     """() bool: the trunk or a shin touches the terrain (a fall, SPEC.md "Scenario")."""
-    return jnp.any(_geom_in_contact(m, d, non_foot_geom_ids(m)))
+    return jnp.any(non_foot_contacts(m, d))
 
 
 def refresh(m: mjx.Model, d: mjx.Data) -> mjx.Data:

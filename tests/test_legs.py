@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxsmpc import legs
 
@@ -112,3 +113,29 @@ def test_stance_torque_is_jacobian_transpose():
     np.testing.assert_allclose(jnp.sum(tau * dq, axis=1), -jnp.sum(f * dp, axis=1), rtol=1e-4)
     # HFE carries most of a vertical load on a leg with the foot under the hip: knee torque dominates
     assert bool(jnp.all(jnp.abs(tau[:, 2]) > 30.0))
+
+
+def test_swing_xy_delay_lifts_in_place_first():
+    p0 = jnp.array([0.0, 0.1, 0.02])
+    pf = jnp.array([0.3, 0.1, 0.14])
+    apex, T, delay = 0.30, 0.25, 0.15
+    s = jnp.linspace(0, 1, 401)
+    pos, vel, _ = map(np.asarray, jax.vmap(lambda si: legs.swing_trajectory(p0, pf, apex, si, T, delay))(s))
+    pos0 = np.asarray(jax.vmap(lambda si: legs.swing_trajectory(p0, pf, apex, si, T))(s)[0])
+    early = np.asarray(s) <= delay
+    late = np.asarray(s) >= 1 - delay
+    np.testing.assert_allclose(pos[early, 0], p0[0], atol=1e-12)  # rises in place
+    np.testing.assert_allclose(pos[late, 0], pf[0], atol=1e-12)  # sets down in place
+    np.testing.assert_allclose(pos[[0, -1]], jnp.stack([p0, pf]), atol=1e-12)
+    np.testing.assert_allclose(vel[[0, -1]], 0.0, atol=1e-12)
+    np.testing.assert_allclose(pos[:, 2], pos0[:, 2], atol=1e-12)  # same vertical profile
+    # a fifth of the way across the foot is higher than without the delay (ellipse: 80 %)
+    i = int(np.argmax(np.asarray(pos[:, 0]) >= 0.2 * 0.3))
+    i0 = int(np.argmax(np.asarray(pos0[:, 0]) >= 0.2 * 0.3))
+    rise = lambda z: (float(z) - 0.02) / (apex - 0.02)  # noqa: E731
+    assert rise(pos[i, 2]) > 0.75 and rise(pos0[i0, 2]) < 0.65
+    fd = np.gradient(np.asarray(pos), np.asarray(s) * T, axis=0)
+    np.testing.assert_allclose(fd[2:-2], vel[2:-2], atol=2e-2)
+    with pytest.raises(ValueError, match="swing_xy_delay"):
+        legs.LegControlParams(swing_xy_delay=0.3)
+
