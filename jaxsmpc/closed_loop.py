@@ -261,9 +261,9 @@ def _apex(cfg: LoopConfig, height_normal, p0, pf_centre):
     return jnp.maximum(jnp.maximum(p0[:, 2], pf_centre[:, 2]), top) + cfg.step_height
 
 
-def _leg_wrench_forces(m, d, rot, feet_rel, stance, ddq_d):
-    """ΔF (4, 3) on the stance feet that produces the legs' wrench W_leg = M_ua q̈_d (eq 55-56)."""
-    qm = mjx.full_m(m, d)
+def _leg_wrench_forces(qm, rot, feet_rel, stance, ddq_d):
+    """ΔF (4, 3) on the stance feet that produces the legs' wrench W_leg = M_ua q̈_d (eq 55-56);
+    qm: the full (18, 18) mass matrix."""
     w = qm[0:6, 6:18] @ ddq_d  # free joint: force (world), torque (body frame, about the base)
     w = jnp.concatenate([w[:3], rot @ w[3:6]])
     cols = []
@@ -324,7 +324,7 @@ def _leg_control(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_p
     tau_sw = lg.swing_torque(cfg.legs, m_leg, bias, q, dq, q_d, dq_d, ddq_d)
     grf = carry.grf
     if cfg.leg_inertia:
-        grf = grf + _leg_wrench_forces(m, d, rot, feet - base, stance, ddq_d.reshape(-1))
+        grf = grf + _leg_wrench_forces(qm, rot, feet - base, stance, ddq_d.reshape(-1))
     tau_st = lg.stance_torque(cfg.legs, jac_w, grf, bias, dq)
     tau = jnp.where(stance[:, None], lg.limit_torque(tau_st, cfg.legs.torque_limit),
                     jnp.clip(tau_sw, -cfg.legs.torque_limit, cfg.legs.torque_limit)).reshape(-1)

@@ -3,7 +3,8 @@
 A study file (format in ``sweeps/README.md``) names a grid and/or a list of cases over any key of
 `jaxsmpc.logs.TRIAL_SETTINGS`, a number of seeded trials per setting, and static loop options.
 `load_study` validates the whole file before anything is computed; `run_study` expands it into
-trials, groups them by course (the one static setting), cuts each group into chunks of
+trials, groups them by course (the one static setting) and stance mapping (a batch with any 'wbc'
+trial runs the trunk QP for all of its trials), cuts each group into chunks of
 ``batch_size`` trials, pads every chunk to the same batch size (one compile serves all chunks),
 places the batch on all local JAX devices along the batch axis when there are several, runs it,
 reduces the tick log to per-trial metrics on the device (`jaxsmpc.metrics`) and writes one parquet
@@ -340,6 +341,12 @@ class Chunk:
     course: str
     trials: tuple[tuple[int, int], ...]  # (setting_id, trial)
     name: str
+    stance_mapping: str = "jt"
+
+    @property
+    def group(self) -> tuple[str, str]:
+        """Chunks of one group share a compiled closed loop."""
+        return self.course, self.stance_mapping
 
 
 def trial_settings(study: Study, setting_id: int, trial: int) -> dict[str, Any]:
@@ -352,12 +359,15 @@ def trial_settings(study: Study, setting_id: int, trial: int) -> dict[str, Any]:
 
 
 def plan_chunks(study: Study, batch_size: int | None = None) -> list[Chunk]:
-    """The study's chunks: trials grouped by course (in order of appearance), then cut by batch size."""
+    """The study's chunks: trials grouped by course and stance mapping (in order of appearance),
+    then cut by batch size. The stance mapping is array data in the closed loop, but a batch with
+    one 'wbc' trial runs the trunk QP (eq 59) for all of its trials; a group per mapping keeps
+    the 'jt' batches free of it."""
     bs = batch_size or study.batch_size
-    courses = list(dict.fromkeys(s["course"] for s in study.settings))
+    group = [(s["course"], s.get("stance_mapping", "jt")) for s in study.settings]
     chunks: list[Chunk] = []
-    for course in courses:
-        ids = [(i, t) for i, s in enumerate(study.settings) if s["course"] == course for t in range(study.trials)]
+    for course, mapping in dict.fromkeys(group):
+        ids = [(i, t) for i, g in enumerate(group) if g == (course, mapping) for t in range(study.trials)]
         for j in range(0, len(ids), bs):
             part = tuple(ids[j : j + bs])
             h = _hash(
@@ -368,7 +378,7 @@ def plan_chunks(study: Study, batch_size: int | None = None) -> list[Chunk]:
                 }
             )
             k = len(chunks)
-            chunks.append(Chunk(k, course, part, f"part-{k:05d}-{h}"))
+            chunks.append(Chunk(k, course, part, f"part-{k:05d}-{h}", mapping))
     return chunks
 
 
@@ -621,9 +631,9 @@ def run_study(
     ran, times = [], []
     t_start = time.perf_counter()
     for j, c in enumerate(todo):
-        first = j == 0 or c.course != todo[j - 1].course
+        first = j == 0 or c.group != todo[j - 1].group
         if first:
-            say(f"  chunk {j + 1}/{len(todo)} ({c.course}): compiling the closed loop and running {len(c.trials)} trials ...")
+            say(f"  chunk {j + 1}/{len(todo)} ({c.course}, {c.stance_mapping}): compiling the closed loop and running {len(c.trials)} trials ...")
         rows, traces, wall = run_chunk(study, c, runner, pad_to, devices)
         rows["includes_compile"] = first
         if not traces.empty:

@@ -233,6 +233,25 @@ def test_chunks_group_by_course_and_are_deterministic():
     assert list(b["seed"]) == [1, 2, 2, 2]  # padded with the last trial
 
 
+def test_chunks_group_by_stance_mapping():
+    s = study_from(
+        """
+        [study]
+        trials = 3
+        batch_size = 4
+        [grid]
+        preset = ["MPC", "SMPC"]
+        stance_mapping = ["jt", "wbc"]
+        """
+    )
+    chunks = sweep.plan_chunks(s)
+    # 6 trials of each mapping: no chunk mixes them (a mixed batch would run the trunk QP for all)
+    assert [(c.stance_mapping, len(c.trials)) for c in chunks] == [("jt", 4), ("jt", 2), ("wbc", 4), ("wbc", 2)]
+    for c in chunks:
+        assert {s.settings[i]["stance_mapping"] for i, _ in c.trials} == {c.stance_mapping}
+    assert sorted(t for c in chunks for t in c.trials) == [(i, t) for i in range(4) for t in range(3)]
+
+
 def test_shipped_sweep_files_validate():
     root = Path(__file__).resolve().parents[1] / "sweeps"
     smoke = sweep.load_study(root / "smoke.toml")
