@@ -472,6 +472,7 @@ class Diagnostics(NamedTuple):
     qpos: jax.Array  # (B, T, 19) MuJoCo qpos (for rendering)
     nonfoot: jax.Array  # (B, T, 5) bool trunk / LF, RF, LH, RH shin touching the terrain at the tick's end
     qpos_end: jax.Array  # (B, T, 19) MuJoCo qpos at the tick's end (where a fall is detected)
+    foot_force_end: jax.Array  # (B, T, 4, 3) world contact force on each foot in the tick's last physics step
 
 
 @functools.lru_cache(maxsize=8)
@@ -539,7 +540,8 @@ def _program(cfg: LoopConfig, diagnostics: bool = False):
                            cfg.gait, t, ph, gt.start_hold(cfg.gait, ph) if cfg.start_hold else None)[1])(
                            carry.t, trial.start_phase),
                        diag_foot_contact=obs.foot_contact, diag_qpos=carry.data.qpos,
-                       diag_nonfoot=nonfoot_geoms, diag_qpos_end=c.data.qpos)
+                       diag_nonfoot=nonfoot_geoms, diag_qpos_end=c.data.qpos,
+                       diag_foot_force_end=jax.vmap(lambda dd: sim.foot_forces(m, dd))(c.data))
         return c, row
 
     def run(trial: Trial, data0: mjx.Data):

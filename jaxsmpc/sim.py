@@ -330,6 +330,28 @@ def foot_contacts(m: mjx.Model, d: mjx.Data) -> jax.Array:
     return _geom_in_contact(m, d, foot_geom_ids(m))
 
 
+def foot_forces(m: mjx.Model, d: mjx.Data) -> jax.Array:
+    """(4, 3) world-frame contact force the terrain applies to each foot, from the constraint
+    forces of the last step (summed over the foot's contacts; zero in the air).
+
+    Foot contacts have condim 3: a pyramidal cone stores four edge forces per contact (normal =
+    their sum, tangent j = μ_j (f_2j - f_2j+1)); an elliptic cone stores (normal, t1, t2).
+    """
+    c = d._impl.contact
+    efc = d._impl.efc_force
+    feet = jnp.asarray(foot_geom_ids(m))
+    if m.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL:
+        f = efc[c.efc_address[:, None] + np.arange(4)]  # (ncon, 4)
+        local = jnp.stack([f.sum(axis=1), (f[:, 0] - f[:, 1]) * c.friction[:, 0],
+                           (f[:, 2] - f[:, 3]) * c.friction[:, 1]], axis=1)
+    else:
+        local = efc[c.efc_address[:, None] + np.arange(3)]
+    world = jnp.einsum("ci,cij->cj", local, c.frame)  # force of geom1 on geom2
+    valid = (c.efc_address >= 0) & (c.dim == 3)
+    on_foot = (c.geom2[None, :] == feet[:, None]).astype(world.dtype) - (c.geom1[None, :] == feet[:, None])
+    return jnp.einsum("fc,cj->fj", on_foot * valid[None, :], world)
+
+
 def non_foot_contacts(m: mjx.Model, d: mjx.Data) -> jax.Array:
     """(5,) bool: the trunk and each shin (LF, RF, LH, RH) touches the terrain."""
     return _geom_in_contact(m, d, non_foot_geom_ids(m))

@@ -163,3 +163,30 @@ def test_mjx_step_matches_mujoco_c(pallets, reset3, jit_step):
         d = jit_step(m, d, tau)
         np.testing.assert_allclose(np.asarray(d.qpos[0]), md.qpos, atol=1e-4, err_msg=f"step {k}")
     np.testing.assert_allclose(np.asarray(d.qvel[0]), md.qvel, atol=1e-2)
+
+
+def test_foot_forces_carry_the_weight(pallets):
+    """Standing under a joint PD, the terrain's forces on the four feet sum to the robot's weight,
+    with no net horizontal force; feet lifted off the ground carry nothing."""
+    mj, m, t = pallets
+    d = sim.reset(m, jax.random.split(jax.random.PRNGKey(1), 1), terrain=t)
+    q0 = jnp.asarray(C.STAND_JOINT_POSE)
+
+    @jax.jit
+    def settle(d):
+        def body(d, _):
+            tau = 400.0 * (q0 - d.qpos[:, 7:]) - 15.0 * d.qvel[:, 6:] + d.qfrc_bias[:, 6:]
+            return jax.vmap(sim.step, in_axes=(None, 0, 0))(m, d, tau), None
+
+        d, _ = jax.lax.scan(body, d, None, length=250)
+        return jax.vmap(sim.foot_forces, in_axes=(None, 0))(m, d)[0], d
+
+    f, d = settle(d)
+    weight = mj.body_subtreemass[sim.trunk_body_id(mj)] * 9.81
+    f = np.asarray(f)
+    assert f.shape == (4, 3) and np.all(f[:, 2] > 0.1 * weight / 4)
+    assert abs(f[:, 2].sum() - weight) < 0.03 * weight
+    assert np.linalg.norm(f[:, :2].sum(axis=0)) < 0.03 * weight
+    up = d.replace(qpos=d.qpos.at[:, 2].add(0.2))
+    up = jax.vmap(sim.step, in_axes=(None, 0, 0))(m, up, jnp.zeros((1, 12)))
+    assert np.all(np.asarray(jax.vmap(sim.foot_forces, in_axes=(None, 0))(m, up)) == 0.0)
