@@ -281,7 +281,7 @@ class _LegControl(NamedTuple):
     """Torques of one 250 Hz leg-control step of one trial, before the stance mapping is chosen."""
 
     tau: jax.Array  # (12,) swing legs: swing controller; stance legs: Jacobian-transpose mapping
-    stance: jax.Array  # (4,) bool scheduled stance
+    stance: jax.Array  # (4,) bool stance torques applied: scheduled stance and foot on the terrain
     ddq_d: jax.Array  # (12,) swing-leg joint accelerations commanded (0 for stance legs)
     liftoff: jax.Array  # (4, 3)
 
@@ -302,11 +302,21 @@ def _leg_control(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_p
     jac = lg.jacobian(geom, q)
     jac_w = jnp.einsum("ij,ljk->lik", rot, jac)
     liftoff = jnp.where(stance[:, None], feet, carry.liftoff)
+    # stance torques only on feet touching the terrain; a late foot keeps descending (see
+    # LegControlParams.touchdown_speed)
+    if cfg.legs.touchdown_speed > 0.0:
+        loaded = stance & sim.foot_contacts(m, d)
+    else:
+        loaded = stance
+    search = stance & ~loaded
 
     # swing: world-frame trajectory to the foothold -> trunk frame -> IK
     centre = carry.target.at[:, 2].add(hyq.FOOT_RADIUS)
     pos_d, vel_d, acc_d = lg.swing_trajectory(liftoff, centre, carry.apex, s, g.swing_time,
                                                 cfg.legs.swing_xy_delay)
+    pos_d = jnp.where(search[:, None], feet, pos_d)
+    vel_d = jnp.where(search[:, None], jnp.array([0.0, 0.0, -cfg.legs.touchdown_speed]), vel_d)
+    acc_d = jnp.where(search[:, None], 0.0, acc_d)
     rel = (pos_d - base) @ rot
     q_d, _ = lg.inverse_kinematics(geom, rel)
     v_rel = (vel_d - v_base - jnp.cross(w, pos_d - base)) @ rot
@@ -315,7 +325,7 @@ def _leg_control(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_p
     jtj = jnp.einsum("lki,lkj->lij", j_d, j_d) + 1e-4 * jnp.eye(3)
     dq_d = jnp.linalg.solve(jtj, jnp.einsum("lki,lk->li", j_d, v_rel)[..., None])[..., 0]
     ddq_d = jnp.linalg.solve(jtj, jnp.einsum("lki,lk->li", j_d, a_rel)[..., None])[..., 0]
-    ddq_d = jnp.where(stance[:, None], 0.0, ddq_d)
+    ddq_d = jnp.where(loaded[:, None], 0.0, ddq_d)
 
     qm = mjx.full_m(m, d)
     idx = 6 + jnp.arange(12).reshape(4, 3)
@@ -324,11 +334,11 @@ def _leg_control(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_p
     tau_sw = lg.swing_torque(cfg.legs, m_leg, bias, q, dq, q_d, dq_d, ddq_d)
     grf = carry.grf
     if cfg.leg_inertia:
-        grf = grf + _leg_wrench_forces(qm, rot, feet - base, stance, ddq_d.reshape(-1))
+        grf = grf + _leg_wrench_forces(qm, rot, feet - base, loaded, ddq_d.reshape(-1))
     tau_st = lg.stance_torque(cfg.legs, jac_w, grf, bias, dq)
-    tau = jnp.where(stance[:, None], lg.limit_torque(tau_st, cfg.legs.torque_limit),
+    tau = jnp.where(loaded[:, None], lg.limit_torque(tau_st, cfg.legs.torque_limit),
                     jnp.clip(tau_sw, -cfg.legs.torque_limit, cfg.legs.torque_limit)).reshape(-1)
-    return _LegControl(tau, stance, ddq_d.reshape(-1), liftoff)
+    return _LegControl(tau, loaded, ddq_d.reshape(-1), liftoff)
 
 
 def _stance_wbc(cfg: LoopConfig, m, data, grf, ctl: _LegControl, wbc):

@@ -149,6 +149,15 @@ class LegControlParams:
     0.15 (against 0) stopped front feet catching a pallet's front edge in the swing onto it
     (pallet course, MPC, 10 start phases, 22 s, CPU: trials standing at the end 2 against 1, no
     foot-on-edge trips against 1); on flat ground 10 of 10 trot 10 s at the commanded speed.
+    ``touchdown_speed`` [m/s]: a leg scheduled in stance whose foot is not touching the terrain
+    (a late touchdown, or a foot that lost contact) keeps the swing controller, holding the foot's
+    horizontal position and descending at this speed; it gets stance torques once in contact.
+    0 applies stance torques by the schedule alone. Stance torques on a foot in the air throw
+    the foot sideways through the leg's anisotropic inertia: on the pallet course (MPC, 10 start
+    phases, 20 s) every stance that slid more than 5 cm had its foot in the air for 1-4 MPC ticks
+    (40-160 ms) of the scheduled stance, and it moved up to 45 cm before landing. With 0.2 m/s
+    the largest slide in 1128 stances was 1.1 cm (against 45 cm), and 9 of 10 trials stood at
+    20 s against 5.
     """
 
     swing_omega: float = 45.0
@@ -156,6 +165,7 @@ class LegControlParams:
     stance_kd: float = 2.0
     swing_xy_delay: float = 0.15
     torque_limit: float = 150.0
+    touchdown_speed: float = 0.2
 
     def __post_init__(self):
         if not 0.0 < self.swing_omega <= 200.0:
@@ -166,6 +176,8 @@ class LegControlParams:
             raise ValueError(f"stance_kd must be in [0, 100], got {self.stance_kd}")
         if not 0.0 <= self.swing_xy_delay < 0.3:
             raise ValueError(f"swing_xy_delay must be in [0, 0.3), got {self.swing_xy_delay}")
+        if not 0.0 <= self.touchdown_speed <= 2.0:
+            raise ValueError(f"touchdown_speed must be in [0, 2] m/s, got {self.touchdown_speed}")
         if not 0.0 < self.torque_limit <= 1000.0:
             raise ValueError(f"torque_limit must be in (0, 1000] N·m, got {self.torque_limit}")
 

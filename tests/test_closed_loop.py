@@ -138,6 +138,34 @@ def test_flat_log_contract(flat_run):
     assert np.asarray(log.qp_status).dtype.kind == "i"
 
 
+def _stance_slides(diag):
+    """Largest horizontal travel [m] of each foot within each scheduled stance of 3+ ticks, from
+    the tick after touchdown (so a foot's landing tick is not counted), over all trials."""
+    feet, stance = np.asarray(diag.feet), np.asarray(diag.stance)
+    slides = []
+    for b in range(stance.shape[0]):
+        for leg in range(4):
+            on = np.concatenate([[0], stance[b, :, leg].astype(int), [0]])
+            starts, ends = np.nonzero(np.diff(on) == 1)[0], np.nonzero(np.diff(on) == -1)[0]
+            for t0, t1 in zip(starts, ends):
+                if t1 - t0 >= 3:
+                    xy = feet[b, t0 + 1:t1, leg, :2]
+                    slides.append(np.linalg.norm(xy - xy[0], axis=1).max())
+    return np.array(slides)
+
+
+def test_stance_feet_hold_on_flat_ground_and_pallets(loop_run):
+    """Stance torques go only to feet touching the terrain (LegControlParams.touchdown_speed):
+    a foot that lands late is not thrown sideways, so no stance foot slides more than 3 cm, on
+    flat ground or on the pallet course. (Before, 5.6 % of stances on the course slid more than
+    5 cm, up to 45 cm.)"""
+    _, log, diag = loop_run
+    slides = _stance_slides(diag)
+    assert len(slides) > 6 * 4 * 10  # about 14 stances per leg in 10 s
+    assert slides.max() < 0.03, np.sort(slides)[-5:]
+    assert np.median(slides) < 0.005
+
+
 def test_pallet_course_runs_without_nan(pallet_run):
     cfg, log = pallet_run
     assert not np.any(np.asarray(log.outcome) == int(Outcome.NON_FINITE))
