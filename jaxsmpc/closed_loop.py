@@ -203,6 +203,7 @@ class Carry(NamedTuple):
     data: mjx.Data
     t: jax.Array  # () time since the start command
     liftoff: jax.Array  # (4, 3) foot centre at the latest lift-off (the swing start)
+    touched: jax.Array  # (4,) bool the foot has touched the terrain since its stance began
     target: jax.Array  # (4, 3) current foothold of each leg (terrain surface)
     apex: jax.Array  # (4,) swing apex height of each leg
     grf: jax.Array  # (4, 3) GRFs held between MPC ticks
@@ -284,6 +285,7 @@ class _LegControl(NamedTuple):
     stance: jax.Array  # (4,) bool stance torques applied: scheduled stance and foot on the terrain
     ddq_d: jax.Array  # (12,) swing-leg joint accelerations commanded (0 for stance legs)
     liftoff: jax.Array  # (4, 3)
+    touched: jax.Array  # (4,) bool
 
 
 def _leg_control(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_phase) -> _LegControl:
@@ -302,12 +304,10 @@ def _leg_control(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_p
     jac = lg.jacobian(geom, q)
     jac_w = jnp.einsum("ij,ljk->lik", rot, jac)
     liftoff = jnp.where(stance[:, None], feet, carry.liftoff)
-    # stance torques only on feet touching the terrain; a late foot keeps descending (see
-    # LegControlParams.touchdown_speed)
-    if cfg.legs.touchdown_speed > 0.0:
-        loaded = stance & sim.foot_contacts(m, d)
-    else:
-        loaded = stance
+    # stance torques only once the foot has touched the terrain in this stance; a late foot keeps
+    # descending (see LegControlParams.touchdown_speed); a foot that bounces keeps them
+    touched = stance & (carry.touched | sim.foot_contacts(m, d))
+    loaded = touched if cfg.legs.touchdown_speed > 0.0 else stance
     search = stance & ~loaded
 
     # swing: world-frame trajectory to the foothold -> trunk frame -> IK
@@ -338,7 +338,7 @@ def _leg_control(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_p
     tau_st = lg.stance_torque(cfg.legs, jac_w, grf, bias, dq)
     tau = jnp.where(loaded[:, None], lg.limit_torque(tau_st, cfg.legs.torque_limit),
                     jnp.clip(tau_sw, -cfg.legs.torque_limit, cfg.legs.torque_limit)).reshape(-1)
-    return _LegControl(tau, loaded, ddq_d.reshape(-1), liftoff)
+    return _LegControl(tau, loaded, ddq_d.reshape(-1), liftoff, touched)
 
 
 def _stance_wbc(cfg: LoopConfig, m, data, grf, ctl: _LegControl, wbc):
@@ -353,14 +353,14 @@ def _stance_wbc(cfg: LoopConfig, m, data, grf, ctl: _LegControl, wbc):
     return jnp.where(use, out.tau, ctl.tau), wbc & out.fallback
 
 
-def _physics(cfg: LoopConfig, m, carry: Carry, tau, liftoff) -> Carry:
+def _physics(cfg: LoopConfig, m, carry: Carry, tau, liftoff, touched) -> Carry:
     """The physics substeps of one leg-control step of one trial under torques ``tau`` (12,)."""
 
     def physics(dd, _):
         return sim.step(m, dd, tau), None
 
     d, _ = jax.lax.scan(physics, carry.data, None, length=cfg.physics_substeps)
-    return carry._replace(data=d, t=carry.t + 1.0 / cfg.leg_rate, liftoff=liftoff)
+    return carry._replace(data=d, t=carry.t + 1.0 / cfg.leg_rate, liftoff=liftoff, touched=touched)
 
 
 class _Plan(NamedTuple):
@@ -521,7 +521,7 @@ def _program(cfg: LoopConfig, diagnostics: bool = False):
             if cfg.trunk_controller:  # the QP runs only in leg steps where some trial uses it
                 tau, failed = jax.lax.cond(jnp.any(trial.wbc), lambda: _stance_wbc(cfg, m, cc.data, cc.grf, ctl, trial.wbc),
                                            lambda: (tau, failed))  # fmt: skip
-            cc = jax.vmap(lambda x, t, lo: _physics(cfg, m, x, t, lo))(cc, tau, ctl.liftoff)
+            cc = jax.vmap(lambda x, t, lo, to: _physics(cfg, m, x, t, lo, to))(cc, tau, ctl.liftoff, ctl.touched)
             return (cc, n_fail + failed.astype(jnp.int32)), None
 
         (c, tc_fail), _ = jax.lax.scan(leg, (c, jnp.zeros(trial.wbc.shape, jnp.int32)), None, length=cfg.leg_steps)
@@ -563,6 +563,7 @@ def _program(cfg: LoopConfig, diagnostics: bool = False):
             data=data0,
             t=jnp.zeros(b, dt),
             liftoff=obs.feet,
+            touched=jnp.ones((b, 4), bool),
             target=obs.feet.at[..., 2].add(-hyq.FOOT_RADIUS),
             apex=obs.feet[..., 2] + cfg.step_height,
             grf=jnp.zeros((b, 4, 3), dt),

@@ -149,10 +149,11 @@ class LegControlParams:
     0.15 (against 0) stopped front feet catching a pallet's front edge in the swing onto it
     (pallet course, MPC, 10 start phases, 22 s, CPU: trials standing at the end 2 against 1, no
     foot-on-edge trips against 1); on flat ground 10 of 10 trot 10 s at the commanded speed.
-    ``touchdown_speed`` [m/s]: a leg scheduled in stance whose foot is not touching the terrain
-    (a late touchdown, or a foot that lost contact) keeps the swing controller, holding the foot's
-    horizontal position and descending at this speed; it gets stance torques once in contact.
-    0 applies stance torques by the schedule alone. Stance torques on a foot in the air throw
+    ``touchdown_speed`` [m/s]: a leg scheduled in stance whose foot has not yet touched the
+    terrain (a late touchdown) keeps the swing controller, holding the foot's horizontal position
+    and descending at this speed; it gets stance torques from its first contact to its lift-off
+    (a foot that bounces keeps them: switching back to the swing controller on every lost contact
+    rolled a flat-ground trot to 0.53 rad). 0 applies stance torques by the schedule alone. Stance torques on a foot in the air throw
     the foot sideways through the leg's anisotropic inertia: on the pallet course (MPC, 10 start
     phases, 20 s) every stance that slid more than 5 cm had its foot in the air for 1-4 MPC ticks
     (40-160 ms) of the scheduled stance, and it moved up to 45 cm before landing. With 0.2 m/s
