@@ -282,7 +282,7 @@ class _LegControl(NamedTuple):
     """Torques of one 250 Hz leg-control step of one trial, before the stance mapping is chosen."""
 
     tau: jax.Array  # (12,) swing legs: swing controller; stance legs: Jacobian-transpose mapping
-    stance: jax.Array  # (4,) bool stance torques applied: scheduled stance and foot on the terrain
+    stance: jax.Array  # (4,) bool stance torques applied: scheduled stance, foot touched down in it
     ddq_d: jax.Array  # (12,) swing-leg joint accelerations commanded (0 for stance legs)
     liftoff: jax.Array  # (4, 3)
     touched: jax.Array  # (4,) bool
