@@ -353,14 +353,15 @@ def _stance_wbc(cfg: LoopConfig, m, data, grf, ctl: _LegControl, wbc):
     return jnp.where(use, out.tau, ctl.tau), wbc & out.fallback
 
 
-def _physics(cfg: LoopConfig, m, carry: Carry, tau, liftoff, touched) -> Carry:
-    """The physics substeps of one leg-control step of one trial under torques ``tau`` (12,)."""
+def _physics(cfg: LoopConfig, m, carry: Carry, tau, ctl: _LegControl) -> Carry:
+    """The physics substeps of one leg-control step of one trial under torques ``tau`` (12,); the
+    step's per-leg state (lift-off points, touchdown latch) comes from ``ctl``."""
 
     def physics(dd, _):
         return sim.step(m, dd, tau), None
 
     d, _ = jax.lax.scan(physics, carry.data, None, length=cfg.physics_substeps)
-    return carry._replace(data=d, t=carry.t + 1.0 / cfg.leg_rate, liftoff=liftoff, touched=touched)
+    return carry._replace(data=d, t=carry.t + 1.0 / cfg.leg_rate, liftoff=ctl.liftoff, touched=ctl.touched)
 
 
 class _Plan(NamedTuple):
@@ -521,7 +522,7 @@ def _program(cfg: LoopConfig, diagnostics: bool = False):
             if cfg.trunk_controller:  # the QP runs only in leg steps where some trial uses it
                 tau, failed = jax.lax.cond(jnp.any(trial.wbc), lambda: _stance_wbc(cfg, m, cc.data, cc.grf, ctl, trial.wbc),
                                            lambda: (tau, failed))  # fmt: skip
-            cc = jax.vmap(lambda x, t, lo, to: _physics(cfg, m, x, t, lo, to))(cc, tau, ctl.liftoff, ctl.touched)
+            cc = jax.vmap(lambda x, t, k: _physics(cfg, m, x, t, k))(cc, tau, ctl)
             return (cc, n_fail + failed.astype(jnp.int32)), None
 
         (c, tc_fail), _ = jax.lax.scan(leg, (c, jnp.zeros(trial.wbc.shape, jnp.int32)), None, length=cfg.leg_steps)
