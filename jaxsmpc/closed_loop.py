@@ -253,11 +253,11 @@ def _rot_z(yaw):
     return jnp.array([[c, -s], [s, c]])
 
 
-def _apex(cfg: LoopConfig, height_normal, p0, pf_centre):
+def _apex(cfg: LoopConfig, height, p0, pf_centre):
     """Swing apex per leg: step_height above the highest of lift-off, touchdown, terrain between."""
     u = jnp.linspace(-0.1, 1.1, 13)
     path = p0[:, None, :2] + (pf_centre[:, None, :2] - p0[:, None, :2]) * u[None, :, None]
-    h, _ = height_normal(path.reshape(-1, 2))
+    h = height(path.reshape(-1, 2))
     top = jnp.max(h.reshape(4, -1), axis=1) + hyq.FOOT_RADIUS
     return jnp.maximum(jnp.maximum(p0[:, 2], pf_centre[:, 2]), top) + cfg.step_height
 
@@ -385,6 +385,7 @@ def _plan(cfg: LoopConfig, geom, static: _Static, m, terrain, carry: Carry, spee
     g, p = cfg.gait, cfg.mpc
     n, ts = p.horizon, p.ts
     height_normal = functools.partial(scenes.terrain_height_normal, terrain)
+    height = functools.partial(scenes.terrain_height, terrain)
     obs = sim.observe(m, carry.data)
     key, k1, k2, k3, k4 = jax.random.split(carry.key, 5)
     dt = obs.com_pos.dtype
@@ -412,12 +413,12 @@ def _plan(cfg: LoopConfig, geom, static: _Static, m, terrain, carry: Carry, spee
     neutral = pos[None, :2] + jnp.asarray(static.neutral) @ rz.T
     nominal = fh.nominal_footholds(neutral, vel_fh[:2], v_cmd, dt_td, g.stance_time, cfg.footholds.raibert_gain)
     hip_xy = obs.base_pos[None, :2] + jnp.asarray(hyq.HIP_POSITIONS)[:, :2] @ rz.T + dt_td[:, None] * v_cmd[None]
-    ground_td, _ = height_normal(nominal)
+    ground_td = height(nominal)
     hip_z = ground_td + cfg.com_height + (obs.base_pos[2] - obs.com_pos[2])
     hip = jnp.concatenate([hip_xy, hip_z[:, None]], axis=1)
     hip_liftoff = hip.at[:, :2].add(g.stance_time * v_cmd[None])  # the hip half a step past the foot
     new_target = fh.adapt_footholds(cfg.footholds, height_normal, nominal, hip,
-                                    heading=jnp.stack([jnp.cos(yaw), jnp.sin(yaw)]), hip_liftoff=hip_liftoff)
+                                    heading=jnp.stack([jnp.cos(yaw), jnp.sin(yaw)]), hip_liftoff=hip_liftoff, height=height)
     keep = (~stance) & (s > cfg.foothold_freeze)
     target = jnp.where(keep[:, None], carry.target, new_target)
 
@@ -440,7 +441,7 @@ def _plan(cfg: LoopConfig, geom, static: _Static, m, terrain, carry: Carry, spee
     feet_rel = feet_world - com_k[:, None, :]
 
     p0 = jnp.where(stance[:, None], obs.feet, carry.liftoff)
-    apex = _apex(cfg, height_normal, p0, target.at[:, 2].add(hyq.FOOT_RADIUS))
+    apex = _apex(cfg, height, p0, target.at[:, 2].add(hyq.FOOT_RADIUS))
     apex = jnp.where(keep, carry.apex, apex)
     return _Plan(x0, x_ref, theta_ref, contact, feet_rel, target, apex, obs.theta, obs.omega, obs.com_pos,
                  obs.com_vel, obs.non_foot_contact, key)

@@ -8,7 +8,10 @@ the nominal foothold is scored and the cheapest candidate wins. Everything is vm
 candidates, with static shapes, so it batches over trials.
 
 ``height_normal`` below is a callable ``xy (..., 2) -> (height (...,), normal (..., 3))``, e.g.
-``functools.partial(sims.scenes.terrain_height_normal, terrain)``.
+``functools.partial(sims.scenes.terrain_height_normal, terrain)``. The optional ``height``
+callable ``xy (..., 2) -> height (...,)`` (e.g. ``functools.partial(sims.scenes.terrain_height,
+terrain)``) serves the many height-only queries of the edge and shin checks; without it they go
+through ``height_normal``.
 """
 
 from __future__ import annotations
@@ -119,14 +122,18 @@ def shin_points(params: FootholdParams, foot, hip, heading, knee_dir, n: int = 1
     return knee[:, None, :] + t[None, :, None] * (foot - knee)[:, None, :]
 
 
-def shin_dip(params: FootholdParams, height_normal, foot, hip, heading, knee_dir):
+def _height_fn(height_normal, height):
+    return height if height is not None else (lambda xy: height_normal(xy)[0])
+
+
+def shin_dip(params: FootholdParams, height_normal, foot, hip, heading, knee_dir, height=None):
     """How far (m) the shin of a leg with feet ``foot`` (C, 3) and HAA at ``hip`` (3,) dips below
     ``shin_clearance`` above the highest terrain within ``shin_radius`` of each shin point, beyond
     what it dips on flat ground at the foot's own height; (C,)."""
     pts = shin_points(params, foot, hip, heading, knee_dir)  # (C, n, 3)
     disc = jnp.concatenate([jnp.zeros((1, 2), foot.dtype), _ring(params.shin_radius).astype(foot.dtype)])
     xy = pts[..., None, :2] + disc  # (C, n, 9, 2)
-    h, _ = height_normal(xy.reshape(-1, 2))
+    h = _height_fn(height_normal, height)(xy.reshape(-1, 2))
     top = jnp.max(h.reshape(xy.shape[:-1]), axis=-1)
     # only terrain above the foot's own ground level counts: the points near the foot are always
     # close to that ground (on flat ground the dip is 0 for every candidate)
@@ -136,7 +143,7 @@ def shin_dip(params: FootholdParams, height_normal, foot, hip, heading, knee_dir
 
 
 def foothold_cost(params: FootholdParams, height_normal, cand_xy, nominal_xy, hip_world, heading=None,
-                  knee_dir=None, hip_liftoff=None):
+                  knee_dir=None, hip_liftoff=None, height=None):
     """Heuristic cost of candidate footholds (the VFA criteria of §3.4.3). Lower is better.
 
     cand_xy: (C, 2); nominal_xy: (2,); hip_world: (3,) predicted HAA position at touchdown;
@@ -146,7 +153,7 @@ def foothold_cost(params: FootholdParams, height_normal, cand_xy, nominal_xy, hi
     """
     h, n = height_normal(cand_xy)
     ring = cand_xy[:, None, :] + _ring(params.edge_radius)[None, :, :]
-    h_ring, _ = height_normal(ring.reshape(-1, 2))
+    h_ring = _height_fn(height_normal, height)(ring.reshape(-1, 2))
     dh = jnp.abs(h_ring.reshape(cand_xy.shape[0], -1) - h[:, None])
     # edges and roughness: the worst height step within edge_radius, beyond a small dead band
     edge = jnp.maximum(jnp.max(dh, axis=1) - params.edge_threshold, 0.0)
@@ -157,9 +164,9 @@ def foothold_cost(params: FootholdParams, height_normal, cand_xy, nominal_xy, hi
     reach_pen = jnp.maximum(reach - params.reach_max, 0.0) + jnp.maximum(params.reach_min - reach, 0.0)
     cost = params.w_edge * edge + params.w_slope * slope + params.w_distance * dist2 + params.w_reach * reach_pen
     if heading is not None:
-        dip = shin_dip(params, height_normal, foot, hip_world, heading, knee_dir)
+        dip = shin_dip(params, height_normal, foot, hip_world, heading, knee_dir, height)
         if hip_liftoff is not None:
-            dip = jnp.maximum(dip, shin_dip(params, height_normal, foot, hip_liftoff, heading, knee_dir))
+            dip = jnp.maximum(dip, shin_dip(params, height_normal, foot, hip_liftoff, heading, knee_dir, height))
         cost = cost + params.w_shin * dip
     return cost, h
 
@@ -168,7 +175,7 @@ KNEE_DIR = (-1.0, -1.0, 1.0, 1.0)  # HyQ: front knees point backward, hind knees
 
 
 def adapt_footholds(params: FootholdParams, height_normal, nominal_xy, hip_world, heading=None,
-                    hip_liftoff=None):
+                    hip_liftoff=None, height=None):
     """Terrain-aware footholds: the cheapest candidate around each nominal foothold.
 
     nominal_xy: (4, 2); hip_world: (4, 3) predicted HAA positions at touchdown; heading: (2,)
@@ -183,7 +190,7 @@ def adapt_footholds(params: FootholdParams, height_normal, nominal_xy, hip_world
     def one(nom, hip, hip_lo, kd):
         cand = nom[None, :] + offsets
         cost, h = foothold_cost(params, height_normal, cand, nom, hip, heading, kd if heading is not None else None,
-                                hip_lo)
+                                hip_lo, height)
         i = jnp.argmin(cost)
         return jnp.concatenate([cand[i], h[i][None]])
 

@@ -90,6 +90,23 @@ def test_jit_vmap_and_broadcasting_agree():
     np.testing.assert_allclose(jnp.linalg.norm(n, axis=-1), 1.0, atol=1e-12)
 
 
+def test_height_only_query_equals_height_of_height_normal():
+    t = scenes.terrain("pallets")
+    rng = np.random.default_rng(3)
+    # random points plus dense lines across every pallet's edges (the tilted side-face strips)
+    pts = [rng.uniform([-0.5, -1.0], [6.0, 1.0], (2002, 2))]
+    for b in PALLETS.boxes:
+        s = np.linspace(-0.7, 0.7, 401)
+        pts += [np.stack([b.x + s, np.full_like(s, b.y + 0.1)], 1), np.stack([np.full_like(s, b.x - 0.1), b.y + s], 1)]
+    xy = jnp.asarray(np.concatenate(pts).reshape(-1, 8, 2), jnp.float64)
+    h_ref, _ = scenes.terrain_height_normal(t, xy)
+    h = jax.jit(scenes.terrain_height)(t, xy)
+    assert h.shape == h_ref.shape
+    assert float(jnp.max(h_ref)) > 0.15 and float(jnp.mean(h_ref > 0)) > 0.2  # the points do hit the pallets
+    np.testing.assert_allclose(h, h_ref, atol=1e-12)
+    np.testing.assert_array_equal(scenes.terrain_height(scenes.terrain("flat"), xy), 0.0)
+
+
 def test_mujoco_ray_casts_match_terrain_function():
     m = mujoco.MjModel.from_xml_path(str(C.model_path("pallets")))
     d = mujoco.MjData(m)

@@ -1,8 +1,9 @@
 """Course scenes (flat ground, the pallet course) as data, their exact terrain, and their MJCF.
 
-    from sims.scenes import course, terrain, terrain_height_normal
+    from sims.scenes import course, terrain, terrain_height, terrain_height_normal
     t = terrain("pallets")                       # arrays, pass into jit
     h, n = terrain_height_normal(t, xy)          # xy (..., 2) -> (...,), (..., 3)
+    h = terrain_height(t, xy)                    # height only, fused (for many points)
     course("pallets").goal_x                     # goal line [m]
 
 Regenerate the stored XML after editing the course data: ``python -m sims.scenes``.
@@ -16,6 +17,7 @@ from sims.scenes.courses import (
     course,
     scene_xml,
     terrain,
+    terrain_height,
     terrain_height_normal,
     write_scenes,
 )
@@ -28,6 +30,7 @@ __all__ = [
     "course",
     "scene_xml",
     "terrain",
+    "terrain_height",
     "terrain_height_normal",
     "write_scenes",
 ]

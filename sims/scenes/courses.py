@@ -176,6 +176,34 @@ def terrain_height_normal(t: Terrain, xy: jnp.ndarray) -> tuple[jnp.ndarray, jnp
     return height, normal
 
 
+def terrain_height(t: Terrain, xy: jnp.ndarray) -> jnp.ndarray:
+    """Exact terrain height at horizontal points xy (..., 2): the height of `terrain_height_normal`.
+
+    Written as one elementwise expression per box face (Python loops over the B x 6 faces, unrolled
+    at trace time), so XLA fuses the whole query into a single pass over the points and never holds
+    the (..., B, 6) intermediate that the normal needs. The foothold planner's shin and edge checks
+    query ~10^5 points per robot per tick; through this path their memory is that of the points.
+    """
+    xy = jnp.asarray(xy)
+    x, y = xy[..., 0], xy[..., 1]
+    height = jnp.zeros(xy.shape[:-1], xy.dtype)
+    n, d = t.normals, t.offsets
+    for b in range(n.shape[0]):
+        z_top = jnp.full(x.shape, jnp.inf, xy.dtype)
+        z_bot = jnp.full(x.shape, -jnp.inf, xy.dtype)
+        sides_ok = jnp.ones(x.shape, bool)
+        for f in range(n.shape[1]):
+            nx, ny, nz = n[b, f, 0], n[b, f, 1], n[b, f, 2]
+            rhs = d[b, f] - nx * x - ny * y
+            upper, lower = nz > _EPS_VERTICAL, nz < -_EPS_VERTICAL
+            bound = rhs / jnp.where(upper | lower, nz, 1.0)
+            z_top = jnp.where(upper, jnp.minimum(z_top, bound), z_top)
+            z_bot = jnp.where(lower, jnp.maximum(z_bot, bound), z_bot)
+            sides_ok = sides_ok & (upper | lower | (rhs >= 0.0))
+        height = jnp.where(sides_ok & (z_top >= z_bot), jnp.maximum(height, z_top), height)
+    return height
+
+
 def _fmt(v) -> str:
     return " ".join(f"{float(x):.10g}" for x in np.atleast_1d(v))
 
