@@ -210,6 +210,7 @@ class Carry(NamedTuple):
     plan: jax.Array  # (N, 4, 3) GRF plan of the latest tick whose QP converged, shifted to now
     warm: mpc.WarmStart
     omega_pred: jax.Array  # (3,) ω_{k|k-1}
+    ref_pred: jax.Array  # (12,) x_d[k|k-1], the reference for this tick set at the previous one
     done: jax.Array  # () bool
     outcome: jax.Array  # () int Outcome
     outcome_time: jax.Array  # ()
@@ -530,7 +531,7 @@ def _program(cfg: LoopConfig, diagnostics: bool = False):
         nonfoot_geoms = jax.vmap(lambda dd: sim.non_foot_contacts(m, dd))(c.data)
         nonfoot = jnp.any(nonfoot_geoms, axis=1)
         fin, oc = jax.vmap(lambda cc, nf: _outcome(cfg, terrain, goal_x, cc, nf))(c, nonfoot | plan.nonfoot)
-        c = c._replace(omega_pred=out.omega_pred)
+        c = c._replace(omega_pred=out.omega_pred, ref_pred=plan.x_ref[:, 0])
         newly = fin & ~carry.done
         c = c._replace(done=carry.done | fin, outcome=jnp.where(newly, oc, carry.outcome),
                        outcome_time=jnp.where(newly, c.t, carry.outcome_time))
@@ -541,8 +542,8 @@ def _program(cfg: LoopConfig, diagnostics: bool = False):
         ldot = jnp.sum(jnp.cross(jnp.where(contact0[..., None], feet_app, 0.0), grf), axis=1)
         row = dict(
             valid=~carry.done, omega=plan.omega, omega_pred=carry.omega_pred, omega_ref=jnp.zeros_like(plan.omega),
-            theta=plan.theta, theta_ref=plan.x_ref[:, 0, 0:3], pos=plan.pos, pos_ref=plan.x_ref[:, 0, 3:6],
-            vel=plan.vel, vel_ref=plan.x_ref[:, 0, 9:12], ldot=ldot, cost=out.cost, qp_status=out.status,
+            theta=plan.theta, theta_ref=carry.ref_pred[:, 0:3], pos=plan.pos, pos_ref=carry.ref_pred[:, 3:6],
+            vel=plan.vel, vel_ref=carry.ref_pred[:, 9:12], ldot=ldot, cost=out.cost, qp_status=out.status,
             qp_iters=out.iterations, qp_path=out.path, tc_fallback=tc_fail,
         )
         if diagnostics:
@@ -572,6 +573,7 @@ def _program(cfg: LoopConfig, diagnostics: bool = False):
             plan=jnp.zeros((b, cfg.mpc.horizon, 4, 3), dt).at[..., 2].set(cfg.mpc.mass * abs(cfg.mpc.gravity) / 4),
             warm=mpc.WarmStart(jnp.zeros((b, n), dt), jnp.zeros((b, nrow), dt), jnp.zeros((b, nrow), dt)),
             omega_pred=jnp.full((b, 3), jnp.nan, dt),
+            ref_pred=jnp.full((b, 12), jnp.nan, dt),
             done=jnp.zeros(b, bool),
             outcome=jnp.full(b, int(Outcome.TIMEOUT), jnp.int32),
             outcome_time=jnp.full(b, cfg.ticks * cfg.mpc.ts, dt),

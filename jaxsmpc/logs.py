@@ -34,11 +34,11 @@ class TickLog(NamedTuple):
     omega_pred: jax.Array  # (B, T, 3) ω_{k|k-1} predicted at the previous tick (eq 87); NaN at k=0
     omega_ref: jax.Array  # (B, T, 3) ω_d (zero in the thesis, eq 33)
     theta: jax.Array  # (B, T, 3) measured Θ
-    theta_ref: jax.Array  # (B, T, 3) Θ_d
+    theta_ref: jax.Array  # (B, T, 3) Θ_d[k|k-1]: the reference for tick k set at tick k-1; NaN at k=0
     pos: jax.Array  # (B, T, 3) measured CoM position r
-    pos_ref: jax.Array  # (B, T, 3) r_d
+    pos_ref: jax.Array  # (B, T, 3) r_d[k|k-1], as theta_ref
     vel: jax.Array  # (B, T, 3) measured CoM velocity ṙ
-    vel_ref: jax.Array  # (B, T, 3) ṙ_d
+    vel_ref: jax.Array  # (B, T, 3) ṙ_d[k|k-1], as theta_ref
     ldot: jax.Array  # (B, T, 3) L̇ = Σ p_i × F_i of the applied first-step GRFs (eq 72)
     cost: jax.Array  # (B, T) optimal QP objective ½xᵀPx + qᵀx (J_c of Table 6)
     qp_status: jax.Array  # (B, T) int, jaxsmpc.qp.Status

@@ -15,7 +15,12 @@ Definitions (index k runs over the valid MPC ticks of one trial, n = their numbe
   thesis's φ, θ, ψ columns are x, y, z here.
 - Tables 4-5, RMS tracking errors ``rms_<q>_{x,y,z} = sqrt(mean_k (q_k − q_d,k)²)`` for q = omega
   (ω vs ω_d), theta (Θ vs Θ_d; x, y, z = roll φ, pitch θ, yaw ψ; the difference is wrapped to
-  (−π, π]), vel (ṙ vs ṙ_d) and pos (r vs r_d).
+  (−π, π]), vel (ṙ vs ṙ_d) and pos (r vs r_d). The reference of tick k is the one the controller
+  set for it at tick k−1 (x_d at Δt = Ts, eq 29-33): eq 29 and 31 restart Θ_d and r_d from the
+  measured ψ and r at every tick, so a reference from the same tick would make the yaw error
+  identically zero. With this definition the yaw error is the heading drift over one tick,
+  RMS ≈ Ts·RMS(ω_z), which is what the thesis's Table 4 shows (0.9e-3 rad against 24.8e-3 rad/s
+  × 40 ms = 1.0e-3). The first tick has no reference and is left out.
 - Table 6, ``cost_mean = J_c = mean_k J_k`` with J_k = ½x*ᵀPx* + qᵀx* the optimal value of the
   condensed QP at tick k (the constant term of the quadratic cost is not included). The thesis does
   not define J_c; its values (≈ −2582 for all six controllers, σ ≈ 1) are negative, which only the

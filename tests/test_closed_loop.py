@@ -132,8 +132,13 @@ def test_flat_log_contract(flat_run):
     v = np.asarray(log.valid)
     assert np.all(v[:, 0]) and np.all(np.diff(v.astype(int), axis=1) <= 0)  # valid, then frozen
     assert np.all(np.isfinite(np.asarray(log.omega_pred)[:, 1:][v[:, 1:]]))
-    ramp = np.minimum(np.arange(t) * cfg.mpc.ts / cfg.speed_ramp, 1.0)  # the speed command's ramp
-    np.testing.assert_allclose(np.asarray(log.vel_ref)[..., 0][v], np.broadcast_to(SPEED * ramp, (b, t))[v], atol=1e-12)
+    # references of tick k are those set at tick k-1 (none at k = 0): the speed command's ramp one
+    # tick late, and the yaw measured at k-1 (eq 29 with zero yaw rate)
+    assert np.all(np.isnan(np.asarray(log.vel_ref)[:, 0])) and np.all(np.isnan(np.asarray(log.theta_ref)[:, 0]))
+    ramp = np.minimum(np.arange(t - 1) * cfg.mpc.ts / cfg.speed_ramp, 1.0)
+    vv = v[:, 1:]
+    np.testing.assert_allclose(np.asarray(log.vel_ref)[:, 1:, 0][vv], np.broadcast_to(SPEED * ramp, (b, t - 1))[vv], atol=1e-12)
+    np.testing.assert_allclose(np.asarray(log.theta_ref)[:, 1:, 2][vv], np.asarray(log.theta)[:, :-1, 2][vv], atol=1e-12)
     np.testing.assert_allclose(np.asarray(log.omega_hi), [[0.5, 0.4]] * b)
     assert np.asarray(log.qp_status).dtype.kind == "i"
 
