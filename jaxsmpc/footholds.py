@@ -33,7 +33,13 @@ class FootholdParams:
     reach [per m beyond the reach limits], shin [per m the shin dips below ``shin_clearance``
     above the highest terrain within ``shin_radius`` of it (the shin capsule's radius, so a shin
     that passes just before a step's edge counts as touching it), beyond what it dips on flat
-    ground]. ``raibert_gain`` adds k (ṙ - ṙ_d) to the nominal
+    ground], hold [per m² from the foothold chosen for the same touchdown at the previous tick,
+    when the caller gives it: hysteresis, so that a foothold does not flicker between two
+    near-equal candidates, e.g. the ground before a step and the step's top; off by default:
+    on the pallet course, 10 MPC trials, 45 s, CPU, w_hold 200 / 100 / 0 gave 8 / 7 / 6 goals, but
+    with 200 or 100 a flat-ground trial of the closed-loop tests threw a front foot 6-16 cm at the
+    end of a stance (a foot that bounced off the ground while its stance torques were latched)].
+    ``raibert_gain`` adds k (ṙ - ṙ_d) to the nominal
     foothold (0 reproduces eq 26 with ℓ_s = T_st ṙ_d). Eq 26 alone only places the foot at the
     symmetric point of the stance (½ T_st ṙ), which leaves the lateral motion of a trot neutrally
     stable; the default k ≈ ½ T_st + √(h/g) is the velocity feedback of Raibert's heuristic as
@@ -58,6 +64,7 @@ class FootholdParams:
     reach_min: float = 0.30
     raibert_gain: float = 0.45
     w_shin: float = 2000.0
+    w_hold: float = 0.0
     shin_clearance: float = 0.05
     shin_radius: float = 0.02
     thigh: float = 0.35
@@ -74,6 +81,8 @@ class FootholdParams:
             raise ValueError(f"edge_radius must be in (0, 0.2] m, got {self.edge_radius}")
         if not 0.0 <= self.shin_radius <= 0.1:
             raise ValueError(f"shin_radius must be in [0, 0.1] m, got {self.shin_radius}")
+        if not 0.0 <= self.w_hold <= 1e5:
+            raise ValueError(f"w_hold must be in [0, 1e5] per m², got {self.w_hold}")
         if not 0.0 < self.reach_min < self.reach_max:
             raise ValueError(f"need 0 < reach_min < reach_max, got {self.reach_min}, {self.reach_max}")
 
@@ -175,28 +184,36 @@ KNEE_DIR = (-1.0, -1.0, 1.0, 1.0)  # HyQ: front knees point backward, hind knees
 
 
 def adapt_footholds(params: FootholdParams, height_normal, nominal_xy, hip_world, heading=None,
-                    hip_liftoff=None, height=None):
+                    hip_liftoff=None, height=None, previous_xy=None, hold=None):
     """Terrain-aware footholds: the cheapest candidate around each nominal foothold.
 
     nominal_xy: (4, 2); hip_world: (4, 3) predicted HAA positions at touchdown; heading: (2,)
     unit forward direction of the trunk (enables the shin-collision criterion; legs LF, RF, LH, RH);
     hip_liftoff: (4, 3) predicted HAA positions at the following lift-off (the shin is checked
-    there too). Returns (4, 3) footholds on the terrain surface (z = terrain height, not the foot
+    there too); previous_xy (4, 2) with hold (4,) bool: the footholds chosen for the same
+    touchdowns at the previous tick (adds the ``w_hold`` term where hold). Returns (4, 3) footholds on the terrain surface (z = terrain height, not the foot
     centre).
     """
     offsets = params.offsets()
     knee = jnp.asarray(KNEE_DIR, dtype=nominal_xy.dtype)
 
-    def one(nom, hip, hip_lo, kd):
+    def one(nom, hip, hip_lo, kd, prev, hd):
         cand = nom[None, :] + offsets
         cost, h = foothold_cost(params, height_normal, cand, nom, hip, heading, kd if heading is not None else None,
                                 hip_lo, height)
+        if prev is not None:
+            cost = cost + jnp.where(hd, params.w_hold, 0.0) * jnp.sum((cand - prev[None, :]) ** 2, axis=1)
         i = jnp.argmin(cost)
         return jnp.concatenate([cand[i], h[i][None]])
 
     if not params.adapt:
         h, _ = height_normal(nominal_xy)
         return jnp.concatenate([nominal_xy, h[:, None]], axis=1)
-    if hip_liftoff is None:
-        return jax.vmap(lambda n, hp, kd: one(n, hp, None, kd))(nominal_xy, hip_world, knee)
-    return jax.vmap(one)(nominal_xy, hip_world, hip_liftoff, knee)
+    lo = hip_world if hip_liftoff is None else hip_liftoff
+    prev = nominal_xy if previous_xy is None else previous_xy
+    hd = jnp.zeros(4, bool) if hold is None else hold
+
+    def leg(n, hp, hl, kd, pv, h):
+        return one(n, hp, None if hip_liftoff is None else hl, kd, None if previous_xy is None else pv, h)
+
+    return jax.vmap(leg)(nominal_xy, hip_world, lo, knee, prev, hd)

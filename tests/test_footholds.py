@@ -94,3 +94,25 @@ def test_shin_is_checked_at_lift_off_and_with_the_capsule_radius():
     flat = lambda xy: _box_terrain(xy, x0=10.0)
     cand = jnp.stack([jnp.linspace(-0.2, 0.2, 9), jnp.zeros(9), jnp.zeros(9)], axis=1)
     np.testing.assert_array_equal(fh.shin_dip(params, flat, cand, lift[2], heading, 1.0), 0.0)
+
+
+def test_hold_term_keeps_the_previous_foothold_between_near_equal_candidates():
+    # nominal foothold at the box's edge: the best candidates lie edge_radius before it on the
+    # ground or edge_radius past it on the top, at about the same cost. With w_hold, the foothold
+    # chosen at the previous tick for the same touchdown stays; without hold (a new touchdown) or
+    # with w_hold = 0 the plain cost decides, as before.
+    hip = jnp.array([[0.5, 0.0, 0.6]] * 4)
+    nominal = jnp.array([[0.5, 0.0]] * 4)
+    plain = fh.adapt_footholds(fh.FootholdParams(), _box_terrain, nominal, hip)
+    side = float(plain[0, 0]) > 0.5  # which side the plain cost prefers
+    other = jnp.array([[0.44 if side else 0.56, 0.0]] * 4)  # a candidate on the other side
+    held = fh.FootholdParams(w_hold=200.0)
+    hold = jnp.array([True, False, True, False])
+    out = fh.adapt_footholds(held, _box_terrain, nominal, hip, previous_xy=other, hold=hold)
+    for leg in (0, 2):
+        assert (float(out[leg, 0]) > 0.5) != side
+        np.testing.assert_allclose(out[leg, :2], other[leg], atol=0.011)  # the grid spacing is 0.02 m
+    np.testing.assert_allclose(out[1], plain[1], atol=1e-12)
+    np.testing.assert_allclose(out[3], plain[3], atol=1e-12)
+    off = fh.adapt_footholds(fh.FootholdParams(w_hold=0.0), _box_terrain, nominal, hip, previous_xy=other, hold=hold)
+    np.testing.assert_allclose(off, plain, atol=1e-12)
