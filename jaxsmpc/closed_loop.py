@@ -204,6 +204,7 @@ class Carry(NamedTuple):
     t: jax.Array  # () time since the start command
     liftoff: jax.Array  # (4, 3) foot centre at the latest lift-off (the swing start)
     touched: jax.Array  # (4,) bool the foot has touched the terrain since its stance began
+    air: jax.Array  # (4,) int32 consecutive leg steps a touched foot has been out of contact
     target: jax.Array  # (4, 3) current foothold of each leg (terrain surface)
     apex: jax.Array  # (4,) swing apex height of each leg
     grf: jax.Array  # (4, 3) GRFs held between MPC ticks
@@ -287,6 +288,7 @@ class _LegControl(NamedTuple):
     ddq_d: jax.Array  # (12,) swing-leg joint accelerations commanded (0 for stance legs)
     liftoff: jax.Array  # (4, 3)
     touched: jax.Array  # (4,) bool
+    air: jax.Array  # (4,) int32
 
 
 def _leg_control(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_phase) -> _LegControl:
@@ -306,8 +308,12 @@ def _leg_control(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_p
     jac_w = jnp.einsum("ij,ljk->lik", rot, jac)
     liftoff = jnp.where(stance[:, None], feet, carry.liftoff)
     # stance torques only once the foot has touched the terrain in this stance; a late foot keeps
-    # descending (see LegControlParams.touchdown_speed); a foot that bounces keeps them
-    touched = stance & (carry.touched | sim.foot_contacts(m, d))
+    # descending (see LegControlParams.touchdown_speed); a foot that bounces keeps them, unless it
+    # stays off the terrain for LegControlParams.release_steps leg steps
+    contact = sim.foot_contacts(m, d)
+    air = jnp.where(stance & carry.touched & ~contact, carry.air + 1, 0)
+    kept = carry.touched if cfg.legs.release_steps == 0 else carry.touched & (air < cfg.legs.release_steps)
+    touched = stance & (kept | contact)
     loaded = touched if cfg.legs.touchdown_speed > 0.0 else stance
     search = stance & ~loaded
 
@@ -339,7 +345,7 @@ def _leg_control(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_p
     tau_st = lg.stance_torque(cfg.legs, jac_w, grf, bias, dq)
     tau = jnp.where(loaded[:, None], lg.limit_torque(tau_st, cfg.legs.torque_limit),
                     jnp.clip(tau_sw, -cfg.legs.torque_limit, cfg.legs.torque_limit)).reshape(-1)
-    return _LegControl(tau, loaded, ddq_d.reshape(-1), liftoff, touched)
+    return _LegControl(tau, loaded, ddq_d.reshape(-1), liftoff, touched, air.astype(jnp.int32))
 
 
 def _stance_wbc(cfg: LoopConfig, m, data, grf, ctl: _LegControl, wbc):
@@ -362,7 +368,7 @@ def _physics(cfg: LoopConfig, m, carry: Carry, tau, ctl: _LegControl) -> Carry:
         return sim.step(m, dd, tau), None
 
     d, _ = jax.lax.scan(physics, carry.data, None, length=cfg.physics_substeps)
-    return carry._replace(data=d, t=carry.t + 1.0 / cfg.leg_rate, liftoff=ctl.liftoff, touched=ctl.touched)
+    return carry._replace(data=d, t=carry.t + 1.0 / cfg.leg_rate, liftoff=ctl.liftoff, touched=ctl.touched, air=ctl.air)
 
 
 class _Plan(NamedTuple):
@@ -571,6 +577,7 @@ def _program(cfg: LoopConfig, diagnostics: bool = False):
             t=jnp.zeros(b, dt),
             liftoff=obs.feet,
             touched=jnp.ones((b, 4), bool),
+            air=jnp.zeros((b, 4), jnp.int32),
             target=obs.feet.at[..., 2].add(-hyq.FOOT_RADIUS),
             apex=obs.feet[..., 2] + cfg.step_height,
             grf=jnp.zeros((b, 4, 3), dt),

@@ -38,7 +38,8 @@ class FootholdParams:
     near-equal candidates, e.g. the ground before a step and the step's top; off by default:
     on the pallet course, 10 MPC trials, 45 s, CPU, w_hold 200 / 100 / 0 gave 8 / 7 / 6 goals, but
     with 200 or 100 a flat-ground trial of the closed-loop tests threw a front foot 6-16 cm at the
-    end of a stance (a foot that bounced off the ground while its stance torques were latched)].
+    end of a stance (a foot that bounced off the ground while its stance torques were latched);
+    see ``LegControlParams.release_steps`` for the combination with a release of that latch].
     ``raibert_gain`` adds k (ṙ - ṙ_d) to the nominal
     foothold (0 reproduces eq 26 with ℓ_s = T_st ṙ_d). Eq 26 alone only places the foot at the
     symmetric point of the stance (½ T_st ṙ), which leaves the lateral motion of a trot neutrally

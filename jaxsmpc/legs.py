@@ -158,7 +158,12 @@ class LegControlParams:
     phases, 20 s) every stance that slid more than 5 cm had its foot in the air for 1-4 MPC ticks
     (40-160 ms) of the scheduled stance, and it moved up to 45 cm before landing. With 0.2 m/s
     the largest slide in 1128 stances was 1.1 cm (against 45 cm), and 9 of 10 trials stood at
-    20 s against 5.
+    20 s against 5. ``release_steps``: a touched foot out of contact for this many consecutive
+    leg-control steps loses its stance torques again until it is back on the terrain (0: never,
+    the default). Pallet course, MPC, 10 trials, 45 s, CPU, with ``FootholdParams.w_hold`` 200:
+    release_steps 3 kept every stance slide of the closed-loop tests' fixture under 7 mm (15.6 cm
+    with 0) and 8 of 10 trials reached the goal, but one trial fell at 0.6 s: a front foot
+    bounced at its first touchdown, lost its stance torques, and the trunk rolled.
     """
 
     swing_omega: float = 45.0
@@ -167,6 +172,7 @@ class LegControlParams:
     swing_xy_delay: float = 0.15
     torque_limit: float = 150.0
     touchdown_speed: float = 0.2
+    release_steps: int = 0
 
     def __post_init__(self):
         if not 0.0 < self.swing_omega <= 200.0:
@@ -179,6 +185,8 @@ class LegControlParams:
             raise ValueError(f"swing_xy_delay must be in [0, 0.3), got {self.swing_xy_delay}")
         if not 0.0 <= self.touchdown_speed <= 2.0:
             raise ValueError(f"touchdown_speed must be in [0, 2] m/s, got {self.touchdown_speed}")
+        if not (isinstance(self.release_steps, int) and 0 <= self.release_steps <= 100):
+            raise ValueError(f"release_steps must be an int in [0, 100], got {self.release_steps}")
         if not 0.0 < self.torque_limit <= 1000.0:
             raise ValueError(f"torque_limit must be in (0, 1000] N·m, got {self.torque_limit}")
 

@@ -116,3 +116,10 @@ def test_hold_term_keeps_the_previous_foothold_between_near_equal_candidates():
     np.testing.assert_allclose(out[3], plain[3], atol=1e-12)
     off = fh.adapt_footholds(fh.FootholdParams(w_hold=0.0), _box_terrain, nominal, hip, previous_xy=other, hold=hold)
     np.testing.assert_allclose(off, plain, atol=1e-12)
+
+
+def test_bad_hold_weight_rejected():
+    import pytest
+
+    with pytest.raises(ValueError, match="w_hold"):
+        fh.FootholdParams(w_hold=-1.0)

@@ -139,3 +139,7 @@ def test_swing_xy_delay_lifts_in_place_first():
     with pytest.raises(ValueError, match="swing_xy_delay"):
         legs.LegControlParams(swing_xy_delay=0.3)
 
+    with pytest.raises(ValueError, match="release_steps"):
+        legs.LegControlParams(release_steps=-1)
+    with pytest.raises(ValueError, match="release_steps"):
+        legs.LegControlParams(release_steps=2.5)
