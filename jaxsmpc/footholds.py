@@ -8,10 +8,8 @@ the nominal foothold is scored and the cheapest candidate wins. Everything is vm
 candidates, with static shapes, so it batches over trials.
 
 ``height_normal`` below is a callable ``xy (..., 2) -> (height (...,), normal (..., 3))``, e.g.
-``functools.partial(sims.scenes.terrain_height_normal, terrain)``. The optional ``height``
-callable ``xy (..., 2) -> height (...,)`` (e.g. ``functools.partial(sims.scenes.terrain_height,
-terrain)``) serves the many height-only queries of the edge and shin checks; without it they go
-through ``height_normal``.
+``functools.partial(sims.scenes.terrain_height_normal, terrain)``; the edge and shin checks use
+its height only (that one is fused, so a dropped normal costs nothing).
 """
 
 from __future__ import annotations
@@ -132,18 +130,14 @@ def shin_points(params: FootholdParams, foot, hip, heading, knee_dir, n: int = 1
     return knee[:, None, :] + t[None, :, None] * (foot - knee)[:, None, :]
 
 
-def _height_fn(height_normal, height):
-    return height if height is not None else (lambda xy: height_normal(xy)[0])
-
-
-def shin_dip(params: FootholdParams, height_normal, foot, hip, heading, knee_dir, height=None):
+def shin_dip(params: FootholdParams, height_normal, foot, hip, heading, knee_dir):
     """How far (m) the shin of a leg with feet ``foot`` (C, 3) and HAA at ``hip`` (3,) dips below
     ``shin_clearance`` above the highest terrain within ``shin_radius`` of each shin point, beyond
     what it dips on flat ground at the foot's own height; (C,)."""
     pts = shin_points(params, foot, hip, heading, knee_dir)  # (C, n, 3)
     disc = jnp.concatenate([jnp.zeros((1, 2), foot.dtype), _ring(params.shin_radius).astype(foot.dtype)])
     xy = pts[..., None, :2] + disc  # (C, n, 9, 2)
-    h = _height_fn(height_normal, height)(xy.reshape(-1, 2))
+    h, _ = height_normal(xy.reshape(-1, 2))
     top = jnp.max(h.reshape(xy.shape[:-1]), axis=-1)
     # only terrain above the foot's own ground level counts: the points near the foot are always
     # close to that ground (on flat ground the dip is 0 for every candidate)
@@ -153,7 +147,7 @@ def shin_dip(params: FootholdParams, height_normal, foot, hip, heading, knee_dir
 
 
 def foothold_cost(params: FootholdParams, height_normal, cand_xy, nominal_xy, hip_world, heading=None,
-                  knee_dir=None, hip_liftoff=None, height=None):
+                  knee_dir=None, hip_liftoff=None):
     """Heuristic cost of candidate footholds (the VFA criteria of §3.4.3). Lower is better.
 
     cand_xy: (C, 2); nominal_xy: (2,); hip_world: (3,) predicted HAA position at touchdown;
@@ -163,7 +157,7 @@ def foothold_cost(params: FootholdParams, height_normal, cand_xy, nominal_xy, hi
     """
     h, n = height_normal(cand_xy)
     ring = cand_xy[:, None, :] + _ring(params.edge_radius)[None, :, :]
-    h_ring = _height_fn(height_normal, height)(ring.reshape(-1, 2))
+    h_ring, _ = height_normal(ring.reshape(-1, 2))
     dh = jnp.abs(h_ring.reshape(cand_xy.shape[0], -1) - h[:, None])
     # edges and roughness: the worst height step within edge_radius, beyond a small dead band
     edge = jnp.maximum(jnp.max(dh, axis=1) - params.edge_threshold, 0.0)
@@ -174,9 +168,9 @@ def foothold_cost(params: FootholdParams, height_normal, cand_xy, nominal_xy, hi
     reach_pen = jnp.maximum(reach - params.reach_max, 0.0) + jnp.maximum(params.reach_min - reach, 0.0)
     cost = params.w_edge * edge + params.w_slope * slope + params.w_distance * dist2 + params.w_reach * reach_pen
     if heading is not None:
-        dip = shin_dip(params, height_normal, foot, hip_world, heading, knee_dir, height)
+        dip = shin_dip(params, height_normal, foot, hip_world, heading, knee_dir)
         if hip_liftoff is not None:
-            dip = jnp.maximum(dip, shin_dip(params, height_normal, foot, hip_liftoff, heading, knee_dir, height))
+            dip = jnp.maximum(dip, shin_dip(params, height_normal, foot, hip_liftoff, heading, knee_dir))
         cost = cost + params.w_shin * dip
     return cost, h
 
@@ -185,24 +179,26 @@ KNEE_DIR = (-1.0, -1.0, 1.0, 1.0)  # HyQ: front knees point backward, hind knees
 
 
 def adapt_footholds(params: FootholdParams, height_normal, nominal_xy, hip_world, heading=None,
-                    hip_liftoff=None, height=None, previous_xy=None, hold=None):
+                    hip_liftoff=None, previous_xy=None, hold=None):
     """Terrain-aware footholds: the cheapest candidate around each nominal foothold.
 
     nominal_xy: (4, 2); hip_world: (4, 3) predicted HAA positions at touchdown; heading: (2,)
     unit forward direction of the trunk (enables the shin-collision criterion; legs LF, RF, LH, RH);
     hip_liftoff: (4, 3) predicted HAA positions at the following lift-off (the shin is checked
-    there too); previous_xy (4, 2) with hold (4,) bool: the footholds chosen for the same
+    there too); previous_xy (4, 2) with hold (4,) bool (default: every leg): the footholds chosen for the same
     touchdowns at the previous tick (adds the ``w_hold`` term where hold). Returns (4, 3) footholds on the terrain surface (z = terrain height, not the foot
     centre).
     """
     offsets = params.offsets()
     knee = jnp.asarray(KNEE_DIR, dtype=nominal_xy.dtype)
 
+    use_hold = previous_xy is not None and params.w_hold > 0.0
+
     def one(nom, hip, hip_lo, kd, prev, hd):
         cand = nom[None, :] + offsets
         cost, h = foothold_cost(params, height_normal, cand, nom, hip, heading, kd if heading is not None else None,
-                                hip_lo, height)
-        if prev is not None:
+                                hip_lo if hip_liftoff is not None else None)
+        if use_hold:
             cost = cost + jnp.where(hd, params.w_hold, 0.0) * jnp.sum((cand - prev[None, :]) ** 2, axis=1)
         i = jnp.argmin(cost)
         return jnp.concatenate([cand[i], h[i][None]])
@@ -210,11 +206,7 @@ def adapt_footholds(params: FootholdParams, height_normal, nominal_xy, hip_world
     if not params.adapt:
         h, _ = height_normal(nominal_xy)
         return jnp.concatenate([nominal_xy, h[:, None]], axis=1)
-    lo = hip_world if hip_liftoff is None else hip_liftoff
+    lo = hip_world if hip_liftoff is None else hip_liftoff  # placeholders for the vmap where unused
     prev = nominal_xy if previous_xy is None else previous_xy
-    hd = jnp.zeros(4, bool) if hold is None else hold
-
-    def leg(n, hp, hl, kd, pv, h):
-        return one(n, hp, None if hip_liftoff is None else hl, kd, None if previous_xy is None else pv, h)
-
-    return jax.vmap(leg)(nominal_xy, hip_world, lo, knee, prev, hd)
+    hd = jnp.ones(4, bool) if hold is None else hold
+    return jax.vmap(one)(nominal_xy, hip_world, lo, knee, prev, hd)

@@ -90,7 +90,28 @@ def test_jit_vmap_and_broadcasting_agree():
     np.testing.assert_allclose(jnp.linalg.norm(n, axis=-1), 1.0, atol=1e-12)
 
 
-def test_height_only_query_equals_height_of_height_normal():
+def _broadcast_reference(t, xy):
+    """Height and normal by brute force over all (point, box, face) triples at once, in numpy:
+    an independent check of the fused per-face loop of `terrain_height_normal`."""
+    n, d = np.asarray(t.normals), np.asarray(t.offsets)  # (B, 6, 3), (B, 6)
+    rhs = d - np.einsum("bfi,...i->...bf", n[..., :2], xy)  # (..., B, 6)
+    nz = n[..., 2]
+    upper, lower = nz > 1e-9, nz < -1e-9
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = rhs / np.where(upper | lower, nz, 1.0)
+    z_top = np.min(np.where(upper, bound, np.inf), axis=-1)
+    z_bot = np.max(np.where(lower, bound, -np.inf), axis=-1)
+    inside = np.all(np.where(upper | lower, True, rhs >= 0.0), axis=-1) & (z_top >= z_bot)
+    box_h = np.where(inside, z_top, -np.inf)  # (..., B)
+    face = np.argmin(np.where(upper, bound, np.inf), axis=-1)  # (..., B)
+    best = np.argmax(box_h, axis=-1)
+    h = np.take_along_axis(box_h, best[..., None], -1)[..., 0]
+    nrm = n[best, np.take_along_axis(face, best[..., None], -1)[..., 0]]
+    on = h > 0.0
+    return np.where(on, h, 0.0), np.where(on[..., None], nrm, [0.0, 0.0, 1.0])
+
+
+def test_fused_terrain_query_equals_brute_force_reference():
     t = scenes.terrain("pallets")
     rng = np.random.default_rng(3)
     # random points plus dense lines across every pallet's edges (the tilted side-face strips)
@@ -99,8 +120,9 @@ def test_height_only_query_equals_height_of_height_normal():
         s = np.linspace(-0.7, 0.7, 401)
         pts += [np.stack([b.x + s, np.full_like(s, b.y + 0.1)], 1), np.stack([np.full_like(s, b.x - 0.1), b.y + s], 1)]
     xy = jnp.asarray(np.concatenate(pts).reshape(-1, 8, 2), jnp.float64)
-    h_ref, _ = scenes.terrain_height_normal(t, xy)
+    h_ref, n_ref = _broadcast_reference(t, np.asarray(xy))
     h = jax.jit(scenes.terrain_height)(t, xy)
+    np.testing.assert_allclose(scenes.terrain_height_normal(t, xy)[1], n_ref, atol=1e-12)
     assert h.shape == h_ref.shape
     assert float(jnp.max(h_ref)) > 0.15 and float(jnp.mean(h_ref > 0)) > 0.2  # the points do hit the pallets
     np.testing.assert_allclose(h, h_ref, atol=1e-12)

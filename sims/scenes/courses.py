@@ -144,64 +144,41 @@ def terrain_height_normal(t: Terrain, xy: jnp.ndarray) -> tuple[jnp.ndarray, jnp
     its upward-facing face planes there (exact for tilted boxes, including the strip where a
     tilted side face leans out past the top face). Where a box and the ground tie, the ground's
     normal (0, 0, 1) is reported. Jittable and vmappable; no branches on values.
-    """
-    xy = jnp.asarray(xy)
-    up = jnp.zeros(xy.shape[:-1] + (3,), xy.dtype).at[..., 2].set(1.0)
-    ground = jnp.zeros(xy.shape[:-1], xy.dtype)
-    if t.normals.shape[0] == 0:
-        return ground, up
-    n, d = t.normals, t.offsets  # (B, 6, 3), (B, 6)
-    p = xy[..., None, None, :]  # (..., 1, 1, 2)
-    rhs = d - jnp.sum(n[..., :2] * p, axis=-1)  # (..., B, 6): n_z z <= rhs
-    nz = n[..., 2]
-    upper = nz > _EPS_VERTICAL
-    lower = nz < -_EPS_VERTICAL
-    safe_nz = jnp.where(upper | lower, nz, 1.0)
-    bound = rhs / safe_nz
-    z_top = jnp.min(jnp.where(upper, bound, jnp.inf), axis=-1)  # (..., B)
-    z_bot = jnp.max(jnp.where(lower, bound, -jnp.inf), axis=-1)
-    sides_ok = jnp.all(jnp.where(upper | lower, True, rhs >= 0.0), axis=-1)
-    inside = sides_ok & (z_top >= z_bot)
-    box_height = jnp.where(inside, z_top, -jnp.inf)  # (..., B)
-    face = jnp.argmin(jnp.where(upper, bound, jnp.inf), axis=-1)  # (..., B) active top face
-    box_normal = jnp.take_along_axis(
-        jnp.broadcast_to(n, box_height.shape + (6, 3)), face[..., None, None], axis=-2
-    )[..., 0, :]  # (..., B, 3)
-    best = jnp.argmax(box_height, axis=-1)  # (..., )
-    best_height = jnp.take_along_axis(box_height, best[..., None], axis=-1)[..., 0]
-    best_normal = jnp.take_along_axis(box_normal, best[..., None, None], axis=-2)[..., 0, :]
-    on_box = best_height > ground
-    height = jnp.where(on_box, best_height, ground)
-    normal = jnp.where(on_box[..., None], best_normal, up)
-    return height, normal
 
-
-def terrain_height(t: Terrain, xy: jnp.ndarray) -> jnp.ndarray:
-    """Exact terrain height at horizontal points xy (..., 2): the height of `terrain_height_normal`.
-
-    Written as one elementwise expression per box face (Python loops over the B x 6 faces, unrolled
-    at trace time), so XLA fuses the whole query into a single pass over the points and never holds
-    the (..., B, 6) intermediate that the normal needs. The foothold planner's shin and edge checks
-    query ~10^5 points per robot per tick; through this path their memory is that of the points.
+    Written as one elementwise expression per box face (Python loops over the B x 6 faces,
+    unrolled at trace time), so XLA fuses the query into a single pass over the points and never
+    holds a (..., B, 6) intermediate; a caller that drops the normal pays for the height only. The
+    foothold planner's shin and edge checks query ~10^5 points per robot and tick through it.
     """
     xy = jnp.asarray(xy)
     x, y = xy[..., 0], xy[..., 1]
-    height = jnp.zeros(xy.shape[:-1], xy.dtype)
+    height = jnp.zeros(x.shape, xy.dtype)
+    normal = [jnp.zeros(x.shape, xy.dtype), jnp.zeros(x.shape, xy.dtype), jnp.ones(x.shape, xy.dtype)]
     n, d = t.normals, t.offsets
     for b in range(n.shape[0]):
         z_top = jnp.full(x.shape, jnp.inf, xy.dtype)
         z_bot = jnp.full(x.shape, -jnp.inf, xy.dtype)
         sides_ok = jnp.ones(x.shape, bool)
+        top = [jnp.zeros(x.shape, xy.dtype)] * 3
         for f in range(n.shape[1]):
             nx, ny, nz = n[b, f, 0], n[b, f, 1], n[b, f, 2]
-            rhs = d[b, f] - nx * x - ny * y
+            rhs = d[b, f] - (nx * x + ny * y)  # n_z z <= rhs
             upper, lower = nz > _EPS_VERTICAL, nz < -_EPS_VERTICAL
             bound = rhs / jnp.where(upper | lower, nz, 1.0)
-            z_top = jnp.where(upper, jnp.minimum(z_top, bound), z_top)
+            lowest = upper & (bound < z_top)  # the first of equal top planes wins
+            top = [jnp.where(lowest, n[b, f, i], top[i]) for i in range(3)]
+            z_top = jnp.where(lowest, bound, z_top)
             z_bot = jnp.where(lower, jnp.maximum(z_bot, bound), z_bot)
             sides_ok = sides_ok & (upper | lower | (rhs >= 0.0))
-        height = jnp.where(sides_ok & (z_top >= z_bot), jnp.maximum(height, z_top), height)
-    return height
+        higher = sides_ok & (z_top >= z_bot) & (z_top > height)  # the ground wins a tie
+        normal = [jnp.where(higher, top[i], normal[i]) for i in range(3)]
+        height = jnp.where(higher, z_top, height)
+    return height, jnp.stack(normal, axis=-1)
+
+
+def terrain_height(t: Terrain, xy: jnp.ndarray) -> jnp.ndarray:
+    """Exact terrain height at horizontal points xy (..., 2): the height of `terrain_height_normal`."""
+    return terrain_height_normal(t, xy)[0]
 
 
 def _fmt(v) -> str:
