@@ -498,11 +498,34 @@ class Diagnostics(NamedTuple):
     nonfoot: jax.Array  # (B, T, 5) bool trunk / LF, RF, LH, RH shin touching the terrain at the tick's end
     qpos_end: jax.Array  # (B, T, 19) MuJoCo qpos at the tick's end (where a fall is detected)
     foot_force_end: jax.Array  # (B, T, 4, 3) world contact force on each foot in the tick's last physics step
+    # at every leg-control step (L = leg steps per tick), sampled after its physics substeps:
+    leg_feet: jax.Array  # (B, T, L, 4, 3) foot sphere centres
+    leg_force: jax.Array  # (B, T, L, 4, 3) world contact force on each foot (last physics substep)
+    leg_loaded: jax.Array  # (B, T, L, 4) bool stance torques applied in the step
+    leg_tau: jax.Array  # (B, T, L, 12) joint torques applied in the step
+
+
+class MPCRecord(NamedTuple):
+    """The inputs of every tick's batched MPC solve, as the loop passed them (B, T, ...): replaying
+    ``mpc.solve_batch(cfg.mpc, settings, x0[:, k], ..., warm[k])`` redoes tick k's QPs exactly
+    (`jaxsmpc bench closed-loop` times the loop's MPC share this way)."""
+
+    x0: jax.Array  # (B, T, 12)
+    x_ref: jax.Array  # (B, T, N, 12)
+    theta_ref: jax.Array  # (B, T, N, 3)
+    contact: jax.Array  # (B, T, N, 4)
+    feet: jax.Array  # (B, T, N, 4, 3)
+    warm: mpc.WarmStart  # fields (B, T, ...)
 
 
 @functools.lru_cache(maxsize=8)
-def _program(cfg: LoopConfig, diagnostics: bool = False):
-    """(jitted run function, mj model, mjx model, terrain) for one config."""
+def _program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False):
+    """(jitted run function, mj model, mjx model, terrain) for one config.
+
+    The run function returns the `TickLog`; with ``diagnostics``, ``(log, Diagnostics)``; with
+    ``record_mpc`` (benchmarks), ``(log, MPCRecord)`` (not combinable with ``diagnostics``)."""
+    if diagnostics and record_mpc:
+        raise ValueError("_program: diagnostics and record_mpc are exclusive")
     mj_model, m = sim.load(cfg.course, cfg.sim)
     terrain = scenes.terrain(cfg.course)
     geom = _geometry()
@@ -537,9 +560,13 @@ def _program(cfg: LoopConfig, diagnostics: bool = False):
                 tau, failed = jax.lax.cond(jnp.any(trial.wbc), lambda: _stance_wbc(cfg, m, cc.data, cc.grf, ctl, trial.wbc),
                                            lambda: (tau, failed))  # fmt: skip
             cc = jax.vmap(lambda x, t, k: _physics(cfg, m, x, t, k))(cc, tau, ctl)
-            return (cc, n_fail + failed.astype(jnp.int32)), None
+            trace = None
+            if diagnostics:
+                trace = dict(feet=jax.vmap(lambda dd: sim.observe(m, dd).feet)(cc.data),
+                             force=jax.vmap(lambda dd: sim.foot_forces(m, dd))(cc.data), loaded=ctl.stance, tau=tau)
+            return (cc, n_fail + failed.astype(jnp.int32)), trace
 
-        (c, tc_fail), _ = jax.lax.scan(leg, (c, jnp.zeros(trial.wbc.shape, jnp.int32)), None, length=cfg.leg_steps)
+        (c, tc_fail), trace = jax.lax.scan(leg, (c, jnp.zeros(trial.wbc.shape, jnp.int32)), None, length=cfg.leg_steps)
         nonfoot_geoms = jax.vmap(lambda dd: sim.non_foot_contacts(m, dd))(c.data)
         nonfoot = jnp.any(nonfoot_geoms, axis=1)
         fin, oc = jax.vmap(lambda cc, nf: _outcome(cfg, terrain, goal_x, cc, nf))(c, nonfoot | plan.nonfoot)
@@ -566,7 +593,11 @@ def _program(cfg: LoopConfig, diagnostics: bool = False):
                            carry.t, trial.start_phase),
                        diag_foot_contact=obs.foot_contact, diag_qpos=carry.data.qpos,
                        diag_nonfoot=nonfoot_geoms, diag_qpos_end=c.data.qpos,
-                       diag_foot_force_end=jax.vmap(lambda dd: sim.foot_forces(m, dd))(c.data))
+                       diag_foot_force_end=jax.vmap(lambda dd: sim.foot_forces(m, dd))(c.data),
+                       **{f"diag_leg_{k}": jnp.swapaxes(v, 0, 1) for k, v in trace.items()})
+        if record_mpc:
+            row.update(rec_x0=plan.x0, rec_x_ref=plan.x_ref, rec_theta_ref=plan.theta_ref, rec_contact=plan.contact,
+                       rec_feet=plan.feet, rec_warm_x=carry.warm.x, rec_warm_y=carry.warm.y, rec_warm_z=carry.warm.z)
         return c, row
 
     def run(trial: Trial, data0: mjx.Data):
@@ -597,6 +628,7 @@ def _program(cfg: LoopConfig, diagnostics: bool = False):
         final, rows = _scan_ticks(tick, carry, trial, cfg.ticks)
         rows = {k: jnp.swapaxes(v, 0, 1) for k, v in rows.items()}
         diag = {k[5:]: rows.pop(k) for k in list(rows) if k.startswith("diag_")}
+        rec = {k[4:]: rows.pop(k) for k in list(rows) if k.startswith("rec_")}
         end_x = jnp.where(final.done, rows["pos"][jnp.arange(b), _last_valid(rows["valid"]), 0],
                           jax.vmap(lambda dd: sim.observe(m, dd).com_pos[0])(final.data))
         log = TickLog(
@@ -607,6 +639,9 @@ def _program(cfg: LoopConfig, diagnostics: bool = False):
             outcome_time=final.outcome_time,
             distance=end_x - final.x_start,
         )
+        if record_mpc:
+            warm = mpc.WarmStart(rec.pop("warm_x"), rec.pop("warm_y"), rec.pop("warm_z"))
+            return log, MPCRecord(warm=warm, **rec)
         return (log, Diagnostics(**diag)) if diagnostics else log
 
     return jax.jit(run), mj_model, m, terrain

@@ -25,7 +25,13 @@ class FootholdParams:
     """Static foothold-adaptation settings.
 
     ``search_radius`` / ``grid``: candidates on a grid×grid square of half-width search_radius
-    around the nominal foothold. ``edge_radius``: ring radius at which the height difference to
+    around the nominal foothold. ``search_back`` / ``search_ahead`` / ``grid_ahead`` (default:
+    search_radius, search_radius, grid): how far the window reaches behind and ahead of the
+    nominal foothold along the trunk's heading and how many candidates span that, for a
+    rectangular window aligned with the heading (world x when no heading is given). A step down needs it: a front foot stepping
+    off a 16 cm pallet must land about 0.2 m past the edge for its shin (the knee points backward)
+    to clear the edge, and stay 5 cm inside it on the top; with ±0.12 m the window can fall entirely
+    in that gap, and the planner then picks the edge (pallet course, pallet 2's rear edge). ``edge_radius``: ring radius at which the height difference to
     the candidate is measured (edges and roughness). Weights multiply the cost terms:
     edge [per m of height difference], slope [1 - n_z], distance [per m² to nominal],
     reach [per m beyond the reach limits], shin [per m the shin dips below ``shin_clearance``
@@ -53,6 +59,9 @@ class FootholdParams:
 
     search_radius: float = 0.12
     grid: int = 13
+    search_back: float | None = None
+    search_ahead: float | None = None
+    grid_ahead: int | None = None
     edge_radius: float = 0.05
     edge_threshold: float = 0.01
     w_edge: float = 200.0
@@ -76,6 +85,12 @@ class FootholdParams:
             raise ValueError(f"search_radius must be in (0, 0.5] m, got {self.search_radius}")
         if not 1 <= self.grid <= 41 or self.grid % 2 == 0:
             raise ValueError(f"grid must be odd in [1, 41], got {self.grid}")
+        for name in ("search_back", "search_ahead"):
+            v = getattr(self, name)
+            if v is not None and not 0.0 <= v <= 0.5:
+                raise ValueError(f"{name} must be None or in [0, 0.5] m, got {v}")
+        if self.grid_ahead is not None and not 1 <= self.grid_ahead <= 61:
+            raise ValueError(f"grid_ahead must be None or in [1, 61], got {self.grid_ahead}")
         if not 0.0 < self.edge_radius <= 0.2:
             raise ValueError(f"edge_radius must be in (0, 0.2] m, got {self.edge_radius}")
         if not 0.0 <= self.shin_radius <= 0.1:
@@ -85,10 +100,19 @@ class FootholdParams:
         if not 0.0 < self.reach_min < self.reach_max:
             raise ValueError(f"need 0 < reach_min < reach_max, got {self.reach_min}, {self.reach_max}")
 
+    @property
+    def rectangular(self) -> bool:
+        """The window differs along the heading (`search_back`, `search_ahead` or `grid_ahead` set)."""
+        return any(v is not None for v in (self.search_back, self.search_ahead, self.grid_ahead))
+
     def offsets(self):
-        """(grid², 2) candidate offsets around the nominal foothold."""
-        g = jnp.linspace(-self.search_radius, self.search_radius, self.grid)
-        gx, gy = jnp.meshgrid(g, g, indexing="ij")
+        """(candidates, 2) offsets around the nominal foothold: (ahead, lateral) for a rectangular
+        window, world (x, y) for the square one (the same thing at zero yaw)."""
+        back = self.search_radius if self.search_back is None else self.search_back
+        ahead = self.search_radius if self.search_ahead is None else self.search_ahead
+        n_ahead = self.grid if self.grid_ahead is None else self.grid_ahead
+        gx, gy = jnp.meshgrid(jnp.linspace(-back, ahead, n_ahead),
+                              jnp.linspace(-self.search_radius, self.search_radius, self.grid), indexing="ij")
         return jnp.stack([gx.ravel(), gy.ravel()], axis=-1)
 
 
@@ -189,7 +213,9 @@ def adapt_footholds(params: FootholdParams, height_normal, nominal_xy, hip_world
     touchdowns at the previous tick (adds the ``w_hold`` term where hold). Returns (4, 3) footholds on the terrain surface (z = terrain height, not the foot
     centre).
     """
-    offsets = params.offsets()
+    offsets = params.offsets().astype(nominal_xy.dtype)
+    if params.rectangular and heading is not None:  # (ahead, lateral) -> world
+        offsets = offsets[:, :1] * heading[None, :] + offsets[:, 1:] * jnp.stack([-heading[1], heading[0]])[None, :]
     knee = jnp.asarray(KNEE_DIR, dtype=nominal_xy.dtype)
 
     use_hold = previous_xy is not None and params.w_hold > 0.0

@@ -123,3 +123,52 @@ def test_bad_hold_weight_rejected():
 
     with pytest.raises(ValueError, match="w_hold"):
         fh.FootholdParams(w_hold=-1.0)
+
+
+def _down_terrain(xy, x0=0.0, height=0.16):
+    """A 0.16 m top for x < x0 with flat ground past it (a pallet's rear edge), exact normals."""
+    h = jnp.where(xy[..., 0] < x0, height, 0.0)
+    return h, jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0]), xy.shape[:-1] + (3,))
+
+
+def test_rectangular_window_finds_a_foothold_off_the_edge_of_a_step_down():
+    # a front foot whose nominal foothold is 8 cm past a step-down edge, the hip over the top: every
+    # candidate of the ±0.12 m square is either within edge_radius of the edge or too far below
+    # the hip (reach), so the square window picks the edge; a window reaching 0.2 m along the
+    # heading finds the top edge_radius or more inside the edge, at a fraction of the cost
+    heading = jnp.array([1.0, 0.0])
+    hip = jnp.array([[0.04, 0.0, 0.78]] * 4)
+    nominal = jnp.array([[0.08, 0.0]] * 4)
+    kw = dict(heading=heading, hip_liftoff=hip.at[:, 0].add(0.07))
+    square = fh.FootholdParams()
+    rect = fh.FootholdParams(search_back=0.2, search_ahead=0.2, grid_ahead=21)
+    out_sq = fh.adapt_footholds(square, _down_terrain, nominal, hip, **kw)
+    out_rect = fh.adapt_footholds(rect, _down_terrain, nominal, hip, **kw)
+    assert abs(float(out_sq[0, 0])) < square.edge_radius  # the failure the wider window removes
+    assert float(out_rect[0, 0]) <= -rect.edge_radius + 1e-9 and float(out_rect[0, 2]) == 0.16
+
+    def cost(p, xy):
+        return float(fh.foothold_cost(p, _down_terrain, xy[None, :2], nominal[0], hip[0], heading, -1.0,
+                                      kw["hip_liftoff"][0])[0][0])  # fmt: skip
+
+    assert cost(rect, out_rect[0]) < 0.1 * cost(square, out_sq[0])
+    # the window turns with the heading: the same scene rotated by 90° gives the rotated foothold
+    rot = jnp.array([[0.0, -1.0], [1.0, 0.0]])  # world = rot @ local
+
+    def rotated(xy):
+        return _down_terrain(xy @ rot)  # local = rotᵀ world
+
+    out_r = fh.adapt_footholds(rect, rotated, nominal @ rot.T, jnp.concatenate([hip[:, :2] @ rot.T, hip[:, 2:]], 1),
+                               heading=rot @ heading,
+                               hip_liftoff=jnp.concatenate([kw["hip_liftoff"][:, :2] @ rot.T, hip[:, 2:]], 1))  # fmt: skip
+    np.testing.assert_allclose(out_r[:, :2], out_rect[:, :2] @ rot.T, atol=1e-9)
+    np.testing.assert_allclose(out_r[:, 2], out_rect[:, 2], atol=1e-12)
+
+
+def test_bad_window_rejected():
+    import pytest
+
+    with pytest.raises(ValueError, match="search_ahead"):
+        fh.FootholdParams(search_ahead=-0.1)
+    with pytest.raises(ValueError, match="grid_ahead"):
+        fh.FootholdParams(grid_ahead=0)
