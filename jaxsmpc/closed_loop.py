@@ -425,13 +425,14 @@ def _plan(cfg: LoopConfig, geom, static: _Static, m, terrain, carry: Carry, spee
     hip = jnp.concatenate([hip_xy, hip_z[:, None]], axis=1)
     hip_liftoff = hip.at[:, :2].add(g.stance_time * v_cmd[None])  # the hip half a step past the foot
     previous, same_touchdown = None, None
-    if cfg.footholds.w_hold > 0.0:  # hysteresis towards the previous tick's foothold for the same touchdown
+    if cfg.footholds.w_hold > 0.0 or cfg.footholds.w_switch > 0.0:  # hysteresis towards the previous
+        # tick's foothold for the same touchdown
         _, _, _, dt_td_prev = gt.schedule(g, carry.t - ts, start_phase, hold)
-        previous = carry.target[:, :2]
+        previous = carry.target
         same_touchdown = (carry.t > 0.5 * ts) & (jnp.abs(dt_td_prev - ts - dt_td) < 0.25 * ts)
     new_target = fh.adapt_footholds(cfg.footholds, height_normal, nominal, hip,
                                     heading=jnp.stack([jnp.cos(yaw), jnp.sin(yaw)]), hip_liftoff=hip_liftoff,
-                                    previous_xy=previous, hold=same_touchdown)
+                                    previous=previous, hold=same_touchdown)
     keep = (~stance) & (s > cfg.foothold_freeze)
     target = jnp.where(keep[:, None], carry.target, new_target)
 

@@ -31,7 +31,11 @@ class FootholdParams:
     rectangular window aligned with the heading (world x when no heading is given). A step down needs it: a front foot stepping
     off a 16 cm pallet must land about 0.2 m past the edge for its shin (the knee points backward)
     to clear the edge, and stay 5 cm inside it on the top; with ±0.12 m the window can fall entirely
-    in that gap, and the planner then picks the edge (pallet course, pallet 2's rear edge). ``edge_radius``: ring radius at which the height difference to
+    in that gap, and the planner then picks the edge (pallet course, pallet 2's rear edge). Off by
+    default: on the pallet course (MPC, 10 trials, 45 s, CPU, with w_hold 200 and
+    ``LegControlParams.release_steps`` 3, which alone gave 8/10) a window of -0.2..+0.2 m (21
+    candidates) gave 5/10 and one of -0.2..+0.12 m (17) 6/10: the hind shins then hit pallet 1's
+    slanted front edge, with feet placed up to 0.2 m behind the nominal foothold. ``edge_radius``: ring radius at which the height difference to
     the candidate is measured (edges and roughness). Weights multiply the cost terms:
     edge [per m of height difference], slope [1 - n_z], distance [per m² to nominal],
     reach [per m beyond the reach limits], shin [per m the shin dips below ``shin_clearance``
@@ -43,7 +47,11 @@ class FootholdParams:
     on the pallet course, 10 MPC trials, 45 s, CPU, w_hold 200 / 100 / 0 gave 8 / 7 / 6 goals, but
     with 200 or 100 a flat-ground trial of the closed-loop tests threw a front foot 6-16 cm at the
     end of a stance (a foot that bounced off the ground while its stance torques were latched);
-    see ``LegControlParams.release_steps`` for the combination with a release of that latch].
+    see ``LegControlParams.release_steps`` for the combination with a release of that latch],
+    switch [per m of terrain height between a candidate and the foothold chosen for the same
+    touchdown at the previous tick: hysteresis between surfaces (the ground before a step and the
+    step's top) that leaves a foothold free to follow the nominal one on the same surface, so flat
+    ground is unaffected; off by default].
     ``raibert_gain`` adds k (ṙ - ṙ_d) to the nominal
     foothold (0 reproduces eq 26 with ℓ_s = T_st ṙ_d). Eq 26 alone only places the foot at the
     symmetric point of the stance (½ T_st ṙ), which leaves the lateral motion of a trot neutrally
@@ -73,6 +81,7 @@ class FootholdParams:
     raibert_gain: float = 0.45
     w_shin: float = 2000.0
     w_hold: float = 0.0
+    w_switch: float = 0.0
     shin_clearance: float = 0.05
     shin_radius: float = 0.02
     thigh: float = 0.35
@@ -97,6 +106,8 @@ class FootholdParams:
             raise ValueError(f"shin_radius must be in [0, 0.1] m, got {self.shin_radius}")
         if not 0.0 <= self.w_hold <= 1e5:
             raise ValueError(f"w_hold must be in [0, 1e5] per m², got {self.w_hold}")
+        if not 0.0 <= self.w_switch <= 1e4:
+            raise ValueError(f"w_switch must be in [0, 1e4] per m, got {self.w_switch}")
         if not 0.0 < self.reach_min < self.reach_max:
             raise ValueError(f"need 0 < reach_min < reach_max, got {self.reach_min}, {self.reach_max}")
 
@@ -203,29 +214,33 @@ KNEE_DIR = (-1.0, -1.0, 1.0, 1.0)  # HyQ: front knees point backward, hind knees
 
 
 def adapt_footholds(params: FootholdParams, height_normal, nominal_xy, hip_world, heading=None,
-                    hip_liftoff=None, previous_xy=None, hold=None):
+                    hip_liftoff=None, previous=None, hold=None):
     """Terrain-aware footholds: the cheapest candidate around each nominal foothold.
 
     nominal_xy: (4, 2); hip_world: (4, 3) predicted HAA positions at touchdown; heading: (2,)
     unit forward direction of the trunk (enables the shin-collision criterion; legs LF, RF, LH, RH);
     hip_liftoff: (4, 3) predicted HAA positions at the following lift-off (the shin is checked
-    there too); previous_xy (4, 2) with hold (4,) bool (default: every leg): the footholds chosen for the same
-    touchdowns at the previous tick (adds the ``w_hold`` term where hold). Returns (4, 3) footholds on the terrain surface (z = terrain height, not the foot
-    centre).
+    there too); previous (4, 3) with hold (4,) bool (default: every leg): the footholds chosen for
+    the same touchdowns at the previous tick, on the terrain surface (adds the ``w_hold`` and
+    ``w_switch`` terms where hold). Returns (4, 3) footholds on the terrain surface (z = terrain
+    height, not the foot centre).
     """
     offsets = params.offsets().astype(nominal_xy.dtype)
     if params.rectangular and heading is not None:  # (ahead, lateral) -> world
         offsets = offsets[:, :1] * heading[None, :] + offsets[:, 1:] * jnp.stack([-heading[1], heading[0]])[None, :]
     knee = jnp.asarray(KNEE_DIR, dtype=nominal_xy.dtype)
 
-    use_hold = previous_xy is not None and params.w_hold > 0.0
+    use_hold = previous is not None and params.w_hold > 0.0
+    use_switch = previous is not None and params.w_switch > 0.0
 
     def one(nom, hip, hip_lo, kd, prev, hd):
         cand = nom[None, :] + offsets
         cost, h = foothold_cost(params, height_normal, cand, nom, hip, heading, kd if heading is not None else None,
                                 hip_lo if hip_liftoff is not None else None)
         if use_hold:
-            cost = cost + jnp.where(hd, params.w_hold, 0.0) * jnp.sum((cand - prev[None, :]) ** 2, axis=1)
+            cost = cost + jnp.where(hd, params.w_hold, 0.0) * jnp.sum((cand - prev[None, :2]) ** 2, axis=1)
+        if use_switch:
+            cost = cost + jnp.where(hd, params.w_switch, 0.0) * jnp.abs(h - prev[2])
         i = jnp.argmin(cost)
         return jnp.concatenate([cand[i], h[i][None]])
 
@@ -233,6 +248,6 @@ def adapt_footholds(params: FootholdParams, height_normal, nominal_xy, hip_world
         h, _ = height_normal(nominal_xy)
         return jnp.concatenate([nominal_xy, h[:, None]], axis=1)
     lo = hip_world if hip_liftoff is None else hip_liftoff  # placeholders for the vmap where unused
-    prev = nominal_xy if previous_xy is None else previous_xy
+    prev = hip_world if previous is None else previous
     hd = jnp.ones(4, bool) if hold is None else hold
     return jax.vmap(one)(nominal_xy, hip_world, lo, knee, prev, hd)

@@ -108,14 +108,42 @@ def test_hold_term_keeps_the_previous_foothold_between_near_equal_candidates():
     other = jnp.array([[0.44 if side else 0.56, 0.0]] * 4)  # a candidate on the other side
     held = fh.FootholdParams(w_hold=200.0)
     hold = jnp.array([True, False, True, False])
-    out = fh.adapt_footholds(held, _box_terrain, nominal, hip, previous_xy=other, hold=hold)
+    prev = jnp.concatenate([other, jnp.zeros((4, 1))], axis=1)
+    out = fh.adapt_footholds(held, _box_terrain, nominal, hip, previous=prev, hold=hold)
     for leg in (0, 2):
         assert (float(out[leg, 0]) > 0.5) != side
         np.testing.assert_allclose(out[leg, :2], other[leg], atol=0.011)  # the grid spacing is 0.02 m
     np.testing.assert_allclose(out[1], plain[1], atol=1e-12)
     np.testing.assert_allclose(out[3], plain[3], atol=1e-12)
-    off = fh.adapt_footholds(fh.FootholdParams(w_hold=0.0), _box_terrain, nominal, hip, previous_xy=other, hold=hold)
+    off = fh.adapt_footholds(fh.FootholdParams(w_hold=0.0), _box_terrain, nominal, hip, previous=prev, hold=hold)
     np.testing.assert_allclose(off, plain, atol=1e-12)
+
+
+def test_switch_term_keeps_the_surface_and_leaves_flat_ground_alone():
+    # the nominal foothold at the box's edge (as above): with w_switch, a foothold chosen on the
+    # other surface at the previous tick stays on that surface; on flat ground, where every
+    # candidate has the previous foothold's height, the term changes nothing however far away
+    # that foothold was (unlike w_hold, which pulls towards it)
+    hip = jnp.array([[0.5, 0.0, 0.6]] * 4)
+    nominal = jnp.array([[0.5, 0.0]] * 4)
+    plain = fh.adapt_footholds(fh.FootholdParams(), _box_terrain, nominal, hip)
+    side = float(plain[0, 0]) > 0.5
+    prev = jnp.array([[0.3, 0.1, 0.0] if side else [0.7, 0.1, 0.15]] * 4)  # other surface, 0.2 m away
+    switch = fh.FootholdParams(w_switch=20.0)
+    out = fh.adapt_footholds(switch, _box_terrain, nominal, hip, previous=prev, hold=jnp.array([True, False] * 2))
+    for leg in (0, 2):
+        assert (float(out[leg, 0]) > 0.5) != side
+        assert abs(float(out[leg, 0]) - 0.5) >= switch.edge_radius - 1e-9  # still off the edge
+    np.testing.assert_allclose(out[1::2], plain[1::2], atol=1e-12)
+
+    def flat(xy):
+        return jnp.zeros(xy.shape[:-1]), jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0]), xy.shape[:-1] + (3,))
+
+    far = jnp.array([[0.2, -0.3, 0.0]] * 4)
+    base = fh.adapt_footholds(fh.FootholdParams(), flat, nominal, hip)
+    np.testing.assert_array_equal(fh.adapt_footholds(switch, flat, nominal, hip, previous=far), base)
+    pulled = fh.adapt_footholds(fh.FootholdParams(w_hold=200.0), flat, nominal, hip, previous=far)
+    assert float(jnp.max(jnp.abs(pulled - base))) > 0.05
 
 
 def test_bad_hold_weight_rejected():
@@ -123,6 +151,8 @@ def test_bad_hold_weight_rejected():
 
     with pytest.raises(ValueError, match="w_hold"):
         fh.FootholdParams(w_hold=-1.0)
+    with pytest.raises(ValueError, match="w_switch"):
+        fh.FootholdParams(w_switch=-1.0)
 
 
 def _down_terrain(xy, x0=0.0, height=0.16):
