@@ -496,6 +496,7 @@ class Diagnostics(NamedTuple):
     stance: jax.Array  # (B, T, 4) bool scheduled stance at the tick
     foot_contact: jax.Array  # (B, T, 4) bool measured foot contact at the tick
     qpos: jax.Array  # (B, T, 19) MuJoCo qpos (for rendering)
+    qvel: jax.Array  # (B, T, 18) MuJoCo qvel (with qpos, the state a tick's plan starts from)
     nonfoot: jax.Array  # (B, T, 5) bool trunk / LF, RF, LH, RH shin touching the terrain at the tick's end
     qpos_end: jax.Array  # (B, T, 19) MuJoCo qpos at the tick's end (where a fall is detected)
     foot_force_end: jax.Array  # (B, T, 4, 3) world contact force on each foot in the tick's last physics step
@@ -592,7 +593,7 @@ def _program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = Fals
                        diag_stance=jax.vmap(lambda t, ph: gt.schedule(
                            cfg.gait, t, ph, gt.start_hold(cfg.gait, ph) if cfg.start_hold else None)[1])(
                            carry.t, trial.start_phase),
-                       diag_foot_contact=obs.foot_contact, diag_qpos=carry.data.qpos,
+                       diag_foot_contact=obs.foot_contact, diag_qpos=carry.data.qpos, diag_qvel=carry.data.qvel,
                        diag_nonfoot=nonfoot_geoms, diag_qpos_end=c.data.qpos,
                        diag_foot_force_end=jax.vmap(lambda dd: sim.foot_forces(m, dd))(c.data),
                        **{f"diag_leg_{k}": jnp.swapaxes(v, 0, 1) for k, v in trace.items()})

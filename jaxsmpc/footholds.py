@@ -51,7 +51,13 @@ class FootholdParams:
     switch [per m of terrain height between a candidate and the foothold chosen for the same
     touchdown at the previous tick: hysteresis between surfaces (the ground before a step and the
     step's top) that leaves a foothold free to follow the nominal one on the same surface, so flat
-    ground is unaffected; off by default].
+    ground is unaffected; off by default]. ``hip_over_candidate`` (default on): the shin and
+    reach checks place the hip at its height above the terrain under each candidate (the
+    caller's ``hip_world`` is over the nominal foothold), as the trunk reference (a plane through
+    the footholds) carries it. Without it, a hind foot whose nominal foothold was just on a
+    pallet's top saw the hip 0.09 m higher than it would be over a ground foothold, took a ground
+    candidate 0.12 m before the edge as clear, and its shin struck the edge: on the pallet course
+    (MPC, 10 trials, 45 s, CPU) 6/10 reached the goal without it and 9/10 with it.
     ``raibert_gain`` adds k (ṙ - ṙ_d) to the nominal
     foothold (0 reproduces eq 26 with ℓ_s = T_st ṙ_d). Eq 26 alone only places the foot at the
     symmetric point of the stance (½ T_st ṙ), which leaves the lateral motion of a trot neutrally
@@ -82,6 +88,7 @@ class FootholdParams:
     w_shin: float = 2000.0
     w_hold: float = 0.0
     w_switch: float = 0.0
+    hip_over_candidate: bool = True
     shin_clearance: float = 0.05
     shin_radius: float = 0.02
     thigh: float = 0.35
@@ -148,11 +155,12 @@ def shin_points(params: FootholdParams, foot, hip, heading, knee_dir, n: int = 1
     """Points along the shin (knee → 85 % of the way to the foot, where its collision capsule ends)
     for feet ``foot`` (C, 3).
 
-    hip: (3,) HAA position; heading: (2,) unit forward direction; knee_dir: +1 knee ahead of the
-    hip-foot line (HyQ's hind legs), -1 behind (front legs). Returns (C, n, 3).
+    hip: (3,) HAA position, or (C, 3) one per foot; heading: (2,) unit forward direction;
+    knee_dir: +1 knee ahead of the hip-foot line (HyQ's hind legs), -1 behind (front legs).
+    Returns (C, n, 3).
     """
-    hfe = hip - jnp.array([0.0, 0.0, params.hip_drop])
-    d = foot - hfe[None, :]
+    hfe = jnp.broadcast_to(hip, foot.shape) - jnp.array([0.0, 0.0, params.hip_drop])
+    d = foot - hfe
     length = jnp.linalg.norm(d, axis=-1, keepdims=True)
     u = d / jnp.maximum(length, 1e-6)
     a = (length**2 + params.thigh**2 - params.shin**2) / (2 * length)
@@ -160,7 +168,7 @@ def shin_points(params: FootholdParams, foot, hip, heading, knee_dir, n: int = 1
     fwd = jnp.concatenate([heading, jnp.zeros(1)])
     nrm = fwd[None, :] - jnp.sum(u * fwd[None, :], axis=-1, keepdims=True) * u  # in the plane, ⊥ u
     nrm = nrm / jnp.maximum(jnp.linalg.norm(nrm, axis=-1, keepdims=True), 1e-6)
-    knee = hfe[None, :] + a * u + knee_dir * perp * nrm
+    knee = hfe + a * u + knee_dir * perp * nrm
     t = jnp.linspace(0.0, 0.85, n)
     return knee[:, None, :] + t[None, :, None] * (foot - knee)[:, None, :]
 
@@ -191,6 +199,10 @@ def foothold_cost(params: FootholdParams, height_normal, cand_xy, nominal_xy, hi
     the stance). Returns (cost (C,), height (C,)).
     """
     h, n = height_normal(cand_xy)
+    hip = jnp.broadcast_to(hip_world, (cand_xy.shape[0], 3))
+    if params.hip_over_candidate:  # the hip rides at its height above the terrain under each candidate
+        h_nom, _ = height_normal(nominal_xy[None, :])
+        hip = hip.at[:, 2].add(h - h_nom[0])
     ring = cand_xy[:, None, :] + _ring(params.edge_radius)[None, :, :]
     h_ring, _ = height_normal(ring.reshape(-1, 2))
     dh = jnp.abs(h_ring.reshape(cand_xy.shape[0], -1) - h[:, None])
@@ -199,13 +211,14 @@ def foothold_cost(params: FootholdParams, height_normal, cand_xy, nominal_xy, hi
     slope = 1.0 - n[:, 2]
     dist2 = jnp.sum((cand_xy - nominal_xy[None, :]) ** 2, axis=1)
     foot = jnp.concatenate([cand_xy, h[:, None]], axis=1)
-    reach = jnp.linalg.norm(foot - hip_world[None, :], axis=1)
+    reach = jnp.linalg.norm(foot - hip, axis=1)
     reach_pen = jnp.maximum(reach - params.reach_max, 0.0) + jnp.maximum(params.reach_min - reach, 0.0)
     cost = params.w_edge * edge + params.w_slope * slope + params.w_distance * dist2 + params.w_reach * reach_pen
     if heading is not None:
-        dip = shin_dip(params, height_normal, foot, hip_world, heading, knee_dir)
+        dip = shin_dip(params, height_normal, foot, hip, heading, knee_dir)
         if hip_liftoff is not None:
-            dip = jnp.maximum(dip, shin_dip(params, height_normal, foot, hip_liftoff, heading, knee_dir))
+            lift = hip + (hip_liftoff - hip_world)[None, :]
+            dip = jnp.maximum(dip, shin_dip(params, height_normal, foot, lift, heading, knee_dir))
         cost = cost + params.w_shin * dip
     return cost, h
 

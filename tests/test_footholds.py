@@ -170,8 +170,8 @@ def test_rectangular_window_finds_a_foothold_off_the_edge_of_a_step_down():
     hip = jnp.array([[0.04, 0.0, 0.78]] * 4)
     nominal = jnp.array([[0.08, 0.0]] * 4)
     kw = dict(heading=heading, hip_liftoff=hip.at[:, 0].add(0.07))
-    square = fh.FootholdParams()
-    rect = fh.FootholdParams(search_back=0.2, search_ahead=0.2, grid_ahead=21)
+    square = fh.FootholdParams(hip_over_candidate=False)  # the hip held over the top, as given
+    rect = fh.FootholdParams(search_back=0.2, search_ahead=0.2, grid_ahead=21, hip_over_candidate=False)
     out_sq = fh.adapt_footholds(square, _down_terrain, nominal, hip, **kw)
     out_rect = fh.adapt_footholds(rect, _down_terrain, nominal, hip, **kw)
     assert abs(float(out_sq[0, 0])) < square.edge_radius  # the failure the wider window removes
@@ -202,3 +202,40 @@ def test_bad_window_rejected():
         fh.FootholdParams(search_ahead=-0.1)
     with pytest.raises(ValueError, match="grid_ahead"):
         fh.FootholdParams(grid_ahead=0)
+
+
+def test_hip_over_candidate_keeps_a_hind_shin_off_pallet_1s_front_edge():
+    # a hind foot (RH) before pallet 1 of the course, its nominal foothold just on the top: the
+    # planner placed the hip 0.56 m + over the terrain at the nominal foothold (the top), so a
+    # ground candidate at the back of the window looked clear, but the hip rides lower over a
+    # foot on the ground and that shin struck the edge (a closed-loop fall at 18.5 s; the
+    # situation of that tick, replayed). With hip_over_candidate the shin is checked with the hip
+    # at its height above each candidate's terrain, and the foot goes onto the top.
+    import functools
+
+    from sims import scenes
+
+    hn = functools.partial(scenes.terrain_height_normal, scenes.terrain("pallets"))
+    heading = jnp.array([1.0, 0.0])
+    nominal = jnp.array([[2.438, -0.3]] * 4)
+    hip = jnp.array([[2.346, -0.206, 0.692]] * 4)
+    lift = hip.at[:, 0].add(0.069)
+    h_nom = float(hn(nominal[:1])[0][0])
+
+    def dip_at_true_hip(p, foot):  # the shin with the hip 0.692 - h_nom above the foot's terrain
+        real = hip[3].at[2].add(foot[2] - h_nom)
+        return max(float(fh.shin_dip(p, hn, foot[None], real, heading, 1.0)[0]),
+                   float(fh.shin_dip(p, hn, foot[None], real.at[0].add(0.069), heading, 1.0)[0]))  # fmt: skip
+
+    old = fh.FootholdParams(hip_over_candidate=False)
+    new = fh.FootholdParams()  # the default
+    f_old = fh.adapt_footholds(old, hn, nominal, hip, heading=heading, hip_liftoff=lift)[3]
+    f_new = fh.adapt_footholds(new, hn, nominal, hip, heading=heading, hip_liftoff=lift)[3]
+    assert float(f_old[2]) == 0.0 and dip_at_true_hip(old, f_old) > 0.05  # on the ground, shin 5+ cm too low
+    assert float(f_new[2]) > 0.08 and dip_at_true_hip(new, f_new) < 0.005  # on the top, shin clear
+    # where candidates share the nominal foothold's terrain (flat ground) nothing changes
+    flat_nom = jnp.array([[2.1, -0.3]] * 4)
+    flat_hip = jnp.array([[2.0, -0.2, 0.6]] * 4)
+    np.testing.assert_array_equal(
+        fh.adapt_footholds(new, hn, flat_nom, flat_hip, heading=heading, hip_liftoff=flat_hip.at[:, 0].add(0.07)),
+        fh.adapt_footholds(old, hn, flat_nom, flat_hip, heading=heading, hip_liftoff=flat_hip.at[:, 0].add(0.07)))

@@ -77,6 +77,13 @@ def _physics_program(cfg, m, steps: int):
     return jax.jit(jax.vmap(one))
 
 
+def _tick_max_mean(iters, valid) -> float:
+    """Mean over the ticks of the largest iteration count in the batch (ticks with a live trial)."""
+    it = np.where(valid, np.asarray(iters), 0)
+    live = valid.any(axis=0)
+    return float(it.max(axis=0)[live].mean()) if live.any() else float("nan")
+
+
 def _replay_programs(cfg):
     """Jitted (solve, build) replays of recorded ticks: a scan over the tick axis of the loop's
     batched MPC solve (`mpc.solve_batch`) or of its QP build alone; each returns a small reduction
@@ -131,7 +138,7 @@ def main(args: argparse.Namespace) -> int:
           f"{args.course}, {args.duration:g} s per trial = {ticks} MPC ticks, {phys_steps} physics steps, "
           f"stance mapping {args.stance_mapping}, matmul precision {info['matmul_precision']}")
     print(f"{'batch':>6} {'compile s':>9} {'run s':>8} {'robot-s/s':>10} {'phys steps/s':>13} {'QP/s':>9} "
-          f"{'MiB/trial':>9} {'QP it':>10} | {'bare phys s':>11} {'MPC build s':>11} {'MPC solve s':>11} {'explained':>9}")
+          f"{'MiB/trial':>9} {'QP it':>10} {'tick max':>8} | {'bare phys s':>11} {'MPC build s':>11} {'MPC solve s':>11} {'explained':>9}")
     run_rec = cl._program(cfg, record_mpc=True)[0]
     replay_solve, replay_build = _replay_programs(cfg)
     rows = []
@@ -152,7 +159,9 @@ def main(args: argparse.Namespace) -> int:
                    qp_per_s=float(valid.sum()) / t_run, mem_mib_per_trial=(_memory_bytes(compiled) - rec_bytes) / b / 2**20,
                    simulated_fraction=float(valid.mean()),
                    qp_iters_mean=float(np.asarray(log.qp_iters)[valid].mean()) if valid.any() else float("nan"),
-                   qp_iters_max=int(np.asarray(log.qp_iters)[valid].max()) if valid.any() else 0)  # fmt: skip
+                   qp_iters_max=int(np.asarray(log.qp_iters)[valid].max()) if valid.any() else 0,
+                   # a batched solve runs until its slowest element is done: the iterations it pays per tick
+                   qp_iters_tick_max_mean=_tick_max_mean(log.qp_iters, valid))  # fmt: skip
         if not args.no_split:
             phys = _physics_program(cfg, m, phys_steps)
             pc, _ = _timed_compile(phys, data0)
@@ -175,8 +184,10 @@ def main(args: argparse.Namespace) -> int:
                  f"{row['explained']:>8.0%}") if not args.no_split else ""  # fmt: skip
         print(f"{b:>6} {t_compile:>9.1f} {t_run:>8.2f} {row['robot_s_per_s']:>10.2f} "
               f"{row['physics_steps_per_s']:>13.0f} {row['qp_per_s']:>9.0f} {row['mem_mib_per_trial']:>9.2f} "
-              f"{row['qp_iters_mean']:>5.0f}/{row['qp_iters_max']:<4d} | {split}",
+              f"{row['qp_iters_mean']:>5.0f}/{row['qp_iters_max']:<4d} {row['qp_iters_tick_max_mean']:>8.0f} | {split}",
               flush=True)  # fmt: skip
+    print("QP it: mean/max over trials and ticks; tick max: the batch's slowest QP per tick (what a batched "
+          "solve pays), averaged over the ticks.")
     print("bare phys: the same number of bare MJX steps, timed alone; MPC: the loop's own MPC solves replayed "
           "from their recorded inputs and warm starts (build alone, and the rest of solve_batch); explained = "
           "their sum over the loop's run time (the rest is legs, planning, logging).")
