@@ -28,36 +28,41 @@ class FootholdParams:
     around the nominal foothold. ``search_back`` / ``search_ahead`` / ``grid_ahead`` (default:
     search_radius, search_radius, grid): how far the window reaches behind and ahead of the
     nominal foothold along the trunk's heading and how many candidates span that, for a
-    rectangular window aligned with the heading (world x when no heading is given). A step down needs it: a front foot stepping
-    off a 16 cm pallet must land about 0.2 m past the edge for its shin (the knee points backward)
-    to clear the edge, and stay 5 cm inside it on the top; with ±0.12 m the window can fall entirely
-    in that gap, and the planner then picks the edge (pallet course, pallet 2's rear edge). Off by
+    rectangular window aligned with the heading (world x when no heading is given). Meant for a
+    step down: a front foot stepping off a 16 cm pallet must land about 0.2 m past the edge for
+    its shin (the knee points backward) to clear the edge, or stay 5 cm inside it on the top; a
+    ±0.12 m window can fall entirely in that gap, and the planner then picks the edge. Off by
     default: on the pallet course (MPC, 10 trials, 45 s, CPU, with w_hold 200 and
-    ``LegControlParams.release_steps`` 3, which alone gave 8/10) a window of -0.2..+0.2 m (21
-    candidates) gave 5/10 and one of -0.2..+0.12 m (17) 6/10: the hind shins then hit pallet 1's
-    slanted front edge, with feet placed up to 0.2 m behind the nominal foothold. ``edge_radius``: ring radius at which the height difference to
-    the candidate is measured (edges and roughness). Weights multiply the cost terms:
-    edge [per m of height difference], slope [1 - n_z], distance [per m² to nominal],
-    reach [per m beyond the reach limits], shin [per m the shin dips below ``shin_clearance``
-    above the highest terrain within ``shin_radius`` of it (the shin capsule's radius, so a shin
-    that passes just before a step's edge counts as touching it), beyond what it dips on flat
-    ground], hold [per m² from the foothold chosen for the same touchdown at the previous tick,
-    when the caller gives it: hysteresis, so that a foothold does not flicker between two
-    near-equal candidates, e.g. the ground before a step and the step's top; off by default:
-    on the pallet course, 10 MPC trials, 45 s, CPU, w_hold 200 / 100 / 0 gave 8 / 7 / 6 goals, but
-    with 200 or 100 a flat-ground trial of the closed-loop tests threw a front foot 6-16 cm at the
-    end of a stance (a foot that bounced off the ground while its stance torques were latched);
-    see ``LegControlParams.release_steps`` for the combination with a release of that latch],
-    switch [per m of terrain height between a candidate and the foothold chosen for the same
-    touchdown at the previous tick: hysteresis between surfaces (the ground before a step and the
-    step's top) that leaves a foothold free to follow the nominal one on the same surface, so flat
-    ground is unaffected; off by default]. ``hip_over_candidate`` (default on): the shin and
-    reach checks place the hip at its height above the terrain under each candidate (the
-    caller's ``hip_world`` is over the nominal foothold), as the trunk reference (a plane through
-    the footholds) carries it. Without it, a hind foot whose nominal foothold was just on a
-    pallet's top saw the hip 0.09 m higher than it would be over a ground foothold, took a ground
-    candidate 0.12 m before the edge as clear, and its shin struck the edge: on the pallet course
-    (MPC, 10 trials, 45 s, CPU) 6/10 reached the goal without it and 9/10 with it.
+    ``LegControlParams.release_steps`` 3, which alone gave 8/10; before ``hip_over_candidate``)
+    -0.2..+0.2 m (21 candidates) gave 5/10 and -0.2..+0.12 m (17) 6/10: the hind shins then hit
+    pallet 1's slanted front edge, with feet placed up to 0.2 m behind the nominal foothold.
+
+    ``edge_radius``: ring radius at which the height difference to the candidate is measured
+    (edges and roughness). Weights multiply the cost terms: edge [per m of height difference],
+    slope [1 - n_z], distance [per m² to nominal], reach [per m beyond the reach limits], shin
+    [per m the shin dips below ``shin_clearance`` above the highest terrain within
+    ``shin_radius`` of it (the shin capsule's radius, so a shin that passes just before a step's
+    edge counts as touching it), beyond what it dips on flat ground], hold [per m² from the
+    foothold chosen for the same touchdown at the previous tick, when the caller gives it:
+    hysteresis, so that a foothold does not flicker between two near-equal candidates, e.g. the
+    ground before a step and the step's top; off by default: on the pallet course, 10 MPC trials,
+    45 s, CPU, before ``hip_over_candidate``, w_hold 200 / 100 / 0 gave 8 / 7 / 6 goals, but with
+    200 or 100 a flat-ground trial of the closed-loop tests threw a front foot 6-16 cm at the end
+    of a stance (a foot that bounced off the ground while its stance torques were latched); see
+    ``LegControlParams.release_steps`` for the combination with a release of that latch], switch
+    [per m of terrain height between a candidate and the foothold chosen for the same touchdown
+    at the previous tick: hysteresis between surfaces that leaves a foothold free to follow the
+    nominal one on the same surface, so flat ground is unaffected; off by default: 5 gave 7/10
+    before ``hip_over_candidate`` and 9/10 with it, as many as without the switch term].
+
+    ``hip_over_candidate`` (default on): the shin and reach checks place the hip at its height
+    above the terrain under each candidate (the caller's ``hip_world`` is over the nominal
+    foothold), as the trunk reference (a plane through the footholds) carries it. Without it, a
+    hind foot whose nominal foothold was just on a pallet's top saw the hip 0.09 m higher than it
+    rides over a ground foothold, took a ground candidate 0.12 m before the edge as clear, and its
+    shin struck the edge: on the pallet course (MPC, 10 trials, 45 s, CPU) 6/10 reached the goal
+    without it and 9/10 with it; all six presets, 30 trials each, one H100: 148/180.
+
     ``raibert_gain`` adds k (ṙ - ṙ_d) to the nominal
     foothold (0 reproduces eq 26 with ℓ_s = T_st ṙ_d). Eq 26 alone only places the foot at the
     symmetric point of the stance (½ T_st ṙ), which leaves the lateral motion of a trot neutrally

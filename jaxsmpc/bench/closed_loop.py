@@ -120,7 +120,7 @@ def main(args: argparse.Namespace) -> int:
     import jax.numpy as jnp
 
     from jaxsmpc import closed_loop as cl
-    from jaxsmpc import mpc, sim
+    from jaxsmpc import sim
 
     if any(b < 1 for b in args.batch) or args.duration <= 0:
         raise SystemExit("--batch sizes must be >= 1 and --duration > 0")
