@@ -19,7 +19,8 @@ Columns of a trial row: ``study, setting_id, trial, chunk`` | every trial settin
 into ``_x/_y/_z`` columns, plus the effective ``sigma_w_eff_*`` = sigma_w · sigma_w_scale) |
 the metrics of `jaxsmpc.metrics.metric_columns` and ``outcome_name`` | timing: ``batch_wall_s``
 (wall time of the batch's closed-loop call, first call of a process includes the compile, flagged
-by ``includes_compile``), ``tc_ms`` (= batch_wall_s / ticks: wall time per MPC tick of the whole
+by ``includes_compile``), ``batch_compile_s`` (the part of it JAX spent tracing, lowering and
+compiling, from `jax.monitoring`'s compile events), ``tc_ms`` (= batch_wall_s / ticks: wall time per MPC tick of the whole
 batch, Table 6's t_c on this hardware), ``tc_trial_ms`` (= tc_ms / padded batch size),
 ``batch_size``, ``n_devices``.
 """
@@ -545,13 +546,33 @@ def _trace_frame(study: Study, chunk: Chunk, log: TickLog) -> pd.DataFrame:
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
 
 
+# JAX reports how long tracing, lowering and XLA compilation took through jax.monitoring; summed
+# over a runner call, that is the compile part of its wall time.
+_COMPILE_EVENTS = (
+    "/jax/core/compile/jaxpr_trace_duration",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration",
+    "/jax/core/compile/backend_compile_duration",
+)
+_compile_seconds = [0.0]
+
+
+def _on_duration(event: str, seconds: float, **_) -> None:
+    if event in _COMPILE_EVENTS:
+        _compile_seconds[0] += seconds
+
+
+jax.monitoring.register_event_duration_secs_listener(_on_duration)
+
+
 def run_chunk(study: Study, chunk: Chunk, runner: Runner, pad_to: int, devices: list) -> tuple[pd.DataFrame, pd.DataFrame, float]:
     """Run one chunk; returns (trial rows, traces, wall time of the runner call)."""
     settings = _place(settings_batch(study, chunk, pad_to), devices)
+    c0 = _compile_seconds[0]
     t0 = time.perf_counter()
     log = runner(settings)
     log = jax.block_until_ready(log)
     wall = time.perf_counter() - t0
+    compile_s = min(_compile_seconds[0] - c0, wall)
     m = jax.device_get(metrics.trial_metrics_jit(log))
     n_ticks = int(np.shape(log.valid)[1])
     rows = []
@@ -562,6 +583,7 @@ def run_chunk(study: Study, chunk: Chunk, runner: Runner, pad_to: int, devices: 
             r[k] = np.asarray(m[k])[b].item()
         r["outcome_name"] = Outcome(r["outcome"]).name if r["outcome"] in set(Outcome) else "UNKNOWN"
         r["batch_wall_s"] = wall
+        r["batch_compile_s"] = compile_s
         r["tc_ms"] = 1e3 * wall / n_ticks
         r["tc_trial_ms"] = 1e3 * wall / n_ticks / pad_to
         r["batch_size"] = pad_to
@@ -644,7 +666,9 @@ def run_study(
         steady = times[1:] or times
         eta = (len(todo) - j - 1) * float(np.mean(steady))
         elapsed = time.perf_counter() - t_start
-        say(f"  chunk {c.name}: {len(c.trials)} trials in {wall:.1f} s  [{j + 1}/{len(todo)}, {elapsed:.0f} s elapsed, ~{eta:.0f} s left]")
+        comp = float(rows["batch_compile_s"].iloc[0]) if len(rows) else 0.0
+        say(f"  chunk {c.name}: {len(c.trials)} trials in {wall:.1f} s ({comp:.1f} s of it compiling)  "
+            f"[{j + 1}/{len(todo)}, {elapsed:.0f} s elapsed, ~{eta:.0f} s left]")
     return ran
 
 

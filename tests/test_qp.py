@@ -52,6 +52,8 @@ def test_settings_reject_out_of_range_values():
         Settings(max_iter=0)
     with pytest.raises(ValueError, match="kkt_solver"):
         Settings(kkt_solver="lu")
+    with pytest.raises(ValueError, match="refactor_fraction"):
+        Settings(refactor_fraction=0.0)
 
 
 def test_shape_errors_name_the_argument():
@@ -182,6 +184,27 @@ def test_warm_start_cuts_iterations(random_batch):
     xw[1, 0] = np.nan
     r = solve(P, q2, A, l, u, settings=s, warm_start=(xw, cold.y))
     assert np.all(np.asarray(r.status) == Status.SOLVED)
+
+
+def test_refactor_fraction_bounds_the_factorisations_per_check_and_still_solves():
+    """refactor_fraction < 1: at most ⌈f·B⌉ elements take a new ρ per check, the others wait; the
+    solutions are the same QPs' (to the tolerance); 1.0 (the default) lets every element change."""
+    P, q, A, l, u = hyq_like_batch(jax.random.key(1), 8)
+    s = Settings(eps_abs=1e-6, eps_rel=1e-6)
+    full = solve(P, q, A, l, u, settings=s)
+    one = solve(P, q, A, l, u, settings=Settings(eps_abs=1e-6, eps_rel=1e-6, refactor_fraction=1 / 8))
+    tight = solve(P, q, A, l, u, settings=TIGHT)
+    for r in (full, one):
+        assert np.all(np.asarray(r.status) == Status.SOLVED)
+        np.testing.assert_allclose(r.objective, tight.objective, rtol=1e-5)
+    # the unbounded run changed ρ for several elements at one check at least
+    changes_full = np.asarray(full.refactorizations) - 1
+    assert changes_full.sum() > 0
+    # one element per check at most: every ρ change of the bounded run had a check of its own
+    checks = int(np.max(one.iterations)) // s.check_every
+    changes = int(np.sum(np.asarray(one.refactorizations) - 1))
+    assert 0 < changes <= checks
+    assert not np.array_equal(np.asarray(one.iterations), np.asarray(full.iterations))
 
 
 @pytest.fixture(scope="module")

@@ -105,7 +105,7 @@ METRIC_COLS = None
 
 
 def _compare_cols(df):
-    drop = {"batch_wall_s", "tc_ms", "tc_trial_ms", "includes_compile", "chunk", "batch_size", "n_devices"}
+    drop = {"batch_wall_s", "batch_compile_s", "tc_ms", "tc_trial_ms", "includes_compile", "chunk", "batch_size", "n_devices"}
     return [c for c in df.columns if c not in drop]
 
 
@@ -392,3 +392,24 @@ def test_loop_table_is_validated_against_loop_config():
         with pytest.raises(sweep.StudyError, match=None) as e:
             sweep.default_runner(loop)
         assert needle in str(e.value), (loop, str(e.value))
+
+
+def test_compile_time_is_split_out_of_the_batch_wall_time(tmp_path):
+    """batch_compile_s: what JAX reports compiling during the runner call (jax.monitoring)."""
+    base = FakeRunner()
+    fresh = [True]
+
+    def runner(s):
+        if fresh[0]:  # a program never compiled before: only the first call compiles
+            fresh[0] = False
+            jax.block_until_ready(jax.jit(lambda x: jnp.cumsum(jnp.sin(x) * 3.0) @ x)(jnp.ones(257)))
+        return base(s)
+
+    sweep.run_study(study_from(STUDY), tmp_path, runner=runner, progress=quiet)
+    df = results.load(tmp_path).sort_values("chunk")
+    per_chunk = df.groupby("chunk")[["batch_compile_s", "batch_wall_s"]].first()
+    assert (per_chunk["batch_compile_s"] >= 0).all()
+    assert (per_chunk["batch_compile_s"] <= per_chunk["batch_wall_s"]).all()
+    first, later = per_chunk.iloc[0], per_chunk.iloc[1:]
+    assert first["batch_compile_s"] > 1e-3  # the new program's trace + lowering + XLA compile
+    assert (later["batch_compile_s"] < first["batch_compile_s"]).all()

@@ -60,7 +60,7 @@ def test_smoke_sweep_rows(smoke_run):
 def test_smoke_same_seeds_same_rows(smoke_run, tmp_path):
     assert cli.main(["sweep", str(SMOKE), "--out", str(tmp_path)]) == 0
     a, b = results.load(smoke_run), results.load(tmp_path)
-    drop = ["batch_wall_s", "tc_ms", "tc_trial_ms", "includes_compile"]
+    drop = ["batch_wall_s", "batch_compile_s", "tc_ms", "tc_trial_ms", "includes_compile"]
     pd.testing.assert_frame_equal(a.drop(columns=drop), b.drop(columns=drop))
 
 

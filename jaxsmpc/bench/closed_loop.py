@@ -30,7 +30,55 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-split", action="store_true", help="time the full loop only")
     parser.add_argument("--stance-mapping", default="jt", choices=["jt", "wbc"],
                         help="stance torques: jt (Jacobian transpose) or wbc (the trunk-controller QP, eq 59)")
+    parser.add_argument("--qp", nargs="+", default=["loop"], metavar="SPEC",
+                        help="MPC QP settings to compare, side by side: 'loop' (closed_loop.LOOP_QP) or "
+                             "comma-separated jaxsmpc.qp.Settings overrides of it, e.g. "
+                             "kkt_solver=inverse,scaling=1,rho=0.01,max_iter=300")
     parser.add_argument("--json", metavar="FILE", default=None, help="also write the figures as JSON")
+
+
+def parse_qp_spec(spec: str):
+    """`closed_loop.LOOP_QP` with the overrides of a ``--qp`` spec ('loop' or 'field=value,...').
+
+    Values are read by the type of the field's default (int, float, bool, str, or None); a bad
+    field or value raises SystemExit naming it, before anything is compiled."""
+    import dataclasses
+
+    from jaxsmpc import closed_loop as cl
+    from jaxsmpc import qp
+
+    base = cl.LOOP_QP
+    if spec.strip() in ("", "loop"):
+        return base
+    fields = {f.name for f in dataclasses.fields(qp.Settings)}
+    kw = {}
+    for item in spec.split(","):
+        key, eq, val = item.partition("=")
+        key, val = key.strip(), val.strip()
+        if not eq or key not in fields:
+            raise SystemExit(f"--qp {spec!r}: {item!r} is not field=value with a field of jaxsmpc.qp.Settings "
+                             f"({', '.join(sorted(fields))})")
+        cur = getattr(base, key)
+        try:
+            if val.lower() == "none":
+                v = None
+            elif isinstance(cur, bool) or key == "residual_rhs":
+                if val.lower() not in ("true", "false"):
+                    raise ValueError(val)
+                v = val.lower() == "true"
+            elif isinstance(cur, int):
+                v = int(val)
+            elif isinstance(cur, float) or cur is None:
+                v = float(val)
+            else:
+                v = val
+        except ValueError:
+            raise SystemExit(f"--qp {spec!r}: {key} = {val!r} is not a valid {type(cur).__name__}") from None
+        kw[key] = v
+    try:
+        return dataclasses.replace(base, **kw)
+    except ValueError as e:
+        raise SystemExit(f"--qp {spec!r}: {e}") from None
 
 
 def _timed_compile(fn, *args):
@@ -116,6 +164,8 @@ def _replay_programs(cfg):
 
 
 def main(args: argparse.Namespace) -> int:
+    import dataclasses
+
     import jax
     import jax.numpy as jnp
 
@@ -124,75 +174,107 @@ def main(args: argparse.Namespace) -> int:
 
     if any(b < 1 for b in args.batch) or args.duration <= 0:
         raise SystemExit("--batch sizes must be >= 1 and --duration > 0")
-    cfg = cl.LoopConfig(course=args.course, duration=args.duration, trunk_controller=args.stance_mapping == "wbc")
-    run, _, m, terrain = cl._program(cfg)
-    ticks = cfg.ticks
-    phys_steps = ticks * cfg.leg_steps * cfg.physics_substeps
+    variants = [(spec, parse_qp_spec(spec)) for spec in args.qp]  # validated before any compile
+    base = cl.LoopConfig(course=args.course, duration=args.duration, trunk_controller=args.stance_mapping == "wbc")
+    cfgs = [dataclasses.replace(base, mpc=dataclasses.replace(base.mpc, qp_settings=q)) for _, q in variants]
+    _, _, m, terrain = cl._program(base)
+    ticks = base.ticks
+    phys_steps = ticks * base.leg_steps * base.physics_substeps
     dev = jax.devices()[0]
     info = dict(backend=jax.default_backend(), device=str(dev.device_kind), dtype=str(jnp.zeros(()).dtype),
                 jax=jax.__version__, cpu_count=os.cpu_count(), course=args.course, duration=args.duration,
                 ticks=ticks, physics_steps_per_trial=phys_steps, timestep=float(m.opt.timestep),
-                stance_mapping=args.stance_mapping,
+                stance_mapping=args.stance_mapping, qp={spec: dataclasses.asdict(q) for spec, q in variants},
                 matmul_precision=str(jax.config.jax_default_matmul_precision))  # fmt: skip
     print(f"jaxsmpc bench closed-loop — {info['backend']} ({info['device']}), {info['dtype']}, "
           f"{args.course}, {args.duration:g} s per trial = {ticks} MPC ticks, {phys_steps} physics steps, "
           f"stance mapping {args.stance_mapping}, matmul precision {info['matmul_precision']}")
-    print(f"{'batch':>6} {'compile s':>9} {'run s':>8} {'robot-s/s':>10} {'phys steps/s':>13} {'QP/s':>9} "
+    for k, (spec, q) in enumerate(variants):
+        print(f"  QP {k}: {spec} -> kkt_solver={q.kkt_solver}, scaling={q.scaling}, rho={q.rho:g}, "
+              f"max_iter={q.max_iter}, eps_abs={q.eps_abs:g}, eps_rel={q.eps_rel:g}")
+    print(f"{'batch':>6} {'QP':>3} {'compile s':>9} {'run s':>8} {'robot-s/s':>10} {'phys steps/s':>13} {'QP/s':>9} "
           f"{'MiB/trial':>9} {'QP it':>10} {'tick max':>8} | {'bare phys s':>11} {'MPC build s':>11} {'MPC solve s':>11} {'explained':>9}")
-    run_rec = cl._program(cfg, record_mpc=True)[0]
-    replay_solve, replay_build = _replay_programs(cfg)
+    programs = [(cl._program(c)[0], cl._program(c, record_mpc=True)[0]) + _replay_programs(c) for c in cfgs]
     rows = []
     for b in args.batch:
         cols = cl.course_settings(list(PRESETS), max(1, -(-b // len(PRESETS))), args.course)
         cols = {k: np.asarray(v)[:b] for k, v in cols.items()}
         cols["stance_mapping"] = np.full(b, args.stance_mapping)
-        trial, keys = cl.trial_inputs(cfg, cols)
+        trial, keys = cl.trial_inputs(base, cols)
         data0 = sim.reset(m, keys, terrain=terrain)
-        compiled, t_compile = _timed_compile(run if args.no_split else run_rec, trial, data0)
-        out, t_run = _run(compiled, trial, data0)
-        log, rec = (out, None) if args.no_split else out
-        rec_bytes = 0 if rec is None else sum(a.size * a.dtype.itemsize for a in jax.tree.leaves(rec))
-        valid = np.asarray(log.valid)
-        sim_s = float(valid.sum()) * cfg.mpc.ts  # ticks actually simulated (fallen trials stop)
-        row = dict(batch=b, compile_s=t_compile, run_s=t_run, robot_s_per_s=sim_s / t_run,
-                   physics_steps_per_s=sim_s / cfg.mpc.ts * cfg.leg_steps * cfg.physics_substeps / t_run,
-                   qp_per_s=float(valid.sum()) / t_run, mem_mib_per_trial=(_memory_bytes(compiled) - rec_bytes) / b / 2**20,
-                   simulated_fraction=float(valid.mean()),
-                   qp_iters_mean=float(np.asarray(log.qp_iters)[valid].mean()) if valid.any() else float("nan"),
-                   qp_iters_max=int(np.asarray(log.qp_iters)[valid].max()) if valid.any() else 0,
-                   # a batched solve runs until its slowest element is done: the iterations it pays per tick
-                   qp_iters_tick_max_mean=_tick_max_mean(log.qp_iters, valid))  # fmt: skip
-        if not args.no_split:
-            phys = _physics_program(cfg, m, phys_steps)
-            pc, _ = _timed_compile(phys, data0)
-            _, t_phys = _run(pc, data0)
-            # replay the ticks the loop ran (after every trial has ended, the loop skips the MPC)
-            live = int(np.asarray(valid.any(axis=0)).sum())
-            rec = jax.tree.map(lambda a: a[:, :live], rec)
-            sc_c, _ = _timed_compile(replay_solve, trial.settings, rec)
-            bc, _ = _timed_compile(replay_build, trial.settings, rec)
-            iters, t_mpc = _run(sc_c, trial.settings, rec)
-            _, t_build = _run(bc, trial.settings, rec)
-            loop_iters = int(np.asarray(log.qp_iters)[:, :live].sum())
-            row.update(bare_physics_s=t_phys, mpc_build_s=t_build, mpc_solve_s=max(t_mpc - t_build, 0.0),
-                       explained=(t_phys + t_mpc) / t_run, replay_iters_match=int(iters) == loop_iters)  # fmt: skip
-        rows.append(row)
-        if not args.no_split and not row["replay_iters_match"]:
-            print(f"warning: batch {b}: the replayed MPC took other iteration counts than the loop "
-                  "(the split is approximate)")  # fmt: skip
-        split = (f"{row['bare_physics_s']:>11.2f} {row['mpc_build_s']:>11.2f} {row['mpc_solve_s']:>11.2f} "
-                 f"{row['explained']:>8.0%}") if not args.no_split else ""  # fmt: skip
-        print(f"{b:>6} {t_compile:>9.1f} {t_run:>8.2f} {row['robot_s_per_s']:>10.2f} "
-              f"{row['physics_steps_per_s']:>13.0f} {row['qp_per_s']:>9.0f} {row['mem_mib_per_trial']:>9.2f} "
-              f"{row['qp_iters_mean']:>5.0f}/{row['qp_iters_max']:<4d} {row['qp_iters_tick_max_mean']:>8.0f} | {split}",
-              flush=True)  # fmt: skip
+        t_phys = None
+        for k, ((spec, _), cfg, (run, run_rec, replay_solve, replay_build)) in enumerate(zip(variants, cfgs, programs)):
+            row = _loop_row(cfg, run if args.no_split else run_rec, trial, data0, b, split=not args.no_split)
+            row.update(qp=spec, qp_index=k)
+            if not args.no_split:
+                if t_phys is None:  # the same for every QP variant
+                    pc, _ = _timed_compile(_physics_program(cfg, m, phys_steps), data0)
+                    _, t_phys = _run(pc, data0)
+                row.update(_replay_split(row.pop("_record"), row.pop("_loop_iters"), trial, replay_solve,
+                                         replay_build, t_phys, row["run_s"]))  # fmt: skip
+                if not row["replay_iters_match"]:
+                    print(f"warning: batch {b}, QP {k}: the replayed MPC took other iteration counts than the "
+                          "loop (the split is approximate)")  # fmt: skip
+            rows.append(row)
+            split = (f"{row['bare_physics_s']:>11.2f} {row['mpc_build_s']:>11.2f} {row['mpc_solve_s']:>11.2f} "
+                     f"{row['explained']:>8.0%}") if not args.no_split else ""  # fmt: skip
+            print(f"{b:>6} {k:>3} {row['compile_s']:>9.1f} {row['run_s']:>8.2f} {row['robot_s_per_s']:>10.2f} "
+                  f"{row['physics_steps_per_s']:>13.0f} {row['qp_per_s']:>9.0f} {row['mem_mib_per_trial']:>9.2f} "
+                  f"{row['qp_iters_mean']:>5.0f}/{row['qp_iters_max']:<4d} {row['qp_iters_tick_max_mean']:>8.0f} | {split}",
+                  flush=True)  # fmt: skip
+            if args.json:  # after every row, so that a run cut short keeps the rows it finished
+                _write_json(args.json, info, rows)
     print("QP it: mean/max over trials and ticks; tick max: the batch's slowest QP per tick (what a batched "
           "solve pays), averaged over the ticks.")
     print("bare phys: the same number of bare MJX steps, timed alone; MPC: the loop's own MPC solves replayed "
           "from their recorded inputs and warm starts (build alone, and the rest of solve_batch); explained = "
           "their sum over the loop's run time (the rest is legs, planning, logging).")
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(dict(info=info, rows=rows), fh, indent=2)
         print(f"wrote {args.json}")
     return 0
+
+
+def _loop_row(cfg, program, trial, data0, b: int, split: bool) -> dict:
+    """Compile and run the loop once; its throughput figures (and, with ``split``, its MPC record)."""
+    import jax
+
+    from jaxsmpc import qp
+
+    compiled, t_compile = _timed_compile(program, trial, data0)
+    out, t_run = _run(compiled, trial, data0)
+    log, rec = out if split else (out, None)
+    rec_bytes = 0 if rec is None else sum(a.size * a.dtype.itemsize for a in jax.tree.leaves(rec))
+    valid = np.asarray(log.valid)
+    iters = np.asarray(log.qp_iters)
+    sim_s = float(valid.sum()) * cfg.mpc.ts  # ticks actually simulated (fallen trials stop)
+    row = dict(batch=b, compile_s=t_compile, run_s=t_run, robot_s_per_s=sim_s / t_run,
+               physics_steps_per_s=sim_s / cfg.mpc.ts * cfg.leg_steps * cfg.physics_substeps / t_run,
+               qp_per_s=float(valid.sum()) / t_run, mem_mib_per_trial=(_memory_bytes(compiled) - rec_bytes) / b / 2**20,
+               simulated_fraction=float(valid.mean()),
+               qp_iters_mean=float(iters[valid].mean()) if valid.any() else float("nan"),
+               qp_iters_max=int(iters[valid].max()) if valid.any() else 0,
+               # a batched solve runs until its slowest element is done: the iterations it pays per tick
+               qp_iters_tick_max_mean=_tick_max_mean(iters, valid),
+               qp_not_solved_fraction=float((np.asarray(log.qp_status)[valid] != int(qp.Status.SOLVED)).mean()) if valid.any() else 0.0)  # fmt: skip
+    if split:
+        live = int(np.asarray(valid.any(axis=0)).sum())  # after every trial has ended, the loop skips the MPC
+        row["_record"] = jax.tree.map(lambda a: a[:, :live], rec)
+        row["_loop_iters"] = int(iters[:, :live].sum())
+    return row
+
+
+def _replay_split(rec, loop_iters: int, trial, replay_solve, replay_build, t_phys: float, t_run: float) -> dict:
+    """Replay the loop's recorded MPC ticks, whole and as build alone, against the loop's run time."""
+    sc_c, _ = _timed_compile(replay_solve, trial.settings, rec)
+    bc, _ = _timed_compile(replay_build, trial.settings, rec)
+    iters, t_mpc = _run(sc_c, trial.settings, rec)
+    _, t_build = _run(bc, trial.settings, rec)
+    return dict(bare_physics_s=t_phys, mpc_build_s=t_build, mpc_solve_s=max(t_mpc - t_build, 0.0),
+                explained=(t_phys + t_mpc) / t_run, replay_iters_match=int(iters) == loop_iters)
+
+
+def _write_json(path: str, info: dict, rows: list) -> None:
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as fh:
+        json.dump(dict(info=info, rows=rows), fh, indent=2)
+    os.replace(tmp, path)

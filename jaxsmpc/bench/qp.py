@@ -42,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="headline QP: jaxsmpc.mpc.build_qp, or the synthetic stand-in")
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 256, 4096, 16384],
                         help="batch sizes of the gpu part")
+    parser.add_argument("--solvers", nargs="+", default=None, metavar="TEXT",
+                        help="gpu part: run only the solvers whose name contains one of these (case-insensitive), "
+                             "e.g. 'BlockRows inverse MPC-tuned' plain jaxopt")
     parser.add_argument("--cpu-batch", type=int, default=256, help="batch size of the CPU throughput row")
     parser.add_argument("--latency-qps", type=int, default=20, help="QPs timed one by one in the cpu part")
     parser.add_argument("--baseline-iters", type=int, default=200,
@@ -467,6 +470,11 @@ def run_gpu(args, info, save_rows=lambda rows: None) -> dict:
         "jaxopt BoxOSQP (vmap, maxiter 1000)":
             jax.vmap(lambda P, q, A, Ad, l, u: jaxopt_solve(P, q, Ad, jnp.maximum(l, -1e20), jnp.minimum(u, 1e20))),
     }  # fmt: skip
+    if args.solvers:
+        keep = [n for n in solvers if any(t.lower() in n.lower() for t in args.solvers)]
+        if not keep:
+            raise SystemExit(f"--solvers {args.solvers}: matches none of: {'; '.join(solvers)}")
+        solvers = {n: solvers[n] for n in keep}
     print("  SOLVED: the solver's own status; check: OSQP eq. 24 at 1e-3 re-evaluated in float64 on the host")
     print(f"{'solver':<42} {'batch':>6} {'QP/s':>12} {'ms/batch':>10} {'SOLVED':>7} {'check':>7} {'iters':>7} {'compile s':>9}")
     for name, fn in solvers.items():

@@ -338,15 +338,31 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings):
             change = ~done_new & (
                 (rho_new > s.adaptive_rho_tolerance * rho) | (rho_new < rho / s.adaptive_rho_tolerance)
             )
+            # Factorise only the elements whose ρ changes (jnp.where keeps the others' factors).
+            # With k < B, gather up to k of them (lowest index first), factorise those, scatter
+            # back: the others keep their ρ until a later check.
+            k = max(1, min(B, math.ceil(s.refactor_fraction * B)))
+            if k < B:
+                idx = jnp.argsort(~change, stable=True)[:k]
+                take = change[idx]
+                change = jnp.zeros_like(change).at[idx].set(take)
             rho = jnp.where(change, rho_new, rho)
 
             def refactor(args):
                 rho_vec, F = args
-                rv = vm(lambda pr, r: _rho_vec(pr, r, s))(prob, rho)
-                Fn = vm(lambda pr, r: _factor(pr, r, s))(prob, rv)
+                if k == B:
+                    rv = vm(lambda pr, r: _rho_vec(pr, r, s))(prob, rho)
+                    Fn = vm(lambda pr, r: _factor(pr, r, s))(prob, rv)
+                    return (
+                        jnp.where(change[:, None], rv, rho_vec),
+                        jnp.where(change[:, None, None], Fn, F),
+                    )
+                sub = jax.tree.map(lambda a: a[idx], prob)
+                rv = vm(lambda pr, r: _rho_vec(pr, r, s))(sub, rho[idx])
+                Fn = vm(lambda pr, r: _factor(pr, r, s))(sub, rv)
                 return (
-                    jnp.where(change[:, None], rv, rho_vec),
-                    jnp.where(change[:, None, None], Fn, F),
+                    rho_vec.at[idx].set(jnp.where(take[:, None], rv, rho_vec[idx])),
+                    F.at[idx].set(jnp.where(take[:, None, None], Fn, F[idx])),
                 )
 
             rho_vec, F = lax.cond(jnp.any(change), refactor, lambda a: a, (rho_vec, F))

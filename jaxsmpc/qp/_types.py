@@ -76,6 +76,13 @@ class Settings:
     floors the residuals near ε_mach·1e3·ρ‖z‖ (equality rows); None means on for float32 and off
     for float64, where the plain form is accurate enough.
 
+    ``refactor_fraction``: the largest share of a batch refactorised at one check. When ρ changes
+    for some elements (Section 5.2), only those are gathered and factorised, at most
+    ⌈refactor_fraction·B⌉ of them, lowest index first; the rest keep their ρ and ask again at the
+    next check. 1.0 changes nothing in the iterates; below 1 it bounds the factorisation work per
+    check (the cost that dominated large GPU batches, where some element changes ρ at almost every
+    check).
+
     ``eps_gap``: when set, SOLVED also needs the duality gap
     |xᵀPx + qᵀx + uᵀy₊ + lᵀy₋| <= eps_gap·(1 + max(|xᵀPx|, |qᵀx|, |uᵀy₊ + lᵀy₋|)·eps_rel/eps_gap)
     i.e. eps_gap + eps_rel·max(...) (the third optimality condition that mpc_qpbenchmark checks).
@@ -100,6 +107,7 @@ class Settings:
     kkt_solver: str = "cholesky"
     residual_rhs: bool | None = None
     eps_gap: float | None = None
+    refactor_fraction: float = 1.0
 
     def __post_init__(self):
         def need(ok: bool, field: str, rule: str):
@@ -127,6 +135,7 @@ class Settings:
         need(self.residual_rhs in (None, True, False), "residual_rhs", "None, True or False")
         need(self.eps_gap is None or 0.0 < self.eps_gap < 1.0, "eps_gap", "None or in (0, 1)")
         need(self.kkt_solver in _KKT_SOLVERS, "kkt_solver", f"one of {_KKT_SOLVERS}")
+        need(0.0 < self.refactor_fraction <= 1.0, "refactor_fraction", "in (0, 1]")
 
 
 class Solution(NamedTuple):

@@ -1,0 +1,31 @@
+"""`jaxsmpc bench closed-loop --qp`: the QP variants it compares are validated before any compile."""
+
+import pytest
+
+from jaxsmpc import closed_loop as cl
+from jaxsmpc.bench.closed_loop import parse_qp_spec
+
+
+def test_loop_spec_is_the_loop_settings():
+    assert parse_qp_spec("loop") == cl.LOOP_QP
+
+
+def test_overrides_are_typed_by_the_field():
+    s = parse_qp_spec("kkt_solver=inverse, scaling=1,rho=0.01,max_iter=300,adaptive_rho=false,eps_gap=1e-3")
+    assert (s.kkt_solver, s.scaling, s.rho, s.max_iter, s.adaptive_rho, s.eps_gap) == ("inverse", 1, 0.01, 300, False, 1e-3)
+    assert isinstance(s.scaling, int) and isinstance(s.rho, float)
+    # the fields not named keep the loop's values
+    assert (s.eps_abs, s.eps_rel, s.check_every) == (cl.LOOP_QP.eps_abs, cl.LOOP_QP.eps_rel, cl.LOOP_QP.check_every)
+
+
+@pytest.mark.parametrize("spec, needle", [
+    ("max_iters=300", "max_iters"),            # unknown field
+    ("max_iter", "max_iter"),                  # no value
+    ("max_iter=3.5", "max_iter"),              # not an int
+    ("max_iter=0", "max_iter"),                # out of range (Settings' own check)
+    ("kkt_solver=lu", "kkt_solver"),
+    ("adaptive_rho=yes", "adaptive_rho"),
+])
+def test_bad_specs_name_the_field(spec, needle):
+    with pytest.raises(SystemExit, match=needle):
+        parse_qp_spec(spec)
