@@ -54,6 +54,8 @@ def test_settings_reject_out_of_range_values():
         Settings(kkt_solver="lu")
     with pytest.raises(ValueError, match="refactor_fraction"):
         Settings(refactor_fraction=0.0)
+    with pytest.raises(ValueError, match="adaptive_rho_interval"):
+        Settings(adaptive_rho_interval=25)  # not a multiple of check_every = 10
 
 
 def test_shape_errors_name_the_argument():
@@ -205,6 +207,12 @@ def test_refactor_fraction_bounds_the_factorisations_per_check_and_still_solves(
     changes = int(np.sum(np.asarray(one.refactorizations) - 1))
     assert 0 < changes <= checks
     assert not np.array_equal(np.asarray(one.iterations), np.asarray(full.iterations))
+    # adaptive_rho_interval: ρ changes only at multiples of it, so per element at most one a period
+    lazy = solve(P, q, A, l, u, settings=Settings(eps_abs=1e-6, eps_rel=1e-6, adaptive_rho_interval=100))
+    assert np.all(np.asarray(lazy.status) == Status.SOLVED)
+    np.testing.assert_allclose(lazy.objective, tight.objective, rtol=1e-5)
+    assert np.all(np.asarray(lazy.refactorizations) - 1 <= np.asarray(lazy.iterations) // 100)
+    assert np.any(np.asarray(lazy.refactorizations) < np.asarray(full.refactorizations))
 
 
 @pytest.fixture(scope="module")

@@ -5,8 +5,6 @@ double of the closed loop (settings -> TickLog). The sweep with the real closed 
 tests/test_sweep_smoke.py.
 """
 
-import dataclasses
-import os
 import textwrap
 from pathlib import Path
 

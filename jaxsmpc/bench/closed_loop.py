@@ -28,8 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=2.0, help="simulated seconds per trial")
     parser.add_argument("--batch", type=int, nargs="+", default=[1, 4], help="batch sizes")
     parser.add_argument("--no-split", action="store_true", help="time the full loop only")
-    parser.add_argument("--stance-mapping", default="jt", choices=["jt", "wbc"],
-                        help="stance torques: jt (Jacobian transpose) or wbc (the trunk-controller QP, eq 59)")
+    parser.add_argument("--stance-mapping", nargs="+", default=["jt"], choices=["jt", "wbc"],
+                        help="stance torques: jt (Jacobian transpose) and/or wbc (the trunk-controller QP, "
+                             "eq 59); several are timed side by side")
     parser.add_argument("--qp", nargs="+", default=["loop"], metavar="SPEC",
                         help="MPC QP settings to compare, side by side: 'loop' (closed_loop.LOOP_QP) or "
                              "comma-separated jaxsmpc.qp.Settings overrides of it, e.g. "
@@ -174,9 +175,12 @@ def main(args: argparse.Namespace) -> int:
 
     if any(b < 1 for b in args.batch) or args.duration <= 0:
         raise SystemExit("--batch sizes must be >= 1 and --duration > 0")
-    variants = [(spec, parse_qp_spec(spec)) for spec in args.qp]  # validated before any compile
-    base = cl.LoopConfig(course=args.course, duration=args.duration, trunk_controller=args.stance_mapping == "wbc")
-    cfgs = [dataclasses.replace(base, mpc=dataclasses.replace(base.mpc, qp_settings=q)) for _, q in variants]
+    qps = [(spec, parse_qp_spec(spec)) for spec in args.qp]  # validated before any compile
+    mappings = list(dict.fromkeys(args.stance_mapping))
+    variants = [(sm, spec, q) for sm in mappings for spec, q in qps]  # (stance mapping, QP spec, settings)
+    base = cl.LoopConfig(course=args.course, duration=args.duration)
+    cfgs = [dataclasses.replace(base, trunk_controller=sm == "wbc", mpc=dataclasses.replace(base.mpc, qp_settings=q))
+            for sm, _, q in variants]  # fmt: skip
     _, _, m, terrain = cl._program(base)
     ticks = base.ticks
     phys_steps = ticks * base.leg_steps * base.physics_substeps
@@ -184,36 +188,36 @@ def main(args: argparse.Namespace) -> int:
     info = dict(backend=jax.default_backend(), device=str(dev.device_kind), dtype=str(jnp.zeros(()).dtype),
                 jax=jax.__version__, cpu_count=os.cpu_count(), course=args.course, duration=args.duration,
                 ticks=ticks, physics_steps_per_trial=phys_steps, timestep=float(m.opt.timestep),
-                stance_mapping=args.stance_mapping, qp={spec: dataclasses.asdict(q) for spec, q in variants},
+                stance_mapping=mappings, qp={spec: dataclasses.asdict(q) for spec, q in qps},
                 matmul_precision=str(jax.config.jax_default_matmul_precision))  # fmt: skip
     print(f"jaxsmpc bench closed-loop — {info['backend']} ({info['device']}), {info['dtype']}, "
           f"{args.course}, {args.duration:g} s per trial = {ticks} MPC ticks, {phys_steps} physics steps, "
-          f"stance mapping {args.stance_mapping}, matmul precision {info['matmul_precision']}")
-    for k, (spec, q) in enumerate(variants):
-        print(f"  QP {k}: {spec} -> kkt_solver={q.kkt_solver}, scaling={q.scaling}, rho={q.rho:g}, "
-              f"max_iter={q.max_iter}, eps_abs={q.eps_abs:g}, eps_rel={q.eps_rel:g}")
-    print(f"{'batch':>6} {'QP':>3} {'compile s':>9} {'run s':>8} {'robot-s/s':>10} {'phys steps/s':>13} {'QP/s':>9} "
+          f"matmul precision {info['matmul_precision']}")
+    for k, (sm, spec, q) in enumerate(variants):
+        print(f"  variant {k}: stance mapping {sm}, QP {spec} -> kkt_solver={q.kkt_solver}, scaling={q.scaling}, rho={q.rho:g}, "
+              f"max_iter={q.max_iter}, eps_abs={q.eps_abs:g}, eps_rel={q.eps_rel:g}, "
+              f"refactor_fraction={q.refactor_fraction:g}, adaptive_rho_interval={q.adaptive_rho_interval}")
+    print(f"{'batch':>6} {'var':>3} {'compile s':>9} {'run s':>8} {'robot-s/s':>10} {'phys steps/s':>13} {'QP/s':>9} "
           f"{'MiB/trial':>9} {'QP it':>10} {'tick max':>8} | {'bare phys s':>11} {'MPC build s':>11} {'MPC solve s':>11} {'explained':>9}")
     programs = [(cl._program(c)[0], cl._program(c, record_mpc=True)[0]) + _replay_programs(c) for c in cfgs]
     rows = []
     for b in args.batch:
         cols = cl.course_settings(list(PRESETS), max(1, -(-b // len(PRESETS))), args.course)
         cols = {k: np.asarray(v)[:b] for k, v in cols.items()}
-        cols["stance_mapping"] = np.full(b, args.stance_mapping)
-        trial, keys = cl.trial_inputs(base, cols)
-        data0 = sim.reset(m, keys, terrain=terrain)
         t_phys = None
-        for k, ((spec, _), cfg, (run, run_rec, replay_solve, replay_build)) in enumerate(zip(variants, cfgs, programs)):
+        for k, ((sm, spec, _), cfg, (run, run_rec, replay_solve, replay_build)) in enumerate(zip(variants, cfgs, programs)):
+            trial, keys = cl.trial_inputs(cfg, dict(cols, stance_mapping=np.full(b, sm)))
+            data0 = sim.reset(m, keys, terrain=terrain)
             row = _loop_row(cfg, run if args.no_split else run_rec, trial, data0, b, split=not args.no_split)
-            row.update(qp=spec, qp_index=k)
+            row.update(stance_mapping=sm, qp=spec, variant=k)
             if not args.no_split:
-                if t_phys is None:  # the same for every QP variant
+                if t_phys is None:  # the same for every variant
                     pc, _ = _timed_compile(_physics_program(cfg, m, phys_steps), data0)
                     _, t_phys = _run(pc, data0)
                 row.update(_replay_split(row.pop("_record"), row.pop("_loop_iters"), trial, replay_solve,
                                          replay_build, t_phys, row["run_s"]))  # fmt: skip
                 if not row["replay_iters_match"]:
-                    print(f"warning: batch {b}, QP {k}: the replayed MPC took other iteration counts than the "
+                    print(f"warning: batch {b}, variant {k}: the replayed MPC took other iteration counts than the "
                           "loop (the split is approximate)")  # fmt: skip
             rows.append(row)
             split = (f"{row['bare_physics_s']:>11.2f} {row['mpc_build_s']:>11.2f} {row['mpc_solve_s']:>11.2f} "

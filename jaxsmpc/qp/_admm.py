@@ -338,6 +338,8 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings):
             change = ~done_new & (
                 (rho_new > s.adaptive_rho_tolerance * rho) | (rho_new < rho / s.adaptive_rho_tolerance)
             )
+            if s.adaptive_rho_interval > s.check_every:
+                change = change & (it % s.adaptive_rho_interval == 0)
             # Factorise only the elements whose ρ changes (jnp.where keeps the others' factors).
             # With k < B, gather up to k of them (lowest index first), factorise those, scatter
             # back: the others keep their ρ until a later check.

@@ -76,12 +76,19 @@ class Settings:
     floors the residuals near ε_mach·1e3·ρ‖z‖ (equality rows); None means on for float32 and off
     for float64, where the plain form is accurate enough.
 
-    ``refactor_fraction``: the largest share of a batch refactorised at one check. When ρ changes
-    for some elements (Section 5.2), only those are gathered and factorised, at most
-    ⌈refactor_fraction·B⌉ of them, lowest index first; the rest keep their ρ and ask again at the
-    next check. 1.0 changes nothing in the iterates; below 1 it bounds the factorisation work per
-    check (the cost that dominated large GPU batches, where some element changes ρ at almost every
-    check).
+    ``adaptive_rho_interval``: iterations between the checks at which ρ may change (Section
+    5.2's update interval); 0 means every check (every ``check_every`` iterations). Otherwise a
+    multiple of ``check_every``. A batch refactorises whenever any of its elements changes ρ, so
+    on a small GPU batch, where each batched factorisation costs about the same whatever the
+    batch, a longer interval bounds the number of factorisations per solve.
+
+    ``refactor_fraction``: the largest share of a batch refactorised at one check. With 1.0 (the
+    default) a check where any element changes ρ (Section 5.2) factorises the whole batch and
+    keeps the new factors of the changed elements. Below 1, at most ⌈refactor_fraction·B⌉ changing
+    elements are gathered and factorised, lowest index first; the others keep their ρ and ask
+    again at the next check. That bounds the factorisation work per check (suspected of making
+    the MPC solve slow on large GPU batches; not yet measured apart there) at the cost of
+    iterations (measured on a CPU in the README).
 
     ``eps_gap``: when set, SOLVED also needs the duality gap
     |xᵀPx + qᵀx + uᵀy₊ + lᵀy₋| <= eps_gap·(1 + max(|xᵀPx|, |qᵀx|, |uᵀy₊ + lᵀy₋|)·eps_rel/eps_gap)
@@ -100,6 +107,7 @@ class Settings:
     scaling: int = 10
     adaptive_rho: bool = True
     adaptive_rho_tolerance: float = 5.0
+    adaptive_rho_interval: int = 0
     rho_eq_scale: float = 1e3
     rho_min: float = 1e-6
     rho_max: float = 1e6
@@ -136,6 +144,9 @@ class Settings:
         need(self.eps_gap is None or 0.0 < self.eps_gap < 1.0, "eps_gap", "None or in (0, 1)")
         need(self.kkt_solver in _KKT_SOLVERS, "kkt_solver", f"one of {_KKT_SOLVERS}")
         need(0.0 < self.refactor_fraction <= 1.0, "refactor_fraction", "in (0, 1]")
+        need(isinstance(self.adaptive_rho_interval, int) and self.adaptive_rho_interval >= 0
+             and self.adaptive_rho_interval % self.check_every == 0, "adaptive_rho_interval",
+             f"0 or a multiple of check_every ({self.check_every})")
 
 
 class Solution(NamedTuple):
