@@ -64,6 +64,12 @@ Q_WALK = (200.0, 200.0, 50.0, 20.0, 20.0, 50.0, 1.0, 1.0, 1.0, 20.0, 20.0, 50.0)
 # so the GRFs applied depend on the solver's path; R = 1e-5 (on u − u_g, `MPCParams.R_about_weight`)
 # fixes that (within 4 N after 20 iterations) but took authority from the attitude control: 0 of
 # 10 MPC trials reached the pallet course's goal, falling earlier than with R = 1e-10.
+# A warm start of ρ (`qp.Settings.warm_rho`, each tick from the previous tick's final ρ instead of
+# 0.1) is not on yet. Side by side (`jaxsmpc bench closed-loop --course pallets --duration 0.4
+# --batch 32 --qp loop warm_rho=true`, CPU, float64): mean iterations per QP 54 -> 25, the batch's
+# slowest QP per tick 124 -> 66, the replayed MPC solve 5.18 -> 2.62 s, the loop 8.86 -> 5.43 s.
+# But with it a flat-ground trial of tests/test_closed_loop.py had a foot in contact above 3 cm
+# (the test's bound for "on the ground plane"); not yet looked into.
 LOOP_QP = qp.Settings(eps_abs=1e-4, eps_rel=1e-4, max_iter=1000)
 
 
@@ -599,7 +605,8 @@ def _program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = Fals
                        **{f"diag_leg_{k}": jnp.swapaxes(v, 0, 1) for k, v in trace.items()})
         if record_mpc:
             row.update(rec_x0=plan.x0, rec_x_ref=plan.x_ref, rec_theta_ref=plan.theta_ref, rec_contact=plan.contact,
-                       rec_feet=plan.feet, rec_warm_x=carry.warm.x, rec_warm_y=carry.warm.y, rec_warm_z=carry.warm.z)
+                       rec_feet=plan.feet, rec_warm_x=carry.warm.x, rec_warm_y=carry.warm.y, rec_warm_z=carry.warm.z,
+                       rec_warm_rho=carry.warm.rho)
         return c, row
 
     def run(trial: Trial, data0: mjx.Data):
@@ -617,7 +624,8 @@ def _program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = Fals
             apex=obs.feet[..., 2] + cfg.step_height,
             grf=jnp.zeros((b, 4, 3), dt),
             plan=jnp.zeros((b, cfg.mpc.horizon, 4, 3), dt).at[..., 2].set(cfg.mpc.mass * abs(cfg.mpc.gravity) / 4),
-            warm=mpc.WarmStart(jnp.zeros((b, n), dt), jnp.zeros((b, nrow), dt), jnp.zeros((b, nrow), dt)),
+            warm=mpc.WarmStart(jnp.zeros((b, n), dt), jnp.zeros((b, nrow), dt), jnp.zeros((b, nrow), dt),
+                               jnp.full((b,), cfg.mpc.qp_settings.rho, dt)),
             omega_pred=jnp.full((b, 3), jnp.nan, dt),
             ref_pred=jnp.full((b, 12), jnp.nan, dt),
             done=jnp.zeros(b, bool),
@@ -642,7 +650,7 @@ def _program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = Fals
             distance=end_x - final.x_start,
         )
         if record_mpc:
-            warm = mpc.WarmStart(rec.pop("warm_x"), rec.pop("warm_y"), rec.pop("warm_z"))
+            warm = mpc.WarmStart(rec.pop("warm_x"), rec.pop("warm_y"), rec.pop("warm_z"), rec.pop("warm_rho"))
             return log, MPCRecord(warm=warm, **rec)
         return (log, Diagnostics(**diag)) if diagnostics else log
 

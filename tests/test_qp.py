@@ -215,6 +215,29 @@ def test_refactor_fraction_bounds_the_factorisations_per_check_and_still_solves(
     assert np.any(np.asarray(lazy.refactorizations) < np.asarray(full.refactorizations))
 
 
+def test_warm_rho_starts_from_the_given_rho():
+    """Settings.warm_rho: a (x, y, z, ρ) warm start from a solve of a nearby problem starts at its
+    ρ, so the re-solve changes ρ less often; without the option the 4th element is ignored."""
+    P, q, A, l, u = hyq_like_batch(jax.random.key(1), 8)
+    s = Settings(eps_abs=1e-6, eps_rel=1e-6)
+    first = solve(P, q, A, l, u, settings=s)
+    assert np.all(np.asarray(first.rho) != s.rho)  # every element moved its ρ
+    q2 = q * 1.05  # the next "tick": a nearby problem
+    ws3 = (first.x, first.y, first.z)
+    ws4 = ws3 + (first.rho,)
+    plain = solve(P, q2, A, l, u, settings=s, warm_start=ws3)
+    ignored = solve(P, q2, A, l, u, settings=s, warm_start=ws4)
+    np.testing.assert_array_equal(ignored.x, plain.x)
+    warm = solve(P, q2, A, l, u, settings=Settings(eps_abs=1e-6, eps_rel=1e-6, warm_rho=True), warm_start=ws4)
+    assert np.all(np.asarray(warm.status) == Status.SOLVED)
+    np.testing.assert_allclose(warm.objective, plain.objective, rtol=1e-5)
+    assert np.sum(warm.refactorizations) < np.sum(plain.refactorizations)
+    # a bad ρ falls back to Settings.rho (the same start as without a ρ)
+    bad = solve(P, q2, A, l, u, settings=Settings(eps_abs=1e-6, eps_rel=1e-6, warm_rho=True),
+                warm_start=ws3 + (jnp.full(8, jnp.nan),))
+    np.testing.assert_array_equal(bad.x, plain.x)
+
+
 @pytest.fixture(scope="module")
 def hyq_batch():
     return hyq_like_batch(jax.random.key(1), 3)

@@ -76,6 +76,7 @@ class WarmStart(NamedTuple):
     x: jax.Array  # (n,)
     y: jax.Array  # (m,)
     z: jax.Array  # (m,)
+    rho: jax.Array  # () the solver's last ρ (`qp.Solution.rho`), used with `qp.Settings.warm_rho`
 
 
 class MPCOutput(NamedTuple):
@@ -240,8 +241,8 @@ def build_qp(params, settings, x0, x_ref, theta_ref, contact, feet) -> QP:
 # --------------------------------------------------------------------------------------- solve
 
 
-def _shift(params: MPCParams, sol_x, sol_y, sol_z) -> WarmStart:
-    """Shift an ADMM iterate one step along the horizon (the last step is repeated)."""
+def _shift(params: MPCParams, sol_x, sol_y, sol_z, rho) -> WarmStart:
+    """Shift an ADMM iterate one step along the horizon (the last step is repeated); ρ as is."""
     n_y = params.horizon
     nu = n_y * mdl.NU
     ns = n_slacks(n_y)
@@ -266,7 +267,7 @@ def _shift(params: MPCParams, sol_x, sol_y, sol_z) -> WarmStart:
         dense = jnp.concatenate([dense[:, 1:], dense[:, -1:]], 1).reshape(-1)
         return jnp.concatenate([force, sl, dense])
 
-    return WarmStart(x, shift_rows(sol_y), shift_rows(sol_z))
+    return WarmStart(x, shift_rows(sol_y), shift_rows(sol_z), jnp.asarray(rho, sol_x.dtype))
 
 
 def cold_start(params: MPCParams, batch: tuple[int, ...] = (), dtype=None) -> WarmStart:
@@ -280,7 +281,8 @@ def cold_start(params: MPCParams, batch: tuple[int, ...] = (), dtype=None) -> Wa
     n = n_y * mdl.NU + ns
     m = (n_y * 4 + ns // GROUP) * ROWS_PER_GROUP + 4 * n_y
     dtype = jnp.zeros(()).dtype if dtype is None else dtype
-    return WarmStart(jnp.zeros((*batch, n), dtype), jnp.zeros((*batch, m), dtype), jnp.zeros((*batch, m), dtype))
+    return WarmStart(jnp.zeros((*batch, n), dtype), jnp.zeros((*batch, m), dtype), jnp.zeros((*batch, m), dtype),
+                     jnp.full(batch, params.qp_settings.rho, dtype))
 
 
 def _weight_split(params: MPCParams, contact, dtype) -> jax.Array:
@@ -329,7 +331,8 @@ def _finish(params: MPCParams, prob: Problem, sol, path, iterations, contact, fe
         cost=jnp.where(ok, cost, jnp.nan),
         prim_res=sol.prim_res,
         # After a failure (certificate in y, or non-finite) the next tick starts cold.
-        warm_start=_shift(params, *(jnp.where(ok, v, 0.0) for v in (x, sol.y, sol.z))),
+        warm_start=_shift(params, *(jnp.where(ok, v, 0.0) for v in (x, sol.y, sol.z)),
+                          jnp.where(ok, sol.rho, params.qp_settings.rho)),
     )
 
 
@@ -358,7 +361,7 @@ def solve_batch(
         if len(batch) != 1:
             raise ValueError(f"settings: expected one leading batch axis, got batch shape {batch}")
     prob = jax.vmap(lambda s, *a: build(params, s, *a))(settings, x0, x_ref, theta_ref, contact, feet)
-    ws = None if warm_start is None else (warm_start.x, warm_start.y, warm_start.z)
+    ws = None if warm_start is None else (warm_start.x, warm_start.y, warm_start.z, warm_start.rho)
     qps = prob.qp
     sol = qp.solve(qps.P, qps.q, qps.A, qps.l, qps.u, settings=params.qp_settings, warm_start=ws)
     iters = sol.iterations

@@ -255,8 +255,8 @@ def _dual_infeasible(prob, dx, s: Settings):
 
 
 @functools.partial(jax.jit, static_argnames=("s",))
-def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings):
-    """All arguments carry one leading batch axis B."""
+def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
+    """All arguments carry one leading batch axis B (``rho0``: (B,) starting ρ, or None)."""
     vm = jax.vmap
     prob, finite, bounds_ok = vm(lambda *a: _setup(*a, s))(P, q, Ab, Ad, l, u)
     dt = q.dtype
@@ -272,6 +272,9 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings):
 
     x, z, y = vm(start, in_axes=(0, 0, 0, 0, None))(prob, x0, y0, z0, has_z0)
     rho = jnp.full((B,), s.rho, dt)
+    if rho0 is not None:
+        ok0 = jnp.isfinite(rho0) & (rho0 > 0)
+        rho = jnp.where(ok0, jnp.clip(jnp.where(ok0, rho0, s.rho), s.rho_min, s.rho_max), rho).astype(dt)
     rho_vec = vm(lambda pr, r: _rho_vec(pr, r, s))(prob, rho)
     F = vm(lambda pr, rv: _factor(pr, rv, s))(prob, rho_vec)
 
@@ -405,7 +408,8 @@ def solve(P, q, A, l, u, *, settings: Settings | None = None, warm_start: Any = 
     :class:`BlockRows`, l and u (..., m) (l = u for equalities, ±inf or |·| >= settings.infinity
     for absent bounds). Leading batch axes broadcast against each other. The working precision
     is the dtype of the inputs (float32 or float64). ``warm_start``: a :class:`Solution` or a
-    tuple (x, y) or (x, y, z) of unscaled iterates with the batch shape.
+    tuple (x, y), (x, y, z) or (x, y, z, ρ) of unscaled iterates with the batch shape (ρ, the
+    scaled problem's scalar ρ per element, is used only with ``settings.warm_rho``).
 
     Works under ``jit`` and ``vmap``; never raises on data: a NaN/inf in P, q, A or NaN in l, u
     gives ``Status.NON_FINITE`` (and NaN x, y, z) for that problem only.
@@ -457,6 +461,7 @@ def solve(P, q, A, l, u, *, settings: Settings | None = None, warm_start: Any = 
     else:
         Abf, Adf = jnp.zeros((B, 1, 0, n), dt), flat(Ad, (m, n))
 
+    rho0 = None
     if warm_start is None:
         x0, y0, z0, has_z0 = jnp.zeros((B, n), dt), jnp.zeros((B, m), dt), jnp.zeros((B, m), dt), False
     else:
@@ -464,10 +469,12 @@ def solve(P, q, A, l, u, *, settings: Settings | None = None, warm_start: Any = 
             parts = (warm_start.x, warm_start.y, warm_start.z)
         else:
             parts = tuple(warm_start)
-            if len(parts) not in (2, 3):
-                raise ValueError("warm_start must be a Solution or a tuple (x, y) or (x, y, z)")
+            if len(parts) not in (2, 3, 4):
+                raise ValueError("warm_start must be a Solution or a tuple (x, y), (x, y, z) or (x, y, z, rho)")
         x0, y0 = flat(jnp.asarray(parts[0]), (n,)), flat(jnp.asarray(parts[1]), (m,))
-        has_z0 = len(parts) == 3
+        has_z0 = len(parts) >= 3
         z0 = flat(jnp.asarray(parts[2]), (m,)) if has_z0 else jnp.zeros((B, m), dt)
-    sol = _solve_flat(Pf, qf, Abf, Adf, lf, uf, x0, y0, z0, jnp.asarray(has_z0), s)
+        if len(parts) == 4 and s.warm_rho:
+            rho0 = flat(jnp.asarray(parts[3]), ())
+    sol = _solve_flat(Pf, qf, Abf, Adf, lf, uf, x0, y0, z0, jnp.asarray(has_z0), s, rho0)
     return jax.tree.map(lambda a: a.reshape(*batch, *a.shape[1:]), sol)

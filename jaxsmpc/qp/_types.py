@@ -90,6 +90,11 @@ class Settings:
     the MPC solve slow on large GPU batches; not yet measured apart there) at the cost of
     iterations (measured on a CPU in the README).
 
+    ``warm_rho``: start from the ρ of a warm start given as (x, y, z, ρ) (per element, the scaled
+    problem's ρ as in `Solution.rho`; non-finite or non-positive entries fall back to ``rho``)
+    instead of ``rho``. Off, a fourth element is ignored. For a sequence of similar problems (MPC
+    ticks) it saves the ρ changes, and their factorisations, that each solve would redo.
+
     ``eps_gap``: when set, SOLVED also needs the duality gap
     |xᵀPx + qᵀx + uᵀy₊ + lᵀy₋| <= eps_gap·(1 + max(|xᵀPx|, |qᵀx|, |uᵀy₊ + lᵀy₋|)·eps_rel/eps_gap)
     i.e. eps_gap + eps_rel·max(...) (the third optimality condition that mpc_qpbenchmark checks).
@@ -116,6 +121,7 @@ class Settings:
     residual_rhs: bool | None = None
     eps_gap: float | None = None
     refactor_fraction: float = 1.0
+    warm_rho: bool = False
 
     def __post_init__(self):
         def need(ok: bool, field: str, rule: str):
@@ -144,6 +150,7 @@ class Settings:
         need(self.eps_gap is None or 0.0 < self.eps_gap < 1.0, "eps_gap", "None or in (0, 1)")
         need(self.kkt_solver in _KKT_SOLVERS, "kkt_solver", f"one of {_KKT_SOLVERS}")
         need(0.0 < self.refactor_fraction <= 1.0, "refactor_fraction", "in (0, 1]")
+        need(isinstance(self.warm_rho, bool), "warm_rho", "True or False")
         need(isinstance(self.adaptive_rho_interval, int) and self.adaptive_rho_interval >= 0
              and self.adaptive_rho_interval % self.check_every == 0, "adaptive_rho_interval",
              f"0 or a multiple of check_every ({self.check_every})")
