@@ -613,7 +613,6 @@ def _program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = Fals
         b = trial.speed.shape[0]
         dt = data0.qpos.dtype
         obs = jax.vmap(lambda dd: sim.observe(m, dd))(data0)
-        n, nrow = _qp_sizes(cfg.mpc)
         carry = Carry(
             data=data0,
             t=jnp.zeros(b, dt),
@@ -624,8 +623,7 @@ def _program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = Fals
             apex=obs.feet[..., 2] + cfg.step_height,
             grf=jnp.zeros((b, 4, 3), dt),
             plan=jnp.zeros((b, cfg.mpc.horizon, 4, 3), dt).at[..., 2].set(cfg.mpc.mass * abs(cfg.mpc.gravity) / 4),
-            warm=mpc.WarmStart(jnp.zeros((b, n), dt), jnp.zeros((b, nrow), dt), jnp.zeros((b, nrow), dt),
-                               jnp.full((b,), cfg.mpc.qp_settings.rho, dt)),
+            warm=mpc.cold_start(cfg.mpc, (b,), dt),
             omega_pred=jnp.full((b, 3), jnp.nan, dt),
             ref_pred=jnp.full((b, 12), jnp.nan, dt),
             done=jnp.zeros(b, bool),
@@ -677,18 +675,6 @@ def _scan_ticks(tick, carry, trial, ticks):
 def _last_valid(valid):
     t = valid.shape[1]
     return jnp.maximum(t - 1 - jnp.argmax(valid[:, ::-1], axis=1), 0)
-
-
-def _qp_sizes(params: mpc.MPCParams) -> tuple[int, int]:
-    """(n, m) of the MPC's QP: decision variables and rows (as `jaxsmpc.mpc.build` lays them out)."""
-    from jaxsmpc.mpc import controller as ctl
-
-    n_y = params.horizon
-    ns = ctl.n_slacks(n_y)
-    n = 12 * n_y + ns
-    groups = n // ctl.GROUP
-    m = groups * ctl.ROWS_PER_GROUP + 4 * n_y
-    return n, m
 
 
 # --------------------------------------------------------------------------------------------
