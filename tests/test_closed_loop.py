@@ -65,8 +65,11 @@ def test_flat_trials_start_on_flat_ground(flat_run):
     np.testing.assert_allclose(np.asarray(log.pos)[:, 0, 1], FLAT_Y, atol=0.05)
     assert np.all(np.abs(feet[..., 1] - FLAT_Y) < 0.6)  # far from the pallets (|y| < 0.75 m)
     assert contact.sum() > 1000
-    # feet touch down on the ground plane only (pallet tops are >= 0.08 m high)
-    assert np.all(feet[..., 2][contact] < 0.03)
+    # feet touch down on the ground plane only: a foot on a pallet top (>= 0.08 m high) has its
+    # sphere centre at >= 0.10 m, one on the ground at its radius, 0.022 m. The contact flag comes
+    # from the last physics step's collision pass and the position from the state after it, so a
+    # foot lifting off reads up to about 5 mm higher (0.027 m seen with qp warm_rho on).
+    assert np.all(feet[..., 2][contact] < 0.05)
 
 
 def test_flat_trot_no_fall_and_speed(flat_run):
