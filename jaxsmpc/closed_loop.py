@@ -120,6 +120,22 @@ class LoopConfig:
     velocity, which carries the swing legs' momentum (up to ~0.3 m/s in a swing; with it the first
     steps after the start overshoot their footholds, roll reaches 0.17 rad and touchdowns miss by
     up to 3.3 cm). The MPC's state keeps the whole-body CoM velocity.
+    plane_tau: time constant [s] of a first-order low-pass filter, over the ticks, on the terrain
+    plane of each horizon step (eq 32; `reference.filter_plane`; 0, the default: each tick's own
+    fit). A plane through four footholds of which one is still on the ground before a step-up and
+    three on the top is tilted sideways, and a foothold that flips between the two surfaces flips
+    the roll and pitch references with it. On the pallet course (MPC, hind feet before pallet 2)
+    the MPC's stance forces then alternated by about ±100 N from one tick to the next, the trunk's
+    roll rate reached 0.6 rad/s, the measured velocity jumped (0.145 -> 0.023 -> 0.205 m/s in
+    three ticks), the footholds' velocity feedback moved the nominal footholds by up to 0.18 m,
+    and the footholds flipped again: a loop at the MPC's rate. Measured with 0.2 s (MPC, 10
+    trials, 45 s, CPU, float32, with ``FootholdParams.keep_previous``): 10/10 goals against 9/10;
+    surface flips of swing footholds 190 -> 62, ticks with |ω_xy| > 0.4 rad/s 978 -> 513, tick-to-tick
+    sign flips of the summed stance fx 1334 -> 736. Off by default: with it, one stance foot of
+    the closed-loop tests' 10 s batch slid 3.5 cm (the bar is 3 cm) in a four-leg support whose
+    contact forces spiked to 2.1 kN within one 4 ms leg step. Such spikes (> 1.5 kN) come about
+    once per 1,000 ticks with or without it (MPC, 10 trials: 9 ticks at the defaults, 6 with it);
+    which stance they hit is chance. They are the thing to fix first.
     Noise on the state the controller sees (std per component; 0 = ground truth): noise_omega
     [rad/s], noise_vel [m/s], noise_theta [rad], noise_pos [m].
     Fall: trunk height above the terrain below ``fall_height`` [m], |roll| or |pitch| above
@@ -146,6 +162,7 @@ class LoopConfig:
     arms_on_anchor: bool = False
     start_hold: bool = True
     foothold_rigid_velocity: bool = True
+    plane_tau: float = 0.0
     noise_omega: float = 0.0
     noise_vel: float = 0.0
     noise_theta: float = 0.0
@@ -170,6 +187,7 @@ class LoopConfig:
         need(0.0 <= self.step_height <= 0.3, "step_height", "in [0, 0.3] m")
         need(0.0 <= self.foothold_freeze <= 1.0, "foothold_freeze", "in [0, 1]")
         need(0.0 <= self.speed_ramp <= 10.0, "speed_ramp", "in [0, 10] s")
+        need(0.0 <= self.plane_tau <= 5.0, "plane_tau", "in [0, 5] s")
         need(isinstance(self.trunk_controller, bool), "trunk_controller", "True or False")
         need(isinstance(self.trunk, tc.TrunkParams), "trunk", "a jaxsmpc.trunk.TrunkParams")
         for f in ("noise_omega", "noise_vel", "noise_theta", "noise_pos"):
@@ -212,6 +230,7 @@ class Carry(NamedTuple):
     touched: jax.Array  # (4,) bool the foot has touched the terrain since its stance began
     air: jax.Array  # (4,) int32 consecutive leg steps a touched foot has been out of contact
     target: jax.Array  # (4, 3) current foothold of each leg (terrain surface)
+    plane: jax.Array  # (N, 3) terrain plane of each horizon step, filtered (plane_tau)
     apex: jax.Array  # (4,) swing apex height of each leg
     grf: jax.Array  # (4, 3) GRFs held between MPC ticks
     plan: jax.Array  # (N, 4, 3) GRF plan of the latest tick whose QP converged, shifted to now
@@ -391,6 +410,7 @@ class _Plan(NamedTuple):
     vel: jax.Array
     nonfoot: jax.Array
     key: jax.Array
+    plane: jax.Array
 
 
 def _plan(cfg: LoopConfig, geom, static: _Static, m, terrain, carry: Carry, speed, start_phase):
@@ -431,8 +451,9 @@ def _plan(cfg: LoopConfig, geom, static: _Static, m, terrain, carry: Carry, spee
     hip = jnp.concatenate([hip_xy, hip_z[:, None]], axis=1)
     hip_liftoff = hip.at[:, :2].add(g.stance_time * v_cmd[None])  # the hip half a step past the foot
     previous, same_touchdown = None, None
-    if cfg.footholds.w_hold > 0.0 or cfg.footholds.w_switch > 0.0:  # hysteresis towards the previous
-        # tick's foothold for the same touchdown
+    fp = cfg.footholds
+    if fp.keep_previous or fp.w_hold > 0.0 or fp.w_switch > 0.0:  # the previous tick's foothold for
+        # the same touchdown: a candidate of its own, and hysteresis towards it
         _, _, _, dt_td_prev = gt.schedule(g, carry.t - ts, start_phase, hold)
         previous = carry.target
         same_touchdown = (carry.t > 0.5 * ts) & (jnp.abs(dt_td_prev - ts - dt_td) < 0.25 * ts)
@@ -450,13 +471,15 @@ def _plan(cfg: LoopConfig, geom, static: _Static, m, terrain, carry: Carry, spee
     plane_pts = jnp.where((landed | ~stance[None, :])[..., None], target[None], contact_pt[None])
 
     lat = carry.y_start if cfg.lateral_anchor else None
+    plane = rf.filter_plane(carry.plane, rf.fit_plane(plane_pts), ts, cfg.plane_tau)  # (N, 3)
     x_ref, _ = rf.com_reference(pos, yaw, v_cmd, jnp.zeros_like(speed), plane_pts, cfg.com_height, n, ts,
-                                lateral_anchor=lat)
+                                lateral_anchor=lat, plane=plane)
     theta_ref = jnp.concatenate([theta[None], x_ref[:-1, 0:3]], axis=0)  # linearisation at steps 0..N-1
     if cfg.arms_on_anchor or not cfg.lateral_anchor:
         x_arm = x_ref
     else:
-        x_arm, _ = rf.com_reference(pos, yaw, v_cmd, jnp.zeros_like(speed), plane_pts, cfg.com_height, n, ts)
+        x_arm, _ = rf.com_reference(pos, yaw, v_cmd, jnp.zeros_like(speed), plane_pts, cfg.com_height, n, ts,
+                                    plane=plane)
     com_k = jnp.concatenate([pos[None], x_arm[:-1, 3:6]], axis=0)
     feet_rel = feet_world - com_k[:, None, :]
 
@@ -464,7 +487,7 @@ def _plan(cfg: LoopConfig, geom, static: _Static, m, terrain, carry: Carry, spee
     apex = _apex(cfg, height, p0, target.at[:, 2].add(hyq.FOOT_RADIUS))
     apex = jnp.where(keep, carry.apex, apex)
     return _Plan(x0, x_ref, theta_ref, contact, feet_rel, target, apex, obs.theta, obs.omega, obs.com_pos,
-                 obs.com_vel, obs.non_foot_contact, key)
+                 obs.com_vel, obs.non_foot_contact, key, plane)
 
 
 def _outcome(cfg: LoopConfig, terrain, goal_x, carry: Carry, nonfoot):
@@ -558,7 +581,7 @@ def _program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = Fals
         keep = solved & jnp.all(jnp.isfinite(u_plan), axis=(1, 2, 3))
         new_plan = jnp.where(keep[:, None, None, None], u_plan, shifted)
         warm = jax.tree.map(_sanitize, out.warm_start)
-        c = carry._replace(target=plan.target, apex=plan.apex, grf=grf, plan=new_plan, warm=warm, key=plan.key)
+        c = carry._replace(target=plan.target, plane=plan.plane, apex=plan.apex, grf=grf, plan=new_plan, warm=warm, key=plan.key)
 
         def leg(state, _):
             cc, n_fail = state
@@ -620,6 +643,8 @@ def _program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = Fals
             touched=jnp.ones((b, 4), bool),
             air=jnp.zeros((b, 4), jnp.int32),
             target=obs.feet.at[..., 2].add(-hyq.FOOT_RADIUS),
+            plane=jax.vmap(lambda f: jnp.broadcast_to(rf.fit_plane(f), (cfg.mpc.horizon, 3)))(
+                obs.feet.at[..., 2].add(-hyq.FOOT_RADIUS)),
             apex=obs.feet[..., 2] + cfg.step_height,
             grf=jnp.zeros((b, 4, 3), dt),
             plan=jnp.zeros((b, cfg.mpc.horizon, 4, 3), dt).at[..., 2].set(cfg.mpc.mass * abs(cfg.mpc.gravity) / 4),

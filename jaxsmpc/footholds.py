@@ -55,6 +55,20 @@ class FootholdParams:
     nominal one on the same surface, so flat ground is unaffected; off by default: 5 gave 7/10
     before ``hip_over_candidate`` and 9/10 with it, as many as without the switch term].
 
+    ``keep_previous`` (off by default): the foothold chosen for the same touchdown at the
+    previous tick is a candidate too, next to the grid, when the caller gives it. The grid moves
+    with the nominal foothold; without this, a foothold that was clear of an edge at one tick can
+    drop out of the window at the next and leave only candidates on the edge. The case (pallet
+    course, SMPC, a hind foot before pallet 2's 16 cm step-up, nominal foothold 0.08 m before the
+    edge): the window's front row moved from 5 cm to 4 cm past the edge, inside ``edge_radius``;
+    every candidate then cost >= 30 (edge) against 0.9 for the foothold of the tick before, the
+    foot was sent to the edge itself, slid off it and the shin met the edge. On flat ground it
+    changes nothing (the nominal foothold, cost 0, is always a candidate). Measured (pallet course,
+    10 trials, 45 s, CPU, float32): MPC 9/10 with it (the one fall: footholds flipping with the
+    plane, see `closed_loop.LoopConfig.plane_tau`), SMPC 9/10; with ``plane_tau`` 0.2 as well,
+    MPC 10/10. Not the default: the closed-loop tests' stance-slide bar fails with ``plane_tau``
+    on (below), and the six-preset run that would justify a new default is float32 only.
+
     ``hip_over_candidate`` (default on): the shin and reach checks place the hip at its height
     above the terrain under each candidate (the caller's ``hip_world`` is over the nominal
     foothold), as the trunk reference (a plane through the footholds) carries it. Without it, a
@@ -94,6 +108,7 @@ class FootholdParams:
     w_hold: float = 0.0
     w_switch: float = 0.0
     hip_over_candidate: bool = True
+    keep_previous: bool = False
     shin_clearance: float = 0.05
     shin_radius: float = 0.02
     thigh: float = 0.35
@@ -120,6 +135,9 @@ class FootholdParams:
             raise ValueError(f"w_hold must be in [0, 1e5] per m², got {self.w_hold}")
         if not 0.0 <= self.w_switch <= 1e4:
             raise ValueError(f"w_switch must be in [0, 1e4] per m, got {self.w_switch}")
+        for name in ("hip_over_candidate", "keep_previous", "adapt"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
         if not 0.0 < self.reach_min < self.reach_max:
             raise ValueError(f"need 0 < reach_min < reach_max, got {self.reach_min}, {self.reach_max}")
 
@@ -239,8 +257,8 @@ def adapt_footholds(params: FootholdParams, height_normal, nominal_xy, hip_world
     unit forward direction of the trunk (enables the shin-collision criterion; legs LF, RF, LH, RH);
     hip_liftoff: (4, 3) predicted HAA positions at the following lift-off (the shin is checked
     there too); previous (4, 3) with hold (4,) bool (default: every leg): the footholds chosen for
-    the same touchdowns at the previous tick, on the terrain surface (adds the ``w_hold`` and
-    ``w_switch`` terms where hold). Returns (4, 3) footholds on the terrain surface (z = terrain
+    the same touchdowns at the previous tick, on the terrain surface (a candidate of its own with
+    ``keep_previous``, and the ``w_hold`` and ``w_switch`` terms, where hold). Returns (4, 3) footholds on the terrain surface (z = terrain
     height, not the foot centre).
     """
     offsets = params.offsets().astype(nominal_xy.dtype)
@@ -250,9 +268,12 @@ def adapt_footholds(params: FootholdParams, height_normal, nominal_xy, hip_world
 
     use_hold = previous is not None and params.w_hold > 0.0
     use_switch = previous is not None and params.w_switch > 0.0
+    use_prev = previous is not None and params.keep_previous
 
     def one(nom, hip, hip_lo, kd, prev, hd):
         cand = nom[None, :] + offsets
+        if use_prev:  # the previous tick's foothold for this touchdown (else the nominal, again)
+            cand = jnp.concatenate([cand, jnp.where(hd, prev[:2], nom)[None, :]], axis=0)
         cost, h = foothold_cost(params, height_normal, cand, nom, hip, heading, kd if heading is not None else None,
                                 hip_lo if hip_liftoff is not None else None)
         if use_hold:

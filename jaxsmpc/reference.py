@@ -40,14 +40,32 @@ def plane_attitude(coef, yaw):
     return roll, pitch
 
 
+def filter_plane(previous, fit, ts: float, tau: float):
+    """First-order low-pass filter, over MPC ticks, of the terrain plane of each horizon step.
+
+    previous: (N, 3) the filtered planes of the last tick (steps 1..N then); fit: (N, 3) this
+    tick's planes (`fit_plane` of each step's footholds). The last tick's planes are shifted one
+    step on (step k now is step k+1 then; the last is repeated) and moved towards the fit by
+    a = ts / (tau + ts), the discrete filter of time constant ``tau`` [s] at the tick ``ts``.
+    Planes mix linearly (the height at any point is the same mix), so the filtered plane's height,
+    roll and pitch follow the fits with that lag. tau = 0 returns ``fit``.
+    """
+    if tau <= 0.0:
+        return fit
+    prev = jnp.concatenate([previous[1:], previous[-1:]], axis=0)
+    return prev + ts / (tau + ts) * (fit - prev)
+
+
 def com_reference(pos, yaw, vel_cmd, yaw_rate_cmd, feet_horizon, com_height, horizon: int, ts: float,
-                  lateral_anchor=None):
+                  lateral_anchor=None, plane=None):
     """CoM reference x_d[k], k = 1..N (eq 29-33).
 
     pos: (3,) CoM position r; yaw: ψ; vel_cmd: (2,) V_f in the world frame (eq 30); yaw_rate_cmd:
     ψ̇_d; feet_horizon: (N, 4, 3) world foot/foothold positions (terrain surface) the plane is fitted
     to at each step; com_height: CoM height above the fitted plane. ``lateral_anchor`` (optional
     scalar): hold the world y of the reference at this value instead of r_y (keeps a straight course).
+    ``plane`` (optional (N, 3)): the plane coefficients of each step, used instead of fitting
+    ``feet_horizon`` (e.g. a fit filtered over the ticks).
     Returns (x_ref (N, 12) as [Θ, r, ω, ṙ], theta_ref (N, 3)).
     """
     dt = ts * jnp.arange(1, horizon + 1)
@@ -60,7 +78,7 @@ def com_reference(pos, yaw, vel_cmd, yaw_rate_cmd, feet_horizon, com_height, hor
     r_xy = pos[None, :2] + rxy  # eq 31
     if lateral_anchor is not None:
         r_xy = r_xy.at[:, 1].set(lateral_anchor)
-    coef = fit_plane(feet_horizon)  # (N, 3)
+    coef = fit_plane(feet_horizon) if plane is None else plane  # (N, 3)
     roll, pitch = plane_attitude(coef, psi)
     ground = coef[:, 0] + coef[:, 1] * r_xy[:, 0] + coef[:, 2] * r_xy[:, 1]
     r_z = ground + com_height / jnp.cos(pitch) / jnp.cos(roll)

@@ -196,6 +196,8 @@ def test_bad_settings_rejected():
         cl.LoopConfig(duration=-1.0)
     with pytest.raises(ValueError, match="leg_rate"):
         cl.LoopConfig(leg_rate=333.0)
+    with pytest.raises(ValueError, match="plane_tau"):
+        cl.LoopConfig(plane_tau=-0.1)
 
 
 # The trunk controller (eq 59) as the stance mapping: one 2 s flat-ground batch with the same

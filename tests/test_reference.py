@@ -43,3 +43,26 @@ def test_reference_roll_and_yaw():
                                      jnp.broadcast_to(feet3, (3, 4, 3)), 0.55, 3, 0.04)
     assert bool(jnp.all(theta[:, 0] > 0.05))
     np.testing.assert_allclose(theta[:, 2], 0.3 + 0.5 * 0.04 * np.arange(1, 4), atol=1e-12)  # eq 29
+
+
+def test_plane_filter_lags_a_step_and_averages_a_flicker():
+    ts, tau, n = 0.04, 0.2, 12
+    a = ts / (tau + ts)
+    flat, tilted = jnp.zeros((n, 3)), jnp.broadcast_to(jnp.array([0.16, 0.0, 0.4]), (n, 3))
+    np.testing.assert_array_equal(ref.filter_plane(flat, tilted, ts, 0.0), tilted)  # off
+    p = flat
+    for k in range(1, 6):  # a constant new plane: reached with the filter's time constant
+        p = ref.filter_plane(p, tilted, ts, tau)
+        np.testing.assert_allclose(p, (1 - (1 - a) ** k) * tilted, atol=1e-6)
+    # the last tick's planes move one step on: a plane that only the far steps saw stays there
+    ramp = jnp.arange(n, dtype=jnp.float32)[:, None] * jnp.array([1.0, 0.0, 0.0])
+    out = ref.filter_plane(ramp, ramp, ts, tau)
+    np.testing.assert_allclose(out[:-1, 0], ramp[:-1, 0] + (1 - a) * 1.0, atol=1e-6)
+    # a foothold that flips between two surfaces at every tick: the reference's swing shrinks
+    # from the full difference to a / (2 - a) of it once settled
+    p = flat
+    for k in range(60):
+        p = ref.filter_plane(p, tilted if k % 2 else flat, ts, tau)
+    q = ref.filter_plane(p, flat, ts, tau)
+    swing = float(jnp.max(jnp.abs(p - q)[:, 2]))
+    np.testing.assert_allclose(swing, 0.4 * a / (2 - a), rtol=1e-3)  # 0.4 -> 0.036
