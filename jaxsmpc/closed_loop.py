@@ -121,21 +121,19 @@ class LoopConfig:
     steps after the start overshoot their footholds, roll reaches 0.17 rad and touchdowns miss by
     up to 3.3 cm). The MPC's state keeps the whole-body CoM velocity.
     plane_tau: time constant [s] of a first-order low-pass filter, over the ticks, on the terrain
-    plane of each horizon step (eq 32; `reference.filter_plane`; 0, the default: each tick's own
-    fit). A plane through four footholds of which one is still on the ground before a step-up and
-    three on the top is tilted sideways, and a foothold that flips between the two surfaces flips
-    the roll and pitch references with it. On the pallet course (MPC, hind feet before pallet 2)
-    the MPC's stance forces then alternated by about ±100 N from one tick to the next, the trunk's
-    roll rate reached 0.6 rad/s, the measured velocity jumped (0.145 -> 0.023 -> 0.205 m/s in
-    three ticks), the footholds' velocity feedback moved the nominal footholds by up to 0.18 m,
-    and the footholds flipped again: a loop at the MPC's rate. Measured with 0.2 s (MPC, 10
+    plane of each horizon step (eq 32; `reference.filter_plane`; 0: each tick's own fit). A plane
+    through four footholds of which one is still on the ground before a step-up and three on the
+    top is tilted sideways, and a foothold that flips between the two surfaces flips the roll and
+    pitch references with it. On the pallet course (MPC, hind feet before pallet 2) the MPC's
+    stance forces then alternated by about ±100 N from one tick to the next, the trunk's roll rate
+    reached 0.6 rad/s, the measured velocity jumped (0.145 -> 0.023 -> 0.205 m/s in three ticks),
+    the footholds' velocity feedback moved the nominal footholds by up to 0.18 m, and the
+    footholds flipped again: a loop at the MPC's rate. Measured with 0.2 s, the default (MPC, 10
     trials, 45 s, CPU, float32, with ``FootholdParams.keep_previous``): 10/10 goals against 9/10;
-    surface flips of swing footholds 190 -> 62, ticks with |ω_xy| > 0.4 rad/s 978 -> 513, tick-to-tick
-    sign flips of the summed stance fx 1334 -> 736. Off by default: with it, one stance foot of
-    the closed-loop tests' 10 s batch slid 3.5 cm (the bar is 3 cm) in a four-leg support whose
-    contact forces spiked to 2.1 kN within one 4 ms leg step. Such spikes (> 1.5 kN) come about
-    once per 1,000 ticks with or without it (MPC, 10 trials: 9 ticks at the defaults, 6 with it);
-    which stance they hit is chance. They are the thing to fix first.
+    surface flips of swing footholds 190 -> 62, ticks with |ω_xy| > 0.4 rad/s 978 -> 513,
+    tick-to-tick sign flips of the summed stance fx 1334 -> 736; all six presets, 55 of 60 goals.
+    Contact-force spikes in four-leg supports (> 1.5 kN within one 4 ms leg step) remain, about
+    once per 1,000 ticks with or without it (MPC, 10 trials: 9 ticks at plane_tau 0, 6 at 0.2).
     Noise on the state the controller sees (std per component; 0 = ground truth): noise_omega
     [rad/s], noise_vel [m/s], noise_theta [rad], noise_pos [m].
     Fall: trunk height above the terrain below ``fall_height`` [m], |roll| or |pitch| above
@@ -162,7 +160,7 @@ class LoopConfig:
     arms_on_anchor: bool = False
     start_hold: bool = True
     foothold_rigid_velocity: bool = True
-    plane_tau: float = 0.0
+    plane_tau: float = 0.2
     noise_omega: float = 0.0
     noise_vel: float = 0.0
     noise_theta: float = 0.0

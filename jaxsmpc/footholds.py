@@ -55,19 +55,19 @@ class FootholdParams:
     nominal one on the same surface, so flat ground is unaffected; off by default: 5 gave 7/10
     before ``hip_over_candidate`` and 9/10 with it, as many as without the switch term].
 
-    ``keep_previous`` (off by default): the foothold chosen for the same touchdown at the
-    previous tick is a candidate too, next to the grid, when the caller gives it. The grid moves
-    with the nominal foothold; without this, a foothold that was clear of an edge at one tick can
-    drop out of the window at the next and leave only candidates on the edge. The case (pallet
-    course, SMPC, a hind foot before pallet 2's 16 cm step-up, nominal foothold 0.08 m before the
-    edge): the window's front row moved from 5 cm to 4 cm past the edge, inside ``edge_radius``;
-    every candidate then cost >= 30 (edge) against 0.9 for the foothold of the tick before, the
-    foot was sent to the edge itself, slid off it and the shin met the edge. On flat ground it
-    changes nothing (the nominal foothold, cost 0, is always a candidate). Measured (pallet course,
-    10 trials, 45 s, CPU, float32): MPC 9/10 with it (the one fall: footholds flipping with the
-    plane, see `closed_loop.LoopConfig.plane_tau`), SMPC 9/10; with ``plane_tau`` 0.2 as well,
-    MPC 10/10. Not the default: the closed-loop tests' stance-slide bar fails with ``plane_tau``
-    on (below), and the six-preset run that would justify a new default is float32 only.
+    ``keep_previous`` (default on): the foothold chosen for the same touchdown at the previous
+    tick is a candidate too, next to the grid, when the caller gives it. The grid moves with the
+    nominal foothold; without this, a foothold that was clear of an edge at one tick can drop out
+    of the window at the next and leave only candidates on the edge. The case (pallet course,
+    SMPC, a hind foot before pallet 2's 16 cm step-up, nominal foothold 0.08 m before the edge):
+    the window's front row moved from 5 cm to 4 cm past the edge, inside ``edge_radius``; every
+    candidate then cost >= 30 (edge) against 0.9 for the foothold of the tick before, the foot was
+    sent to the edge itself, slid off it and the shin met the edge. On flat ground it changes
+    nothing (the nominal foothold, cost 0, is always a candidate). Measured (pallet course, 10
+    trials, 45 s, CPU, float32): MPC 9/10 with it alone (the one fall: footholds flipping with the
+    terrain plane, see `closed_loop.LoopConfig.plane_tau`), SMPC 9/10; with ``plane_tau`` 0.2 as
+    well (both defaults), all six presets: 10, 10, 9, 9, 9, 8 of 10 (MPC, MPC-C, SMPC, MPC-L,
+    MPC-CL, SMPC-L).
 
     ``hip_over_candidate`` (default on): the shin and reach checks place the hip at its height
     above the terrain under each candidate (the caller's ``hip_world`` is over the nominal
@@ -108,7 +108,7 @@ class FootholdParams:
     w_hold: float = 0.0
     w_switch: float = 0.0
     hip_over_candidate: bool = True
-    keep_previous: bool = False
+    keep_previous: bool = True
     shin_clearance: float = 0.05
     shin_radius: float = 0.02
     thigh: float = 0.35

@@ -152,13 +152,14 @@ def test_keep_previous_keeps_a_foothold_that_the_moving_window_lost():
     # box edge at x = 0.5): the nominal foothold 0.079 m before the edge, the hip 0.045 m behind it.
     # Ground candidates put the forward-pointing hind shin on the edge, and the window's top row
     # (0.501-0.541) lies within edge_radius of it, so the grid alone picks the edge itself. The
-    # previous tick's foothold for this touchdown, 0.053 m past the edge, is kept with keep_previous.
+    # previous tick's foothold for this touchdown, 0.053 m past the edge, is kept with
+    # keep_previous (the default).
     box = lambda xy: _box_terrain(xy, x0=0.5, height=0.16)  # noqa: E731
     nominal = jnp.array([[0.421, 0.0]] * 4)
     hip = jnp.array([[0.376, 0.0, 0.593]] * 4)
     kw = dict(heading=jnp.array([1.0, 0.0]), hip_liftoff=hip.at[:, 0].add(0.07),
               previous=jnp.array([[0.553, 0.0, 0.16]] * 4), hold=jnp.array([True, True, True, False]))
-    grid_only = fh.adapt_footholds(fh.FootholdParams(), box, nominal, hip, **kw)
+    grid_only = fh.adapt_footholds(fh.FootholdParams(keep_previous=False), box, nominal, hip, **kw)
     out = fh.adapt_footholds(fh.FootholdParams(keep_previous=True), box, nominal, hip, **kw)
     assert 0.5 < float(grid_only[2, 0]) < 0.5 + 0.005  # on the edge
     np.testing.assert_allclose(out[2], [0.553, 0.0, 0.16], atol=1e-12)  # kept
@@ -167,7 +168,7 @@ def test_keep_previous_keeps_a_foothold_that_the_moving_window_lost():
     # on flat ground the nominal foothold (cost 0) stays the choice whatever the previous one was
     flat = lambda xy: _box_terrain(xy, x0=10.0)  # noqa: E731
     np.testing.assert_allclose(fh.adapt_footholds(fh.FootholdParams(keep_previous=True), flat, nominal, hip, **kw),
-                               fh.adapt_footholds(fh.FootholdParams(), flat, nominal, hip, **kw),
+                               fh.adapt_footholds(fh.FootholdParams(keep_previous=False), flat, nominal, hip, **kw),
                                atol=1e-6)
     with pytest.raises(ValueError, match="keep_previous"):
         fh.FootholdParams(keep_previous=1)
