@@ -1,5 +1,7 @@
 """The batched ADMM QP solver against clarabel, its NumPy reference and its own contracts."""
 
+import dataclasses
+
 import clarabel
 import jax
 import jax.numpy as jnp
@@ -54,6 +56,8 @@ def test_settings_reject_out_of_range_values():
         Settings(kkt_solver="lu")
     with pytest.raises(ValueError, match="refactor_fraction"):
         Settings(refactor_fraction=0.0)
+    with pytest.raises(ValueError, match=r"compact_fraction = 1.5 is out of range: must be in \(0, 1\]"):
+        Settings(compact_fraction=1.5)
     with pytest.raises(ValueError, match="adaptive_rho_interval"):
         Settings(adaptive_rho_interval=25)  # not a multiple of check_every = 10
 
@@ -160,6 +164,29 @@ def test_mixed_batch_keeps_each_problem_its_own_outcome():
         np.testing.assert_allclose(r.x[i], alone.x, atol=1e-9)
         assert int(r.iterations[i]) == int(alone.iterations)
     assert np.all(np.isnan(np.asarray(r.x[4]))) and np.all(np.isfinite(np.asarray(r.x)[[0, 2]]))
+    # the tail on a compacted batch (2 of 7: the two feasible problems run longest) is the same solve
+    compact = solve(*stacked, settings=dataclasses.replace(TIGHT, compact_fraction=2 / 7))
+    for a, b in zip(compact, r):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_compacted_tail_gives_the_same_iterates():
+    """compact_fraction < 1: once at most ⌈f·B⌉ elements run, they iterate on alone as a smaller
+    batch (a second while loop); every output is bit-identical to the one-loop solve, also with
+    refactor_fraction (whose cap then applies to the smaller batch) and warm ρ."""
+    P, q, A, l, u = hyq_like_batch(jax.random.key(2), 8)
+    s = Settings(eps_abs=1e-6, eps_rel=1e-6)
+    full = solve(P, q, A, l, u, settings=s)
+    assert len(set(np.asarray(full.iterations).tolist())) > 2  # a tail to compact
+    sc = dataclasses.replace(s, compact_fraction=0.25)
+    jaxpr = str(jax.make_jaxpr(lambda *a: solve(*a, settings=sc))(P, q, A, l, u))
+    assert jaxpr.count(" while[") == str(jax.make_jaxpr(lambda *a: solve(*a, settings=s))(P, q, A, l, u)).count(" while[") + 1
+    for a, b in zip(solve(P, q, A, l, u, settings=sc), full):
+        np.testing.assert_array_equal(a, b)
+    sr = dataclasses.replace(s, refactor_fraction=0.25)
+    for a, b in zip(solve(P, q, A, l, u, settings=dataclasses.replace(sr, compact_fraction=0.25)),
+                    solve(P, q, A, l, u, settings=sr)):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_jit_and_vmap_agree_with_the_batched_call(random_batch, random_solution):

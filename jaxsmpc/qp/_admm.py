@@ -7,7 +7,9 @@ infeasibility certificates Section 3.4 (eq. 25-26), termination Section 3.4 (eq.
 
 The batch runs in one ``lax.while_loop``: every pass does ``check_every`` ADMM iterations for all
 elements (fixed shapes), then checks termination per element; finished elements are frozen by
-masks and the loop ends when every element is done or ``max_iter`` is reached.
+masks and the loop ends when every element is done or ``max_iter`` is reached. With
+``Settings.compact_fraction`` < 1 the loop stops early, once few elements are left running, and a
+second loop iterates on those alone, gathered into a smaller batch.
 """
 
 from __future__ import annotations
@@ -292,7 +294,10 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
     def cond(st):
         return (st["it"] < s.max_iter) & ~jnp.all(st["done"])
 
-    def body(st):
+    k_refactor = max(1, min(B, math.ceil(s.refactor_fraction * B)))  # of the whole batch
+
+    def body(prob, st):
+        B = st["rho"].shape[0]  # the whole batch or its compacted tail
         done = st["done"]
         x1, z1, y1, dx, dy = vm(lambda pr, F_, rv, x_, z_, y_: _chunk(pr, F_, rv, x_, z_, y_, s))(
             prob, st["F"], st["rho_vec"], st["x"], st["z"], st["y"]
@@ -346,7 +351,7 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
             # Factorise only the elements whose ρ changes (jnp.where keeps the others' factors).
             # With k < B, gather up to k of them (lowest index first), factorise those, scatter
             # back: the others keep their ρ until a later check.
-            k = max(1, min(B, math.ceil(s.refactor_fraction * B)))
+            k = min(B, k_refactor)
             if k < B:
                 idx = jnp.argsort(~change, stable=True)[:k]
                 take = change[idx]
@@ -374,7 +379,21 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
             nfact = nfact + change.astype(jnp.int32)
         return dict(upd, done=done_new, rho=rho, rho_vec=rho_vec, F=F, nfact=nfact, it=it)
 
-    st = lax.while_loop(cond, body, state)
+    k_tail = max(1, min(B, math.ceil(s.compact_fraction * B)))
+    if k_tail < B:
+        # Whole batch while more than k_tail elements run, then the running ones alone.
+        st = lax.while_loop(
+            lambda st: cond(st) & (jnp.sum(~st["done"]) > k_tail), lambda st: body(prob, st), state
+        )
+        idx = jnp.argsort(st["done"], stable=True)[:k_tail]  # every running element is among them
+        sub = lax.while_loop(
+            cond,
+            functools.partial(body, jax.tree.map(lambda a: a[idx], prob)),
+            {k: v if k == "it" else v[idx] for k, v in st.items()},
+        )
+        st = {k: sub[k] if k == "it" else st[k].at[idx].set(sub[k]) for k in st}
+    else:
+        st = lax.while_loop(cond, functools.partial(body, prob), state)
 
     D, E, c = prob["D"], prob["E"], prob["c"]
     xs = D * st["x"]

@@ -95,6 +95,14 @@ class Settings:
     instead of ``rho``. Off, a fourth element is ignored. For a sequence of similar problems (MPC
     ticks) it saves the ρ changes, and their factorisations, that each solve would redo.
 
+    ``compact_fraction``: the tail of a batched solve on a compacted batch. A batch's loop runs
+    until its slowest element is done, and every pass costs the whole batch's work even when most
+    elements are frozen. Below 1, once at most ⌈compact_fraction·B⌉ elements are still running,
+    they are gathered (with their problem data, factors and iterates) into a batch of that size,
+    which alone iterates on; the results are scattered back. The iterates of every element are
+    the same as without it (shapes stay fixed; only the work per pass of the tail shrinks). 1.0:
+    off (one loop over the whole batch).
+
     ``eps_gap``: when set, SOLVED also needs the duality gap
     |xᵀPx + qᵀx + uᵀy₊ + lᵀy₋| <= eps_gap·(1 + max(|xᵀPx|, |qᵀx|, |uᵀy₊ + lᵀy₋|)·eps_rel/eps_gap)
     i.e. eps_gap + eps_rel·max(...) (the third optimality condition that mpc_qpbenchmark checks).
@@ -122,6 +130,7 @@ class Settings:
     eps_gap: float | None = None
     refactor_fraction: float = 1.0
     warm_rho: bool = False
+    compact_fraction: float = 1.0
 
     def __post_init__(self):
         def need(ok: bool, field: str, rule: str):
@@ -150,6 +159,7 @@ class Settings:
         need(self.eps_gap is None or 0.0 < self.eps_gap < 1.0, "eps_gap", "None or in (0, 1)")
         need(self.kkt_solver in _KKT_SOLVERS, "kkt_solver", f"one of {_KKT_SOLVERS}")
         need(0.0 < self.refactor_fraction <= 1.0, "refactor_fraction", "in (0, 1]")
+        need(0.0 < self.compact_fraction <= 1.0, "compact_fraction", "in (0, 1]")
         need(isinstance(self.warm_rho, bool), "warm_rho", "True or False")
         need(isinstance(self.adaptive_rho_interval, int) and self.adaptive_rho_interval >= 0
              and self.adaptive_rho_interval % self.check_every == 0, "adaptive_rho_interval",
