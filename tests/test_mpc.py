@@ -1,5 +1,7 @@
 """The MPC/SMPC of chapter 4: tightening (eq 90-91), condensed model, QPs against a reference solver."""
 
+import dataclasses
+
 import clarabel
 import jax
 import jax.numpy as jnp
@@ -433,3 +435,45 @@ def test_input_weight_about_the_weight_share():
     assert fz[False].sum() < 0.98 * weight
     np.testing.assert_allclose(fz[True].sum(), weight, rtol=2e-3)
     np.testing.assert_allclose(fz[True], weight / 4, rtol=0.02)
+
+
+def test_internal_force_weight_keeps_the_wrench_and_picks_the_least_squares_split():
+    """MPCParams.R_internal: ½R_int‖(I − G⁺G)u_k‖² per step. The projector annihilates the wrench
+    map G = [Σ F; Σ p × F] for four-, two- and no-foot supports; the solution keeps the first step's
+    wrench (the centroidal model sees only G u) and its forces become G⁺(G u)."""
+    from jaxsmpc.mpc import controller as ctl
+    from jaxsmpc.mpc import model as mdl
+
+    sc = trotting()
+    contact = sc["contact"].copy()
+    contact[-1] = False  # a flight step
+    sk = mdl.skew_stack(jnp.asarray(sc["feet"]), jnp.asarray(contact))
+    proj = np.asarray(ctl._internal_projector(sk, jnp.asarray(contact)))
+    t = np.concatenate([np.where(contact[:, i, None, None], np.eye(3), 0.0) for i in range(4)], axis=2)
+    g = np.concatenate([t, np.asarray(sk)], axis=1)  # (N, 6, 12)
+    assert np.abs(g @ proj).max() < 1e-6
+    np.testing.assert_allclose(proj @ proj, proj, atol=1e-6)
+    np.testing.assert_allclose(proj, np.swapaxes(proj, 1, 2), atol=1e-9)
+    n_st = contact.sum(1)
+    rank = {4: 6, 2: 5, 0: 0}  # two feet: no moment about the line through them
+    for k in range(N):
+        assert round(np.trace(proj[k])) == 12 - rank[n_st[k]]
+
+    inp = {k: jnp.asarray(v)[None] for k, v in sc.items()}
+    s = mpc.stack_settings([mpc.preset("MPC")])
+    out = {}
+    for r_int in (0.0, 1e-4):
+        params = dataclasses.replace(PARAMS, R_internal=r_int)
+        out[r_int] = mpc.solve_batch(params, s, inp["x0"], inp["x_ref"], inp["theta_ref"], inp["contact"], inp["feet"])
+        assert int(out[r_int].status[0]) == int(qp.Status.SOLVED)
+    w0, w1 = (np.asarray(out[r].wrench[0]) for r in (0.0, 1e-4))  # [Σ p × F, Σ F]
+    np.testing.assert_allclose(w1[[0, 1, 2, 5]], w0[[0, 1, 2, 5]], atol=0.5)  # N·m, N (Σ F_z ≈ 850 N)
+    # the velocity weights leave the cost almost flat in the total horizontal force as well: the
+    # least-squares split moves it by a few newtons at an equal objective
+    np.testing.assert_allclose(w1[3:5], w0[3:5], atol=5.0)
+    np.testing.assert_allclose(out[1e-4].cost, out[0.0].cost, rtol=1e-6)
+    u1 = np.asarray(out[1e-4].grf[0]).reshape(12)
+    g0 = g[0]
+    np.testing.assert_allclose(u1, np.linalg.pinv(g0) @ (g0 @ u1), atol=0.5)
+    with pytest.raises(ValueError, match="R_internal"):
+        mpc.MPCParams(R_internal=-1.0)

@@ -149,7 +149,9 @@ def build(
     sk = mdl.skew_stack(feet, contact)  # (N, 3, 12)
     r_l = jnp.asarray(settings.R_L, dtype)
     hl = r_l * jnp.einsum("kai,kaj->kij", sk, sk)  # (N, 12, 12), block diagonal
-    h = h + jnp.einsum("kl,kij->kilj", jnp.eye(n_y, dtype=dtype), hl).reshape(nu, nu)
+    h = h + _block_diag(hl)
+    if params.R_internal:
+        h = h + params.R_internal * _block_diag(_internal_projector(sk, contact))
     f = wsu.T @ err
     if params.R_about_weight:  # ½R|u − u_g|²: u_g = the weight shared by the stance feet, vertical
         f = f - params.R * _weight_split(params, contact, dtype).reshape(-1)
@@ -283,6 +285,30 @@ def cold_start(params: MPCParams, batch: tuple[int, ...] = (), dtype=None) -> Wa
     dtype = jnp.zeros(()).dtype if dtype is None else dtype
     return WarmStart(jnp.zeros((*batch, n), dtype), jnp.zeros((*batch, m), dtype), jnp.zeros((*batch, m), dtype),
                      jnp.full(batch, params.qp_settings.rho, dtype))
+
+
+def _block_diag(blocks: jax.Array) -> jax.Array:
+    """(N, k, k) -> (N·k, N·k) block-diagonal matrix."""
+    n_y, k, _ = blocks.shape
+    return jnp.einsum("kl,kij->kilj", jnp.eye(n_y, dtype=blocks.dtype), blocks).reshape(n_y * k, n_y * k)
+
+
+def _internal_projector(sk: jax.Array, contact: jax.Array) -> jax.Array:
+    """(N, 12, 12) projectors I − G⁺G onto the internal forces of each step (`MPCParams.R_internal`).
+
+    G_k = [Σ_i F_i; Σ_i p_i × F_i] = [T_k; S_skew,k] (6 × 12, swing columns zero, eq 74). G⁺G is
+    formed as Gᵀ(GGᵀ + εI)⁻¹G with ε = max(1e-9, 10·ε_mach)·tr(GGᵀ)/6, which also covers the rank-deficient
+    supports (two feet: the moment about the line through them is unreachable).
+    """
+    eye3 = jnp.eye(3, dtype=sk.dtype)
+    t = jnp.where(contact[:, :, None, None], eye3, 0.0)  # (N, 4, 3, 3)
+    t = jnp.moveaxis(t, 1, 2).reshape(contact.shape[0], 3, mdl.NU)
+    g = jnp.concatenate([t, sk], axis=1)  # (N, 6, 12)
+    ggt = g @ jnp.swapaxes(g, 1, 2)
+    rel = max(1e-9, 10 * float(jnp.finfo(sk.dtype).eps))
+    eps = rel * jnp.trace(ggt, axis1=1, axis2=2)[:, None, None] / 6 + jnp.finfo(sk.dtype).tiny
+    inner = jnp.linalg.solve(ggt + eps * jnp.eye(6, dtype=sk.dtype), g)
+    return jnp.eye(mdl.NU, dtype=sk.dtype) - jnp.swapaxes(g, 1, 2) @ inner
 
 
 def _weight_split(params: MPCParams, contact, dtype) -> jax.Array:

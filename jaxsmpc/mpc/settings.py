@@ -47,6 +47,17 @@ class MPCParams:
     stance foot's share of the weight (m|g|/n_stance, vertical), so a large R regularises how the
     wrench is split over the feet without pulling the support below the weight (J_c then carries
     the linear term −R u_gᵀu).
+    R_internal: weight (1/N², like R) on the internal forces of each step's stance forces: the
+    part of u_k in the null space of the wrench map G_k = [Σ_i F_i; Σ_i p_i × F_i] (eq 74), i.e.
+    ½R_int‖(I − G_k⁺G_k)u_k‖² added to eq 75. The centroidal model (eq 60-62) sees only G_k u_k,
+    so this term leaves the wrench, the predicted states and the ω constraints as they are and
+    picks, among the force distributions of equal wrench, the least-squares one (G_k⁺G_k u_k).
+    With eq 86's R = 1e-10 alone the cost is almost flat along those distributions, the ADMM
+    takes many iterations to settle them and the GRFs applied depend on its path. 0: off (eq 75
+    as printed). Measured (pallet course, MPC and SMPC × 10 start phases, 45 s, float32, with
+    ``warm_rho``): 1e-4 cut the opposing horizontal GRFs between the feet (p99 216 -> 43 N) and
+    the ticks with a foot contact force > 1.5 kN (23 -> 11) but not the ADMM iterations (42 -> 40
+    per QP), and 15 of 20 trials reached the goal against 20 of 20 without it: off by default.
     soft_penalty: exact L1 penalty per rad/s of ω-bound slack, in units of the QP objective
     (it must exceed the ω-bound multipliers for the softened problem to equal the hard one when
     that is feasible); soft_weight: small quadratic weight on the slacks (keeps the QP strictly
@@ -70,6 +81,7 @@ class MPCParams:
     Q: tuple[float, ...] = Q_EQ86
     R: float = 1e-10
     R_about_weight: bool = False
+    R_internal: float = 0.0
     soft_penalty: float = 200.0
     soft_weight: float = 1.0
     slack_tol: float = 1e-3
@@ -98,6 +110,7 @@ class MPCParams:
              "force_scale", "None or a finite number > 0 (N)")  # fmt: skip
         need(isinstance(self.fallback, bool), "fallback", "True or False")
         need(isinstance(self.R_about_weight, bool), "R_about_weight", "True or False")
+        need(_finite(self.R_internal) and self.R_internal >= 0, "R_internal", "a finite number >= 0 (1/N², 0: off)")
         need(isinstance(self.qp_settings, qp.Settings), "qp_settings", "a jaxsmpc.qp.Settings")
         inertia = np.asarray(self.inertia, dtype=float)
         need(inertia.shape == (3, 3) and np.all(np.isfinite(inertia))
