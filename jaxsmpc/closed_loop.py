@@ -64,14 +64,22 @@ Q_WALK = (200.0, 200.0, 50.0, 20.0, 20.0, 50.0, 1.0, 1.0, 1.0, 20.0, 20.0, 50.0)
 # so the GRFs applied depend on the solver's path; R = 1e-5 (on u − u_g, `MPCParams.R_about_weight`)
 # fixes that (within 4 N after 20 iterations) but took authority from the attitude control: 0 of
 # 10 MPC trials reached the pallet course's goal, falling earlier than with R = 1e-10.
-# A warm start of ρ (`qp.Settings.warm_rho`, each tick from the previous tick's final ρ instead of
-# 0.1) is not on yet. Side by side (`jaxsmpc bench closed-loop --course pallets --duration 0.4
-# --batch 32 --qp loop warm_rho=true`, CPU, float64): mean iterations per QP 54 -> 25, the batch's
-# slowest QP per tick 124 -> 66, the replayed MPC solve 5.18 -> 2.62 s, the loop 8.86 -> 5.43 s.
-# The flat-ground test failure seen with it was a lifting foot read one physics step late (the
-# test's bound is now 5 cm, see there); its goal rate on the course is still to be measured with
-# this loop's foothold defaults, and it has no GPU figure yet.
-LOOP_QP = qp.Settings(eps_abs=1e-4, eps_rel=1e-4, max_iter=1000)
+# Speed (issue 7; one H100, float32, pallets, `jaxsmpc bench closed-loop --batch 4096 --duration
+# 0.4 --no-split --qp ...`, side by side): these settings (Cholesky KKT) 243 robot-s/s, the inverse
+# KKT 263, + a warm start of ρ (`warm_rho`: each tick starts from the previous tick's final ρ
+# instead of 0.1; mean iterations 56 -> 27, the batch's slowest QP per tick 294 -> 148) 464, + the
+# compacted tail (`compact_fraction` 0.25, `compact_levels` 2: the last running quarter, then
+# sixteenth, of the batch iterate on alone) 778. The compacted tail is on here (one level: on the
+# CPU a second one added compile time and no speed); it runs the same iteration. Warm ρ is not:
+# it changes the ADMM's path, hence the GRFs' split over the feet (the cost is nearly flat there,
+# above), and in the closed-loop tests' batch (float64) the stances that see a four-leg
+# contact-force spike (> 1 kN) went from 8 to 20 of 348 with it (on the course, float32: 1.25
+# ticks per 1,000 over 1.5 kN against 0.65-0.8 without it). Goals were not worse: 164 of 180
+# `sweeps/thesis.toml` trials on the H100 against 158 without it; MPC and SMPC 10/10 each in 10
+# CPU trials. The GPU studies in `sweeps/` (thesis.toml, sigma_p.toml) set `FAST_QP`.
+LOOP_QP = qp.Settings(eps_abs=1e-4, eps_rel=1e-4, max_iter=1000, compact_fraction=0.25)
+# LOOP_QP with the inverse KKT, warm ρ and a two-level compacted tail: the fastest measured on a GPU.
+FAST_QP = dataclasses.replace(LOOP_QP, kkt_solver="inverse", warm_rho=True, compact_levels=2)
 
 
 # Friction coefficient of the closed loop's MPC: 0.4, below eq 50's μ = 0.7 and the simulated

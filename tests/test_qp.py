@@ -58,6 +58,8 @@ def test_settings_reject_out_of_range_values():
         Settings(refactor_fraction=0.0)
     with pytest.raises(ValueError, match=r"compact_fraction = 1.5 is out of range: must be in \(0, 1\]"):
         Settings(compact_fraction=1.5)
+    with pytest.raises(ValueError, match="compact_levels"):
+        Settings(compact_levels=0)
     with pytest.raises(ValueError, match="adaptive_rho_interval"):
         Settings(adaptive_rho_interval=25)  # not a multiple of check_every = 10
 
@@ -182,6 +184,11 @@ def test_compacted_tail_gives_the_same_iterates():
     jaxpr = str(jax.make_jaxpr(lambda *a: solve(*a, settings=sc))(P, q, A, l, u))
     assert jaxpr.count(" while[") == str(jax.make_jaxpr(lambda *a: solve(*a, settings=s))(P, q, A, l, u)).count(" while[") + 1
     for a, b in zip(solve(P, q, A, l, u, settings=sc), full):
+        np.testing.assert_array_equal(a, b)
+    # three levels: batches of 8, 4, 2 and 1
+    s3 = dataclasses.replace(s, compact_fraction=0.5, compact_levels=3)
+    assert str(jax.make_jaxpr(lambda *a: solve(*a, settings=s3))(P, q, A, l, u)).count(" while[") == jaxpr.count(" while[") + 2
+    for a, b in zip(solve(P, q, A, l, u, settings=s3), full):
         np.testing.assert_array_equal(a, b)
     sr = dataclasses.replace(s, refactor_fraction=0.25)
     for a, b in zip(solve(P, q, A, l, u, settings=dataclasses.replace(sr, compact_fraction=0.25)),

@@ -262,6 +262,11 @@ def test_shipped_sweep_files_validate():
     ps = sorted({x["p"] for x in sp.settings})
     scales = sorted({x["sigma_w_scale"] for x in sp.settings})
     assert ps[0] == 0.005 and ps[-1] == 0.2 and scales[0] == 0.25 and scales[-1] == 4.0 and 1.0 in scales
+    from jaxsmpc import closed_loop as cl
+
+    for study in (thesis, sp):  # the GPU studies run the fast QP settings
+        assert sweep.loop_config(study.loop, "pallets").mpc.qp_settings == cl.FAST_QP
+    assert sweep.loop_config(smoke.loop, "flat").mpc.qp_settings == cl.LOOP_QP
 
 
 # ---------------------------------------------------------------------------------------------

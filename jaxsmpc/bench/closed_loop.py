@@ -32,14 +32,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stance torques: jt (Jacobian transpose) and/or wbc (the trunk-controller QP, "
                              "eq 59); several are timed side by side")
     parser.add_argument("--qp", nargs="+", default=["loop"], metavar="SPEC",
-                        help="MPC QP settings to compare, side by side: 'loop' (closed_loop.LOOP_QP) or "
-                             "comma-separated jaxsmpc.qp.Settings overrides of it, e.g. "
+                        help="MPC QP settings to compare, side by side: 'loop' (closed_loop.LOOP_QP), 'fast' "
+                             "(closed_loop.FAST_QP) or comma-separated jaxsmpc.qp.Settings overrides of it, e.g. "
                              "kkt_solver=inverse,scaling=1,rho=0.01,max_iter=300")
     parser.add_argument("--json", metavar="FILE", default=None, help="also write the figures as JSON")
 
 
 def parse_qp_spec(spec: str):
-    """`closed_loop.LOOP_QP` with the overrides of a ``--qp`` spec ('loop' or 'field=value,...').
+    """`closed_loop.LOOP_QP` with the overrides of a ``--qp`` spec ('loop', 'fast' for
+    `closed_loop.FAST_QP`, or 'field=value,...' over LOOP_QP).
 
     Values are read by the type of the field's default (int, float, bool, str, or None); a bad
     field or value raises SystemExit naming it, before anything is compiled."""
@@ -51,6 +52,8 @@ def parse_qp_spec(spec: str):
     base = cl.LOOP_QP
     if spec.strip() in ("", "loop"):
         return base
+    if spec.strip() == "fast":
+        return cl.FAST_QP
     fields = {f.name for f in dataclasses.fields(qp.Settings)}
     kw = {}
     for item in spec.split(","):
@@ -196,7 +199,8 @@ def main(args: argparse.Namespace) -> int:
     for k, (sm, spec, q) in enumerate(variants):
         print(f"  variant {k}: stance mapping {sm}, QP {spec} -> kkt_solver={q.kkt_solver}, scaling={q.scaling}, rho={q.rho:g}, "
               f"max_iter={q.max_iter}, eps_abs={q.eps_abs:g}, eps_rel={q.eps_rel:g}, "
-              f"refactor_fraction={q.refactor_fraction:g}, adaptive_rho_interval={q.adaptive_rho_interval}")
+              f"refactor_fraction={q.refactor_fraction:g}, adaptive_rho_interval={q.adaptive_rho_interval}, "
+              f"warm_rho={q.warm_rho}, compact_fraction={q.compact_fraction:g}")
     print(f"{'batch':>6} {'var':>3} {'compile s':>9} {'run s':>8} {'robot-s/s':>10} {'phys steps/s':>13} {'QP/s':>9} "
           f"{'MiB/trial':>9} {'QP it':>10} {'tick max':>8} | {'bare phys s':>11} {'MPC build s':>11} {'MPC solve s':>11} {'explained':>9}")
     programs = [(cl._program(c)[0], cl._program(c, record_mpc=True)[0]) + _replay_programs(c) for c in cfgs]

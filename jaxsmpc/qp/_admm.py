@@ -379,21 +379,26 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
             nfact = nfact + change.astype(jnp.int32)
         return dict(upd, done=done_new, rho=rho, rho_vec=rho_vec, F=F, nfact=nfact, it=it)
 
-    k_tail = max(1, min(B, math.ceil(s.compact_fraction * B)))
-    if k_tail < B:
-        # Whole batch while more than k_tail elements run, then the running ones alone.
-        st = lax.while_loop(
-            lambda st: cond(st) & (jnp.sum(~st["done"]) > k_tail), lambda st: body(prob, st), state
-        )
-        idx = jnp.argsort(st["done"], stable=True)[:k_tail]  # every running element is among them
-        sub = lax.while_loop(
-            cond,
-            functools.partial(body, jax.tree.map(lambda a: a[idx], prob)),
-            {k: v if k == "it" else v[idx] for k, v in st.items()},
-        )
-        st = {k: sub[k] if k == "it" else st[k].at[idx].set(sub[k]) for k in st}
-    else:
-        st = lax.while_loop(cond, functools.partial(body, prob), state)
+    # Batch sizes of the loops: the whole batch, then (compact_fraction < 1) each tail.
+    sizes = [B]
+    for _ in range(s.compact_levels if s.compact_fraction < 1 else 0):
+        k = max(1, math.ceil(s.compact_fraction * sizes[-1]))
+        if k >= sizes[-1]:
+            break
+        sizes.append(k)
+    st, pr, parents = state, prob, []
+    for level, size in enumerate(sizes):
+        nxt = sizes[level + 1] if level + 1 < len(sizes) else 0
+        # Iterate while more than the next tail's size run, then gather the running ones.
+        run_cond = cond if not nxt else (lambda st, nxt=nxt: cond(st) & (jnp.sum(~st["done"]) > nxt))
+        st = lax.while_loop(run_cond, functools.partial(body, pr), st)
+        if nxt:
+            idx = jnp.argsort(st["done"], stable=True)[:nxt]  # every running element, in index order
+            parents.append((st, idx))
+            pr = jax.tree.map(lambda a: a[idx], pr)
+            st = {k: v if k == "it" else v[idx] for k, v in st.items()}
+    for parent, idx in reversed(parents):
+        st = {k: st[k] if k == "it" else parent[k].at[idx].set(st[k]) for k in parent}
 
     D, E, c = prob["D"], prob["E"], prob["c"]
     xs = D * st["x"]

@@ -99,9 +99,13 @@ class Settings:
     until its slowest element is done, and every pass costs the whole batch's work even when most
     elements are frozen. Below 1, once at most ⌈compact_fraction·B⌉ elements are still running,
     they are gathered (with their problem data, factors and iterates) into a batch of that size,
-    which alone iterates on; the results are scattered back. The iterates of every element are
-    the same as without it (shapes stay fixed; only the work per pass of the tail shrinks). 1.0:
-    off (one loop over the whole batch).
+    which alone iterates on; the results are scattered back. Every element runs the same
+    iteration as without it (shapes stay fixed; only the work per pass of the tail shrinks):
+    bit-identical on the CPU; on a GPU the smaller batch's kernels may round differently (the
+    H100 micro-benchmark's mean iterations moved by 0.03 of 218 at batch 4096). 1.0:
+    off (one loop over the whole batch). ``compact_levels``: how many times the tail is compacted
+    again by the same fraction (batch sizes B, ⌈fB⌉, ⌈f²B⌉, ...; each level is one more
+    ``while_loop`` in the compiled program).
 
     ``eps_gap``: when set, SOLVED also needs the duality gap
     |xᵀPx + qᵀx + uᵀy₊ + lᵀy₋| <= eps_gap·(1 + max(|xᵀPx|, |qᵀx|, |uᵀy₊ + lᵀy₋|)·eps_rel/eps_gap)
@@ -131,6 +135,7 @@ class Settings:
     refactor_fraction: float = 1.0
     warm_rho: bool = False
     compact_fraction: float = 1.0
+    compact_levels: int = 1
 
     def __post_init__(self):
         def need(ok: bool, field: str, rule: str):
@@ -160,6 +165,7 @@ class Settings:
         need(self.kkt_solver in _KKT_SOLVERS, "kkt_solver", f"one of {_KKT_SOLVERS}")
         need(0.0 < self.refactor_fraction <= 1.0, "refactor_fraction", "in (0, 1]")
         need(0.0 < self.compact_fraction <= 1.0, "compact_fraction", "in (0, 1]")
+        need(isinstance(self.compact_levels, int) and self.compact_levels >= 1, "compact_levels", "an integer >= 1")
         need(isinstance(self.warm_rho, bool), "warm_rho", "True or False")
         need(isinstance(self.adaptive_rho_interval, int) and self.adaptive_rho_interval >= 0
              and self.adaptive_rho_interval % self.check_every == 0, "adaptive_rho_interval",
