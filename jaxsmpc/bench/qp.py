@@ -455,10 +455,13 @@ def run_gpu(args, info, save_rows=lambda rows: None) -> dict:
 
     tuned = qp.Settings(kkt_solver="inverse", **MPC_TUNED)
     tuned_chol = qp.Settings(kkt_solver="cholesky", **MPC_TUNED)
+    tuned_compact = qp.Settings(kkt_solver="inverse", compact_fraction=0.25, compact_levels=2, **MPC_TUNED)
     default = qp.Settings(kkt_solver="inverse")
     solvers = {
         "jaxsmpc.qp BlockRows inverse MPC-tuned":
             lambda P, q, A, Ad, l, u: qp.solve(P, q, A, l, u, settings=tuned),
+        "jaxsmpc.qp BlockRows inverse MPC-tuned compact":
+            lambda P, q, A, Ad, l, u: qp.solve(P, q, A, l, u, settings=tuned_compact),
         "jaxsmpc.qp dense-A inverse MPC-tuned":
             lambda P, q, A, Ad, l, u: qp.solve(P, q, Ad, l, u, settings=tuned),
         "jaxsmpc.qp BlockRows cholesky MPC-tuned":
@@ -476,13 +479,13 @@ def run_gpu(args, info, save_rows=lambda rows: None) -> dict:
             raise SystemExit(f"--solvers {args.solvers}: matches none of: {'; '.join(solvers)}")
         solvers = {n: solvers[n] for n in keep}
     print("  SOLVED: the solver's own status; check: OSQP eq. 24 at 1e-3 re-evaluated in float64 on the host")
-    print(f"{'solver':<42} {'batch':>6} {'QP/s':>12} {'ms/batch':>10} {'SOLVED':>7} {'check':>7} {'iters':>7} {'compile s':>9}")
+    print(f"{'solver':<48} {'batch':>6} {'QP/s':>12} {'ms/batch':>10} {'SOLVED':>7} {'check':>7} {'iters':>7} {'compile s':>9}")
     for name, fn in solvers.items():
         f = jax.jit(fn)
         too_slow = False
         for b in args.batches:
             if too_slow:  # a baseline that took > 30 s at a smaller batch is not run bigger
-                print(f"{name:<42} {b:>6}   skipped (smaller batch took > 30 s)", flush=True)
+                print(f"{name:<48} {b:>6}   skipped (smaller batch took > 30 s)", flush=True)
                 rows.append(dict(solver=name, batch=b, skipped=True))
                 continue
             data = jax.tree.map(lambda a: a[:b], (P, q, A, Ad, l, u))
@@ -506,7 +509,7 @@ def run_gpu(args, info, save_rows=lambda rows: None) -> dict:
                        compile_s=first - t)  # fmt: skip
             rows.append(row)
             solved = "–" if conv is None else f"{100 * row['status_solved']:.1f}%"
-            print(f"{name:<42} {b:>6} {row['qp_per_s']:>12,.0f} {row['ms']:>10.2f} {solved:>7} "
+            print(f"{name:<48} {b:>6} {row['qp_per_s']:>12,.0f} {row['ms']:>10.2f} {solved:>7} "
                   f"{100 * row['converged']:>6.1f}% {iters:>7} {row['compile_s']:>9.1f}", flush=True)  # fmt: skip
             save_rows(dict(problem=desc, rows=rows))
     return dict(problem=desc, rows=rows)
