@@ -54,10 +54,12 @@ class MPCParams:
     picks, among the force distributions of equal wrench, the least-squares one (G_k⁺G_k u_k).
     With eq 86's R = 1e-10 alone the cost is almost flat along those distributions, the ADMM
     takes many iterations to settle them and the GRFs applied depend on its path. 0: off (eq 75
-    as printed). Measured (pallet course, MPC and SMPC × 10 start phases, 45 s, float32, with
-    ``warm_rho``): 1e-4 cut the opposing horizontal GRFs between the feet (p99 216 -> 43 N) and
+    as printed). Measured (pallet course, MPC and SMPC × 10 start phases, 45 s, float32): with
+    ``warm_rho``, 1e-4 cut the opposing horizontal GRFs between the feet (p99 216 -> 43 N) and
     the ticks with a foot contact force > 1.5 kN (23 -> 11) but not the ADMM iterations (42 -> 40
-    per QP), and 15 of 20 trials reached the goal against 20 of 20 without it: off by default.
+    per QP), and 15 of 20 trials reached the goal against 20 of 20 without it; with the loop's
+    QP settings, 1e-6 cut those GRFs as much (207 -> 48 N) but not the spikes (8 -> 11), 18 of 20
+    goals against 19 of 20. Off by default.
     soft_penalty: exact L1 penalty per rad/s of ω-bound slack, in units of the QP objective
     (it must exceed the ω-bound multipliers for the softened problem to equal the hard one when
     that is feasible); soft_weight: small quadratic weight on the slacks (keeps the QP strictly
