@@ -300,9 +300,7 @@ def _internal_projector(sk: jax.Array, contact: jax.Array) -> jax.Array:
     formed as Gᵀ(GGᵀ + εI)⁻¹G with ε = max(1e-9, 10·ε_mach)·tr(GGᵀ)/6, which also covers the rank-deficient
     supports (two feet: the moment about the line through them is unreachable).
     """
-    eye3 = jnp.eye(3, dtype=sk.dtype)
-    t = jnp.where(contact[:, :, None, None], eye3, 0.0)  # (N, 4, 3, 3)
-    t = jnp.moveaxis(t, 1, 2).reshape(contact.shape[0], 3, mdl.NU)
+    t = jnp.tile(jnp.eye(3, dtype=sk.dtype), (1, 4)) * jnp.repeat(contact, 3, axis=1)[:, None, :]  # (N, 3, 12)
     g = jnp.concatenate([t, sk], axis=1)  # (N, 6, 12)
     ggt = g @ jnp.swapaxes(g, 1, 2)
     rel = max(1e-9, 10 * float(jnp.finfo(sk.dtype).eps))

@@ -387,8 +387,7 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
             break
         sizes.append(k)
     st, pr, parents = state, prob, []
-    for level, size in enumerate(sizes):
-        nxt = sizes[level + 1] if level + 1 < len(sizes) else 0
+    for nxt in sizes[1:] + [0]:
         # Iterate while more than the next tail's size run, then gather the running ones.
         run_cond = cond if not nxt else (lambda st, nxt=nxt: cond(st) & (jnp.sum(~st["done"]) > nxt))
         st = lax.while_loop(run_cond, functools.partial(body, pr), st)
