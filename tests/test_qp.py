@@ -295,6 +295,46 @@ def test_block_rows_match_the_dense_path(hyq_batch):
     np.testing.assert_allclose(rb.y, rd.y, atol=1e-9)
 
 
+@pytest.mark.parametrize("residual", [True, False])
+def test_chunk_with_carried_products_follows_the_textbook_admm_step(hyq_batch, residual):
+    """`_chunk` carries A x (and in the residual form P x) between steps instead of forming the
+    products; ten of its steps must equal ten OSQP steps computed from scratch (float64)."""
+    from jaxsmpc.qp import _admm
+
+    P, q, A, l, u = hyq_batch
+    s = Settings(kkt_solver="inverse", residual_rhs=residual)
+    prob, _, _ = _admm._setup(P[0], q[0], A.blocks[0], A.dense[0], l[0], u[0], s)
+    rv = _admm._rho_vec(prob, 0.1, s)
+    F = _admm._factor(prob, rv, s)
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=q.shape[1:]) * 0.1
+    z = np.clip(rng.normal(size=l.shape[1:]), prob["l"], prob["u"])
+    y = rng.normal(size=l.shape[1:]) * 0.1
+    x1, z1, y1, dx, dy = _admm._chunk(prob, F, rv, jnp.asarray(x), jnp.asarray(z), jnp.asarray(y), s)
+    rho = np.asarray(rv)
+    Pn, qn = np.asarray(prob["P"]), np.asarray(prob["q"])
+    An = np.asarray(BlockRows(prob["Ab"], prob["Ad"]).todense())
+    K = Pn + s.sigma * np.eye(len(qn)) + An.T @ (rho[:, None] * An)
+    lo, hi = np.asarray(prob["l"]), np.asarray(prob["u"])
+    for _ in range(s.check_every):
+        x_prev, y_prev = x, y
+        if residual:
+            xt = x + np.linalg.solve(K, -(Pn @ x + qn + An.T @ y) + An.T @ (rho * (z - An @ x)))
+        else:
+            xt = np.linalg.solve(K, s.sigma * x - qn + An.T @ (rho * z - y))
+        zt = An @ xt
+        x = s.alpha * xt + (1 - s.alpha) * x
+        zr = s.alpha * zt + (1 - s.alpha) * z
+        z = np.clip(zr + y / rho, lo, hi)
+        y = y + rho * (zr - z)
+    scale = np.abs(x).max()
+    np.testing.assert_allclose(x1, x, atol=1e-9 * scale)
+    np.testing.assert_allclose(z1, z, atol=1e-9 * np.abs(z).max())
+    np.testing.assert_allclose(y1, y, atol=1e-9 * np.abs(y).max())
+    np.testing.assert_allclose(dx, x - x_prev, atol=1e-9 * scale)
+    np.testing.assert_allclose(dy, y - y_prev, atol=1e-9 * np.abs(y).max())
+
+
 def test_mpc_shaped_qp_in_float32_reaches_the_float64_objective(hyq_batch):
     P, q, A, l, u = hyq_batch
     ref = solve(P, q, A, l, u, settings=Settings(eps_abs=1e-6, eps_rel=1e-6))
