@@ -162,9 +162,7 @@ def _factor(prob, rho_vec, s: Settings):
     K = prob["P"] + s.sigma * jnp.eye(n, dtype=prob["q"].dtype) + _gram(prob["Ab"], prob["Ad"], rho_vec)
     L = jnp.linalg.cholesky(K)
     if s.kkt_solver == "inverse":
-        # K⁻¹ = L⁻ᵀL⁻¹: one triangular solve and a product, cheaper than two solves (cho_solve)
-        Li = lax.linalg.triangular_solve(L, jnp.eye(n, dtype=K.dtype), left_side=True, lower=True)
-        return _dot("ki,kj->ij", Li, Li)
+        return jax.scipy.linalg.cho_solve((L, True), jnp.eye(n, dtype=K.dtype))
     return L
 
 
