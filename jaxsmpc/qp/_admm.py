@@ -179,22 +179,24 @@ def _residual_rhs(s: Settings, dtype) -> bool:
 def _admm_step(prob, F, rho_vec, x, z, y, ax, px, s: Settings):
     """Algorithm 1, steps 3-6, for the reduced (x-only) form of the linear system.
 
-    Carried products: ``ax`` = A x, since A x_new = α A x̃ + (1 − α) A x needs only A x̃, which
-    step 4 forms anyway; in the residual form also ``px`` = P x: K = P + σI + AᵀRA, so the step
+    Carried products of the residual form: ``ax`` = A x, since A x_new = α A x̃ + (1 − α) A x
+    needs only A x̃, which step 4 forms anyway, and ``px`` = P x: K = P + σI + AᵀRA, so the step
     δ = x̃ − x that solves Kδ = r has Pδ = r − σδ − AᵀR(A x̃ − A x), a product with Aᵀ instead of
     one with P (the HyQ MPC QP's A is 328 × 168, 280 of its rows in 5 × 3 blocks; P is dense).
     The rounding this adds is damped by |1 − α| (A x) or reset, since ``_chunk`` starts every
     chunk from exact products (the test checks ten steps against the textbook step).
     """
     Ab, Ad = prob["Ab"], prob["Ad"]
-    if _residual_rhs(s, x.dtype):
+    residual = _residual_rhs(s, x.dtype)
+    if residual:
         # K(x̃ − x) = −(Px + q + Aᵀy) + Aᵀρ(z − Ax): same step, right-hand side -> 0
         r = -(px + prob["q"]) + _rmv(Ab, Ad, rho_vec * (z - ax) - y)
         d = _kkt_solve(F, r, s)
         xt = x + d
         zt = _mv(Ab, Ad, xt)
         px = px + s.alpha * (r - s.sigma * d - _rmv(Ab, Ad, rho_vec * (zt - ax)))
-    else:
+        ax = s.alpha * zt + (1.0 - s.alpha) * ax
+    else:  # the plain form needs neither product
         rhs = s.sigma * x - prob["q"] + _rmv(Ab, Ad, rho_vec * z - y)
         xt = _kkt_solve(F, rhs, s)
         zt = _mv(Ab, Ad, xt)
@@ -202,7 +204,7 @@ def _admm_step(prob, F, rho_vec, x, z, y, ax, px, s: Settings):
     zr = s.alpha * zt + (1.0 - s.alpha) * z
     z_new = jnp.clip(zr + y / rho_vec, prob["l"], prob["u"])
     y_new = y + rho_vec * (zr - z_new)
-    return x_new, z_new, y_new, s.alpha * zt + (1.0 - s.alpha) * ax, px
+    return x_new, z_new, y_new, ax, px
 
 
 def _chunk(prob, F, rho_vec, x, z, y, s: Settings):
@@ -211,9 +213,11 @@ def _chunk(prob, F, rho_vec, x, z, y, s: Settings):
     def body(_, c):
         return _admm_step(prob, F, rho_vec, *c, s)
 
-    # exact products at the start of every chunk (P x only where the residual form uses it)
-    ax = _mv(prob["Ab"], prob["Ad"], x)
-    px = _dot("ij,j->i", prob["P"], x) if _residual_rhs(s, x.dtype) else jnp.zeros_like(x)
+    # exact products at the start of every chunk (only the residual form uses them)
+    if _residual_rhs(s, x.dtype):
+        ax, px = _mv(prob["Ab"], prob["Ad"], x), _dot("ij,j->i", prob["P"], x)
+    else:
+        ax, px = jnp.zeros_like(z), jnp.zeros_like(x)
     c = lax.fori_loop(0, s.check_every - 1, body, (x, z, y, ax, px))
     x1, z1, y1, *_ = _admm_step(prob, F, rho_vec, *c, s)
     return x1, z1, y1, x1 - c[0], y1 - c[2]
