@@ -7,7 +7,11 @@ Parts (``--parts``), each side by side with its baselines in the same process:
   cpu       single-QP latency against quadprog and OSQP, and batched throughput, on the HyQ MPC QP;
   gpu       throughput at ``--batches`` against vmapped jaxopt BoxOSQP and a plain dense ADMM
             (fixed iterations, explicit inverse), float32 to 1e-3, each solver's output re-checked
-            against OSQP's eq. 24 in float64 on the host (`converged_1e3`).
+            against OSQP's eq. 24 in float64 on the host (`converged_1e3`);
+  profile   where a batched solve's time goes, at ``--batches``, float32: equilibration, one
+            factorisation (Cholesky, inverse), ``check_every`` iterations (both), one termination
+            check, and the memory traffic of an iteration against the card's bandwidth
+            (`iteration_bytes`).
 The HyQ MPC QP is built by `jaxsmpc.mpc.build_qp` (six controllers cycled, trotting robots at
 random gait phases); ``--problem synthetic`` uses `jaxsmpc.qp.problems.hyq_like_qp` instead.
 """
@@ -33,7 +37,7 @@ CSV_SETTINGS = {1e-3: "low_accuracy", 1e-6: "mid_accuracy", 1e-9: "high_accuracy
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--parts", nargs="+", choices=["accuracy", "cpu", "gpu"], default=None,
+    parser.add_argument("--parts", nargs="+", choices=["accuracy", "cpu", "gpu", "profile"], default=None,
                         help="what to run (default: accuracy and cpu on a CPU backend, gpu otherwise)")
     parser.add_argument("--suite", default=None,
                         help="folder of .npz QPs in mpc_qpbenchmark form with reference_results.csv "
@@ -41,7 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--problem", choices=["mpc", "synthetic"], default="mpc",
                         help="headline QP: jaxsmpc.mpc.build_qp, or the synthetic stand-in")
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 256, 4096, 16384],
-                        help="batch sizes of the gpu part")
+                        help="batch sizes of the gpu and profile parts")
     parser.add_argument("--solvers", nargs="+", default=None, metavar="TEXT",
                         help="gpu part: run only the solvers whose name contains one of these (case-insensitive), "
                              "e.g. 'BlockRows inverse MPC-tuned' plain jaxopt")
@@ -515,6 +519,87 @@ def run_gpu(args, info, save_rows=lambda rows: None) -> dict:
     return dict(problem=desc, rows=rows)
 
 
+# ------------------------------------------------------------------------------- profile
+
+# Peak memory bandwidth [B/s] of cards by `device_kind` substring (vendor data sheets), first match.
+PEAK_BANDWIDTH = (("H100 PCIe", 2.0e12), ("H100", 3.35e12), ("H200", 4.8e12), ("A100-SXM4-80GB", 2.04e12),
+                  ("A100-PCIE-80GB", 1.94e12), ("A100", 1.56e12), ("L4", 0.3e12))
+
+
+def peak_bandwidth(device_kind: str) -> float | None:
+    return next((bw for name, bw in PEAK_BANDWIDTH if name.lower() in device_kind.lower()), None)
+
+
+def iteration_bytes(n: int, g: int, r: int, k: int, m_d: int, itemsize: int, check_every: int,
+                    kkt_solver: str = "inverse", residual: bool = True) -> int:
+    """Matrix bytes one ADMM iteration reads per QP (vectors left out: they are O(n + m)).
+
+    The step reads A three times (A x̃, and Aᵀ for the right-hand side and, in the residual form,
+    for the carried P x; the plain form twice), the KKT inverse (n²) or the Cholesky factor's
+    triangle (n(n+1)/2, read twice, forward and back), and, in the residual form, P once per
+    chunk of ``check_every`` iterations for the exact P x a chunk starts from.
+    """
+    a = g * r * k + m_d * n
+    kkt = n * n if kkt_solver == "inverse" else n * (n + 1)
+    return itemsize * ((3 if residual else 2) * a + kkt + (n * n // check_every if residual else 0))
+
+
+def run_profile(args, info) -> dict:
+    """Time the parts of a batched solve (float32, the GPU's working precision) at each batch."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+
+    from jaxsmpc import closed_loop as cl
+    from jaxsmpc.qp import _admm
+
+    dt = jnp.float32
+    s_inv = dataclasses.replace(cl.LOOP_QP, kkt_solver="inverse")
+    s_chol = dataclasses.replace(cl.LOOP_QP, kkt_solver="cholesky")
+    peak = peak_bandwidth(info["device"])
+    rows = []
+    vm = jax.vmap
+    print(f"\n(profile) parts of a batched solve on {info['device']} ({info['backend']}), float32, "
+          f"{s_inv.check_every} iterations per check; peak bandwidth "
+          f"{'unknown' if peak is None else f'{peak / 1e12:.2f} TB/s'}")
+    print(f"{'batch':>6} {'setup ms':>9} {'chol ms':>8} {'inv ms':>8} {'it chol ms':>10} {'it inv ms':>10} "
+          f"{'check ms':>9} {'kB/it':>7} {'GB/s inv':>9} {'of peak':>8}")
+    for b in args.batches:
+        (P, q, A, l, u), desc = headline_qps(args.problem, b, args.seed + 2, dt)
+        Ab, Ad = A.blocks, A.dense
+        setup = jax.jit(vm(lambda *a: _admm._setup(*a, s_inv)))
+        prob = jax.block_until_ready(setup(P, q, Ab, Ad, l, u))[0]
+        rho = vm(lambda pr: _admm._rho_vec(pr, s_inv.rho, s_inv))(prob)
+        t = {"setup": _median_time(lambda: jax.block_until_ready(setup(P, q, Ab, Ad, l, u)), args.repeat)}
+        x, z, y = jnp.zeros_like(q), jnp.zeros_like(l), jnp.zeros_like(l)
+        for name, st in (("chol", s_chol), ("inv", s_inv)):
+            fac = jax.jit(vm(lambda pr, rv, st=st: _admm._factor(pr, rv, st)))
+            F = jax.block_until_ready(fac(prob, rho))
+            t[f"factor_{name}"] = _median_time(lambda: jax.block_until_ready(fac(prob, rho)), args.repeat)
+            chunk = jax.jit(vm(lambda pr, F_, rv, x_, z_, y_, st=st: _admm._chunk(pr, F_, rv, x_, z_, y_, st)))
+            jax.block_until_ready(chunk(prob, F, rho, x, z, y))
+            t[f"chunk_{name}"] = _median_time(lambda: jax.block_until_ready(chunk(prob, F, rho, x, z, y)), args.repeat)
+        check = jax.jit(vm(_admm._residuals))
+        jax.block_until_ready(check(prob, x, z, y))
+        t["check"] = _median_time(lambda: jax.block_until_ready(check(prob, x, z, y)), args.repeat)
+        n = q.shape[1]
+        _, g, r, k = Ab.shape
+        nbytes = iteration_bytes(n, g, r, k, Ad.shape[1], jnp.dtype(dt).itemsize, s_inv.check_every)
+        bw = b * nbytes / (t["chunk_inv"] / s_inv.check_every)
+        row = dict(batch=b, problem=desc, **{f"{key}_ms": 1e3 * v for key, v in t.items()},
+                   iteration_bytes_per_qp=nbytes, bandwidth_inv=bw,
+                   bandwidth_fraction=None if peak is None else bw / peak)  # fmt: skip
+        rows.append(row)
+        frac = "–" if peak is None else f"{100 * bw / peak:.0f} %"
+        print(f"{b:>6} {row['setup_ms']:>9.2f} {row['factor_chol_ms']:>8.2f} {row['factor_inv_ms']:>8.2f} "
+              f"{row['chunk_chol_ms']:>10.2f} {row['chunk_inv_ms']:>10.2f} {row['check_ms']:>9.2f} "
+              f"{nbytes / 1e3:>7.0f} {bw / 1e9:>9.1f} {frac:>8}", flush=True)  # fmt: skip
+    print("  it: one chunk of check_every iterations; kB/it: matrix bytes an inverse-KKT iteration reads per QP "
+          "(iteration_bytes); GB/s: those bytes over the batch's time per iteration")
+    return dict(peak_bandwidth=peak, rows=rows)
+
+
 # ------------------------------------------------------------------------------- main
 
 
@@ -557,6 +642,9 @@ def main(args: argparse.Namespace) -> int:
         save()
     if "gpu" in parts:
         out["gpu"] = run_gpu(args, info, save_rows=lambda rows: (out.__setitem__("gpu", rows), save()))
+        save()
+    if "profile" in parts:
+        out["profile"] = run_profile(args, info)
         save()
     if args.json:
         print(f"wrote {args.json}")

@@ -1,0 +1,36 @@
+"""`jaxsmpc bench qp --parts profile`: the traffic model and the parts table."""
+
+import argparse
+
+import pytest
+
+from jaxsmpc.bench import qp as bq
+
+
+def test_iteration_bytes_count_the_matrices_an_iteration_reads():
+    # HyQ MPC QP: n = 168, 56 groups of 5 rows on 3 variables, 48 dense rows; float32
+    a = 56 * 5 * 3 + 48 * 168
+    assert bq.iteration_bytes(168, 56, 5, 3, 48, 4, 10) == 4 * (3 * a + 168 * 168 + 168 * 168 // 10)
+    assert bq.iteration_bytes(168, 56, 5, 3, 48, 8, 10, residual=False) == 8 * (2 * a + 168 * 168)
+    assert bq.iteration_bytes(168, 56, 5, 3, 48, 8, 10, kkt_solver="cholesky", residual=False) == 8 * (
+        2 * a + 168 * 169)
+
+
+def test_peak_bandwidth_by_device_kind():
+    assert bq.peak_bandwidth("NVIDIA H100 80GB HBM3") == pytest.approx(3.35e12)
+    assert bq.peak_bandwidth("NVIDIA H100 PCIe") == pytest.approx(2.0e12)
+    assert bq.peak_bandwidth("NVIDIA H200") == pytest.approx(4.8e12)
+    assert bq.peak_bandwidth("cpu") is None
+
+
+def test_profile_rows_hold_every_part_and_the_bandwidth_they_imply():
+    args = argparse.Namespace(batches=[2], problem="synthetic", seed=0, repeat=1)
+    out = bq.run_profile(args, dict(device="cpu", backend="cpu"))
+    (row,) = out["rows"]
+    assert out["peak_bandwidth"] is None and row["bandwidth_fraction"] is None
+    for key in ("setup_ms", "factor_chol_ms", "factor_inv_ms", "chunk_chol_ms", "chunk_inv_ms", "check_ms"):
+        assert row[key] > 0.0, key
+    # synthetic QP: n = 144, 48 groups of 5 rows on 3 variables, 48 dense rows
+    assert row["iteration_bytes_per_qp"] == bq.iteration_bytes(144, 48, 5, 3, 48, 4, 10)
+    per_iter_s = row["chunk_inv_ms"] / 1e3 / 10
+    assert row["bandwidth_inv"] == pytest.approx(2 * row["iteration_bytes_per_qp"] / per_iter_s)
