@@ -18,7 +18,17 @@ def test_overrides_are_typed_by_the_field():
     assert (s.eps_abs, s.eps_rel, s.check_every) == (cl.LOOP_QP.eps_abs, cl.LOOP_QP.eps_rel, cl.LOOP_QP.check_every)
 
 
+def test_overrides_of_a_named_base():
+    assert parse_qp_spec("fast") == cl.FAST_QP
+    s = parse_qp_spec("fast,refactor_fraction=0.125")
+    assert s.refactor_fraction == 0.125
+    assert (s.kkt_solver, s.warm_rho, s.compact_levels) == (cl.FAST_QP.kkt_solver, True, cl.FAST_QP.compact_levels)
+    assert parse_qp_spec("loop,max_iter=300").max_iter == 300
+    assert parse_qp_spec("loop,max_iter=300").kkt_solver == cl.LOOP_QP.kkt_solver
+
+
 @pytest.mark.parametrize("spec, needle", [
+    ("fast,max_iters=300", "max_iters"),       # unknown field after a named base
     ("max_iters=300", "max_iters"),            # unknown field
     ("max_iter", "max_iter"),                  # no value
     ("max_iter=3.5", "max_iter"),              # not an int

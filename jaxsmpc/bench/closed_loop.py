@@ -33,14 +33,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "eq 59); several are timed side by side")
     parser.add_argument("--qp", nargs="+", default=["loop"], metavar="SPEC",
                         help="MPC QP settings to compare, side by side: 'loop' (closed_loop.LOOP_QP), 'fast' "
-                             "(closed_loop.FAST_QP) or comma-separated jaxsmpc.qp.Settings overrides of it, e.g. "
-                             "kkt_solver=inverse,scaling=1,rho=0.01,max_iter=300")
+                             "(closed_loop.FAST_QP), comma-separated jaxsmpc.qp.Settings overrides of LOOP_QP, e.g. "
+                             "kkt_solver=inverse,scaling=1,rho=0.01,max_iter=300, or overrides of one of the two "
+                             "named first, e.g. fast,refactor_fraction=0.125")
     parser.add_argument("--json", metavar="FILE", default=None, help="also write the figures as JSON")
 
 
 def parse_qp_spec(spec: str):
-    """`closed_loop.LOOP_QP` with the overrides of a ``--qp`` spec ('loop', 'fast' for
-    `closed_loop.FAST_QP`, or 'field=value,...' over LOOP_QP).
+    """`closed_loop.LOOP_QP` with the overrides of a ``--qp`` spec: 'loop', 'fast' for
+    `closed_loop.FAST_QP`, 'field=value,...' over LOOP_QP, or 'loop,field=value,...' /
+    'fast,field=value,...' over the one named first.
 
     Values are read by the type of the field's default (int, float, bool, str, or None); a bad
     field or value raises SystemExit naming it, before anything is compiled."""
@@ -49,14 +51,15 @@ def parse_qp_spec(spec: str):
     from jaxsmpc import closed_loop as cl
     from jaxsmpc import qp
 
-    base = cl.LOOP_QP
-    if spec.strip() in ("", "loop"):
+    head, _, rest = spec.strip().partition(",")
+    bases = {"loop": cl.LOOP_QP, "fast": cl.FAST_QP}
+    base = bases.get(head.strip(), cl.LOOP_QP)
+    overrides = rest if head.strip() in bases else spec
+    if overrides.strip() == "":
         return base
-    if spec.strip() == "fast":
-        return cl.FAST_QP
     fields = {f.name for f in dataclasses.fields(qp.Settings)}
     kw = {}
-    for item in spec.split(","):
+    for item in overrides.split(","):
         key, eq, val = item.partition("=")
         key, val = key.strip(), val.strip()
         if not eq or key not in fields:
