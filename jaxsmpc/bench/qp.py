@@ -568,21 +568,22 @@ def run_profile(args, info) -> dict:
     for b in args.batches:
         (P, q, A, l, u), desc = headline_qps(args.problem, b, args.seed + 2, dt)
         Ab, Ad = A.blocks, A.dense
-        setup = jax.jit(vm(lambda *a: _admm._setup(*a, s_inv)))
-        prob = jax.block_until_ready(setup(P, q, Ab, Ad, l, u))[0]
+        t = {}
+
+        def timed(key, fn, *a):
+            """Run the jitted, vmapped ``fn`` once (compile), then time it; returns its output."""
+            f = jax.jit(vm(fn))
+            out = jax.block_until_ready(f(*a))
+            t[key] = _median_time(lambda: jax.block_until_ready(f(*a)), args.repeat)
+            return out
+
+        prob = timed("setup", lambda *a: _admm._setup(*a, s_inv), P, q, Ab, Ad, l, u)[0]
         rho = vm(lambda pr: _admm._rho_vec(pr, s_inv.rho, s_inv))(prob)
-        t = {"setup": _median_time(lambda: jax.block_until_ready(setup(P, q, Ab, Ad, l, u)), args.repeat)}
         x, z, y = jnp.zeros_like(q), jnp.zeros_like(l), jnp.zeros_like(l)
         for name, st in (("chol", s_chol), ("inv", s_inv)):
-            fac = jax.jit(vm(lambda pr, rv, st=st: _admm._factor(pr, rv, st)))
-            F = jax.block_until_ready(fac(prob, rho))
-            t[f"factor_{name}"] = _median_time(lambda: jax.block_until_ready(fac(prob, rho)), args.repeat)
-            chunk = jax.jit(vm(lambda pr, F_, rv, x_, z_, y_, st=st: _admm._chunk(pr, F_, rv, x_, z_, y_, st)))
-            jax.block_until_ready(chunk(prob, F, rho, x, z, y))
-            t[f"chunk_{name}"] = _median_time(lambda: jax.block_until_ready(chunk(prob, F, rho, x, z, y)), args.repeat)
-        check = jax.jit(vm(_admm._residuals))
-        jax.block_until_ready(check(prob, x, z, y))
-        t["check"] = _median_time(lambda: jax.block_until_ready(check(prob, x, z, y)), args.repeat)
+            F = timed(f"factor_{name}", lambda pr, rv, st=st: _admm._factor(pr, rv, st), prob, rho)
+            timed(f"chunk_{name}", lambda *a, st=st: _admm._chunk(*a, st), prob, F, rho, x, z, y)
+        timed("check", _admm._residuals, prob, x, z, y)
         n = q.shape[1]
         _, g, r, k = Ab.shape
         nbytes = iteration_bytes(n, g, r, k, Ad.shape[1], jnp.dtype(dt).itemsize, s_inv.check_every)

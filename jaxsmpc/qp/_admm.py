@@ -193,13 +193,12 @@ def _admm_step(prob, F, rho_vec, x, z, y, ax, px, s: Settings):
         r = -(px + prob["q"]) + _rmv(Ab, Ad, rho_vec * (z - ax) - y)
         d = _kkt_solve(F, r, s)
         xt = x + d
-        zt = _mv(Ab, Ad, xt)
+    else:
+        xt = _kkt_solve(F, s.sigma * x - prob["q"] + _rmv(Ab, Ad, rho_vec * z - y), s)
+    zt = _mv(Ab, Ad, xt)
+    if residual:  # the plain form needs neither carried product
         px = px + s.alpha * (r - s.sigma * d - _rmv(Ab, Ad, rho_vec * (zt - ax)))
         ax = s.alpha * zt + (1.0 - s.alpha) * ax
-    else:  # the plain form needs neither product
-        rhs = s.sigma * x - prob["q"] + _rmv(Ab, Ad, rho_vec * z - y)
-        xt = _kkt_solve(F, rhs, s)
-        zt = _mv(Ab, Ad, xt)
     x_new = s.alpha * xt + (1.0 - s.alpha) * x
     zr = s.alpha * zt + (1.0 - s.alpha) * z
     z_new = jnp.clip(zr + y / rho_vec, prob["l"], prob["u"])
