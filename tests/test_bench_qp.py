@@ -10,9 +10,9 @@ from jaxsmpc.bench import qp as bq
 def test_iteration_bytes_count_the_matrices_an_iteration_reads():
     # HyQ MPC QP: n = 168, 56 groups of 5 rows on 3 variables, 48 dense rows; float32
     a = 56 * 5 * 3 + 48 * 168
-    assert bq.iteration_bytes(168, 56, 5, 3, 48, 4, 10) == 4 * (3 * a + 168 * 168 + 168 * 168 // 10)
-    assert bq.iteration_bytes(168, 56, 5, 3, 48, 8, 10, residual=False) == 8 * (2 * a + 168 * 168)
-    assert bq.iteration_bytes(168, 56, 5, 3, 48, 8, 10, kkt_solver="cholesky", residual=False) == 8 * (
+    assert bq.iteration_bytes(168, 56, 5, 3, 48, 4) == 4 * (3 * a + 2 * 168 * 168)
+    assert bq.iteration_bytes(168, 56, 5, 3, 48, 8, residual=False) == 8 * (2 * a + 168 * 168)
+    assert bq.iteration_bytes(168, 56, 5, 3, 48, 8, kkt_solver="cholesky", residual=False) == 8 * (
         2 * a + 168 * 169)
 
 
@@ -31,6 +31,6 @@ def test_profile_rows_hold_every_part_and_the_bandwidth_they_imply():
     for key in ("setup_ms", "factor_chol_ms", "factor_inv_ms", "chunk_chol_ms", "chunk_inv_ms", "check_ms"):
         assert row[key] > 0.0, key
     # synthetic QP: n = 144, 48 groups of 5 rows on 3 variables, 48 dense rows
-    assert row["iteration_bytes_per_qp"] == bq.iteration_bytes(144, 48, 5, 3, 48, 4, 10)
+    assert row["iteration_bytes_per_qp"] == bq.iteration_bytes(144, 48, 5, 3, 48, 4)
     per_iter_s = row["chunk_inv_ms"] / 1e3 / 10
     assert row["bandwidth_inv"] == pytest.approx(2 * row["iteration_bytes_per_qp"] / per_iter_s)

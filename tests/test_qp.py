@@ -296,9 +296,8 @@ def test_block_rows_match_the_dense_path(hyq_batch):
 
 
 @pytest.mark.parametrize("residual", [True, False])
-def test_chunk_with_carried_products_follows_the_textbook_admm_step(hyq_batch, residual):
-    """`_chunk` carries A x (and in the residual form P x) between steps instead of forming the
-    products; ten of its steps must equal ten OSQP steps computed from scratch (float64)."""
+def test_chunk_follows_the_textbook_admm_step(hyq_batch, residual):
+    """Ten steps of `_chunk` (either form) equal ten OSQP steps computed from scratch (float64)."""
     from jaxsmpc.qp import _admm
 
     P, q, A, l, u = hyq_batch

@@ -530,18 +530,17 @@ def peak_bandwidth(device_kind: str) -> float | None:
     return next((bw for name, bw in PEAK_BANDWIDTH if name.lower() in device_kind.lower()), None)
 
 
-def iteration_bytes(n: int, g: int, r: int, k: int, m_d: int, itemsize: int, check_every: int,
+def iteration_bytes(n: int, g: int, r: int, k: int, m_d: int, itemsize: int,
                     kkt_solver: str = "inverse", residual: bool = True) -> int:
     """Matrix bytes one ADMM iteration reads per QP (vectors left out: they are O(n + m)).
 
-    The step reads A three times (A x̃, and Aᵀ for the right-hand side and, in the residual form,
-    for the carried P x; the plain form twice), the KKT inverse (n²) or the Cholesky factor's
-    triangle (n(n+1)/2, read twice, forward and back), and, in the residual form, P once per
-    chunk of ``check_every`` iterations for the exact P x a chunk starts from.
+    The plain step reads A twice (Aᵀ for the right-hand side, A x̃) and the KKT inverse (n²) or
+    the Cholesky factor's triangle (n(n+1)/2, read twice, forward and back); the residual form
+    (float32) also reads P and A once more for the residuals P x and A x.
     """
     a = g * r * k + m_d * n
     kkt = n * n if kkt_solver == "inverse" else n * (n + 1)
-    return itemsize * ((3 if residual else 2) * a + kkt + (n * n // check_every if residual else 0))
+    return itemsize * ((3 if residual else 2) * a + kkt + (n * n if residual else 0))
 
 
 def run_profile(args, info) -> dict:
@@ -586,7 +585,7 @@ def run_profile(args, info) -> dict:
         timed("check", _admm._residuals, prob, x, z, y)
         n = q.shape[1]
         _, g, r, k = Ab.shape
-        nbytes = iteration_bytes(n, g, r, k, Ad.shape[1], jnp.dtype(dt).itemsize, s_inv.check_every)
+        nbytes = iteration_bytes(n, g, r, k, Ad.shape[1], jnp.dtype(dt).itemsize)
         bw = b * nbytes / (t["chunk_inv"] / s_inv.check_every)
         row = dict(batch=b, problem=desc, **{f"{key}_ms": 1e3 * v for key, v in t.items()},
                    iteration_bytes_per_qp=nbytes, bandwidth_inv=bw,

@@ -67,21 +67,16 @@ def _gram(Ab, Ad, rho):
     return block + _dot("ki,kj->ij", Ad, rho[g * r :, None] * Ad)
 
 
-def _scaled_norms(Ab, Ad, e, d):
-    """Row and column ∞-norms of diag(e) A diag(d), read from the unscaled A (nothing written)."""
+def _row_norms(Ab, Ad):
     g, r, k = Ab.shape
-    ab = jnp.abs(Ab) * d.reshape(g, 1, k)
-    row_b = e[: g * r] * jnp.max(ab, axis=2, initial=0.0).reshape(g * r)
-    col_b = d * jnp.max(e[: g * r].reshape(g, r, 1) * jnp.abs(Ab), axis=1, initial=0.0).reshape(g * k)
-    ed = e[g * r :]
-    row_d = ed * jnp.max(jnp.abs(Ad) * d[None, :], axis=1, initial=0.0)
-    col_d = d * jnp.max(ed[:, None] * jnp.abs(Ad), axis=0, initial=0.0)
-    return jnp.concatenate([row_b, row_d]), jnp.maximum(col_b, col_d)
+    nb = jnp.max(jnp.abs(Ab), axis=2, initial=0.0).reshape(g * r)
+    return jnp.concatenate([nb, jnp.max(jnp.abs(Ad), axis=1, initial=0.0)])
 
 
-def _scaled_col_max(P, d):
-    """max_i |d_i P_ij|, (n,): with c·d_j it is column j's ∞-norm of c·diag(d) P diag(d)."""
-    return jnp.max(d[:, None] * jnp.abs(P), axis=0)
+def _col_norms(Ab, Ad):
+    g, r, k = Ab.shape
+    nb = jnp.max(jnp.abs(Ab), axis=1, initial=0.0).reshape(g * k)
+    return jnp.maximum(nb, jnp.max(jnp.abs(Ad), axis=0, initial=0.0))
 
 
 def _scale_rows_cols(Ab, Ad, e, d):
@@ -124,25 +119,19 @@ def _setup(P, q, Ab, Ad, l, u, s: Settings):
     u = jnp.where(finite, jnp.where(u >= s.infinity, inf, u), 0.0)
     bounds_ok = jnp.all(l <= u)
 
-    # Ruiz passes on the scaling vectors alone: the scaled data c·D P D, D q, E A D are never
-    # formed inside the loop, only their norms, read from P and A (one pass over P per pass).
     def ruiz(_, c):
-        D, E, cs, pmax = c  # pmax = max_i D_i |P_ij| for the current D
-        rows, cols = _scaled_norms(Ab, Ad, E, D)
-        dD = 1.0 / jnp.sqrt(_limit(jnp.maximum(cs * D * pmax, cols)))
-        dE = 1.0 / jnp.sqrt(_limit(rows))
-        D, E = D * dD, E * dE
-        pmax = _scaled_col_max(P, D)
-        gamma = 1.0 / _limit(jnp.maximum(jnp.mean(cs * D * pmax), _inf_norm(cs * D * q)))
-        return D, E, cs * gamma, pmax
+        P_, q_, Ab_, Ad_, D, E, cs = c
+        dD = 1.0 / jnp.sqrt(_limit(jnp.maximum(jnp.max(jnp.abs(P_), axis=0), _col_norms(Ab_, Ad_))))
+        dE = 1.0 / jnp.sqrt(_limit(_row_norms(Ab_, Ad_)))
+        P_ = dD[:, None] * P_ * dD[None, :]
+        q_ = dD * q_
+        Ab_, Ad_ = _scale_rows_cols(Ab_, Ad_, dE, dD)
+        gamma = 1.0 / _limit(jnp.maximum(jnp.mean(jnp.max(jnp.abs(P_), axis=0)), _inf_norm(q_)))
+        return P_ * gamma, q_ * gamma, Ab_, Ad_, D * dD, E * dE, cs * gamma
 
     m = l.shape[0]
-    ones = jnp.ones(n, dt)
-    init = (ones, jnp.ones(m, dt), jnp.ones((), dt), _scaled_col_max(P, ones) if s.scaling else ones)
-    D, E, c, _ = lax.fori_loop(0, s.scaling, ruiz, init)
-    Ps = c * (D[:, None] * P * D[None, :])
-    qs = c * D * q
-    Abs, Ads = _scale_rows_cols(Ab, Ad, E, D)
+    init = (P, q, Ab, Ad, jnp.ones(n, dt), jnp.ones(m, dt), jnp.ones((), dt))
+    Ps, qs, Abs, Ads, D, E, c = lax.fori_loop(0, s.scaling, ruiz, init)
     ls, us = E * l, E * u
     is_free = jnp.isinf(ls) & jnp.isinf(us)
     is_eq = (us - ls) < _RHO_EQ_TOL
@@ -176,34 +165,23 @@ def _residual_rhs(s: Settings, dtype) -> bool:
     return (dtype == jnp.float32) if s.residual_rhs is None else s.residual_rhs
 
 
-def _admm_step(prob, F, rho_vec, x, z, y, ax, px, s: Settings):
-    """Algorithm 1, steps 3-6, for the reduced (x-only) form of the linear system.
-
-    Carried products of the residual form: ``ax`` = A x, since A x_new = α A x̃ + (1 − α) A x
-    needs only A x̃, which step 4 forms anyway, and ``px`` = P x: K = P + σI + AᵀRA, so the step
-    δ = x̃ − x that solves Kδ = r has Pδ = r − σδ − AᵀR(A x̃ − A x), a product with Aᵀ instead of
-    one with P (the HyQ MPC QP's A is 328 × 168, 280 of its rows in 5 × 3 blocks; P is dense).
-    The rounding this adds is damped by |1 − α| (A x) or reset, since ``_chunk`` starts every
-    chunk from exact products (the test checks ten steps against the textbook step).
-    """
+def _admm_step(prob, F, rho_vec, x, z, y, s: Settings):
+    """Algorithm 1, steps 3-6, for the reduced (x-only) form of the linear system."""
     Ab, Ad = prob["Ab"], prob["Ad"]
-    residual = _residual_rhs(s, x.dtype)
-    if residual:
+    if _residual_rhs(s, x.dtype):
         # K(x̃ − x) = −(Px + q + Aᵀy) + Aᵀρ(z − Ax): same step, right-hand side -> 0
-        r = -(px + prob["q"]) + _rmv(Ab, Ad, rho_vec * (z - ax) - y)
-        d = _kkt_solve(F, r, s)
-        xt = x + d
+        Px = _dot("ij,j->i", prob["P"], x)
+        r = -(Px + prob["q"]) + _rmv(Ab, Ad, rho_vec * (z - _mv(Ab, Ad, x)) - y)
+        xt = x + _kkt_solve(F, r, s)
     else:
-        xt = _kkt_solve(F, s.sigma * x - prob["q"] + _rmv(Ab, Ad, rho_vec * z - y), s)
+        rhs = s.sigma * x - prob["q"] + _rmv(Ab, Ad, rho_vec * z - y)
+        xt = _kkt_solve(F, rhs, s)
     zt = _mv(Ab, Ad, xt)
-    if residual:  # the plain form needs neither carried product
-        px = px + s.alpha * (r - s.sigma * d - _rmv(Ab, Ad, rho_vec * (zt - ax)))
-        ax = s.alpha * zt + (1.0 - s.alpha) * ax
     x_new = s.alpha * xt + (1.0 - s.alpha) * x
     zr = s.alpha * zt + (1.0 - s.alpha) * z
     z_new = jnp.clip(zr + y / rho_vec, prob["l"], prob["u"])
     y_new = y + rho_vec * (zr - z_new)
-    return x_new, z_new, y_new, ax, px
+    return x_new, z_new, y_new
 
 
 def _chunk(prob, F, rho_vec, x, z, y, s: Settings):
@@ -212,14 +190,9 @@ def _chunk(prob, F, rho_vec, x, z, y, s: Settings):
     def body(_, c):
         return _admm_step(prob, F, rho_vec, *c, s)
 
-    # exact products at the start of every chunk (only the residual form uses them)
-    if _residual_rhs(s, x.dtype):
-        ax, px = _mv(prob["Ab"], prob["Ad"], x), _dot("ij,j->i", prob["P"], x)
-    else:
-        ax, px = jnp.zeros_like(z), jnp.zeros_like(x)
-    c = lax.fori_loop(0, s.check_every - 1, body, (x, z, y, ax, px))
-    x1, z1, y1, *_ = _admm_step(prob, F, rho_vec, *c, s)
-    return x1, z1, y1, x1 - c[0], y1 - c[2]
+    x, z, y = lax.fori_loop(0, s.check_every - 1, body, (x, z, y))
+    x1, z1, y1 = _admm_step(prob, F, rho_vec, x, z, y, s)
+    return x1, z1, y1, x1 - x, y1 - y
 
 
 def _residuals(prob, x, z, y):

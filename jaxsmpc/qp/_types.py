@@ -71,11 +71,10 @@ class Settings:
     large batches on a GPU.
 
     ``residual_rhs``: solve for the step x̃ − x from the current residuals
-    (−(Px + q + Aᵀy) + Aᵀρ(z − Ax); P x and A x are carried from step to step, which costs one
-    more product with Aᵀ per iteration) instead of for x̃ itself. The right-hand side then
-    shrinks to zero at convergence, so rounding no longer floors the residuals near
-    ε_mach·1e3·ρ‖z‖ (equality rows); None means on for float32 and off for float64, where the
-    plain form is accurate enough.
+    (−(Px + q + Aᵀy) + Aᵀρ(z − Ax), one extra product with P and A per iteration) instead of
+    for x̃ itself. The right-hand side then shrinks to zero at convergence, so rounding no longer
+    floors the residuals near ε_mach·1e3·ρ‖z‖ (equality rows); None means on for float32 and off
+    for float64, where the plain form is accurate enough.
 
     ``adaptive_rho_interval``: iterations between the checks at which ρ may change (Section
     5.2's update interval); 0 means every check (every ``check_every`` iterations). Otherwise a
