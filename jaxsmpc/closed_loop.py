@@ -79,7 +79,12 @@ Q_WALK = (200.0, 200.0, 50.0, 20.0, 20.0, 50.0, 1.0, 1.0, 1.0, 20.0, 20.0, 50.0)
 # CPU trials. The GPU studies in `sweeps/` (thesis.toml, sigma_p.toml) set `FAST_QP`.
 LOOP_QP = qp.Settings(eps_abs=1e-4, eps_rel=1e-4, max_iter=1000, compact_fraction=0.25)
 # LOOP_QP with the inverse KKT, warm ρ and a two-level compacted tail: the fastest measured on a GPU.
-FAST_QP = dataclasses.replace(LOOP_QP, kkt_solver="inverse", warm_rho=True, compact_levels=2)
+# refactor_fraction 1/8: a check where at most an eighth of the batch changes ρ (with warm ρ, about
+# 4 % of the running elements per check on the pallet course) factorises only those, not the whole
+# batch; the iterates are the same (bit-identical on the CPU), only the factorisation work moves:
+# 6-12 % less loop time on the 2-core CPU (float32, batch 96, 1 s; issue 7's notes).
+FAST_QP = dataclasses.replace(LOOP_QP, kkt_solver="inverse", warm_rho=True, compact_levels=2,
+                              refactor_fraction=0.125)
 
 
 # Friction coefficient of the closed loop's MPC: 0.4, below eq 50's μ = 0.7 and the simulated

@@ -20,8 +20,8 @@ def test_overrides_are_typed_by_the_field():
 
 def test_overrides_of_a_named_base():
     assert parse_qp_spec("fast") == cl.FAST_QP
-    s = parse_qp_spec("fast,refactor_fraction=0.125")
-    assert s.refactor_fraction == 0.125
+    s = parse_qp_spec("fast,refactor_fraction=1")
+    assert s.refactor_fraction == 1.0 and cl.FAST_QP.refactor_fraction == 0.125
     assert (s.kkt_solver, s.warm_rho, s.compact_levels) == (cl.FAST_QP.kkt_solver, True, cl.FAST_QP.compact_levels)
     assert parse_qp_spec("loop,max_iter=300").max_iter == 300
     assert parse_qp_spec("loop,max_iter=300").kkt_solver == cl.LOOP_QP.kkt_solver

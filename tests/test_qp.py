@@ -222,25 +222,27 @@ def test_warm_start_cuts_iterations(random_batch):
     assert np.all(np.asarray(r.status) == Status.SOLVED)
 
 
-def test_refactor_fraction_bounds_the_factorisations_per_check_and_still_solves():
-    """refactor_fraction < 1: at most ⌈f·B⌉ elements take a new ρ per check, the others wait; the
-    solutions are the same QPs' (to the tolerance); 1.0 (the default) lets every element change."""
+def test_refactor_fraction_moves_work_but_not_the_iterates():
+    """refactor_fraction < 1: a check where at most ⌈f·B⌉ elements change ρ factorises only those
+    (gathered), one with more the whole batch; every change takes effect at its check, so every
+    output is bit-identical to f = 1 (the default), for caps that some checks exceed and some not."""
     P, q, A, l, u = hyq_like_batch(jax.random.key(1), 8)
     s = Settings(eps_abs=1e-6, eps_rel=1e-6)
     full = solve(P, q, A, l, u, settings=s)
-    one = solve(P, q, A, l, u, settings=Settings(eps_abs=1e-6, eps_rel=1e-6, refactor_fraction=1 / 8))
     tight = solve(P, q, A, l, u, settings=TIGHT)
-    for r in (full, one):
-        assert np.all(np.asarray(r.status) == Status.SOLVED)
-        np.testing.assert_allclose(r.objective, tight.objective, rtol=1e-5)
-    # the unbounded run changed ρ for several elements at one check at least
-    changes_full = np.asarray(full.refactorizations) - 1
-    assert changes_full.sum() > 0
-    # one element per check at most: every ρ change of the bounded run had a check of its own
-    checks = int(np.max(one.iterations)) // s.check_every
-    changes = int(np.sum(np.asarray(one.refactorizations) - 1))
-    assert 0 < changes <= checks
-    assert not np.array_equal(np.asarray(one.iterations), np.asarray(full.iterations))
+    assert np.all(np.asarray(full.status) == Status.SOLVED)
+    np.testing.assert_allclose(full.objective, tight.objective, rtol=1e-5)
+    # every element changed ρ at least once (27 changes in all when written)
+    assert np.all(np.asarray(full.refactorizations) > 1)
+    for f in (1 / 8, 1 / 4, 1 / 2):
+        r = solve(P, q, A, l, u, settings=dataclasses.replace(s, refactor_fraction=f))
+        for a, b in zip(r, full):
+            np.testing.assert_array_equal(a, b)
+    # the same with a compacted tail (each loop's own cap), as in closed_loop.FAST_QP
+    sc = dataclasses.replace(s, compact_fraction=0.5, compact_levels=2)
+    for a, b in zip(solve(P, q, A, l, u, settings=dataclasses.replace(sc, refactor_fraction=1 / 4)),
+                    solve(P, q, A, l, u, settings=sc)):
+        np.testing.assert_array_equal(a, b)
     # adaptive_rho_interval: ρ changes only at multiples of it, so per element at most one a period
     lazy = solve(P, q, A, l, u, settings=Settings(eps_abs=1e-6, eps_rel=1e-6, adaptive_rho_interval=100))
     assert np.all(np.asarray(lazy.status) == Status.SOLVED)

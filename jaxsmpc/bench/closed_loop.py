@@ -35,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="MPC QP settings to compare, side by side: 'loop' (closed_loop.LOOP_QP), 'fast' "
                              "(closed_loop.FAST_QP), comma-separated jaxsmpc.qp.Settings overrides of LOOP_QP, e.g. "
                              "kkt_solver=inverse,scaling=1,rho=0.01,max_iter=300, or overrides of one of the two "
-                             "named first, e.g. fast,refactor_fraction=0.125")
+                             "named first, e.g. fast,refactor_fraction=1")
     parser.add_argument("--json", metavar="FILE", default=None, help="also write the figures as JSON")
 
 

@@ -294,8 +294,6 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
     def cond(st):
         return (st["it"] < s.max_iter) & ~jnp.all(st["done"])
 
-    k_refactor = max(1, min(B, math.ceil(s.refactor_fraction * B)))  # of the whole batch
-
     def body(prob, st):
         B = st["rho"].shape[0]  # the whole batch or its compacted tail
         done = st["done"]
@@ -348,25 +346,25 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
             )
             if s.adaptive_rho_interval > s.check_every:
                 change = change & (it % s.adaptive_rho_interval == 0)
-            # Factorise only the elements whose ρ changes (jnp.where keeps the others' factors).
-            # With k < B, gather up to k of them (lowest index first), factorise those, scatter
-            # back: the others keep their ρ until a later check.
-            k = min(B, k_refactor)
-            if k < B:
+            rho = jnp.where(change, rho_new, rho)
+            # A check where some elements change ρ factorises them: at most k of them (k < B, from
+            # refactor_fraction) gathered into a batch of k, more the whole batch. Either way every
+            # change takes effect now, so the iterates do not depend on refactor_fraction.
+            k = max(1, math.ceil(s.refactor_fraction * B))
+            n_change = jnp.sum(change)
+
+            def whole(args):
+                # every element factorised; jnp.where keeps the unchanged elements' factors
+                rho_vec, F = args
+                rv = vm(lambda pr, r: _rho_vec(pr, r, s))(prob, rho)
+                Fn = vm(lambda pr, r: _factor(pr, r, s))(prob, rv)
+                return jnp.where(change[:, None], rv, rho_vec), jnp.where(change[:, None, None], Fn, F)
+
+            def part(args):
+                # the (at most k) changing elements gathered, factorised and scattered back
+                rho_vec, F = args
                 idx = jnp.argsort(~change, stable=True)[:k]
                 take = change[idx]
-                change = jnp.zeros_like(change).at[idx].set(take)
-            rho = jnp.where(change, rho_new, rho)
-
-            def refactor(args):
-                rho_vec, F = args
-                if k == B:
-                    rv = vm(lambda pr, r: _rho_vec(pr, r, s))(prob, rho)
-                    Fn = vm(lambda pr, r: _factor(pr, r, s))(prob, rv)
-                    return (
-                        jnp.where(change[:, None], rv, rho_vec),
-                        jnp.where(change[:, None, None], Fn, F),
-                    )
                 sub = jax.tree.map(lambda a: a[idx], prob)
                 rv = vm(lambda pr, r: _rho_vec(pr, r, s))(sub, rho[idx])
                 Fn = vm(lambda pr, r: _factor(pr, r, s))(sub, rv)
@@ -375,7 +373,11 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
                     F.at[idx].set(jnp.where(take[:, None, None], Fn, F[idx])),
                 )
 
-            rho_vec, F = lax.cond(jnp.any(change), refactor, lambda a: a, (rho_vec, F))
+            if k < B:
+                branch = jnp.where(n_change == 0, 0, jnp.where(n_change <= k, 1, 2))
+                rho_vec, F = lax.switch(branch, [lambda a: a, part, whole], (rho_vec, F))
+            else:
+                rho_vec, F = lax.cond(n_change > 0, whole, lambda a: a, (rho_vec, F))
             nfact = nfact + change.astype(jnp.int32)
         return dict(upd, done=done_new, rho=rho, rho_vec=rho_vec, F=F, nfact=nfact, it=it)
 

@@ -82,13 +82,15 @@ class Settings:
     on a small GPU batch, where each batched factorisation costs about the same whatever the
     batch, a longer interval bounds the number of factorisations per solve.
 
-    ``refactor_fraction``: the largest share of a batch refactorised at one check. With 1.0 (the
+    ``refactor_fraction``: how many elements a check factorises when some change ρ. With 1.0 (the
     default) a check where any element changes ρ (Section 5.2) factorises the whole batch and
-    keeps the new factors of the changed elements. Below 1, at most ⌈refactor_fraction·B⌉ changing
-    elements are gathered and factorised, lowest index first; the others keep their ρ and ask
-    again at the next check. That bounds the factorisation work per check (suspected of making
-    the MPC solve slow on large GPU batches; not yet measured apart there) at the cost of
-    iterations (measured on a CPU in the README).
+    keeps the new factors of the changed elements. Below 1, a check where at most
+    k = ⌈refactor_fraction·B⌉ elements change gathers those into a batch of k, factorises it and
+    scatters the factors back; a check with more changes factorises the whole batch as with 1.0.
+    Every change takes effect at its check either way, so the iterates (and the solution) are the
+    same for every value: it only moves work. It pays where a whole-batch factorisation costs
+    about B times one (the CPU, a large GPU batch) and few elements change ρ per check (warm ρ);
+    B is the size of the loop running (a compacted tail has its own k).
 
     ``warm_rho``: start from the ρ of a warm start given as (x, y, z, ρ) (per element, the scaled
     problem's ρ as in `Solution.rho`; non-finite or non-positive entries fall back to ``rho``)
