@@ -175,7 +175,7 @@ def test_mixed_batch_keeps_each_problem_its_own_outcome():
 def test_compacted_tail_gives_the_same_iterates():
     """compact_fraction < 1: once at most ⌈f·B⌉ elements run, they iterate on alone as a smaller
     batch (a second while loop); every output is bit-identical to the one-loop solve, also with
-    refactor_fraction (whose cap then applies to the smaller batch) and warm ρ."""
+    refactor_fraction (whose share then applies to the smaller batch) and warm ρ."""
     P, q, A, l, u = hyq_like_batch(jax.random.key(2), 8)
     s = Settings(eps_abs=1e-6, eps_rel=1e-6)
     full = solve(P, q, A, l, u, settings=s)

@@ -260,6 +260,12 @@ def _dual_infeasible(prob, dx, s: Settings):
 def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
     """All arguments carry one leading batch axis B (``rho0``: (B,) starting ρ, or None)."""
     vm = jax.vmap
+
+    def factorise(pr, rho):
+        """Per-row ρ and KKT factors of a batch of problems at scalar ρ (B,)."""
+        rv = vm(lambda p_, r: _rho_vec(p_, r, s))(pr, rho)
+        return rv, vm(lambda p_, r: _factor(p_, r, s))(pr, rv)
+
     prob, finite, bounds_ok = vm(lambda *a: _setup(*a, s))(P, q, Ab, Ad, l, u)
     dt = q.dtype
     B = q.shape[0]
@@ -277,8 +283,7 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
     if rho0 is not None:
         ok0 = jnp.isfinite(rho0) & (rho0 > 0)
         rho = jnp.where(ok0, jnp.clip(jnp.where(ok0, rho0, s.rho), s.rho_min, s.rho_max), rho).astype(dt)
-    rho_vec = vm(lambda pr, r: _rho_vec(pr, r, s))(prob, rho)
-    F = vm(lambda pr, rv: _factor(pr, rv, s))(prob, rho_vec)
+    rho_vec, F = factorise(prob, rho)
 
     status0 = jnp.where(
         ~finite, Status.NON_FINITE, jnp.where(~bounds_ok, Status.PRIMAL_INFEASIBLE, Status.UNSOLVED)
@@ -356,8 +361,7 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
             def whole(args):
                 # every element factorised; jnp.where keeps the unchanged elements' factors
                 rho_vec, F = args
-                rv = vm(lambda pr, r: _rho_vec(pr, r, s))(prob, rho)
-                Fn = vm(lambda pr, r: _factor(pr, r, s))(prob, rv)
+                rv, Fn = factorise(prob, rho)
                 return jnp.where(change[:, None], rv, rho_vec), jnp.where(change[:, None, None], Fn, F)
 
             def part(args):
@@ -365,9 +369,7 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
                 rho_vec, F = args
                 idx = jnp.argsort(~change, stable=True)[:k]
                 take = change[idx]
-                sub = jax.tree.map(lambda a: a[idx], prob)
-                rv = vm(lambda pr, r: _rho_vec(pr, r, s))(sub, rho[idx])
-                Fn = vm(lambda pr, r: _factor(pr, r, s))(sub, rv)
+                rv, Fn = factorise(jax.tree.map(lambda a: a[idx], prob), rho[idx])
                 return (
                     rho_vec.at[idx].set(jnp.where(take[:, None], rv, rho_vec[idx])),
                     F.at[idx].set(jnp.where(take[:, None, None], Fn, F[idx])),
