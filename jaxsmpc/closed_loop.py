@@ -397,15 +397,21 @@ def _stance_wbc(cfg: LoopConfig, m, data, grf, ctl: _LegControl, wbc):
     return jnp.where(use, out.tau, ctl.tau), wbc & out.fallback
 
 
-def _physics(cfg: LoopConfig, m, carry: Carry, tau, ctl: _LegControl) -> Carry:
+def _physics(cfg: LoopConfig, m, carry: Carry, tau, ctl: _LegControl) -> tuple[Carry, jax.Array]:
     """The physics substeps of one leg-control step of one trial under torques ``tau`` (12,); the
-    step's per-leg state (lift-off points, touchdown latch) comes from ``ctl``."""
+    step's per-leg state (lift-off points, touchdown latch) comes from ``ctl``. Also returns (5,)
+    bool: the trunk / each shin penetrated the terrain at the start of some substep
+    (`sim.non_foot_contacts`; the capsules do not collide, so a touch is caught where it happens)."""
 
-    def physics(dd, _):
-        return sim.step(m, dd, tau), None
+    def physics(state, _):
+        dd, hit = state
+        dd = sim.step(m, dd, tau)  # its derived poses are those at the substep's start
+        return (dd, hit | sim.non_foot_contacts(m, dd)), None
 
-    d, _ = jax.lax.scan(physics, carry.data, None, length=cfg.physics_substeps)
-    return carry._replace(data=d, t=carry.t + 1.0 / cfg.leg_rate, liftoff=ctl.liftoff, touched=ctl.touched, air=ctl.air)
+    hit0 = jnp.zeros(len(hyq.NON_FOOT_GEOMS), bool)
+    (d, hit), _ = jax.lax.scan(physics, (carry.data, hit0), None, length=cfg.physics_substeps)
+    carry = carry._replace(data=d, t=carry.t + 1.0 / cfg.leg_rate, liftoff=ctl.liftoff, touched=ctl.touched, air=ctl.air)
+    return carry, hit
 
 
 class _Plan(NamedTuple):
@@ -596,21 +602,23 @@ def _program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = Fals
         c = carry._replace(target=plan.target, plane=plan.plane, apex=plan.apex, grf=grf, plan=new_plan, warm=warm, key=plan.key)
 
         def leg(state, _):
-            cc, n_fail = state
+            cc, n_fail, hit = state
             ctl = jax.vmap(lambda x, ph: _leg_control(cfg, geom, m, x, ph))(cc, trial.start_phase)
             tau, failed = ctl.tau, jnp.zeros_like(trial.wbc)
             if cfg.trunk_controller:  # the QP runs only in leg steps where some trial uses it
                 tau, failed = jax.lax.cond(jnp.any(trial.wbc), lambda: _stance_wbc(cfg, m, cc.data, cc.grf, ctl, trial.wbc),
                                            lambda: (tau, failed))  # fmt: skip
-            cc = jax.vmap(lambda x, t, k: _physics(cfg, m, x, t, k))(cc, tau, ctl)
+            cc, touched = jax.vmap(lambda x, t, k: _physics(cfg, m, x, t, k))(cc, tau, ctl)
             trace = None
             if diagnostics:
                 trace = dict(feet=jax.vmap(lambda dd: sim.observe(m, dd).feet)(cc.data),
                              force=jax.vmap(lambda dd: sim.foot_forces(m, dd))(cc.data), loaded=ctl.stance, tau=tau)
-            return (cc, n_fail + failed.astype(jnp.int32)), trace
+            return (cc, n_fail + failed.astype(jnp.int32), hit | touched), trace
 
-        (c, tc_fail), trace = jax.lax.scan(leg, (c, jnp.zeros(trial.wbc.shape, jnp.int32)), None, length=cfg.leg_steps)
-        nonfoot_geoms = jax.vmap(lambda dd: sim.non_foot_contacts(m, dd))(c.data)
+        start = (c, jnp.zeros(trial.wbc.shape, jnp.int32), jnp.zeros((*trial.wbc.shape, len(hyq.NON_FOOT_GEOMS)), bool))
+        (c, tc_fail, nonfoot_geoms), trace = jax.lax.scan(leg, start, None, length=cfg.leg_steps)
+        # a trunk/shin touch at any substep of the tick, or at its end pose
+        nonfoot_geoms = nonfoot_geoms | jax.vmap(lambda dd: sim.non_foot_contacts(m, sim.refresh(m, dd)))(c.data)
         nonfoot = jnp.any(nonfoot_geoms, axis=1)
         fin, oc = jax.vmap(lambda cc, nf: _outcome(cfg, terrain, goal_x, cc, nf))(c, nonfoot | plan.nonfoot)
         c = c._replace(omega_pred=out.omega_pred, ref_pred=plan.x_ref[:, 0])

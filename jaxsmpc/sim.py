@@ -18,7 +18,9 @@ state at the start of that step. The accessors that read ``qpos``/``qvel`` (base
 joints) are always current; `foot_positions`, `com_position`, `com_velocity` read the derived
 fields as they are (one physics step old after `step`); `observe` recomputes kinematics at the
 current state first (cheap: no collision, no solver) and returns everything current, except the
-contact flags, which come from the collision pass of the last step.
+foot contact flags, which come from the collision pass of the last step. The trunk and shin
+capsules only detect falls: they are checked against the terrain geometry (`non_foot_clearance`),
+not collided.
 
 Physics settings (`SimConfig`) were chosen by measurement; see sims/hyq/README.md.
 """
@@ -352,9 +354,79 @@ def foot_forces(m: mjx.Model, d: mjx.Data) -> jax.Array:
     return jnp.einsum("fc,cj->fj", on_foot * valid[None, :], world)
 
 
+# golden-section steps of the search along a capsule's axis: the bracket shrinks to 0.618^24 ≈
+# 1e-5 of the segment (3 µm on a 0.3 m shin), far below any contact depth that matters
+_GOLDEN_STEPS = 24
+_INV_PHI = (np.sqrt(5.0) - 1.0) / 2.0
+
+
+def _terrain_geom_ids(m) -> tuple[np.ndarray, np.ndarray]:
+    """(plane ids, box ids) of the terrain: the geoms that robot geoms collide with (conaffinity
+    set). Static (read from the model's numpy tables at trace time)."""
+    types = np.asarray(m.geom_type)
+    terrain = np.flatnonzero(np.asarray(m.geom_conaffinity) != 0)
+    planes = terrain[types[terrain] == mujoco.mjtGeom.mjGEOM_PLANE]
+    boxes = terrain[types[terrain] == mujoco.mjtGeom.mjGEOM_BOX]
+    other = sorted(set(terrain.tolist()) - set(planes.tolist()) - set(boxes.tolist()))
+    if other:
+        names = [mjx.id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(i)) for i in other]
+        raise ValueError(f"terrain geoms {names}: the fall detectors handle planes and boxes only")
+    return planes, boxes
+
+
+def non_foot_clearance(m: mjx.Model, d: mjx.Data) -> jax.Array:
+    """(5,) signed distance [m] from the surface of each fall-detector capsule (trunk, then the
+    shins LF, RF, LH, RH) to the terrain, at the poses of d's derived fields (as `foot_positions`):
+    negative where the capsule penetrates a terrain solid.
+
+    The capsules do not collide in the simulation (contype 0): only the feet do (SPEC.md), and a
+    trunk or shin contact ends the trial anyway. Computed exactly instead: the signed distance of a
+    point to a plane (its normal's side) or a box (local-frame |p| - h), which is convex along a
+    segment, minimised over the capsule's axis by golden-section search, minus the radius. That is
+    the distance MuJoCo's capsule-plane and capsule-box collisions report (a test compares them).
+    """
+    ids = non_foot_geom_ids(m)
+    pos = d.geom_xpos[ids]  # (5, 3)
+    axis = d.geom_xmat[ids][:, :, 2] * m.geom_size[ids][:, 1:2]  # (5, 3) half axis (capsule local z)
+    radius = m.geom_size[ids][:, 0]
+    a, b = pos - axis, pos + axis  # segment ends
+    planes, boxes = _terrain_geom_ids(m)
+    best = jnp.full(radius.shape, jnp.inf, pos.dtype)
+    for g in planes:  # linear along the segment: the lower end is the closest point
+        n, o = d.geom_xmat[g][:, 2], d.geom_xpos[g]
+        best = jnp.minimum(best, jnp.minimum((a - o) @ n, (b - o) @ n))
+    if boxes.size:
+        rot = d.geom_xmat[boxes]  # (K, 3, 3) box frame in world
+        centre, half = d.geom_xpos[boxes], m.geom_size[boxes]  # (K, 3)
+        # both ends in each box's frame: (5, K, 3)
+        la = jnp.einsum("kji,ckj->cki", rot, a[:, None, :] - centre[None])
+        lb = jnp.einsum("kji,ckj->cki", rot, b[:, None, :] - centre[None])
+
+        def sdf(t):  # (5, K) box signed distance at the point a + t (b - a) of each segment
+            q = jnp.abs(la + t[..., None] * (lb - la)) - half[None]
+            outside = jnp.linalg.norm(jnp.maximum(q, 0.0), axis=-1)
+            return outside + jnp.minimum(jnp.max(q, axis=-1), 0.0)
+
+        # golden-section search, one new point per step (the other is the previous step's)
+        lo, hi = jnp.zeros(la.shape[:2], pos.dtype), jnp.ones(la.shape[:2], pos.dtype)
+        t1, t2 = hi - _INV_PHI, lo + _INV_PHI
+        f1, f2 = sdf(t1), sdf(t2)
+        for _ in range(_GOLDEN_STEPS):
+            left = f1 <= f2  # the minimum of a convex function lies left of t2
+            lo, hi = jnp.where(left, lo, t1), jnp.where(left, t2, hi)
+            t_new = jnp.where(left, hi - _INV_PHI * (hi - lo), lo + _INV_PHI * (hi - lo))
+            f_new = sdf(t_new)
+            t1, f1, t2, f2 = (jnp.where(left, t_new, t2), jnp.where(left, f_new, f2),
+                              jnp.where(left, t1, t_new), jnp.where(left, f1, f_new))  # fmt: skip
+        ends = jnp.minimum(sdf(jnp.zeros_like(lo)), sdf(jnp.ones_like(lo)))
+        best = jnp.minimum(best, jnp.min(jnp.minimum(jnp.minimum(f1, f2), ends), axis=1))
+    return best - radius
+
+
 def non_foot_contacts(m: mjx.Model, d: mjx.Data) -> jax.Array:
-    """(5,) bool: the trunk and each shin (LF, RF, LH, RH) touches the terrain."""
-    return _geom_in_contact(m, d, non_foot_geom_ids(m))
+    """(5,) bool: the trunk and each shin (LF, RF, LH, RH) penetrates the terrain
+    (`non_foot_clearance` < 0)."""
+    return non_foot_clearance(m, d) < 0.0
 
 
 def non_foot_contact(m: mjx.Model, d: mjx.Data) -> jax.Array:
@@ -384,7 +456,7 @@ class State(NamedTuple):
     qd: jax.Array  # (12,) joint velocities
     feet: jax.Array  # (4, 3) foot sphere centres
     foot_contact: jax.Array  # (4,) bool, from the last step's collision pass
-    non_foot_contact: jax.Array  # () bool, from the last step's collision pass
+    non_foot_contact: jax.Array  # () bool, trunk or shin penetrates the terrain (current pose)
 
 
 def observe(m: mjx.Model, d: mjx.Data) -> State:
@@ -402,7 +474,7 @@ def observe(m: mjx.Model, d: mjx.Data) -> State:
         qd=joint_velocities(d),
         feet=foot_positions(m, r),
         foot_contact=foot_contacts(m, d),
-        non_foot_contact=non_foot_contact(m, d),
+        non_foot_contact=non_foot_contact(m, r),
     )
 
 

@@ -182,11 +182,15 @@ def test_standing_pose_from_srdf(model):
 def test_collision_geoms(model):
     colliding = [i for i in range(model.ngeom) if model.geom_contype[i] or model.geom_conaffinity[i]]
     names = sorted(model.geom(i).name for i in colliding)
-    assert names == sorted([*C.FOOT_GEOMS, *C.NON_FOOT_GEOMS])
+    assert names == sorted(C.FOOT_GEOMS)  # only the feet collide
     for i in colliding:
         # robot geoms never collide with each other: contype 1, conaffinity 0
         assert model.geom_contype[i] == 1 and model.geom_conaffinity[i] == 0
-        assert int(model.geom_type[i]) in (mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_CAPSULE)
+        assert int(model.geom_type[i]) == mujoco.mjtGeom.mjGEOM_SPHERE
+    for name in C.NON_FOOT_GEOMS:  # fall detectors: capsules checked by geometry, never collided
+        g = model.geom(name)
+        assert int(g.type[0]) == mujoco.mjtGeom.mjGEOM_CAPSULE
+        assert model.geom_contype[g.id] == 0 and model.geom_conaffinity[g.id] == 0
     for name in C.FOOT_GEOMS:
         g = model.geom(name)
         assert int(g.type[0]) == mujoco.mjtGeom.mjGEOM_SPHERE and g.size[0] == C.FOOT_RADIUS

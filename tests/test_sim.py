@@ -60,10 +60,10 @@ def test_load_applies_config_and_keeps_contacts_few(pallets):
     assert raw.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL and raw.opt.impratio == default.impratio
     np.testing.assert_allclose(raw.geom_solref, np.broadcast_to(default.contact_solref, raw.geom_solref.shape))
     np.testing.assert_allclose(raw.geom_solimp, np.broadcast_to(default.contact_solimp, raw.geom_solimp.shape))
-    # every candidate contact pairs one robot geom with one terrain geom; no self-collision
+    # every candidate contact pairs one foot with one terrain geom: the trunk and shin capsules do
+    # not collide (sim.non_foot_clearance checks them), the robot never collides with itself
     mj, m, _ = pallets
-    d = mujoco.MjData(mj)
-    robot = {mj.geom(n).id for n in (*C.FOOT_GEOMS, *C.NON_FOOT_GEOMS)}
+    robot = {mj.geom(n).id for n in C.FOOT_GEOMS}
     terrain = {mj.geom("ground").id} | {mj.geom(f"pallet{i}").id for i in range(3)}
     from mujoco.mjx._src import collision_driver
 
@@ -71,7 +71,7 @@ def test_load_applies_config_and_keeps_contacts_few(pallets):
     assert len(pairs) == len(robot) * len(terrain)
     for g1, g2, _ in pairs:
         assert len({g1, g2} & robot) == 1 and len({g1, g2} & terrain) == 1
-    assert mjx_ncon(m) <= 56
+    assert mjx_ncon(m) == 16  # one contact per foot and terrain geom
 
 
 def mjx_ncon(m):
@@ -119,6 +119,64 @@ def test_step_does_not_recompile_and_contacts_are_feet(pallets, reset3, jit_step
     low = d.replace(qpos=d.qpos.at[:, 2].set(0.05))
     low = jit_step(m, low, tau)
     assert bool(jax.vmap(sim.non_foot_contact, in_axes=(None, 0))(m, low).all())
+    assert bool(jit_observe(m, low).non_foot_contact.all())
+
+
+def test_non_foot_clearance_is_mujocos_capsule_distance(pallets):
+    """The fall detectors' analytic distance to the terrain against MuJoCo C's capsule-plane and
+    capsule-box collisions, with the capsules made to collide and a wide margin so that MuJoCo
+    reports the distance of every nearby pair: random trunk poses and joint angles over the
+    pallets, touching or not."""
+    mj, m, _ = pallets
+    spec = mujoco.MjSpec.from_file(str(C.model_path("pallets")))  # compiled anew: the broad
+    for n in C.NON_FOOT_GEOMS:  # phase's bounding volumes only hold the geoms that collide
+        spec.geom(n).contype, spec.geom(n).margin = 1, 0.3
+    for n in C.FOOT_GEOMS:
+        spec.geom(n).contype = 0
+    ref = spec.compile()
+    caps = [ref.geom(n).id for n in C.NON_FOOT_GEOMS]
+    rd = mujoco.MjData(ref)
+    rng = np.random.default_rng(0)
+    qs = []
+    for _ in range(120):
+        q = np.zeros(19)
+        q[:3] = rng.uniform(0.5, 5.0), rng.uniform(-0.6, 0.6), rng.uniform(0.05, 0.6)
+        mujoco.mju_euler2Quat(q[3:7], rng.normal(0.0, 0.4, 3), "xyz")
+        q[7:] = C.STAND_JOINT_POSE + rng.normal(0.0, 0.5, 12)
+        qs.append(q)
+    qs = np.array(qs)
+    dtype = m.opt.timestep.dtype
+    ours = jax.jit(jax.vmap(lambda q: sim.non_foot_clearance(m, sim.refresh(m, mjx_data(m).replace(qpos=q)))))(
+        jnp.asarray(qs, dtype))
+    ours = np.asarray(ours)
+    theirs = np.full(ours.shape, np.inf)
+    for i, q in enumerate(qs):
+        rd.qpos[:] = q
+        mujoco.mj_forward(ref, rd)
+        n = rd.ncon
+        g1, g2, dist = rd.contact.geom1[:n], rd.contact.geom2[:n], rd.contact.dist[:n]
+        for j, g in enumerate(caps):
+            sel = (g1 == g) | (g2 == g)
+            if sel.any():
+                theirs[i, j] = dist[sel].min()
+    near = theirs < 0.25
+    assert near.sum() > 100 and (theirs < 0).sum() > 40  # both sides of contact are exercised
+    # touching or not: the same answer everywhere
+    np.testing.assert_array_equal(ours[near] < 0, theirs[near] < 0)
+    # apart: the same distance (touching, MuJoCo's capsule-box depth is its own estimate, not the
+    # signed distance, so only the sign is compared there)
+    apart = near & (theirs >= 0)
+    assert apart.sum() > 60
+    tol = 1e-9 if dtype == np.float64 else 2e-5
+    np.testing.assert_allclose(ours[apart], theirs[apart], atol=tol)
+    # far from everything: no contact (MuJoCo reports none within the margin)
+    assert (ours[~near] > 0.2).all()
+
+
+def mjx_data(m):
+    from mujoco import mjx
+
+    return mjx.make_data(m)
 
 
 def test_accessors_against_mujoco_c(pallets, jit_observe):

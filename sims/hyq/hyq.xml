@@ -4,9 +4,11 @@
      Frames are the URDF's: every body sits in its joint's URDF origin (euler = URDF rpy, which is
      MuJoCo's extrinsic "XYZ" sequence), every joint turns about its local z axis, and the inertials
      are the URDF's link inertials (fullinertia = ixx iyy izz ixy ixz iyz).
-     Collision: foot spheres (condim 3) and, to detect falls, a trunk capsule and one capsule per
-     shin (condim 1). Robot geoms have contype 1 / conaffinity 0 and terrain geoms contype 0 /
-     conaffinity 1, so the robot never collides with itself. All other geoms are visual only. -->
+     Collision: foot spheres (condim 3) only. Feet have contype 1 / conaffinity 0 and terrain
+     geoms contype 0 / conaffinity 1, so the robot never collides with itself. The trunk capsule
+     and one capsule per shin (class "bumper") detect falls: they do not collide, and
+     jaxsmpc.sim.non_foot_clearance measures their distance to the terrain. All other geoms are
+     visual only. -->
 <mujoco model="hyq">
   <compiler angle="radian" eulerseq="XYZ" autolimits="true"/>
 
@@ -28,7 +30,7 @@
             friction="1.0 0.005 0.0001" density="0" rgba="0.05 0.05 0.05 1"/>
     </default>
     <default class="bumper">
-      <geom contype="1" conaffinity="0" condim="1" group="3" density="0" rgba="0.8 0.3 0.2 0.4"/>
+      <geom contype="0" conaffinity="0" condim="1" group="3" density="0" rgba="0.8 0.3 0.2 0.4"/>
     </default>
   </default>
 
