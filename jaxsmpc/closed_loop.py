@@ -426,7 +426,6 @@ class _Plan(NamedTuple):
     omega: jax.Array
     pos: jax.Array
     vel: jax.Array
-    nonfoot: jax.Array
     key: jax.Array
     plane: jax.Array
 
@@ -505,7 +504,7 @@ def _plan(cfg: LoopConfig, geom, static: _Static, m, terrain, carry: Carry, spee
     apex = _apex(cfg, height, p0, target.at[:, 2].add(hyq.FOOT_RADIUS))
     apex = jnp.where(keep, carry.apex, apex)
     return _Plan(x0, x_ref, theta_ref, contact, feet_rel, target, apex, obs.theta, obs.omega, obs.com_pos,
-                 obs.com_vel, obs.non_foot_contact, key, plane)
+                 obs.com_vel, key, plane)
 
 
 def _outcome(cfg: LoopConfig, terrain, goal_x, carry: Carry, nonfoot):
@@ -544,7 +543,7 @@ class Diagnostics(NamedTuple):
     foot_contact: jax.Array  # (B, T, 4) bool measured foot contact at the tick
     qpos: jax.Array  # (B, T, 19) MuJoCo qpos (for rendering)
     qvel: jax.Array  # (B, T, 18) MuJoCo qvel (with qpos, the state a tick's plan starts from)
-    nonfoot: jax.Array  # (B, T, 5) bool trunk / LF, RF, LH, RH shin touching the terrain at the tick's end
+    nonfoot: jax.Array  # (B, T, 5) bool trunk / LF, RF, LH, RH shin touched the terrain in the tick
     qpos_end: jax.Array  # (B, T, 19) MuJoCo qpos at the tick's end (where a fall is detected)
     foot_force_end: jax.Array  # (B, T, 4, 3) world contact force on each foot in the tick's last physics step
     # at every leg-control step (L = leg steps per tick), sampled after its physics substeps:
@@ -617,10 +616,11 @@ def _program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = Fals
 
         start = (c, jnp.zeros(trial.wbc.shape, jnp.int32), jnp.zeros((*trial.wbc.shape, len(hyq.NON_FOOT_GEOMS)), bool))
         (c, tc_fail, nonfoot_geoms), trace = jax.lax.scan(leg, start, None, length=cfg.leg_steps)
-        # a trunk/shin touch at any substep of the tick, or at its end pose
+        # a trunk/shin touch at any substep of the tick, or at its end pose (the tick's start pose
+        # was the previous tick's end, and a trial's first pose is checked by its first substep)
         nonfoot_geoms = nonfoot_geoms | jax.vmap(lambda dd: sim.non_foot_contacts(m, sim.refresh(m, dd)))(c.data)
         nonfoot = jnp.any(nonfoot_geoms, axis=1)
-        fin, oc = jax.vmap(lambda cc, nf: _outcome(cfg, terrain, goal_x, cc, nf))(c, nonfoot | plan.nonfoot)
+        fin, oc = jax.vmap(lambda cc, nf: _outcome(cfg, terrain, goal_x, cc, nf))(c, nonfoot)
         c = c._replace(omega_pred=out.omega_pred, ref_pred=plan.x_ref[:, 0])
         newly = fin & ~carry.done
         c = c._replace(done=carry.done | fin, outcome=jnp.where(newly, oc, carry.outcome),

@@ -367,8 +367,8 @@ def _terrain_geom_ids(m) -> tuple[np.ndarray, np.ndarray]:
     terrain = np.flatnonzero(np.asarray(m.geom_conaffinity) != 0)
     planes = terrain[types[terrain] == mujoco.mjtGeom.mjGEOM_PLANE]
     boxes = terrain[types[terrain] == mujoco.mjtGeom.mjGEOM_BOX]
-    other = sorted(set(terrain.tolist()) - set(planes.tolist()) - set(boxes.tolist()))
-    if other:
+    other = np.setdiff1d(terrain, np.concatenate([planes, boxes]))
+    if other.size:
         names = [mjx.id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(i)) for i in other]
         raise ValueError(f"terrain geoms {names}: the fall detectors handle planes and boxes only")
     return planes, boxes
