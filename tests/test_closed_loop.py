@@ -146,9 +146,8 @@ def test_flat_log_contract(flat_run):
     assert np.asarray(log.qp_status).dtype.kind == "i"
 
 
-# A foot force above this in a 4 ms leg step is a contact-force spike (below): in a trot a stance
-# foot carries about 400-500 N (99 % of the ticks' largest foot forces stay under 490 N here).
-# 750 N, 1.5 times that: a spike of 810 N in a four-leg support came with a 3.7 cm slide.
+# A foot force above this in a 4 ms leg step is a contact-force spike: in a trot a stance foot
+# carries about 400-500 N (the largest of this batch is 516 N with the default contact impedance).
 SPIKE_N = 750.0
 
 
@@ -177,22 +176,17 @@ def test_stance_feet_hold_on_flat_ground_and_pallets(loop_run):
     flat ground or on the pallet course. (Before, 5.6 % of stances on the course slid more than
     5 cm, up to 45 cm.)
 
-    A separate, known defect is left out of that bar and bounded on its own: in a four-leg
-    support the contact forces can spike to 1-3 kN within one 4 ms leg step (on the pallet course
-    about once per 1,000 ticks over 1.5 kN, at every setting measured), and a foot may move when
-    they do. With `LoopConfig.plane_tau` 0.2 one such stance (a 1.44 kN spike) slid 3.5 cm in this
-    batch; the same batch at plane_tau 0 met the 3 cm bar. Stances with a spike must stay rare
-    (<= 5 % of them). Which stances meet a spike moves with round-off: the trajectories of this
-    batch part at 1e-12 within 1 s and by millimetres after 6 s when only the floating-point
-    order of the physics changes (the trunk and shin capsules left out of the contact solver,
-    where they never carried force): 4 of 348 stances over 750 N before, 12 after, and one 810 N
-    spike on flat ground with a 3.7 cm slide."""
+    And the feet do not chatter: no foot force passes SPIKE_N in any 4 ms leg step. With the
+    contact impedance rising over 1 mm of penetration (solimp width 0.001, the default until
+    f678c03) the feet chattered in four-leg supports, 0 to 3 kN from one leg step to the next;
+    this batch then had 12 of 348 stances over 750 N and one that slid 3.7 cm. With the 10 mm
+    width (`sim.SimConfig`): largest foot force 516 N, largest slide 7.4 mm."""
     _, log, diag = loop_run
     slides, spikes = _stance_slides(diag)
     assert len(slides) > 6 * 4 * 10  # about 14 stances per leg in 10 s
-    assert slides[~spikes].max() < 0.03, np.sort(slides[~spikes])[-5:]
+    assert slides.max() < 0.03, np.sort(slides)[-5:]
     assert np.median(slides) < 0.005
-    assert spikes.mean() <= 0.05, f"{spikes.sum()} of {spikes.size} stances with a contact-force spike"
+    assert not spikes.any(), f"{spikes.sum()} of {spikes.size} stances with a foot force over {SPIKE_N:g} N"
 
 
 def test_pallet_course_runs_without_nan(pallet_run):

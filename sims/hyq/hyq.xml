@@ -16,7 +16,7 @@
   <option timestep="0.002" iterations="4" ls_iterations="8" solver="Newton" cone="pyramidal"/>
 
   <default>
-    <geom solref="0.01 1" solimp="0.9 0.99 0.001 0.5 2"/>
+    <geom solref="0.01 1" solimp="0.9 0.99 0.01 0.5 2"/>
     <joint axis="0 0 1" damping="0.1" limited="true"/>
     <motor ctrlrange="-150 150" ctrllimited="true"/>
     <default class="haa">

@@ -17,7 +17,7 @@
   <default>
     <default class="terrain">
       <geom contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" group="0"
-            solref="0.01 1" solimp="0.9 0.99 0.001 0.5 2"/>
+            solref="0.01 1" solimp="0.9 0.99 0.01 0.5 2"/>
     </default>
   </default>
 
