@@ -41,15 +41,12 @@ CANDIDATES: dict[str, sim.SimConfig] = {
     "2ms N10/20 ref 0.01 dmax 0.99": sim.SimConfig(timestep=0.002, iterations=10, ls_iterations=20, **_STIFF),
     "2ms N4/8 elliptic ref 0.01 dmax 0.99": sim.SimConfig(timestep=0.002, cone="elliptic", **_STIFF),
     # the impedance ramp d: 0.9 -> 0.99 over `width` of penetration (solimp[2])
-    "2ms N4/8 ref 0.01 dmax 0.99 width 5mm": sim.SimConfig(
-        timestep=0.002, contact_solref=(0.01, 1.0), contact_solimp=(0.9, 0.99, 0.005, 0.5, 2.0)
-    ),
-    "2ms N4/8 ref 0.01 dmax 0.99 width 10mm": sim.SimConfig(
-        timestep=0.002, contact_solref=(0.01, 1.0), contact_solimp=(0.9, 0.99, 0.01, 0.5, 2.0)
-    ),
-    "2ms N4/8 ref 0.01 dmax 0.99 width 20mm": sim.SimConfig(
-        timestep=0.002, contact_solref=(0.01, 1.0), contact_solimp=(0.9, 0.99, 0.02, 0.5, 2.0)
-    ),
+    **{
+        f"2ms N4/8 ref 0.01 dmax 0.99 width {w * 1e3:g}mm": sim.SimConfig(
+            timestep=0.002, contact_solref=(0.01, 1.0), contact_solimp=(0.9, 0.99, w, 0.5, 2.0)
+        )
+        for w in (0.005, 0.01, 0.02)
+    },
 }
 
 
