@@ -653,31 +653,8 @@ def _program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = Fals
         return c, row
 
     def run(trial: Trial, data0: mjx.Data):
-        b = trial.speed.shape[0]
-        dt = data0.qpos.dtype
-        obs = jax.vmap(lambda dd: sim.observe(m, dd))(data0)
-        carry = Carry(
-            data=data0,
-            t=jnp.zeros(b, dt),
-            liftoff=obs.feet,
-            touched=jnp.ones((b, 4), bool),
-            air=jnp.zeros((b, 4), jnp.int32),
-            target=obs.feet.at[..., 2].add(-hyq.FOOT_RADIUS),
-            plane=jax.vmap(lambda f: jnp.broadcast_to(rf.fit_plane(f), (cfg.mpc.horizon, 3)))(
-                obs.feet.at[..., 2].add(-hyq.FOOT_RADIUS)),
-            apex=obs.feet[..., 2] + cfg.step_height,
-            grf=jnp.zeros((b, 4, 3), dt),
-            plan=jnp.zeros((b, cfg.mpc.horizon, 4, 3), dt).at[..., 2].set(cfg.mpc.mass * abs(cfg.mpc.gravity) / 4),
-            warm=mpc.cold_start(cfg.mpc, (b,), dt),
-            omega_pred=jnp.full((b, 3), jnp.nan, dt),
-            ref_pred=jnp.full((b, 12), jnp.nan, dt),
-            done=jnp.zeros(b, bool),
-            outcome=jnp.full(b, int(Outcome.TIMEOUT), jnp.int32),
-            outcome_time=jnp.full(b, cfg.ticks * cfg.mpc.ts, dt),
-            x_start=obs.com_pos[:, 0],
-            y_start=obs.com_pos[:, 1],
-            key=trial.key,
-        )
+        b, dt = trial.speed.shape[0], data0.qpos.dtype
+        carry = _init_carry(cfg, m, trial, data0)
         final, rows = _scan_ticks(tick, carry, trial, cfg.ticks)
         rows = {k: jnp.swapaxes(v, 0, 1) for k, v in rows.items()}
         diag = {k[5:]: rows.pop(k) for k in list(rows) if k.startswith("diag_")}
@@ -698,6 +675,35 @@ def _program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = Fals
         return (log, Diagnostics(**diag)) if diagnostics else log
 
     return jax.jit(run), mj_model, m, terrain
+
+
+def _init_carry(cfg: LoopConfig, m, trial: Trial, data0: mjx.Data) -> Carry:
+    """The loop's state at the start command, batched (B = the trials of ``trial``)."""
+    b = trial.speed.shape[0]
+    dt = data0.qpos.dtype
+    obs = jax.vmap(lambda dd: sim.observe(m, dd))(data0)
+    return Carry(
+        data=data0,
+        t=jnp.zeros(b, dt),
+        liftoff=obs.feet,
+        touched=jnp.ones((b, 4), bool),
+        air=jnp.zeros((b, 4), jnp.int32),
+        target=obs.feet.at[..., 2].add(-hyq.FOOT_RADIUS),
+        plane=jax.vmap(lambda f: jnp.broadcast_to(rf.fit_plane(f), (cfg.mpc.horizon, 3)))(
+            obs.feet.at[..., 2].add(-hyq.FOOT_RADIUS)),
+        apex=obs.feet[..., 2] + cfg.step_height,
+        grf=jnp.zeros((b, 4, 3), dt),
+        plan=jnp.zeros((b, cfg.mpc.horizon, 4, 3), dt).at[..., 2].set(cfg.mpc.mass * abs(cfg.mpc.gravity) / 4),
+        warm=mpc.cold_start(cfg.mpc, (b,), dt),
+        omega_pred=jnp.full((b, 3), jnp.nan, dt),
+        ref_pred=jnp.full((b, 12), jnp.nan, dt),
+        done=jnp.zeros(b, bool),
+        outcome=jnp.full(b, int(Outcome.TIMEOUT), jnp.int32),
+        outcome_time=jnp.full(b, cfg.ticks * cfg.mpc.ts, dt),
+        x_start=obs.com_pos[:, 0],
+        y_start=obs.com_pos[:, 1],
+        key=trial.key,
+    )
 
 
 def _scan_ticks(tick, carry, trial, ticks):
