@@ -96,6 +96,7 @@ class FootholdParams:
     search_ahead: float | None = None
     grid_ahead: int | None = None
     edge_radius: float = 0.05
+    edge_rings: int = 1
     edge_threshold: float = 0.01
     w_edge: float = 200.0
     w_slope: float = 20.0
@@ -129,6 +130,8 @@ class FootholdParams:
             raise ValueError(f"grid_ahead must be None or in [1, 61], got {self.grid_ahead}")
         if not 0.0 < self.edge_radius <= 0.2:
             raise ValueError(f"edge_radius must be in (0, 0.2] m, got {self.edge_radius}")
+        if not (isinstance(self.edge_rings, int) and 1 <= self.edge_rings <= 4):
+            raise ValueError(f"edge_rings must be an integer in 1..4, got {self.edge_rings!r}")
         if not 0.0 <= self.shin_radius <= 0.1:
             raise ValueError(f"shin_radius must be in [0, 0.1] m, got {self.shin_radius}")
         if not 0.0 <= self.w_hold <= 1e5:
@@ -226,11 +229,15 @@ def foothold_cost(params: FootholdParams, height_normal, cand_xy, nominal_xy, hi
     if params.hip_over_candidate:  # the hip rides at its height above the terrain under each candidate
         h_nom, _ = height_normal(nominal_xy[None, :])
         hip = hip.at[:, 2].add(h - h_nom[0])
-    ring = cand_xy[:, None, :] + _ring(params.edge_radius)[None, :, :]
+    k = params.edge_rings
+    radii = params.edge_radius * jnp.arange(1, k + 1, dtype=cand_xy.dtype) / k
+    ring = cand_xy[:, None, None, :] + radii[:, None, None] * _ring(1.0).astype(cand_xy.dtype)[None, :, :]
     h_ring, _ = height_normal(ring.reshape(-1, 2))
-    dh = jnp.abs(h_ring.reshape(cand_xy.shape[0], -1) - h[:, None])
-    # edges and roughness: the worst height step within edge_radius, beyond a small dead band
-    edge = jnp.maximum(jnp.max(dh, axis=1) - params.edge_threshold, 0.0)
+    dh = jnp.abs(h_ring.reshape(cand_xy.shape[0], k, -1) - h[:, None, None])
+    # edges and roughness: the worst height step on each ring (radii edge_radius·j/edge_rings),
+    # beyond a small dead band, summed over the rings: with several rings, a candidate nearer an
+    # edge costs more than one just inside edge_radius of it
+    edge = jnp.sum(jnp.maximum(jnp.max(dh, axis=2) - params.edge_threshold, 0.0), axis=1)
     slope = 1.0 - n[:, 2]
     dist2 = jnp.sum((cand_xy - nominal_xy[None, :]) ** 2, axis=1)
     foot = jnp.concatenate([cand_xy, h[:, None]], axis=1)

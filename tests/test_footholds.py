@@ -42,6 +42,25 @@ def test_adaptation_avoids_edges_and_keeps_flat_footholds():
     np.testing.assert_allclose(plain[:, :2], nominal)
 
 
+def test_edge_rings_grade_the_edge_cost_by_the_distance_to_the_edge():
+    """One ring (the default): every candidate within edge_radius of an edge pays the same edge
+    cost, so the distance term picks the one nearest the nominal foothold, at the edge itself.
+    Two rings: a candidate nearer the edge than edge_radius/2 pays twice, one between the
+    rings once, one outside none."""
+    cand = jnp.array([[0.505, 0.0], [0.535, 0.0], [0.58, 0.0]])  # 0.5, 3.5, 8 cm past the edge at 0.5
+    nom = jnp.array([0.5, 0.0])
+    hip = jnp.array([0.5, 0.0, 0.7])
+    edge = {}
+    for k in (1, 2):
+        p = fh.FootholdParams(edge_rings=k, w_distance=0.0, w_slope=0.0, w_reach=0.0)
+        edge[k] = np.asarray(fh.foothold_cost(p, _box_terrain, cand, nom, hip)[0]) / p.w_edge
+    step = 0.15 - fh.FootholdParams().edge_threshold
+    np.testing.assert_allclose(edge[1], [step, step, 0.0], atol=1e-12)
+    np.testing.assert_allclose(edge[2], [2 * step, step, 0.0], atol=1e-12)
+    with pytest.raises(ValueError, match="edge_rings"):
+        fh.FootholdParams(edge_rings=0)
+
+
 def test_reach_limit_moves_foothold_towards_hip():
     params = fh.FootholdParams(w_distance=1.0)
     hip = jnp.array([[0.0, 0.0, 0.6]] * 4)
