@@ -38,7 +38,15 @@ class FootholdParams:
     pallet 1's slanted front edge, with feet placed up to 0.2 m behind the nominal foothold.
 
     ``edge_radius``: ring radius at which the height difference to the candidate is measured
-    (edges and roughness). Weights multiply the cost terms: edge [per m of height difference],
+    (edges and roughness). ``edge_rings`` (default 2): rings at edge_radius·j/edge_rings, j = 1..,
+    each adding its worst height step, so the edge cost grows towards the edge. With one ring
+    (the earlier default) every candidate within edge_radius of an edge paid the same, and when
+    the window held no clear candidate the distance term chose the one nearest the nominal
+    foothold: on the edge itself. The case: front feet stepping down off pallet 2 were placed
+    within a millimetre of its far edge, slid off the corner late in the stance and the shin met
+    the edge (falls at 30.6-30.8 s). Pallet course, 10 trials, 45 s, CPU, float64, presets run
+    three at a time: 53 of 60 goals with two rings against 48 of 60 with one (MPC-C, SMPC,
+    SMPC-L 8, 8, 8 against 7, 5, 8; MPC, MPC-L, MPC-CL 10, 9, 10 against 9, 9, 10). Weights multiply the cost terms: edge [per m of height difference],
     slope [1 - n_z], distance [per m² to nominal], reach [per m beyond the reach limits], shin
     [per m the shin dips below ``shin_clearance`` above the highest terrain within
     ``shin_radius`` of it (the shin capsule's radius, so a shin that passes just before a step's
@@ -96,7 +104,7 @@ class FootholdParams:
     search_ahead: float | None = None
     grid_ahead: int | None = None
     edge_radius: float = 0.05
-    edge_rings: int = 1
+    edge_rings: int = 2
     edge_threshold: float = 0.01
     w_edge: float = 200.0
     w_slope: float = 20.0

@@ -43,9 +43,9 @@ def test_adaptation_avoids_edges_and_keeps_flat_footholds():
 
 
 def test_edge_rings_grade_the_edge_cost_by_the_distance_to_the_edge():
-    """One ring (the default): every candidate within edge_radius of an edge pays the same edge
-    cost, so the distance term picks the one nearest the nominal foothold, at the edge itself.
-    Two rings: a candidate nearer the edge than edge_radius/2 pays twice, one between the
+    """One ring (the earlier default): every candidate within edge_radius of an edge pays the
+    same edge cost, so the distance term picks the one nearest the nominal foothold, at the edge
+    itself. Two rings (the default): a candidate nearer the edge than edge_radius/2 pays twice, one between the
     rings once, one outside none."""
     cand = jnp.array([[0.505, 0.0], [0.535, 0.0], [0.58, 0.0]])  # 0.5, 3.5, 8 cm past the edge at 0.5
     nom = jnp.array([0.5, 0.0])
@@ -170,7 +170,7 @@ def test_keep_previous_keeps_a_foothold_that_the_moving_window_lost():
     # A hind foot before a 16 cm step-up (the pallet course's SMPC fall at pallet 2, moved to a
     # box edge at x = 0.5): the nominal foothold 0.079 m before the edge, the hip 0.045 m behind it.
     # Ground candidates put the forward-pointing hind shin on the edge, and the window's top row
-    # (0.501-0.541) lies within edge_radius of it, so the grid alone picks the edge itself. The
+    # (0.501-0.541) lies within edge_radius of it, so the grid alone (one edge ring) picks the edge itself. The
     # previous tick's foothold for this touchdown, 0.053 m past the edge, is kept with
     # keep_previous (the default).
     box = lambda xy: _box_terrain(xy, x0=0.5, height=0.16)  # noqa: E731
@@ -178,9 +178,12 @@ def test_keep_previous_keeps_a_foothold_that_the_moving_window_lost():
     hip = jnp.array([[0.376, 0.0, 0.593]] * 4)
     kw = dict(heading=jnp.array([1.0, 0.0]), hip_liftoff=hip.at[:, 0].add(0.07),
               previous=jnp.array([[0.553, 0.0, 0.16]] * 4), hold=jnp.array([True, True, True, False]))
+    one_ring = fh.adapt_footholds(fh.FootholdParams(keep_previous=False, edge_rings=1), box, nominal, hip, **kw)
     grid_only = fh.adapt_footholds(fh.FootholdParams(keep_previous=False), box, nominal, hip, **kw)
     out = fh.adapt_footholds(fh.FootholdParams(keep_previous=True), box, nominal, hip, **kw)
-    assert 0.5 < float(grid_only[2, 0]) < 0.5 + 0.005  # on the edge
+    assert 0.5 < float(one_ring[2, 0]) < 0.5 + 0.005  # one ring: on the edge
+    # two rings (the default): the window's row farthest from the edge, 0.041 m past it
+    np.testing.assert_allclose(grid_only[2, :2], [0.541, 0.0], atol=1e-9)
     np.testing.assert_allclose(out[2], [0.553, 0.0, 0.16], atol=1e-12)  # kept
     np.testing.assert_allclose(out[3], grid_only[3], atol=1e-12)  # a new touchdown: the grid decides
     np.testing.assert_allclose(out[:2], grid_only[:2], atol=1e-12)  # front legs: the ground is clear
