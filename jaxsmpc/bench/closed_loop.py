@@ -5,7 +5,7 @@ Per batch size, in one process: the full loop (gait, footholds, reference, batch
 that bound it, the same number of bare MJX physics steps (joint PD towards the standing pose, no
 controller) and a replay of the loop's own MPC solves: every tick's `jaxsmpc.mpc.solve_batch`
 call redone with the inputs and warm starts the loop recorded (`closed_loop.MPCRecord`), timed
-whole and as QP build alone; and the tick's other parts (plan, leg control, physics step,
+whole and as QP build alone; and the tick's other parts (plan, leg control,
 trunk/shin check), each timed alone as one batched call and scaled by the calls the run made.
 Reported: simulated robot-seconds per wall-second,
 physics steps/s, QPs/s, the share of the loop's time that physics and the MPC explain, compile
@@ -167,29 +167,30 @@ def _median_time(fn, *args, repeat: int = 7) -> float:
     return float(np.median(times))
 
 
-def _components_split(cfg, programs, trial, data0, live_ticks: int, t_run: float, t_mpc: float) -> dict:
+def _components_split(cfg, programs, trial, data0, live_ticks: int, t_run: float, t_phys: float,
+                      t_mpc: float) -> dict:
     """Time the tick's parts alone, on the batch's start state, and scale them to the loop's run:
-    per live tick one plan, ``leg_steps`` leg-control steps, ``leg_steps * physics_substeps``
-    physics steps and trunk/shin checks (plus one at the tick's end); with the replayed MPC
-    (``t_mpc``, build and solve) their sum over the run time is ``explained_all``."""
+    per live tick one plan, ``leg_steps`` leg-control steps and ``leg_steps * physics_substeps``
+    trunk/shin checks (plus one at the tick's end). With the bare physics steps (``t_phys``, a
+    scan of as many steps as the run made: a single step's call would also pay for allocating its
+    output, some hundred arrays) and the replayed MPC (``t_mpc``, build and solve), their sum over
+    the run time is ``explained_all``."""
     import jax
     import jax.numpy as jnp
 
     init, plan, leg, step, check = programs
     carry = init(trial, data0)
-    tau = leg(carry, trial.start_phase)
-    d1 = step(carry.data, tau)
+    d1 = step(carry.data, leg(carry, trial.start_phase))  # a stepped state: its derived poses are set
     calls = dict(plan=(plan, carry, trial.speed, trial.start_phase), leg=(leg, carry, trial.start_phase),
-                 step=(step, carry.data, tau), check=(check, d1))  # fmt: skip
+                 check=(check, d1))  # fmt: skip
     # the dispatch of a call's arguments (an mjx.Data is some hundred arrays) is no part of the
     # loop's time: it is measured with a program that ignores them, and taken off
     null = jax.jit(lambda *a: jnp.zeros(()))
     t = {k: max(_median_time(fn, *a) - _median_time(null, *a), 0.0) for k, (fn, *a) in calls.items()}
     n_leg = live_ticks * cfg.leg_steps
     n_phys = n_leg * cfg.physics_substeps
-    parts = dict(plan_s=t["plan"] * live_ticks, legs_s=t["leg"] * n_leg, physics_s=t["step"] * n_phys,
-                 fall_check_s=t["check"] * (n_phys + live_ticks))  # fmt: skip
-    parts["explained_all"] = (sum(parts.values()) + t_mpc) / t_run
+    parts = dict(plan_s=t["plan"] * live_ticks, legs_s=t["leg"] * n_leg, fall_check_s=t["check"] * (n_phys + live_ticks))
+    parts["explained_all"] = (sum(parts.values()) + t_phys + t_mpc) / t_run
     parts.update({f"{k}_call_ms": 1e3 * v for k, v in t.items()})
     return parts
 
@@ -287,12 +288,11 @@ def main(args: argparse.Namespace) -> int:
                 row.update(_replay_split(rec, row.pop("_loop_iters"), trial, replay_solve, replay_build, t_phys,
                                          row["run_s"]))  # fmt: skip
                 row.update(_components_split(cfg, _component_programs(cfg), trial, data0, int(rec.x0.shape[1]),
-                                             row["run_s"], row["mpc_build_s"] + row["mpc_solve_s"]))  # fmt: skip
+                                             row["run_s"], t_phys, row["mpc_build_s"] + row["mpc_solve_s"]))  # fmt: skip
                 print(f"{'':>6} {k:>3} parts alone, scaled to the run: plan {row['plan_s']:.2f} s, legs "
-                      f"{row['legs_s']:.2f} s, physics {row['physics_s']:.2f} s, trunk/shin check "
-                      f"{row['fall_check_s']:.2f} s, + MPC replay = {row['explained_all']:.0%} of the run "
-                      f"(one call: plan {row['plan_call_ms']:.2f} ms, leg {row['leg_call_ms']:.2f} ms, step "
-                      f"{row['step_call_ms']:.2f} ms, check {row['check_call_ms']:.2f} ms)")  # fmt: skip
+                      f"{row['legs_s']:.2f} s, trunk/shin check {row['fall_check_s']:.2f} s; + bare physics + MPC "
+                      f"replay = {row['explained_all']:.0%} of the run (one call: plan {row['plan_call_ms']:.2f} ms, "
+                      f"leg {row['leg_call_ms']:.2f} ms, check {row['check_call_ms']:.2f} ms)")  # fmt: skip
                 if not row["replay_iters_match"]:
                     print(f"warning: batch {b}, variant {k}: the replayed MPC took other iteration counts than the "
                           "loop (the split is approximate)")  # fmt: skip
@@ -311,9 +311,10 @@ def main(args: argparse.Namespace) -> int:
           "from their recorded inputs and warm starts (build alone, and the rest of solve_batch); explained = "
           "their sum over the loop's run time (the rest is legs, planning, logging).")
     if not args.no_split:
-        print("parts alone: one batched call each of the tick's plan (gait, footholds, reference), leg control, "
-              "physics step and trunk/shin check on the batch's start state (median of 7, less the arguments' dispatch), times the calls the "
-              "run made; with the MPC replay, their sum over the run time (the rest: fusion, logging, the outcome).")
+        print("parts alone: one batched call each of the tick's plan (gait, footholds, reference), leg control "
+              "and trunk/shin check on the batch's start state (median of 7, less the arguments' dispatch), times the calls the "
+              "run made; with the bare physics and the MPC replay, their sum over the run time (the rest: what "
+              "fusion across the parts changes, logging, the outcome).")
     if args.json:
         print(f"wrote {args.json}")
     return 0
