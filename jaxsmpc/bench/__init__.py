@@ -27,5 +27,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         importlib.import_module(module).add_arguments(p)
 
 
+def median_time(fn, *args, repeat: int = 5) -> float:
+    """Median wall time [s] of ``repeat`` calls of ``fn(*args)`` (results awaited), after one
+    call that compiles and warms up."""
+    import time
+
+    import jax
+    import numpy as np
+
+    jax.block_until_ready(fn(*args))
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
 def main(args: argparse.Namespace) -> int:
     return int(importlib.import_module(args._bench_module).main(args) or 0)

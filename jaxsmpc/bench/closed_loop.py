@@ -23,6 +23,8 @@ import time
 
 import numpy as np
 
+from jaxsmpc.bench import median_time
+
 PRESETS = ("MPC", "MPC-C", "SMPC", "MPC-L", "MPC-CL", "SMPC-L")
 
 
@@ -155,18 +157,6 @@ def _component_programs(cfg):
     return init, plan, leg, step, check
 
 
-def _median_time(fn, *args, repeat: int = 7) -> float:
-    import jax
-
-    jax.block_until_ready(fn(*args))  # compile and warm up
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
-
-
 def _components_split(cfg, programs, trial, data0, live_ticks: int, t_run: float, t_phys: float,
                       t_mpc: float) -> dict:
     """Time the tick's parts alone, on the batch's start state, and scale them to the loop's run:
@@ -186,7 +176,7 @@ def _components_split(cfg, programs, trial, data0, live_ticks: int, t_run: float
     # the dispatch of a call's arguments (an mjx.Data is some hundred arrays) is no part of the
     # loop's time: it is measured with a program that ignores them, and taken off
     null = jax.jit(lambda *a: jnp.zeros(()))
-    t = {k: max(_median_time(fn, *a) - _median_time(null, *a), 0.0) for k, (fn, *a) in calls.items()}
+    t = {k: max(median_time(fn, *a, repeat=7) - median_time(null, *a, repeat=7), 0.0) for k, (fn, *a) in calls.items()}
     n_leg = live_ticks * cfg.leg_steps
     n_phys = n_leg * cfg.physics_substeps
     parts = dict(plan_s=t["plan"] * live_ticks, legs_s=t["leg"] * n_leg, fall_check_s=t["check"] * (n_phys + live_ticks))

@@ -15,14 +15,13 @@ for scale. Times are wall-clock medians of jitted calls after a warm-up (compile
 
 from __future__ import annotations
 
-import time
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxsmpc import legs as lg
 from jaxsmpc import sim, trunk
+from jaxsmpc.bench import median_time
 
 
 def add_arguments(parser) -> None:
@@ -49,14 +48,6 @@ def _inputs(m, b, seed=0):
     return d, jnp.asarray(grf, dt), jnp.asarray(stance), jnp.asarray(ddq, dt)
 
 
-def _time(fn, args, repeats):
-    jax.block_until_ready(fn(*args))
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
 
 
 def main(args) -> int:
@@ -98,7 +89,7 @@ def main(args) -> int:
     print(head)
     for b in sizes:
         ins = _inputs(m, b)
-        per = {k: _time(fns[k], ins, args.repeats) / b * 1e6 for k in paths}
+        per = {k: median_time(fns[k], *ins, repeat=args.repeats) / b * 1e6 for k in paths}
         _, status, iters = fns["wbc"](*ins)
         it = np.asarray(iters)
         solved = float(np.mean(np.asarray(status) == 1))
