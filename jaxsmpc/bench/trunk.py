@@ -48,8 +48,6 @@ def _inputs(m, b, seed=0):
     return d, jnp.asarray(grf, dt), jnp.asarray(stance), jnp.asarray(ddq, dt)
 
 
-
-
 def main(args) -> int:
     sizes = [int(s) for s in str(args.batch).split(",") if s.strip()]
     if not sizes or min(sizes) < 1 or max(sizes) > 65536:
