@@ -436,6 +436,8 @@ def _plan(cfg: LoopConfig, geom, static: _Static, m, terrain, carry: Carry, spee
     n, ts = p.horizon, p.ts
     height_normal = functools.partial(scenes.terrain_height_normal, terrain)
     height = functools.partial(scenes.terrain_height, terrain)
+    # the shin check's highest terrain within the shin's radius: one query on the grown boxes
+    shin_top = functools.partial(scenes.terrain_height, scenes.dilate(terrain, cfg.footholds.shin_radius))
     obs = sim.observe(m, carry.data)
     key, k1, k2, k3, k4 = jax.random.split(carry.key, 5)
     dt = obs.com_pos.dtype
@@ -476,7 +478,7 @@ def _plan(cfg: LoopConfig, geom, static: _Static, m, terrain, carry: Carry, spee
         same_touchdown = (carry.t > 0.5 * ts) & (jnp.abs(dt_td_prev - ts - dt_td) < 0.25 * ts)
     new_target = fh.adapt_footholds(cfg.footholds, height_normal, nominal, hip,
                                     heading=jnp.stack([jnp.cos(yaw), jnp.sin(yaw)]), hip_liftoff=hip_liftoff,
-                                    previous=previous, hold=same_touchdown)
+                                    previous=previous, hold=same_touchdown, height_within=shin_top)
     keep = (~stance) & (s > cfg.foothold_freeze)
     target = jnp.where(keep[:, None], carry.target, new_target)
 

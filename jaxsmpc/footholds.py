@@ -9,7 +9,9 @@ candidates, with static shapes, so it batches over trials.
 
 ``height_normal`` below is a callable ``xy (..., 2) -> (height (...,), normal (..., 3))``, e.g.
 ``functools.partial(sims.scenes.terrain_height_normal, terrain)``; the edge and shin checks use
-its height only (that one is fused, so a dropped normal costs nothing).
+its height only (that one is fused, so a dropped normal costs nothing). The shin check asks
+for the highest terrain within a radius of each shin point; ``height_within`` answers that in
+one query on a dilated terrain (`sims.scenes.dilate`), else it is sampled on a 9-point disc.
 """
 
 from __future__ import annotations
@@ -210,15 +212,25 @@ def shin_points(params: FootholdParams, foot, hip, heading, knee_dir, n: int = 1
     return knee[:, None, :] + t[None, :, None] * (foot - knee)[:, None, :]
 
 
-def shin_dip(params: FootholdParams, height_normal, foot, hip, heading, knee_dir):
+def shin_dip(params: FootholdParams, height_normal, foot, hip, heading, knee_dir, height_within=None):
     """How far (m) the shin of a leg with feet ``foot`` (C, 3) and HAA at ``hip`` (3,) dips below
     ``shin_clearance`` above the highest terrain within ``shin_radius`` of each shin point, beyond
-    what it dips on flat ground at the foot's own height; (C,)."""
+    what it dips on flat ground at the foot's own height; (C,).
+
+    ``height_within``: a callable ``xy (..., 2) -> (...,)`` giving that highest terrain directly
+    (for the courses, `sims.scenes.terrain_height` on ``sims.scenes.dilate(terrain,
+    shin_radius)``: one query per shin point). Without it, the highest of ``height_normal`` at
+    the point and at 8 points on the circle of radius ``shin_radius`` around it (9 queries, and
+    an edge between two circle points is seen only once it is within cos(22.5°)·shin_radius).
+    """
     pts = shin_points(params, foot, hip, heading, knee_dir)  # (C, n, 3)
-    disc = jnp.concatenate([jnp.zeros((1, 2), foot.dtype), _ring(params.shin_radius).astype(foot.dtype)])
-    xy = pts[..., None, :2] + disc  # (C, n, 9, 2)
-    h, _ = height_normal(xy.reshape(-1, 2))
-    top = jnp.max(h.reshape(xy.shape[:-1]), axis=-1)
+    if height_within is not None:
+        top = height_within(pts[..., :2])
+    else:
+        disc = jnp.concatenate([jnp.zeros((1, 2), foot.dtype), _ring(params.shin_radius).astype(foot.dtype)])
+        xy = pts[..., None, :2] + disc  # (C, n, 9, 2)
+        h, _ = height_normal(xy.reshape(-1, 2))
+        top = jnp.max(h.reshape(xy.shape[:-1]), axis=-1)
     # only terrain above the foot's own ground level counts: the points near the foot are always
     # close to that ground (on flat ground the dip is 0 for every candidate)
     need = params.shin_clearance - pts[..., 2]
@@ -227,13 +239,13 @@ def shin_dip(params: FootholdParams, height_normal, foot, hip, heading, knee_dir
 
 
 def foothold_cost(params: FootholdParams, height_normal, cand_xy, nominal_xy, hip_world, heading=None,
-                  knee_dir=None, hip_liftoff=None):
+                  knee_dir=None, hip_liftoff=None, height_within=None):
     """Heuristic cost of candidate footholds (the VFA criteria of §3.4.3). Lower is better.
 
     cand_xy: (C, 2); nominal_xy: (2,); hip_world: (3,) predicted HAA position at touchdown;
     heading (2,) and knee_dir () enable the shin-collision term, checked with the hip at
     ``hip_world`` and, if given, at ``hip_liftoff`` (3,) (the predicted HAA position at the end of
-    the stance). Returns (cost (C,), height (C,)).
+    the stance); height_within: see `shin_dip`. Returns (cost (C,), height (C,)).
     """
     h, n = height_normal(cand_xy)
     hip = jnp.broadcast_to(hip_world, (cand_xy.shape[0], 3))
@@ -256,10 +268,10 @@ def foothold_cost(params: FootholdParams, height_normal, cand_xy, nominal_xy, hi
     reach_pen = jnp.maximum(reach - params.reach_max, 0.0) + jnp.maximum(params.reach_min - reach, 0.0)
     cost = params.w_edge * edge + params.w_slope * slope + params.w_distance * dist2 + params.w_reach * reach_pen
     if heading is not None:
-        dip = shin_dip(params, height_normal, foot, hip, heading, knee_dir)
+        dip = shin_dip(params, height_normal, foot, hip, heading, knee_dir, height_within)
         if hip_liftoff is not None:
             lift = hip + (hip_liftoff - hip_world)[None, :]
-            dip = jnp.maximum(dip, shin_dip(params, height_normal, foot, lift, heading, knee_dir))
+            dip = jnp.maximum(dip, shin_dip(params, height_normal, foot, lift, heading, knee_dir, height_within))
         cost = cost + params.w_shin * dip
     return cost, h
 
@@ -268,7 +280,7 @@ KNEE_DIR = (-1.0, -1.0, 1.0, 1.0)  # HyQ: front knees point backward, hind knees
 
 
 def adapt_footholds(params: FootholdParams, height_normal, nominal_xy, hip_world, heading=None,
-                    hip_liftoff=None, previous=None, hold=None):
+                    hip_liftoff=None, previous=None, hold=None, height_within=None):
     """Terrain-aware footholds: the cheapest candidate around each nominal foothold.
 
     nominal_xy: (4, 2); hip_world: (4, 3) predicted HAA positions at touchdown; heading: (2,)
@@ -276,8 +288,9 @@ def adapt_footholds(params: FootholdParams, height_normal, nominal_xy, hip_world
     hip_liftoff: (4, 3) predicted HAA positions at the following lift-off (the shin is checked
     there too); previous (4, 3) with hold (4,) bool (default: every leg): the footholds chosen for
     the same touchdowns at the previous tick, on the terrain surface (a candidate of its own with
-    ``keep_previous``, and the ``w_hold`` and ``w_switch`` terms, where hold). Returns (4, 3) footholds on the terrain surface (z = terrain
-    height, not the foot centre).
+    ``keep_previous``, and the ``w_hold`` and ``w_switch`` terms, where hold); height_within: the
+    shin check's "highest terrain within shin_radius" (see `shin_dip`). Returns (4, 3) footholds
+    on the terrain surface (z = terrain height, not the foot centre).
     """
     offsets = params.offsets().astype(nominal_xy.dtype)
     if params.rectangular and heading is not None:  # (ahead, lateral) -> world
@@ -293,7 +306,7 @@ def adapt_footholds(params: FootholdParams, height_normal, nominal_xy, hip_world
         if use_prev:  # the previous tick's foothold for this touchdown (else the nominal, again)
             cand = jnp.concatenate([cand, jnp.where(hd, prev[:2], nom)[None, :]], axis=0)
         cost, h = foothold_cost(params, height_normal, cand, nom, hip, heading, kd if heading is not None else None,
-                                hip_lo if hip_liftoff is not None else None)
+                                hip_lo if hip_liftoff is not None else None, height_within)
         if use_hold:
             cost = cost + jnp.where(hd, params.w_hold, 0.0) * jnp.sum((cand - prev[None, :2]) ** 2, axis=1)
         if use_switch:

@@ -116,6 +116,29 @@ def test_shin_is_checked_at_lift_off_and_with_the_capsule_radius():
     np.testing.assert_array_equal(fh.shin_dip(params, flat, cand, lift[2], heading, 1.0), 0.0)
 
 
+def test_shin_check_on_the_grown_terrain_sees_at_least_the_sampled_disc():
+    # `height_within` on `sims.scenes.dilate` (one query per shin point, as the closed loop runs
+    # it) against the 9-point disc sampling on the pallet course: never a smaller dip, the same
+    # within the grown corners' and tilted top's few millimetres elsewhere
+    from sims import scenes
+
+    params = fh.FootholdParams()
+    t = scenes.terrain("pallets", jnp.float64)
+    hn = lambda xy: scenes.terrain_height_normal(t, xy)
+    within = lambda xy: scenes.terrain_height(scenes.dilate(t, params.shin_radius), xy)
+    rng = np.random.default_rng(7)
+    xy = rng.uniform([0.7, -0.45], [3.6, 0.45], (600, 2))  # around pallets 1 and 2
+    foot = jnp.concatenate([xy, hn(jnp.asarray(xy))[0][:, None]], axis=1)
+    heading = jnp.array([1.0, 0.0])
+    for kd, dx in ((1.0, -0.05), (-1.0, 0.05)):  # hind and front legs
+        hips = foot.at[:, 0].add(dx).at[:, 2].add(0.62)
+        sampled = jax.vmap(lambda f, h: fh.shin_dip(params, hn, f[None], h, heading, kd)[0])(foot, hips)
+        exact = jax.vmap(lambda f, h: fh.shin_dip(params, hn, f[None], h, heading, kd, within)[0])(foot, hips)
+        assert float(jnp.mean(sampled > 0.01)) > 0.05  # the shins do meet the pallets' edges
+        assert bool(jnp.all(exact >= sampled - 1e-12))
+        assert float(jnp.quantile(exact - sampled, 0.95)) < 3e-3
+
+
 def test_hold_term_keeps_the_previous_foothold_between_near_equal_candidates():
     # nominal foothold at the box's edge: the best candidates lie edge_radius before it on the
     # ground or edge_radius past it on the top, at about the same cost. With w_hold, the foothold

@@ -129,6 +129,27 @@ def test_fused_terrain_query_equals_brute_force_reference():
     np.testing.assert_array_equal(scenes.terrain_height(scenes.terrain("flat"), xy), 0.0)
 
 
+def test_dilated_terrain_is_the_highest_terrain_within_the_radius():
+    t, r = scenes.terrain("pallets"), 0.02
+    rng = np.random.default_rng(5)
+    xy = rng.uniform([0.5, -0.7], [5.3, 0.7], (6000, 2))
+    a = np.linspace(0.0, 2 * np.pi, 96, endpoint=False)
+    disc = (np.linspace(0.0, r, 9)[:, None, None] * np.stack([np.cos(a), np.sin(a)], -1)[None]).reshape(-1, 2)
+    dense = np.asarray(jax.jit(lambda p: jnp.max(scenes.terrain_height(t, p[:, None] + disc[None]), axis=1))(xy))
+    grown = np.asarray(jax.jit(scenes.terrain_height)(scenes.dilate(t, r), xy))
+    assert np.mean(grown > scenes.terrain_height(t, xy) + 0.05) > 0.005  # points near the pallets' sides
+    assert np.all(grown >= dense - 1e-12)  # never below any terrain in the disc
+    # above it only by 2·r·tan(3.5°) near the tilted pallet's edges, or at the boxes' vertical
+    # corners (a square, not a round, corner: within √2·r of one)
+    corners = np.array([b.center[:2] + b.rotation[:2, :2] @ (b.half_size[:2] * s)
+                        for b in PALLETS.boxes for s in ([1, 1], [1, -1], [-1, 1], [-1, -1])])
+    near_corner = np.min(np.linalg.norm(xy[:, None] - corners[None], axis=-1), axis=1) < math.sqrt(2) * r
+    excess = grown - dense
+    assert np.max(excess[~near_corner]) <= 2 * r * math.tan(3.5 * math.pi / 180) + 1e-4
+    assert np.mean(excess > 1e-6) < 0.02
+    np.testing.assert_array_equal(scenes.dilate(scenes.terrain("flat"), r).offsets.shape, (0, 6))
+
+
 def test_mujoco_ray_casts_match_terrain_function():
     m = mujoco.MjModel.from_xml_path(str(C.model_path("pallets")))
     d = mujoco.MjData(m)

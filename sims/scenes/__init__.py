@@ -4,6 +4,7 @@
     t = terrain("pallets")                       # arrays, pass into jit
     h, n = terrain_height_normal(t, xy)          # xy (..., 2) -> (...,), (..., 3)
     h = terrain_height(t, xy)                    # height only, fused (for many points)
+    top = terrain_height(dilate(t, 0.02), xy)    # the highest terrain within 2 cm of each point
     course("pallets").goal_x                     # goal line [m]
 
 Regenerate the stored XML after editing the course data: ``python -m sims.scenes``.
@@ -15,6 +16,7 @@ from sims.scenes.courses import (
     Course,
     Terrain,
     course,
+    dilate,
     scene_xml,
     terrain,
     terrain_height,
@@ -28,6 +30,7 @@ __all__ = [
     "Course",
     "Terrain",
     "course",
+    "dilate",
     "scene_xml",
     "terrain",
     "terrain_height",

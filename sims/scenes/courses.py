@@ -181,6 +181,23 @@ def terrain_height(t: Terrain, xy: jnp.ndarray) -> jnp.ndarray:
     return terrain_height_normal(t, xy)[0]
 
 
+def dilate(t: Terrain, radius) -> Terrain:
+    """The terrain with every box grown by a horizontal disc of ``radius`` [m], so that the height
+    of ``dilate(t, r)`` at a point is the highest terrain within r of it horizontally.
+
+    Each face plane moves out by the disc's support distance r·|n_xy| (side faces by r, a top
+    face tilted by φ up by r·tan φ, a horizontal one not at all). The intersection of the moved
+    half-spaces is the exact dilation along every face and a superset of it only near edges: at
+    a box's vertical corners it is square instead of round (up to (√2 - 1)·r further out along
+    the diagonal), and within r outside a tilted top's edges it is at most 2·r·tan φ higher
+    (2.4 mm for the 3.5° pallet at r = 2 cm). So one `terrain_height` query on it answers "how
+    high does the terrain reach within r", never lower than any point in the disc; the ground
+    plane is unchanged.
+    """
+    n_xy = jnp.sqrt(t.normals[..., 0] ** 2 + t.normals[..., 1] ** 2)
+    return Terrain(t.normals, t.offsets + radius * n_xy)
+
+
 def _fmt(v) -> str:
     return " ".join(f"{float(x):.10g}" for x in np.atleast_1d(v))
 
