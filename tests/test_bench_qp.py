@@ -28,9 +28,14 @@ def test_profile_rows_hold_every_part_and_the_bandwidth_they_imply():
     out = bq.run_profile(args, dict(device="cpu", backend="cpu"))
     (row,) = out["rows"]
     assert out["peak_bandwidth"] is None and row["bandwidth_fraction"] is None
-    for key in ("setup_ms", "factor_chol_ms", "factor_inv_ms", "chunk_chol_ms", "chunk_inv_ms", "check_ms"):
+    for key in ("setup_ms", "factor_chol_ms", "factor_inv_ms", "chunk_chol_ms", "chunk_inv_ms", "chunk_plain_ms",
+                "check_ms"):
         assert row[key] > 0.0, key
     # synthetic QP: n = 144, 48 groups of 5 rows on 3 variables, 48 dense rows
     assert row["iteration_bytes_per_qp"] == bq.iteration_bytes(144, 48, 5, 3, 48, 4)
     per_iter_s = row["chunk_inv_ms"] / 1e3 / 10
     assert row["bandwidth_inv"] == pytest.approx(2 * row["iteration_bytes_per_qp"] / per_iter_s)
+    assert row["iteration_bytes_plain"] == bq.iteration_bytes(144, 48, 5, 3, 48, 4, residual=False)
+    assert row["iteration_bytes_plain"] < 0.6 * row["iteration_bytes_per_qp"]
+    plain_s = row["chunk_plain_ms"] / 1e3 / 10
+    assert row["bandwidth_plain"] == pytest.approx(2 * row["iteration_bytes_plain"] / plain_s)

@@ -458,6 +458,7 @@ def run_gpu(args, info, save_rows=lambda rows: None) -> dict:
         return r.params.primal[0], r.params.dual_eq, r.params.primal[1]
 
     tuned = qp.Settings(kkt_solver="inverse", **MPC_TUNED)
+    tuned_plain = qp.Settings(kkt_solver="inverse", residual_rhs=False, **MPC_TUNED)
     tuned_chol = qp.Settings(kkt_solver="cholesky", **MPC_TUNED)
     tuned_compact = qp.Settings(kkt_solver="inverse", compact_fraction=0.25, compact_levels=2, **MPC_TUNED)
     default = qp.Settings(kkt_solver="inverse")
@@ -466,6 +467,8 @@ def run_gpu(args, info, save_rows=lambda rows: None) -> dict:
             lambda P, q, A, Ad, l, u: qp.solve(P, q, A, l, u, settings=tuned),
         "jaxsmpc.qp BlockRows inverse MPC-tuned compact":
             lambda P, q, A, Ad, l, u: qp.solve(P, q, A, l, u, settings=tuned_compact),
+        "jaxsmpc.qp BlockRows inverse MPC-tuned plain step":
+            lambda P, q, A, Ad, l, u: qp.solve(P, q, A, l, u, settings=tuned_plain),
         "jaxsmpc.qp dense-A inverse MPC-tuned":
             lambda P, q, A, Ad, l, u: qp.solve(P, q, Ad, l, u, settings=tuned),
         "jaxsmpc.qp BlockRows cholesky MPC-tuned":
@@ -556,6 +559,7 @@ def run_profile(args, info) -> dict:
     dt = jnp.float32
     s_inv = dataclasses.replace(cl.LOOP_QP, kkt_solver="inverse")
     s_chol = dataclasses.replace(cl.LOOP_QP, kkt_solver="cholesky")
+    s_plain = dataclasses.replace(s_inv, residual_rhs=False)
     peak = peak_bandwidth(info["device"])
     rows = []
     vm = jax.vmap
@@ -563,7 +567,7 @@ def run_profile(args, info) -> dict:
           f"{s_inv.check_every} iterations per check; peak bandwidth "
           f"{'unknown' if peak is None else f'{peak / 1e12:.2f} TB/s'}")
     print(f"{'batch':>6} {'setup ms':>9} {'chol ms':>8} {'inv ms':>8} {'it chol ms':>10} {'it inv ms':>10} "
-          f"{'check ms':>9} {'kB/it':>7} {'GB/s inv':>9} {'of peak':>8}")
+          f"{'check ms':>9} {'kB/it':>7} {'GB/s inv':>9} {'of peak':>8} | {'it plain ms':>11} {'kB/it':>6} {'GB/s':>7} {'of peak':>8}")
     for b in args.batches:
         (P, q, A, l, u), desc = headline_qps(args.problem, b, args.seed + 2, dt)
         Ab, Ad = A.blocks, A.dense
@@ -582,21 +586,29 @@ def run_profile(args, info) -> dict:
         for name, st in (("chol", s_chol), ("inv", s_inv)):
             F = timed(f"factor_{name}", lambda pr, rv, st=st: _admm._factor(pr, rv, st), prob, rho)
             timed(f"chunk_{name}", lambda *a, st=st: _admm._chunk(*a, st), prob, F, rho, x, z, y)
+        timed("chunk_plain", lambda *a: _admm._chunk(*a, s_plain), prob, F, rho, x, z, y)  # F: the inverse
         timed("check", _admm._residuals, prob, x, z, y)
         n = q.shape[1]
         _, g, r, k = Ab.shape
         nbytes = iteration_bytes(n, g, r, k, Ad.shape[1], jnp.dtype(dt).itemsize)
+        nplain = iteration_bytes(n, g, r, k, Ad.shape[1], jnp.dtype(dt).itemsize, residual=False)
         bw = b * nbytes / (t["chunk_inv"] / s_inv.check_every)
+        bw_plain = b * nplain / (t["chunk_plain"] / s_inv.check_every)
         row = dict(batch=b, problem=desc, **{f"{key}_ms": 1e3 * v for key, v in t.items()},
                    iteration_bytes_per_qp=nbytes, bandwidth_inv=bw,
-                   bandwidth_fraction=None if peak is None else bw / peak)  # fmt: skip
+                   bandwidth_fraction=None if peak is None else bw / peak,
+                   iteration_bytes_plain=nplain, bandwidth_plain=bw_plain,
+                   bandwidth_fraction_plain=None if peak is None else bw_plain / peak)  # fmt: skip
         rows.append(row)
         frac = "–" if peak is None else f"{100 * bw / peak:.0f} %"
+        frac_plain = "–" if peak is None else f"{100 * bw_plain / peak:.0f} %"
         print(f"{b:>6} {row['setup_ms']:>9.2f} {row['factor_chol_ms']:>8.2f} {row['factor_inv_ms']:>8.2f} "
               f"{row['chunk_chol_ms']:>10.2f} {row['chunk_inv_ms']:>10.2f} {row['check_ms']:>9.2f} "
-              f"{nbytes / 1e3:>7.0f} {bw / 1e9:>9.1f} {frac:>8}", flush=True)  # fmt: skip
+              f"{nbytes / 1e3:>7.0f} {bw / 1e9:>9.1f} {frac:>8} | {row['chunk_plain_ms']:>11.2f} "
+              f"{nplain / 1e3:>6.0f} {bw_plain / 1e9:>7.1f} {frac_plain:>8}", flush=True)  # fmt: skip
     print("  it: one chunk of check_every iterations; kB/it: matrix bytes an inverse-KKT iteration reads per QP "
-          "(iteration_bytes); GB/s: those bytes over the batch's time per iteration")
+          "(iteration_bytes); GB/s: those bytes over the batch's time per iteration; plain: the same chunk "
+          "without the residual-form step (residual_rhs=False: no P x, one A product less)")
     return dict(peak_bandwidth=peak, rows=rows)
 
 
