@@ -148,7 +148,7 @@ def terrain_height_normal(t: Terrain, xy: jnp.ndarray) -> tuple[jnp.ndarray, jnp
     Written as one elementwise expression per box face (Python loops over the B x 6 faces,
     unrolled at trace time), so XLA fuses the query into a single pass over the points and never
     holds a (..., B, 6) intermediate; a caller that drops the normal pays for the height only. The
-    foothold planner's shin and edge checks query ~10^5 points per robot and tick through it.
+    foothold planner's shin and edge checks query ~3·10^4 points per robot and tick through it.
     """
     xy = jnp.asarray(xy)
     x, y = xy[..., 0], xy[..., 1]
