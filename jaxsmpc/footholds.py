@@ -49,7 +49,8 @@ class FootholdParams:
     the edge (falls at 30.6-30.8 s). Pallet course, 10 trials, 45 s, CPU, float64, presets run
     three at a time: 53 of 60 goals with two rings against 48 of 60 with one (MPC-C, SMPC,
     SMPC-L 8, 8, 8 against 7, 5, 8; MPC, MPC-L, MPC-CL 10, 9, 10 against 9, 9, 10); all six in
-    one batch (``jaxsmpc course --trials 10``) 52 of 60 with two rings.
+    one batch (``jaxsmpc course --trials 10``) 52 of 60 with two rings, 53 of 60 once the shin
+    check used `sims.scenes.dilate` (b993794).
 
     Weights multiply the cost terms: edge [per m of height difference, summed over the rings],
     slope [1 - n_z], distance [per m² to nominal], reach [per m beyond the reach limits], shin

@@ -27,15 +27,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         importlib.import_module(module).add_arguments(p)
 
 
-def median_time(fn, *args, repeat: int = 5) -> float:
-    """Median wall time [s] of ``repeat`` calls of ``fn(*args)`` (results awaited), after one
-    call that compiles and warms up."""
+def median_time(fn, *args, repeat: int = 5, warmup: bool = True) -> float:
+    """Median wall time [s] of ``repeat`` calls of ``fn(*args)`` (JAX results awaited), after one
+    call that compiles and warms up (``warmup=False``: the caller has made it already)."""
     import time
 
     import jax
     import numpy as np
 
-    jax.block_until_ready(fn(*args))
+    if warmup:
+        jax.block_until_ready(fn(*args))
     times = []
     for _ in range(repeat):
         t0 = time.perf_counter()

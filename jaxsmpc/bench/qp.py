@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxsmpc.bench import median_time
+
 TOLS = (1e-3, 1e-6, 1e-9)
 # Settings for the HyQ MPC QP (its forces are already in O(1) units): one Ruiz pass and a smaller
 # initial ρ take the batch's slowest element from ~500 to ~40 iterations at 1e-3 (measured with
@@ -266,15 +268,6 @@ def quadprog_form(P, q, A, l, u):
     return P.copy(), -q.copy(), C, b, int(Aeq.shape[0])
 
 
-def _median_time(fn, repeat):
-    ts = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
-
-
 def run_cpu(args, info) -> dict:
     import jax
     import jax.numpy as jnp
@@ -299,7 +292,7 @@ def run_cpu(args, info) -> dict:
         args_q = quadprog_form(Pn[i], qn[i], Ad[i], ln[i], un[i])
         try:
             x = quadprog.solve_qp(*args_q)[0]
-            qp_t.append(_median_time(lambda: quadprog.solve_qp(*args_q), args.repeat))
+            qp_t.append(median_time(quadprog.solve_qp, *args_q, repeat=args.repeat, warmup=False))
             qp_obj.append(0.5 * x @ Pn[i] @ x + qn[i] @ x)
             qp_x.append(x)
         except ValueError as e:  # quadprog raises on infeasible / non-PD problems
@@ -323,9 +316,9 @@ def run_cpu(args, info) -> dict:
 
         m, r = full()
         o_obj.append(r.info.obj_val)
-        o_full.append(_median_time(full, args.repeat))
-        o_solve.append(_median_time(lambda: (m.warm_start(x=np.zeros(qn.shape[1]), y=np.zeros(Ad.shape[1])), m.solve()),
-                                    args.repeat))  # fmt: skip
+        o_full.append(median_time(full, repeat=args.repeat, warmup=False))
+        o_solve.append(median_time(lambda: (m.warm_start(x=np.zeros(qn.shape[1]), y=np.zeros(Ad.shape[1])), m.solve()),
+                                   repeat=args.repeat, warmup=False))  # fmt: skip
     rows.append(dict(solver="OSQP (C), setup + solve", latency_ms=1e3 * np.median(o_full)))
     rows.append(dict(solver="OSQP (C), solve only", latency_ms=1e3 * np.median(o_solve)))
 
@@ -339,7 +332,7 @@ def run_cpu(args, info) -> dict:
         jax.block_until_ready(f(*one[0]))
         ts, obj, it, st = [], [], [], []
         for a in one:
-            ts.append(_median_time(lambda: jax.block_until_ready(f(*a)), args.repeat))
+            ts.append(median_time(f, *a, repeat=args.repeat, warmup=False))
             r = f(*a)
             obj.append(float(r.objective)), it.append(int(r.iterations)), st.append(int(r.status))
         obj = np.array(obj)
@@ -363,7 +356,7 @@ def run_cpu(args, info) -> dict:
             s = qp.Settings(kkt_solver=kkt, **MPC_TUNED)
             f = jax.jit(lambda *a: qp.solve(*a, settings=s))
             r = jax.block_until_ready(f(Pb, qb, Ab, lb, ub))
-            t = _median_time(lambda: jax.block_until_ready(f(Pb, qb, Ab, lb, ub)), max(2, args.repeat // 2))
+            t = median_time(f, Pb, qb, Ab, lb, ub, repeat=max(2, args.repeat // 2), warmup=False)
             bt.append(dict(batch=b, dtype=jnp.dtype(dtb).name, kkt_solver=kkt, qp_per_s=b / t, wall_s=t,
                            solved=float(np.mean(np.asarray(r.status) == qp.Status.SOLVED)),
                            iters_max=int(np.max(r.iterations))))  # fmt: skip
@@ -499,7 +492,7 @@ def run_gpu(args, info, save_rows=lambda rows: None) -> dict:
             t0 = time.perf_counter()
             out = jax.block_until_ready(f(*data))
             first = time.perf_counter() - t0
-            t = _median_time(lambda: jax.block_until_ready(f(*data)), args.repeat if first < 5 else 1)
+            t = median_time(f, *data, repeat=args.repeat if first < 5 else 1, warmup=False)
             too_slow = first > 30
             if isinstance(out, qp.Solution):
                 conv = np.asarray(out.status) == qp.Status.SOLVED
@@ -577,7 +570,7 @@ def run_profile(args, info) -> dict:
             """Run the jitted, vmapped ``fn`` once (compile), then time it; returns its output."""
             f = jax.jit(vm(fn))
             out = jax.block_until_ready(f(*a))
-            t[key] = _median_time(lambda: jax.block_until_ready(f(*a)), args.repeat)
+            t[key] = median_time(f, *a, repeat=args.repeat, warmup=False)
             return out
 
         prob = timed("setup", lambda *a: _admm._setup(*a, s_inv), P, q, Ab, Ad, l, u)[0]
