@@ -58,6 +58,8 @@ def test_settings_reject_out_of_range_values():
         Settings(refactor_fraction=0.0)
     with pytest.raises(ValueError, match=r"compact_fraction = 1.5 is out of range: must be in \(0, 1\]"):
         Settings(compact_fraction=1.5)
+    with pytest.raises(ValueError, match=r"group_size = -1 is out of range: must be an integer >= 0"):
+        Settings(group_size=-1)
     with pytest.raises(ValueError, match="compact_levels"):
         Settings(compact_levels=0)
     with pytest.raises(ValueError, match="adaptive_rho_interval"):
@@ -194,6 +196,37 @@ def test_compacted_tail_gives_the_same_iterates():
     for a, b in zip(solve(P, q, A, l, u, settings=dataclasses.replace(sr, compact_fraction=0.25)),
                     solve(P, q, A, l, u, settings=sr)):
         np.testing.assert_array_equal(a, b)
+
+
+def test_groups_give_the_same_iterates():
+    """group_size: the batch solved as consecutive groups (the last one padded) gives every element
+    the iteration it gets in the whole batch, with a warm start (x, y, z, ρ), warm ρ and a
+    compacted tail inside each group."""
+    P, q, A, l, u = hyq_like_batch(jax.random.key(3), 7)
+    s = Settings(eps_abs=1e-6, eps_rel=1e-6, warm_rho=True, compact_fraction=0.5)
+    first = solve(P, q, A, l, u, settings=s)
+    q2 = q + 1e-3 * jax.random.normal(jax.random.key(4), q.shape, q.dtype)
+    ws = (first.x, first.y, first.z, first.rho)
+    whole = solve(P, q2, A, l, u, settings=s, warm_start=ws)
+    assert len(set(np.asarray(whole.iterations).tolist())) > 1
+    for k in (1, 3, 7, 9):  # 7 groups, 3 with one padded element, one group, more than the batch
+        r = solve(P, q2, A, l, u, settings=dataclasses.replace(s, group_size=k), warm_start=ws)
+        np.testing.assert_array_equal(r.iterations, whole.iterations)
+        np.testing.assert_array_equal(r.status, whole.status)
+        np.testing.assert_array_equal(r.refactorizations, whole.refactorizations)
+        for a, b in ((r.x, whole.x), (r.y, whole.y), (r.z, whole.z), (r.rho, whole.rho)):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+    def scans(k):
+        sk = dataclasses.replace(s, group_size=k)
+        return str(jax.make_jaxpr(lambda *a: solve(*a, settings=sk, warm_start=ws))(P, q2, A, l, u)).count(" scan[")
+
+    assert scans(3) == scans(0) + 1 and scans(9) == scans(0)  # groups one after the other in a scan
+    # a NaN element stays contained within its group
+    Pn = np.asarray(P).copy()
+    Pn[4, 0, 0] = np.nan
+    r = solve(Pn, q2, A, l, u, settings=dataclasses.replace(s, group_size=3), warm_start=ws)
+    assert np.asarray(r.status).tolist() == [Status.NON_FINITE if i == 4 else Status.SOLVED for i in range(7)]
+    np.testing.assert_allclose(np.asarray(r.x)[3], np.asarray(whole.x)[3], rtol=0, atol=1e-12)
 
 
 def test_jit_and_vmap_agree_with_the_batched_call(random_batch, random_solution):

@@ -119,19 +119,33 @@ def _setup(P, q, Ab, Ad, l, u, s: Settings):
     u = jnp.where(finite, jnp.where(u >= s.infinity, inf, u), 0.0)
     bounds_ok = jnp.all(l <= u)
 
-    def ruiz(_, c):
-        P_, q_, Ab_, Ad_, D, E, cs = c
-        dD = 1.0 / jnp.sqrt(_limit(jnp.maximum(jnp.max(jnp.abs(P_), axis=0), _col_norms(Ab_, Ad_))))
-        dE = 1.0 / jnp.sqrt(_limit(_row_norms(Ab_, Ad_)))
-        P_ = dD[:, None] * P_ * dD[None, :]
-        q_ = dD * q_
-        Ab_, Ad_ = _scale_rows_cols(Ab_, Ad_, dE, dD)
-        gamma = 1.0 / _limit(jnp.maximum(jnp.mean(jnp.max(jnp.abs(P_), axis=0)), _inf_norm(q_)))
-        return P_ * gamma, q_ * gamma, Ab_, Ad_, D * dD, E * dE, cs * gamma
-
+    absAb, absAd = jnp.abs(Ab), jnp.abs(Ad)
+    g, r, k = Ab.shape
     m = l.shape[0]
-    init = (P, q, Ab, Ad, jnp.ones(n, dt), jnp.ones(m, dt), jnp.ones((), dt))
-    Ps, qs, Abs, Ads, D, E, c = lax.fori_loop(0, s.scaling, ruiz, init)
+
+    def ruiz(_, carry):
+        # A Ruiz pass on the scaled data c·DPD, c·Dq, EAD (Section 5.1), carried as D, E, c and the
+        # column ∞-norms of c·DPD: a pass reads P once and A twice and writes nothing of size n².
+        D, E, c, p_col = carry
+        a_col = jnp.maximum(
+            jnp.max(absAb * E[: g * r].reshape(g, r, 1), axis=1, initial=0.0).reshape(g * k),
+            jnp.max(absAd * E[g * r :, None], axis=0, initial=0.0),
+        ) * D
+        a_row = E * jnp.concatenate([
+            jnp.max(absAb * D.reshape(g, 1, k), axis=2, initial=0.0).reshape(g * r),
+            jnp.max(absAd * D[None, :], axis=1, initial=0.0),
+        ])  # fmt: skip
+        D = D / jnp.sqrt(_limit(jnp.maximum(p_col, a_col)))
+        E = E / jnp.sqrt(_limit(a_row))
+        p_col = c * D * jnp.max(jnp.abs(P) * D[:, None], axis=0, initial=0.0)
+        gamma = 1.0 / _limit(jnp.maximum(jnp.mean(p_col), _inf_norm(c * D * q)))
+        return D, E, c * gamma, gamma * p_col
+
+    init = (jnp.ones(n, dt), jnp.ones(m, dt), jnp.ones((), dt), jnp.max(jnp.abs(P), axis=0, initial=0.0))
+    D, E, c, _ = lax.fori_loop(0, s.scaling, ruiz, init)
+    Ps = c * (D[:, None] * P * D[None, :])
+    qs = c * D * q
+    Abs, Ads = _scale_rows_cols(Ab, Ad, E, D)
     ls, us = E * l, E * u
     is_free = jnp.isinf(ls) & jnp.isinf(us)
     is_eq = (us - ls) < _RHO_EQ_TOL
@@ -427,6 +441,25 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
     )
 
 
+def _solve_grouped(args, has_z0, s: Settings, rho0):
+    """``_solve_flat`` on the whole batch or, with ``s.group_size``, on its groups in turn."""
+    B = args[0].shape[0]
+    k = s.group_size
+    if k == 0 or k >= B:
+        return _solve_flat(*args, has_z0, s, rho0)
+    n_groups = -(-B // k)
+    pad = n_groups * k - B
+
+    def grouped(a):
+        if pad:
+            a = jnp.concatenate([a, jnp.broadcast_to(a[:1], (pad, *a.shape[1:]))])
+        return a.reshape(n_groups, k, *a.shape[1:])
+
+    xs = (tuple(grouped(a) for a in args), None if rho0 is None else grouped(rho0))
+    sol = lax.map(lambda g: _solve_flat(*g[0], has_z0, s, g[1]), xs)
+    return jax.tree.map(lambda a: a.reshape(n_groups * k, *a.shape[2:])[:B], sol)
+
+
 def solve(P, q, A, l, u, *, settings: Settings | None = None, warm_start: Any = None) -> Solution:
     """Solve min ½xᵀPx + qᵀx s.t. l <= Ax <= u for one problem or a batch.
 
@@ -503,5 +536,5 @@ def solve(P, q, A, l, u, *, settings: Settings | None = None, warm_start: Any = 
         z0 = flat(jnp.asarray(parts[2]), (m,)) if has_z0 else jnp.zeros((B, m), dt)
         if len(parts) == 4 and s.warm_rho:
             rho0 = flat(jnp.asarray(parts[3]), ())
-    sol = _solve_flat(Pf, qf, Abf, Adf, lf, uf, x0, y0, z0, jnp.asarray(has_z0), s, rho0)
+    sol = _solve_grouped((Pf, qf, Abf, Adf, lf, uf, x0, y0, z0), jnp.asarray(has_z0), s, rho0)
     return jax.tree.map(lambda a: a.reshape(*batch, *a.shape[1:]), sol)

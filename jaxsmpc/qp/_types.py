@@ -113,6 +113,17 @@ class Settings:
     again by the same fraction (batch sizes B, ⌈fB⌉, ⌈f²B⌉, ...; each level is one more
     ``while_loop`` in the compiled program).
 
+    ``group_size``: solve the batch as consecutive groups of this many elements, one group after
+    the other (``lax.map`` over groups; the last group is padded with copies of the batch's first
+    element, whose results are dropped), instead of all at once; 0 (the default): all at once.
+    Each group's loop ends when its own slowest element is done, so an element waits only for
+    its group, and a small group's working set stays in cache. The iterates are the same for every
+    value (each element runs its own iteration; the compacted tail and ``refactor_fraction``
+    apply within a group). It pays on a CPU, where a batch costs about the sum of its elements'
+    work: the HyQ MPC QP at ``closed_loop.FAST_QP``, float64, 2-core CPU, cold, batch 256: 45 QP/s
+    all at once, 125 QP/s with groups of 1. On a GPU, where a batch's pass costs about the same
+    whatever its size, keep 0.
+
     ``eps_gap``: when set, SOLVED also needs the duality gap
     |xᵀPx + qᵀx + uᵀy₊ + lᵀy₋| <= eps_gap·(1 + max(|xᵀPx|, |qᵀx|, |uᵀy₊ + lᵀy₋|)·eps_rel/eps_gap)
     i.e. eps_gap + eps_rel·max(...) (the third optimality condition that mpc_qpbenchmark checks).
@@ -142,6 +153,7 @@ class Settings:
     warm_rho: bool = False
     compact_fraction: float = 1.0
     compact_levels: int = 1
+    group_size: int = 0
 
     def __post_init__(self):
         def need(ok: bool, field: str, rule: str):
@@ -173,6 +185,7 @@ class Settings:
         need(0.0 < self.compact_fraction <= 1.0, "compact_fraction", "in (0, 1]")
         need(isinstance(self.compact_levels, int) and self.compact_levels >= 1, "compact_levels", "an integer >= 1")
         need(isinstance(self.warm_rho, bool), "warm_rho", "True or False")
+        need(isinstance(self.group_size, int) and self.group_size >= 0, "group_size", "an integer >= 0")
         need(isinstance(self.adaptive_rho_interval, int) and self.adaptive_rho_interval >= 0
              and self.adaptive_rho_interval % self.check_every == 0, "adaptive_rho_interval",
              f"0 or a multiple of check_every ({self.check_every})")
