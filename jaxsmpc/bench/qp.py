@@ -352,17 +352,18 @@ def run_cpu(args, info) -> dict:
     b = args.cpu_batch
     for dtb in ([jnp.float64, jnp.float32] if dt == jnp.float64 else [jnp.float32]):
         (Pb, qb, Ab, lb, ub), _ = headline_qps(args.problem, b, args.seed + 1, dtb)
-        for kkt in ("cholesky", "inverse"):
-            s = qp.Settings(kkt_solver=kkt, **MPC_TUNED)
+        for kkt, group in (("cholesky", 0), ("inverse", 0), ("inverse", 1)):
+            s = qp.Settings(kkt_solver=kkt, group_size=group, **MPC_TUNED)
             f = jax.jit(lambda *a: qp.solve(*a, settings=s))
             r = jax.block_until_ready(f(Pb, qb, Ab, lb, ub))
             t = median_time(f, Pb, qb, Ab, lb, ub, repeat=max(2, args.repeat // 2), warmup=False)
-            bt.append(dict(batch=b, dtype=jnp.dtype(dtb).name, kkt_solver=kkt, qp_per_s=b / t, wall_s=t,
+            bt.append(dict(batch=b, dtype=jnp.dtype(dtb).name, kkt_solver=kkt, group_size=group, qp_per_s=b / t, wall_s=t,
                            solved=float(np.mean(np.asarray(r.status) == qp.Status.SOLVED)),
                            iters_max=int(np.max(r.iterations))))  # fmt: skip
     print(f"batched on the CPU ({info['cpu_count']} cores): quadprog one by one {1e3 / (1e3 * np.median(qp_t)):.0f} QP/s")
     for r in bt:
-        print(f"  jaxsmpc.qp batch {r['batch']} {r['dtype']} kkt={r['kkt_solver']}: {r['qp_per_s']:.0f} QP/s "
+        groups = f", groups of {r['group_size']}" if r["group_size"] else ""
+        print(f"  jaxsmpc.qp batch {r['batch']} {r['dtype']} kkt={r['kkt_solver']}{groups}: {r['qp_per_s']:.0f} QP/s "
               f"(solved {100 * r['solved']:.1f} %, max iters {r['iters_max']})")
     return dict(problem=desc, latency=rows, batched=bt, quadprog_qp_per_s=1.0 / float(np.median(qp_t)))
 
