@@ -23,12 +23,13 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-# XLA's CPU runtime can hang for good in a long batched run when its Eigen thread pool runs the
+# XLA's CPU runtime can hang for good in a long batched run while its Eigen thread pool runs the
 # matrix products multi-threaded: every worker parked waiting for work, the caller waiting for the
-# result (seen once here: `jaxsmpc course --trials 30`, 2-core CPU, no progress for an hour after
-# compiling; the same report elsewhere for vmapped programs on jax of this generation). With the
-# products single-threaded it does not arise, and on the 2-core CPU the closed loop ran no slower
-# (`bench closed-loop --batch 32 --duration 1`: 5.83 / 5.55 s against 5.89 / 5.72 s, two runs each).
+# result (seen once: `jaxsmpc course --trials 30`, 2-core CPU, no progress for an hour after
+# compiling). Others report the same hang for vmapped programs on jax of this generation and that
+# single-threaded products avoid it; not reproduced here, so that part is theirs. On the 2-core
+# CPU the closed loop ran no slower that way (`bench closed-loop --batch 32 --duration 1`: 5.83 /
+# 5.55 s against 5.89 / 5.72 s, two runs each).
 CPU_XLA_FLAG = "--xla_cpu_multi_thread_eigen=false"
 
 

@@ -67,18 +67,6 @@ def _gram(Ab, Ad, rho):
     return block + _dot("ki,kj->ij", Ad, rho[g * r :, None] * Ad)
 
 
-def _row_norms(Ab, Ad):
-    g, r, k = Ab.shape
-    nb = jnp.max(jnp.abs(Ab), axis=2, initial=0.0).reshape(g * r)
-    return jnp.concatenate([nb, jnp.max(jnp.abs(Ad), axis=1, initial=0.0)])
-
-
-def _col_norms(Ab, Ad):
-    g, r, k = Ab.shape
-    nb = jnp.max(jnp.abs(Ab), axis=1, initial=0.0).reshape(g * k)
-    return jnp.maximum(nb, jnp.max(jnp.abs(Ad), axis=0, initial=0.0))
-
-
 def _scale_rows_cols(Ab, Ad, e, d):
     """diag(e) A diag(d)."""
     g, r, k = Ab.shape
