@@ -107,7 +107,6 @@ def _setup(P, q, Ab, Ad, l, u, s: Settings):
     u = jnp.where(finite, jnp.where(u >= s.infinity, inf, u), 0.0)
     bounds_ok = jnp.all(l <= u)
 
-    absAb, absAd = jnp.abs(Ab), jnp.abs(Ad)
     g, r, k = Ab.shape
     m = l.shape[0]
 
@@ -116,12 +115,12 @@ def _setup(P, q, Ab, Ad, l, u, s: Settings):
         # column ∞-norms of c·DPD: a pass reads P once and A twice and writes nothing of size n².
         D, E, c, p_col = carry
         a_col = jnp.maximum(
-            jnp.max(absAb * E[: g * r].reshape(g, r, 1), axis=1, initial=0.0).reshape(g * k),
-            jnp.max(absAd * E[g * r :, None], axis=0, initial=0.0),
+            jnp.max(jnp.abs(Ab) * E[: g * r].reshape(g, r, 1), axis=1, initial=0.0).reshape(g * k),
+            jnp.max(jnp.abs(Ad) * E[g * r :, None], axis=0, initial=0.0),
         ) * D
         a_row = E * jnp.concatenate([
-            jnp.max(absAb * D.reshape(g, 1, k), axis=2, initial=0.0).reshape(g * r),
-            jnp.max(absAd * D[None, :], axis=1, initial=0.0),
+            jnp.max(jnp.abs(Ab) * D.reshape(g, 1, k), axis=2, initial=0.0).reshape(g * r),
+            jnp.max(jnp.abs(Ad) * D[None, :], axis=1, initial=0.0),
         ])  # fmt: skip
         D = D / jnp.sqrt(_limit(jnp.maximum(p_col, a_col)))
         E = E / jnp.sqrt(_limit(a_row))

@@ -120,8 +120,9 @@ class Settings:
     its group, and a small group's working set stays in cache. The iterates are the same for every
     value (each element runs its own iteration; the compacted tail and ``refactor_fraction``
     apply within a group). It pays on a CPU, where a batch costs about the sum of its elements'
-    work: the HyQ MPC QP at ``closed_loop.FAST_QP``, float64, 2-core CPU, cold, batch 256: 45 QP/s
-    all at once, 125 QP/s with groups of 1. On a GPU, where a batch's pass costs about the same
+    work: cold HyQ MPC QPs to 1e-3 (`jaxsmpc bench qp --parts cpu`, batch 256, 2-core CPU,
+    inverse KKT), float32 475 QP/s all at once, 756 QP/s in groups of 1 (float64 321 and 344).
+    On a GPU, where a batch's pass costs about the same
     whatever its size, keep 0.
 
     ``eps_gap``: when set, SOLVED also needs the duality gap
