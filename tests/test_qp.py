@@ -454,3 +454,22 @@ def test_float32_solved_status_holds_in_float64_for_a_gpu_built_mpc_qp():
     # the antisymmetric part matters: ‖Px + q + Aᵀy‖ on P as given fails for some element
     assert ratios(P64)[1].max() > 1.0
     assert np.all(converged_1e3(P, q, A.todense(), l, u, sol.x, sol.y, sol.z, eps=1.01 * eps))
+
+
+def test_duality_gap_is_the_benchmark_sum(random_batch):
+    """The termination test's gap, evaluated with the large terms cancelled, equals
+    |xᵀPx + qᵀx + uᵀy₊ + lᵀy₋| (mpc_qpbenchmark's sum) at any (x, y), not only at the optimum."""
+    from jaxsmpc.qp import _admm
+
+    P, q, A, l, u, _, _ = random_batch
+    rng = np.random.default_rng(11)
+    s0 = Settings(scaling=0)  # D = E = 1, c = 1: the scaled problem is the problem
+    for i in range(P.shape[0]):
+        n = q.shape[1]
+        prob, _, _ = _admm._setup(P[i], q[i], jnp.zeros((1, 0, n)), A[i], l[i], u[i], s0)
+        x, y = rng.normal(size=n), rng.normal(size=l.shape[1])
+        z = np.clip(A[i] @ x, l[i], u[i])
+        res = _admm._residuals(prob, jnp.asarray(x), jnp.asarray(z), jnp.asarray(y))
+        lf, uf = np.where(np.isfinite(l[i]), l[i], 0.0), np.where(np.isfinite(u[i]), u[i], 0.0)
+        gap = x @ P[i] @ x + q[i] @ x + uf @ np.maximum(y, 0.0) + lf @ np.minimum(y, 0.0)
+        assert float(res["gap"]) == pytest.approx(abs(gap), rel=1e-9, abs=1e-12)

@@ -528,16 +528,18 @@ def peak_bandwidth(device_kind: str) -> float | None:
 
 
 def iteration_bytes(n: int, g: int, r: int, k: int, m_d: int, itemsize: int,
-                    kkt_solver: str = "inverse", residual: bool = True) -> int:
+                    kkt_solver: str = "inverse", residual: bool = True, check_every: int = 10) -> float:
     """Matrix bytes one ADMM iteration reads per QP (vectors left out: they are O(n + m)).
 
-    The plain step reads A twice (Aᵀ for the right-hand side, A x̃) and the KKT inverse (n²) or
-    the Cholesky factor's triangle (n(n+1)/2, read twice, forward and back); the residual form
-    (float32) also reads P and A once more for the residuals P x and A x.
+    Either form of the step reads A twice (A d or A x̃, and Aᵀ of a vector) and the KKT inverse
+    (n²) or the Cholesky factor's triangle (n(n+1)/2, read twice, forward and back); the residual
+    form (float32) also starts each chunk of ``check_every`` iterations from the exact residual,
+    one product with P and two with A (``jaxsmpc.qp._admm._chunk``).
     """
     a = g * r * k + m_d * n
     kkt = n * n if kkt_solver == "inverse" else n * (n + 1)
-    return itemsize * ((3 if residual else 2) * a + kkt + (n * n if residual else 0))
+    restart = (n * n + 2 * a) / check_every if residual else 0.0
+    return itemsize * (2 * a + kkt + restart)
 
 
 def run_profile(args, info) -> dict:
@@ -584,7 +586,7 @@ def run_profile(args, info) -> dict:
         timed("check", _admm._residuals, prob, x, z, y)
         n = q.shape[1]
         _, g, r, k = Ab.shape
-        nbytes = iteration_bytes(n, g, r, k, Ad.shape[1], jnp.dtype(dt).itemsize)
+        nbytes = iteration_bytes(n, g, r, k, Ad.shape[1], jnp.dtype(dt).itemsize, check_every=s_inv.check_every)
         nplain = iteration_bytes(n, g, r, k, Ad.shape[1], jnp.dtype(dt).itemsize, residual=False)
         bw = b * nbytes / (t["chunk_inv"] / s_inv.check_every)
         bw_plain = b * nplain / (t["chunk_plain"] / s_inv.check_every)
@@ -602,7 +604,7 @@ def run_profile(args, info) -> dict:
               f"{nplain / 1e3:>6.0f} {bw_plain / 1e9:>7.1f} {frac_plain:>8}", flush=True)  # fmt: skip
     print("  it: one chunk of check_every iterations; kB/it: matrix bytes an inverse-KKT iteration reads per QP "
           "(iteration_bytes); GB/s: those bytes over the batch's time per iteration; plain: the same chunk "
-          "without the residual-form step (residual_rhs=False: no P x, one A product less)")
+          "without the residual-form step (residual_rhs=False: no restart from the exact residual)")
     return dict(peak_bandwidth=peak, rows=rows)
 
 

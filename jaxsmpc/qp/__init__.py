@@ -6,7 +6,7 @@ Problem: min ½xᵀPx + qᵀx s.t. l <= Ax <= u, for one problem or a batch alon
 uses in Ax, Aᵀy and AᵀρA.
 
 Precision: the working dtype is the inputs' dtype. float32 suffices to 1e-3 (absolute and
-relative residuals): 98 % of the mpc_qpbenchmark set and every HyQ MPC QP we generated solve
+relative residuals): 97 % of the mpc_qpbenchmark set and every HyQ MPC QP we generated solve
 there; in float32 the step is solved from the residuals (``Settings.residual_rhs``) so rounding
 does not floor the residuals near ε·1e3·ρ‖z‖. For 1e-6 and tighter use float64 (100 % of the
 set at 1e-6 and 1e-9). See ``jaxsmpc bench qp`` for the figures. Every contraction runs at

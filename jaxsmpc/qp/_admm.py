@@ -167,16 +167,10 @@ def _residual_rhs(s: Settings, dtype) -> bool:
 
 
 def _admm_step(prob, F, rho_vec, x, z, y, s: Settings):
-    """Algorithm 1, steps 3-6, for the reduced (x-only) form of the linear system."""
+    """Algorithm 1, steps 3-6, for the reduced (x-only) form of the linear system (plain form)."""
     Ab, Ad = prob["Ab"], prob["Ad"]
-    if _residual_rhs(s, x.dtype):
-        # K(x̃ − x) = −(Px + q + Aᵀy) + Aᵀρ(z − Ax): same step, right-hand side -> 0
-        Px = _dot("ij,j->i", prob["P"], x)
-        r = -(Px + prob["q"]) + _rmv(Ab, Ad, rho_vec * (z - _mv(Ab, Ad, x)) - y)
-        xt = x + _kkt_solve(F, r, s)
-    else:
-        rhs = s.sigma * x - prob["q"] + _rmv(Ab, Ad, rho_vec * z - y)
-        xt = _kkt_solve(F, rhs, s)
+    rhs = s.sigma * x - prob["q"] + _rmv(Ab, Ad, rho_vec * z - y)
+    xt = _kkt_solve(F, rhs, s)
     zt = _mv(Ab, Ad, xt)
     x_new = s.alpha * xt + (1.0 - s.alpha) * x
     zr = s.alpha * zt + (1.0 - s.alpha) * z
@@ -185,14 +179,50 @@ def _admm_step(prob, F, rho_vec, x, z, y, s: Settings):
     return x_new, z_new, y_new
 
 
+def _residual_step(prob, F, rho_vec, x, z, y, ax, r, s: Settings):
+    """Algorithm 1, steps 3-6, solved for the step d = x̃ − x from the residual
+    r = −(Px + q + Aᵀy) + Aᵀρ(z − Ax), with Ax and r carried from step to step.
+
+    K d = r (K = P + σI + AᵀρA), so P d = r − σd − AᵀρA d, and with x⁺ = x + αd the next
+    residual is r⁺ = (1 − α) r + ασ d + Aᵀ(ρ(z⁺ − z) − (y⁺ − y)), and Ax⁺ = Ax + αA d: one
+    product with K⁻¹ (or its factor) and two with A per step, none with P. Every term shrinks to
+    zero at convergence, so rounding does not floor the residuals (the point of this form in
+    float32); the recursion is exact up to K d = r, and ``_chunk`` restarts it from the exact r
+    each chunk.
+    """
+    Ab, Ad = prob["Ab"], prob["Ad"]
+    d = _kkt_solve(F, r, s)
+    ad = _mv(Ab, Ad, d)
+    x_new = x + s.alpha * d
+    zr = s.alpha * (ax + ad) + (1.0 - s.alpha) * z
+    z_new = jnp.clip(zr + y / rho_vec, prob["l"], prob["u"])
+    y_new = y + rho_vec * (zr - z_new)
+    r_new = (1.0 - s.alpha) * r + (s.alpha * s.sigma) * d + _rmv(
+        Ab, Ad, rho_vec * (z_new - z) - (y_new - y)
+    )
+    return x_new, z_new, y_new, ax + s.alpha * ad, r_new
+
+
 def _chunk(prob, F, rho_vec, x, z, y, s: Settings):
     """``check_every`` iterations; returns the last iterate and the last differences δx, δy."""
+    if _residual_rhs(s, x.dtype):
+        Ab, Ad = prob["Ab"], prob["Ad"]
+        ax = _mv(Ab, Ad, x)
+        r = _rmv(Ab, Ad, rho_vec * (z - ax) - y) - (_dot("ij,j->i", prob["P"], x) + prob["q"])
 
-    def body(_, c):
-        return _admm_step(prob, F, rho_vec, *c, s)
+        def step(c):
+            return _residual_step(prob, F, rho_vec, *c, s)
 
-    x, z, y = lax.fori_loop(0, s.check_every - 1, body, (x, z, y))
-    x1, z1, y1 = _admm_step(prob, F, rho_vec, x, z, y, s)
+        c = (x, z, y, ax, r)
+    else:
+
+        def step(c):
+            return _admm_step(prob, F, rho_vec, *c, s)
+
+        c = (x, z, y)
+    c = lax.fori_loop(0, s.check_every - 1, lambda _, c: step(c), c)
+    x, y = c[0], c[2]
+    x1, z1, y1 = step(c)[:3]
     return x1, z1, y1, x1 - x, y1 - y
 
 
@@ -214,14 +244,20 @@ def _residuals(prob, x, z, y):
         dual_s=_inf_norm(Px + q + Aty),
         dual_norm_s=jnp.maximum(jnp.maximum(_inf_norm(Px), _inf_norm(Aty)), _inf_norm(q)),
     )
-    # duality gap xᵀPx + qᵀx + uᵀy₊ + lᵀy₋ (unscaled: all terms carry 1/c)
+    # Duality gap xᵀPx + qᵀx + uᵀy₊ + lᵀy₋ (unscaled: all terms carry 1/c), evaluated as
+    # xᵀ(Px + q + Aᵀy) + (u − Ax)ᵀy₊ + (l − Ax)ᵀy₋, the same sum with the large terms cancelled
+    # (xᵀPx + qᵀx = xᵀ(Px + q + Aᵀy) − (Ax)ᵀy): each term shrinks at convergence, so float32
+    # can resolve a gap far below ε·|xᵀPx| (which the direct sum cannot).
     l, u = prob["l"], prob["u"]
+    lf, uf = jnp.where(jnp.isfinite(l), l, 0.0), jnp.where(jnp.isfinite(u), u, 0.0)
     xPx, qx = _dot("i,i->", x, Px) / c, _dot("i,i->", q, x) / c
-    supp = (
-        jnp.sum(jnp.where(jnp.isfinite(u), u * jnp.maximum(y, 0.0), 0.0))
-        + jnp.sum(jnp.where(jnp.isfinite(l), l * jnp.minimum(y, 0.0), 0.0))
+    supp = (_dot("i,i->", uf, jnp.maximum(y, 0.0)) + _dot("i,i->", lf, jnp.minimum(y, 0.0))) / c
+    gap = (
+        _dot("i,i->", x, Px + q + Aty)
+        + _dot("i,i->", uf - Ax, jnp.maximum(y, 0.0))
+        + _dot("i,i->", lf - Ax, jnp.minimum(y, 0.0))
     ) / c
-    out["gap"] = jnp.abs(xPx + qx + supp)
+    out["gap"] = jnp.abs(gap)
     out["gap_norm"] = jnp.maximum(jnp.maximum(jnp.abs(xPx), jnp.abs(qx)), jnp.abs(supp))
     return out
 

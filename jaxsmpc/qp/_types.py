@@ -70,15 +70,17 @@ class Settings:
     (once per ρ) and does one matrix-vector product per iteration, which is much faster for
     large batches on a GPU.
 
-    ``residual_rhs``: solve for the step x̃ − x from the current residuals
-    (−(Px + q + Aᵀy) + Aᵀρ(z − Ax), one extra product with P and A per iteration) instead of
-    for x̃ itself. The right-hand side then shrinks to zero at convergence, so rounding no longer
-    floors the residuals near ε_mach·1e3·ρ‖z‖ (equality rows); None means on for float32 and off
-    for float64, where the plain form is accurate enough. The plain form reads P and A once less
-    per iteration (`jaxsmpc.bench.qp.iteration_bytes`). In float32 on the HyQ MPC QP (CPU) it
-    matches the residual form cold at 1e-3 (256 QPs: mean 23.3 iterations either way) but not in
-    the closed loop's warm-started solves at 1e-4 (mean 83 against 26 iterations per QP, the
-    1000-iteration cap reached; `bench closed-loop --qp fast,residual_rhs=False`).
+    ``residual_rhs``: solve for the step d = x̃ − x from the current residual
+    r = −(Px + q + Aᵀy) + Aᵀρ(z − Ax) instead of for x̃ itself. The right-hand side then shrinks
+    to zero at convergence, so rounding no longer floors the residuals near ε_mach·1e3·ρ‖z‖
+    (equality rows); None means on for float32 and off for float64, where the plain form is
+    accurate enough. Each chunk of ``check_every`` iterations starts from the exact r (one product
+    with P, two with A); within it r and Ax are carried (r⁺ = (1 − α)r + ασd + Aᵀ(ρΔz − Δy),
+    from K d = r), so an iteration reads K⁻¹ and A twice, as the plain form does
+    (`jaxsmpc.bench.qp.iteration_bytes`). In float32 on the HyQ MPC QP (CPU) the two forms match
+    cold at 1e-3 (256 QPs: mean 23.3 iterations either way) but not in the closed loop's
+    warm-started solves at 1e-4 (mean 83 against 26 iterations per QP, the 1000-iteration cap
+    reached; `bench closed-loop --qp fast,residual_rhs=False`).
 
     ``adaptive_rho_interval``: iterations between the checks at which ρ may change (Section
     5.2's update interval); 0 means every check (every ``check_every`` iterations). Otherwise a
