@@ -32,6 +32,7 @@ import numpy as np
 from mujoco import mjx
 
 from jaxsmpc import footholds as fh
+from jaxsmpc import linalg
 from jaxsmpc import gait as gt
 from jaxsmpc import legs as lg
 from jaxsmpc import mpc, qp
@@ -313,7 +314,7 @@ def _leg_wrench_forces(qm, rot, feet_rel, stance, ddq_d):
                        [-feet_rel[i, 1], feet_rel[i, 0], 0.0]])  # fmt: skip
         cols.append(jnp.concatenate([jnp.eye(3), s]) * stance[i])
     g = jnp.concatenate(cols, axis=1)  # (6, 12)
-    df = g.T @ jnp.linalg.solve(g @ g.T + 1e-3 * jnp.eye(6), w)
+    df = g.T @ linalg.spd_solve(g @ g.T + 1e-3 * jnp.eye(6), w)
     return df.reshape(4, 3)
 
 
@@ -367,8 +368,8 @@ def _leg_control(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_p
     a_rel = acc_d @ rot
     j_d = lg.jacobian(geom, q_d)
     jtj = jnp.einsum("lki,lkj->lij", j_d, j_d) + 1e-4 * jnp.eye(3)
-    dq_d = jnp.linalg.solve(jtj, jnp.einsum("lki,lk->li", j_d, v_rel)[..., None])[..., 0]
-    ddq_d = jnp.linalg.solve(jtj, jnp.einsum("lki,lk->li", j_d, a_rel)[..., None])[..., 0]
+    dq_d = linalg.spd_solve(jtj, jnp.einsum("lki,lk->li", j_d, v_rel))
+    ddq_d = linalg.spd_solve(jtj, jnp.einsum("lki,lk->li", j_d, a_rel))
     ddq_d = jnp.where(loaded[:, None], 0.0, ddq_d)
 
     qm = mjx.full_m(m, d)
@@ -609,7 +610,7 @@ def _program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = Fals
             if cfg.trunk_controller:  # the QP runs only in leg steps where some trial uses it
                 tau, failed = jax.lax.cond(jnp.any(trial.wbc), lambda: _stance_wbc(cfg, m, cc.data, cc.grf, ctl, trial.wbc),
                                            lambda: (tau, failed))  # fmt: skip
-            cc, touched = jax.vmap(lambda x, t, k: _physics(cfg, m, x, t, k))(cc, tau, ctl)
+            cc, touched = linalg.chunked_vmap(lambda x, t, k: _physics(cfg, m, x, t, k), cc, tau, ctl)
             trace = None
             if diagnostics:
                 trace = dict(feet=jax.vmap(lambda dd: sim.observe(m, dd).feet)(cc.data),

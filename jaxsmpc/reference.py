@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from jaxsmpc import linalg
+
 
 def fit_plane(points, weights=None, ridge=1e-6):
     """Least-squares plane z = c0 + c1 x + c2 y through ``points`` (..., P, 3).
@@ -23,7 +25,7 @@ def fit_plane(points, weights=None, ridge=1e-6):
     a = jnp.stack([jnp.ones_like(x), x, y], axis=-1)
     ata = jnp.einsum("...pi,...p,...pj->...ij", a, w, a) + ridge * jnp.diag(jnp.array([0.0, 1.0, 1.0]))
     atb = jnp.einsum("...pi,...p,...p->...i", a, w, z)
-    return jnp.linalg.solve(ata, atb[..., None])[..., 0]
+    return linalg.spd_solve(ata, atb)
 
 
 def plane_attitude(coef, yaw):

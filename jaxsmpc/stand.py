@@ -28,7 +28,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from jaxsmpc import sim
+from jaxsmpc import linalg, sim
 from sims.hyq import constants as C
 
 
@@ -62,7 +62,11 @@ def gravity_compensation(m: mjx.Model, d: mjx.Data) -> jax.Array:
     jc = foot_jacobians(m, d)  # (12, 18)
     h = d.qfrc_bias
     jb, jj = jc[:, :6], jc[:, 6:]
-    f = jnp.linalg.pinv(jb.T) @ h[:6]  # min-norm foot forces, (12,)
+    # min-norm foot forces (12,) of jbᵀ f = h₆: f = jb (jbᵀjb)⁻¹ h₆ (jbᵀjb is 6 × 6 and positive
+    # definite with the feet on the ground; a relative ridge keeps a degenerate stance finite)
+    jtj = jb.T @ jb
+    ridge = 1e-9 * jnp.trace(jtj) / 6 + jnp.finfo(jtj.dtype).tiny
+    f = jb @ linalg.spd_solve(jtj + ridge * jnp.eye(6, dtype=jtj.dtype), h[:6])
     return h[6:] - jj.T @ f
 
 
@@ -103,7 +107,7 @@ def make_rollout(m: mjx.Model, cfg: StandConfig, ticks: int):
 
         return jax.lax.scan(tick, d, None, length=ticks)
 
-    return jax.jit(jax.vmap(one, in_axes=(0, None)))
+    return jax.jit(lambda d, x: linalg.chunked_vmap(lambda dd: one(dd, x), d))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -120,7 +120,7 @@ def _physics_program(cfg, m, steps: int):
     import jax
     import jax.numpy as jnp
 
-    from jaxsmpc import sim
+    from jaxsmpc import linalg, sim
     from sims.hyq import constants as hyq
 
     q_des = jnp.asarray(hyq.STAND_JOINT_POSE)
@@ -134,7 +134,7 @@ def _physics_program(cfg, m, steps: int):
         d, _ = jax.lax.scan(body, d, None, length=steps)
         return d.qpos
 
-    return jax.jit(jax.vmap(one))
+    return jax.jit(lambda d: linalg.chunked_vmap(one, d))
 
 
 @functools.lru_cache(maxsize=4)
@@ -144,7 +144,7 @@ def _component_programs(cfg):
     import jax
 
     from jaxsmpc import closed_loop as cl
-    from jaxsmpc import sim
+    from jaxsmpc import linalg, sim
 
     _, mj_model, m, terrain = cl._program(cfg)
     geom = cl._geometry()
@@ -152,7 +152,7 @@ def _component_programs(cfg):
     init = jax.jit(lambda trial, d0: cl._init_carry(cfg, m, trial, d0))
     plan = jax.jit(jax.vmap(lambda c, sp, ph: cl._plan(cfg, geom, static, m, terrain, c, sp, ph)))
     leg = jax.jit(jax.vmap(lambda c, ph: cl._leg_control(cfg, geom, m, c, ph).tau))
-    step = jax.jit(jax.vmap(lambda d, tau: sim.step(m, d, tau)))
+    step = jax.jit(lambda d, tau: linalg.chunked_vmap(lambda dd, t: sim.step(m, dd, t), d, tau))
     check = jax.jit(jax.vmap(lambda d: sim.non_foot_contacts(m, d)))
     return init, plan, leg, step, check
 

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsmpc import sim, stand
+from jaxsmpc import linalg, sim, stand
 from sims.hyq import constants as C
 
 _STIFF = dict(contact_solref=(0.01, 1.0), contact_solimp=(0.9, 0.99, 0.001, 0.5, 2.0))
@@ -81,7 +81,7 @@ def _rollout(m, cfg: stand.StandConfig, ticks: int):
 
         return jax.lax.scan(tick, d, None, length=ticks)
 
-    return jax.jit(jax.vmap(one, in_axes=(0, None)))
+    return jax.jit(lambda d, x: linalg.chunked_vmap(lambda dd: one(dd, x), d))
 
 
 def measure(name: str, config: sim.SimConfig, scene: str, trials: int, duration: float, drop: float) -> dict:

@@ -28,7 +28,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxsmpc import qp
+from jaxsmpc import linalg, qp
 from jaxsmpc.mpc import model as mdl
 from jaxsmpc.mpc.chance import chance_tightening, truncate_tightening
 from jaxsmpc.mpc.settings import ControllerSettings, Infeasible, MPCParams, validate_settings
@@ -305,7 +305,7 @@ def _internal_projector(sk: jax.Array, contact: jax.Array) -> jax.Array:
     ggt = g @ jnp.swapaxes(g, 1, 2)
     rel = max(1e-9, 10 * float(jnp.finfo(sk.dtype).eps))
     eps = rel * jnp.trace(ggt, axis1=1, axis2=2)[:, None, None] / 6 + jnp.finfo(sk.dtype).tiny
-    inner = jnp.linalg.solve(ggt + eps * jnp.eye(6, dtype=sk.dtype), g)
+    inner = linalg.spd_solve(ggt + eps * jnp.eye(6, dtype=sk.dtype), g)
     return jnp.eye(mdl.NU, dtype=sk.dtype) - jnp.swapaxes(g, 1, 2) @ inner
 
 

@@ -14,6 +14,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from jaxsmpc import linalg
+
 NX = 12  # state size
 NU = 12  # input size (4 feet x 3)
 NW = 3  # noise size (ω only, eq 77-78)
@@ -81,7 +83,7 @@ def continuous_model(
     a = jnp.zeros((NX, NX), dtype)
     a = a.at[THETA, OMEGA].set(euler_rate_matrix(theta).astype(dtype))
     a = a.at[POS, VEL].set(jnp.eye(3, dtype=dtype))
-    i_inv = jnp.linalg.inv(world_inertia(theta, inertia_body.astype(dtype)))
+    i_inv = linalg.spd_solve(world_inertia(theta, inertia_body.astype(dtype)), jnp.eye(3, dtype=dtype))
     p = jnp.where(contact[:, None], feet, 0.0)
     ang = jnp.einsum("ab,ibc->aic", i_inv, skew(p)).reshape(3, NU)  # [I⁻¹S(p_LF) ... I⁻¹S(p_RH)]
     lin = jnp.tile(jnp.eye(3, dtype=dtype) / mass, (1, N_FEET))

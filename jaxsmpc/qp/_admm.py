@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from jaxsmpc import linalg
 from jaxsmpc.qp._types import BlockRows, Settings, Solution, Status
 
 _MIN_SCALING = 1e-4
@@ -150,16 +151,16 @@ def _factor(prob, rho_vec, s: Settings):
     """Cholesky factor (or inverse) of P + σI + Aᵀdiag(ρ)A; the KKT system of step 3, reduced."""
     n = prob["q"].shape[0]
     K = prob["P"] + s.sigma * jnp.eye(n, dtype=prob["q"].dtype) + _gram(prob["Ab"], prob["Ad"], rho_vec)
-    L = jnp.linalg.cholesky(K)
+    L = linalg.cholesky(K)
     if s.kkt_solver == "inverse":
-        return jax.scipy.linalg.cho_solve((L, True), jnp.eye(n, dtype=K.dtype))
+        return linalg.cho_solve(L, jnp.eye(n, dtype=K.dtype))
     return L
 
 
 def _kkt_solve(F, rhs, s: Settings):
     if s.kkt_solver == "inverse":
         return _dot("ij,j->i", F, rhs)
-    return jax.scipy.linalg.cho_solve((F, True), rhs)
+    return linalg.cho_solve(F, rhs)
 
 
 def _residual_rhs(s: Settings, dtype) -> bool:
