@@ -23,27 +23,6 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-# XLA's CPU runtime can hang for good in a long batched run while its Eigen thread pool runs the
-# matrix products multi-threaded: every worker parked waiting for work, the caller waiting for the
-# result (seen once: `jaxsmpc course --trials 30`, 2-core CPU, no progress for an hour after
-# compiling). Others report the same hang for vmapped programs on jax of this generation and that
-# single-threaded products avoid it; not reproduced here, so that part is theirs. On the 2-core
-# CPU the closed loop ran no slower that way (`bench closed-loop --batch 32 --duration 1`: 5.83 /
-# 5.55 s against 5.89 / 5.72 s, two runs each).
-CPU_XLA_FLAG = "--xla_cpu_multi_thread_eigen=false"
-
-
-def cpu_single_threaded_products(environ=None) -> None:
-    """Add ``CPU_XLA_FLAG`` to XLA_FLAGS unless the user set that option there (call before JAX
-    starts its backends). ``XLA_FLAGS=--xla_cpu_multi_thread_eigen=true`` restores the default."""
-    import os
-
-    env = os.environ if environ is None else environ
-    flags = env.get("XLA_FLAGS", "")
-    if "xla_cpu_multi_thread_eigen" not in flags:
-        env["XLA_FLAGS"] = f"{flags} {CPU_XLA_FLAG}".strip()
-
-
 def _configure_jax(precision: str, matmul: str = "highest") -> None:
     import jax
 
@@ -58,7 +37,6 @@ def _configure_jax(precision: str, matmul: str = "highest") -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    cpu_single_threaded_products()
     parser = argparse.ArgumentParser(prog="jaxsmpc", description=__doc__.splitlines()[0])
     parser.add_argument(
         "--precision",

@@ -97,7 +97,15 @@ def chunked_vmap(fn, *args, chunk: int = CPU_CHUNK):
     size = jax.tree.leaves(args)[0].shape[0]
     if jax.default_backend() != "cpu" or size <= chunk:
         return jax.vmap(fn)(*args)
-    return lax.map(lambda a: fn(*a), args, batch_size=chunk)
+    full, rest = divmod(size, chunk)
+    # explicit shapes (MJX's data holds zero-size fields, which a -1 reshape cannot split)
+    head = jax.tree.map(lambda a: a[: full * chunk].reshape((full, chunk) + a.shape[1:]), args)
+    out = lax.map(lambda a: jax.vmap(fn)(*a), head)
+    out = jax.tree.map(lambda a: a.reshape((full * chunk,) + a.shape[2:]), out)
+    if rest:
+        tail = jax.vmap(fn)(*jax.tree.map(lambda a: a[full * chunk :], args))
+        out = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), out, tail)
+    return out
 
 
 def spd_solve(a: jax.Array, b: jax.Array) -> jax.Array:

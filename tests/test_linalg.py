@@ -56,8 +56,16 @@ def test_cholesky_and_cho_solve_match_numpy_batched_and_under_vmap():
 
 def test_chunked_vmap_equals_vmap():
     x = jnp.arange(200.0)
-    f = lambda a, b: a * 2 + b  # noqa: E731
-    np.testing.assert_array_equal(linalg.chunked_vmap(f, x, x[::-1], chunk=64), jax.vmap(f)(x, x[::-1]))
+    empty = jnp.zeros((200, 0, 3))  # MJX's data holds zero-size fields
+
+    def f(a, b):
+        return dict(y=a * 2 + b["v"], e=b["e"] + 1.0)
+
+    for size in (200, 192, 64, 7):
+        args = (x[:size], dict(v=x[::-1][:size], e=empty[:size]))
+        got, want = linalg.chunked_vmap(f, *args, chunk=64), jax.vmap(f)(*args)
+        np.testing.assert_array_equal(got["y"], want["y"])
+        assert got["e"].shape == (size, 0, 3)
 
 
 def test_concurrent_batched_factorisations_do_not_hang():
