@@ -7,7 +7,8 @@ run at once as the pool has threads (XLA runs independent operations concurrentl
 waits on chunks no thread is free to run: the process hangs for good with all pool workers in
 ``ParallelBatchMap``'s ``BlockingCounter::Wait``. Seen here: ``jaxsmpc course --trials 30`` on a
 2-core CPU (two ``lapack_dpotrf_ffi`` calls, the two pool threads), and four independent batched
-Cholesky factorisations of 64 matrices 168 × 168 in one jitted function, which hang in every run.
+Cholesky factorisations of 64 matrices 168 × 168 in one jitted function, which hung in each of
+three runs.
 ``--xla_cpu_multi_thread_eigen=false`` does not help (the pool is XLA's, not Eigen's matmul pool).
 A kernel given a single matrix runs inline on its caller, so it cannot wait on the pool.
 

@@ -63,9 +63,9 @@ def gravity_compensation(m: mjx.Model, d: mjx.Data) -> jax.Array:
     h = d.qfrc_bias
     jb, jj = jc[:, :6], jc[:, 6:]
     # min-norm foot forces (12,) of jbᵀ f = h₆: f = jb (jbᵀjb)⁻¹ h₆ (jbᵀjb is 6 × 6 and positive
-    # definite with the feet on the ground; a relative ridge keeps a degenerate stance finite)
+    # definite with the feet on the ground; a ridge at rounding level keeps a degenerate stance finite)
     jtj = jb.T @ jb
-    ridge = 1e-9 * jnp.trace(jtj) / 6 + jnp.finfo(jtj.dtype).tiny
+    ridge = 10 * jnp.finfo(jtj.dtype).eps * jnp.trace(jtj) / 6 + jnp.finfo(jtj.dtype).tiny
     f = jb @ linalg.spd_solve(jtj + ridge * jnp.eye(6, dtype=jtj.dtype), h[:6])
     return h[6:] - jj.T @ f
 

@@ -246,9 +246,11 @@ def _residuals(prob, x, z, y):
         dual_norm_s=jnp.maximum(jnp.maximum(_inf_norm(Px), _inf_norm(Aty)), _inf_norm(q)),
     )
     # Duality gap xᵀPx + qᵀx + uᵀy₊ + lᵀy₋ (unscaled: all terms carry 1/c), evaluated as
-    # xᵀ(Px + q + Aᵀy) + (u − Ax)ᵀy₊ + (l − Ax)ᵀy₋, the same sum with the large terms cancelled
-    # (xᵀPx + qᵀx = xᵀ(Px + q + Aᵀy) − (Ax)ᵀy): each term shrinks at convergence, so float32
-    # can resolve a gap far below ε·|xᵀPx| (which the direct sum cannot).
+    # xᵀ(Px + q + Aᵀy) + (u − Ax)ᵀy₊ + (l − Ax)ᵀy₋, the same sum with xᵀPx + qᵀx and the support
+    # terms cancelled before rounding (xᵀPx + qᵀx = xᵀ(Px + q + Aᵀy) − (Ax)ᵀy). The first term
+    # still rounds at about ε·|x|ᵀ|Px| (the dual residual's own rounding); the support terms no
+    # longer round at ε·|uᵀy|. On the peer set in float32 this moved 1e-3 from 95.2 % to 98.4 %
+    # with the direct step (README).
     l, u = prob["l"], prob["u"]
     lf, uf = jnp.where(jnp.isfinite(l), l, 0.0), jnp.where(jnp.isfinite(u), u, 0.0)
     xPx, qx = _dot("i,i->", x, Px) / c, _dot("i,i->", q, x) / c
