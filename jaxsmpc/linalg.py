@@ -35,13 +35,13 @@ SMALL_N = 8  # `spd_solve` unrolls up to this size
 CPU_CHUNK = 64
 
 
-def _one_at_a_time(batched_fn, single_fn):
-    """``single_fn`` of one problem, whose vmap maps ``single_fn`` over the batch on the CPU
-    (one library call per problem) and calls ``batched_fn`` on the whole batch elsewhere."""
+def _one_at_a_time(fn):
+    """``fn`` of one problem, whose vmap maps ``fn`` over the batch on the CPU (one library call
+    per problem) and calls ``fn`` on the whole batch elsewhere."""
 
     @jax.custom_batching.custom_vmap
     def f(*args):
-        return single_fn(*args)
+        return fn(*args)
 
     @f.def_vmap
     def rule(axis_size, in_batched, *args):
@@ -49,21 +49,15 @@ def _one_at_a_time(batched_fn, single_fn):
         out = lax.platform_dependent(
             *args,
             cpu=lambda *a: lax.map(lambda t: f(*t), tuple(a)),
-            default=batched_fn,
+            default=fn,
         )
         return out, True
 
     return f
 
 
-_chol = _one_at_a_time(jnp.linalg.cholesky, jnp.linalg.cholesky)
-
-
-def _cho_solve_one(L, b):
-    return jax.scipy.linalg.cho_solve((L, True), b)
-
-
-_cho_solve = _one_at_a_time(_cho_solve_one, _cho_solve_one)
+_chol = _one_at_a_time(jnp.linalg.cholesky)
+_cho_solve = _one_at_a_time(lambda L, b: jax.scipy.linalg.cho_solve((L, True), b))
 
 
 def _batched(fn, *args):
@@ -92,7 +86,7 @@ def cho_solve(L: jax.Array, b: jax.Array) -> jax.Array:
 
 def chunked_vmap(fn, *args, chunk: int = CPU_CHUNK):
     """``jax.vmap(fn)(*args)`` over the leading axis; on the CPU backend in consecutive chunks of
-    at most ``chunk`` elements (``lax.map`` with ``batch_size``), so that library calls inside
+    at most ``chunk`` elements (a ``lax.map`` over vmapped chunks), so that library calls inside
     ``fn`` that this module cannot reach (MJX's Cholesky factorisations) never see a batch large
     enough to be split on the thread pool. The same results either way."""
     size = jax.tree.leaves(args)[0].shape[0]
@@ -110,9 +104,10 @@ def chunked_vmap(fn, *args, chunk: int = CPU_CHUNK):
 
 
 def spd_solve(a: jax.Array, b: jax.Array) -> jax.Array:
-    """Solve a x = b for a small symmetric positive definite ``a`` (..., n, n), n ≤ `SMALL_N`,
-    and b (..., n) or (..., n, k) (leading axes broadcast), by an unrolled Cholesky
-    factorisation and two substitutions in plain array operations (no LAPACK call)."""
+    """Solve a x = b for a small symmetric positive definite ``a`` (..., n, n), n ≤ `SMALL_N`
+    (its lower triangle is read), and b (..., n) or (..., n, k) (leading axes broadcast), by an
+    unrolled Cholesky factorisation and two substitutions in plain array operations (no LAPACK
+    call)."""
     n = a.shape[-1]
     if a.shape[-2] != n or not 1 <= n <= SMALL_N:
         raise ValueError(f"spd_solve: a must be (..., n, n) with 1 <= n <= {SMALL_N}, got {a.shape}")
@@ -120,7 +115,6 @@ def spd_solve(a: jax.Array, b: jax.Array) -> jax.Array:
     bb = b[..., None] if vec else b
     if bb.shape[-2] != n:
         raise ValueError(f"spd_solve: b must have {n} rows, got shape {b.shape}")
-    a = 0.5 * (a + jnp.swapaxes(a, -1, -2))
     L = [[None] * n for _ in range(n)]
     for j in range(n):
         d = a[..., j, j] - sum((L[j][k] * L[j][k] for k in range(j)), jnp.zeros_like(a[..., j, j]))
