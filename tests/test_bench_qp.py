@@ -10,13 +10,12 @@ from jaxsmpc.bench import qp as bq
 def test_iteration_bytes_count_the_matrices_an_iteration_reads():
     # HyQ MPC QP: n = 168, 56 groups of 5 rows on 3 variables, 48 dense rows; float32
     a = 56 * 5 * 3 + 48 * 168
-    # the residual form: 2 A + K⁻¹ per step, and P + 2 A once per chunk of check_every steps
-    assert bq.iteration_bytes(168, 56, 5, 3, 48, 4) == pytest.approx(4 * (2 * a + 168**2 + (168**2 + 2 * a) / 10))
-    assert bq.iteration_bytes(168, 56, 5, 3, 48, 4, check_every=25) == pytest.approx(
-        4 * (2 * a + 168**2 + (168**2 + 2 * a) / 25))
-    assert bq.iteration_bytes(168, 56, 5, 3, 48, 8, residual=False) == 8 * (2 * a + 168 * 168)
-    assert bq.iteration_bytes(168, 56, 5, 3, 48, 8, kkt_solver="cholesky", residual=False) == 8 * (
-        2 * a + 168 * 169)
+    # either form: 2 A + K⁻¹ (or the factor's triangle, twice) per step
+    assert bq.iteration_bytes(168, 56, 5, 3, 48, 4) == 4 * (2 * a + 168**2)
+    assert bq.iteration_bytes(168, 56, 5, 3, 48, 8, kkt_solver="cholesky") == 8 * (2 * a + 168 * 169)
+    # a check: residuals (P, A, Aᵀ), certificates (Aᵀ; P, A) and the residual form's restart (Aᵀ)
+    assert bq.check_bytes(168, 56, 5, 3, 48, 4) == 4 * (2 * 168**2 + 5 * a)
+    assert bq.check_bytes(168, 56, 5, 3, 48, 4, residual=False) == 4 * (2 * 168**2 + 4 * a)
 
 
 def test_peak_bandwidth_by_device_kind():
@@ -38,7 +37,7 @@ def test_profile_rows_hold_every_part_and_the_bandwidth_they_imply():
     assert row["iteration_bytes_per_qp"] == bq.iteration_bytes(144, 48, 5, 3, 48, 4)
     per_iter_s = row["chunk_inv_ms"] / 1e3 / 10
     assert row["bandwidth_inv"] == pytest.approx(2 * row["iteration_bytes_per_qp"] / per_iter_s)
-    assert row["iteration_bytes_plain"] == bq.iteration_bytes(144, 48, 5, 3, 48, 4, residual=False)
-    assert row["iteration_bytes_per_qp"] == pytest.approx(1.1 * row["iteration_bytes_plain"])
     plain_s = row["chunk_plain_ms"] / 1e3 / 10
-    assert row["bandwidth_plain"] == pytest.approx(2 * row["iteration_bytes_plain"] / plain_s)
+    assert row["bandwidth_plain"] == pytest.approx(2 * row["iteration_bytes_per_qp"] / plain_s)
+    assert row["check_bytes_per_qp"] == bq.check_bytes(144, 48, 5, 3, 48, 4)
+    assert row["bandwidth_check"] == pytest.approx(2 * row["check_bytes_per_qp"] / (row["check_ms"] / 1e3))

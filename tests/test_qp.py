@@ -330,6 +330,38 @@ def test_block_rows_match_the_dense_path(hyq_batch):
     np.testing.assert_allclose(rb.y, rd.y, atol=1e-9)
 
 
+def test_check_restarts_the_residual_from_its_own_products_at_any_rho(hyq_batch):
+    """`_check` gives what the residuals and the certificates give alone, and its restart gives
+    the residual form's exact (Ax, r) at whatever ρ the check picks, with free and equality rows
+    present (float64)."""
+    from jaxsmpc.qp import _admm
+
+    P, q, A, l, u = hyq_batch
+    l, u = np.array(l[0]), np.array(u[0])
+    l[3], u[3] = -np.inf, np.inf  # a free row
+    l[7] = u[7] = 0.5 * (l[7] + u[7]) if np.isfinite(l[7] + u[7]) else 0.0  # an equality row
+    s = Settings(kkt_solver="inverse", residual_rhs=True)
+    prob, _, _ = _admm._setup(P[0], q[0], A.blocks[0], A.dense[0], jnp.asarray(l), jnp.asarray(u), s)
+    assert bool(prob["free"][3]) and bool(prob["eq"][7])
+    rng = np.random.default_rng(5)
+    x, dx = (jnp.asarray(rng.normal(size=q.shape[1:])) for _ in range(2))
+    z = jnp.clip(jnp.asarray(rng.normal(size=l.shape)), prob["l"], prob["u"])
+    y, dy = (jnp.asarray(rng.normal(size=l.shape)) for _ in range(2))
+    res, pinf, dinf, restart = _admm._check(prob, x, z, y, dx, dy, s)
+    alone = _admm._residuals(prob, x, z, y)
+    for key, v in alone.items():
+        assert float(res[key]) == pytest.approx(float(v), rel=1e-12, abs=1e-14), key
+    assert bool(pinf) == bool(_admm._primal_infeasible(prob, dy, s))
+    assert bool(dinf) == bool(_admm._dual_infeasible(prob, dx, s))
+    for rho in (0.1, 37.0):
+        rv = _admm._rho_vec(prob, rho, s)
+        ax, r = _admm._restart_from(prob, restart, rv)
+        ax0, r0 = _admm._restart(prob, rv, x, z, y)
+        np.testing.assert_allclose(ax, ax0, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(r, r0, rtol=0, atol=1e-10 * float(jnp.max(jnp.abs(r0))))
+    assert _admm._check(prob, x, z, y, dx, dy, Settings(residual_rhs=False))[3] is None
+
+
 @pytest.mark.parametrize("residual", [True, False])
 def test_chunk_follows_the_textbook_admm_step(hyq_batch, residual):
     """Ten steps of `_chunk` (either form) equal ten OSQP steps computed from scratch (float64)."""

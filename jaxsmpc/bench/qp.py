@@ -10,8 +10,8 @@ Parts (``--parts``), each side by side with its baselines in the same process:
             against OSQP's eq. 24 in float64 on the host (`converged_1e3`);
   profile   where a batched solve's time goes, at ``--batches``, float32: equilibration, one
             factorisation (Cholesky, inverse), ``check_every`` iterations (both), one termination
-            check, and the memory traffic of an iteration against the card's bandwidth
-            (`iteration_bytes`).
+            check, and the memory traffic of an iteration and of a check against the card's
+            bandwidth (`iteration_bytes`, `check_bytes`).
 The HyQ MPC QP is built by `jaxsmpc.mpc.build_qp` (six controllers cycled, trotting robots at
 random gait phases); ``--problem synthetic`` uses `jaxsmpc.qp.problems.hyq_like_qp` instead.
 """
@@ -528,18 +528,26 @@ def peak_bandwidth(device_kind: str) -> float | None:
 
 
 def iteration_bytes(n: int, g: int, r: int, k: int, m_d: int, itemsize: int,
-                    kkt_solver: str = "inverse", residual: bool = True, check_every: int = 10) -> float:
+                    kkt_solver: str = "inverse") -> float:
     """Matrix bytes one ADMM iteration reads per QP (vectors left out: they are O(n + m)).
 
     Either form of the step reads A twice (A d or A x̃, and Aᵀ of a vector) and the KKT inverse
-    (n²) or the Cholesky factor's triangle (n(n+1)/2, read twice, forward and back); the residual
-    form (float32) also starts each chunk of ``check_every`` iterations from the exact residual,
-    one product with P and two with A (``jaxsmpc.qp._admm._chunk``).
+    (n²) or the Cholesky factor's triangle (n(n+1)/2, read twice, forward and back). The residual
+    form's restart from the exact residual comes out of the check's products
+    (``jaxsmpc.qp._admm._check``, ``check_bytes``), so it reads nothing more.
     """
     a = g * r * k + m_d * n
     kkt = n * n if kkt_solver == "inverse" else n * (n + 1)
-    restart = (n * n + 2 * a) / check_every if residual else 0.0
-    return itemsize * (2 * a + kkt + restart)
+    return float(itemsize * (2 * a + kkt))
+
+
+def check_bytes(n: int, g: int, r: int, k: int, m_d: int, itemsize: int, residual: bool = True) -> float:
+    """Matrix bytes one termination check reads per QP (``jaxsmpc.qp._admm._check``): P, A and Aᵀ
+    at the iterate for the residuals, P, A and Aᵀ at the last step's differences for the two
+    infeasibility certificates, and for the residual form one more Aᵀ product for the next
+    chunk's r (``_restart_from``)."""
+    a = g * r * k + m_d * n
+    return float(itemsize * (2 * n * n + (5 if residual else 4) * a))
 
 
 def run_profile(args, info) -> dict:
@@ -563,7 +571,8 @@ def run_profile(args, info) -> dict:
           f"{s_inv.check_every} iterations per check; peak bandwidth "
           f"{'unknown' if peak is None else f'{peak / 1e12:.2f} TB/s'}")
     print(f"{'batch':>6} {'setup ms':>9} {'chol ms':>8} {'inv ms':>8} {'it chol ms':>10} {'it inv ms':>10} "
-          f"{'check ms':>9} {'kB/it':>7} {'GB/s inv':>9} {'of peak':>8} | {'it plain ms':>11} {'kB/it':>6} {'GB/s':>7} {'of peak':>8}")
+          f"{'kB/it':>6} {'GB/s inv':>9} {'of peak':>8} | {'it plain ms':>11} {'GB/s':>7} | {'check ms':>9} "
+          f"{'kB':>5} {'GB/s':>7}")
     for b in args.batches:
         (P, q, A, l, u), desc = headline_qps(args.problem, b, args.seed + 2, dt)
         Ab, Ad = A.blocks, A.dense
@@ -579,32 +588,39 @@ def run_profile(args, info) -> dict:
         prob = timed("setup", lambda *a: _admm._setup(*a, s_inv), P, q, Ab, Ad, l, u)[0]
         rho = vm(lambda pr: _admm._rho_vec(pr, s_inv.rho, s_inv))(prob)
         x, z, y = jnp.zeros_like(q), jnp.zeros_like(l), jnp.zeros_like(l)
+        carried = vm(_admm._restart)(prob, rho, x, z, y)  # as the previous check leaves them
         for name, st in (("chol", s_chol), ("inv", s_inv)):
             F = timed(f"factor_{name}", lambda pr, rv, st=st: _admm._factor(pr, rv, st), prob, rho)
-            timed(f"chunk_{name}", lambda *a, st=st: _admm._chunk(*a, st), prob, F, rho, x, z, y)
+            timed(f"chunk_{name}", lambda *a, st=st: _admm._chunk(*a[:6], st, a[6]), prob, F, rho, x, z, y, carried)
         timed("chunk_plain", lambda *a: _admm._chunk(*a, s_plain), prob, F, rho, x, z, y)  # F: the inverse
-        timed("check", _admm._residuals, prob, x, z, y)
+        def check(pr, x, z, y, rv):
+            res, pinf, dinf, restart = _admm._check(pr, x, z, y, x, y, s_inv)
+            return res, pinf, dinf, _admm._restart_from(pr, restart, rv)
+
+        timed("check", check, prob, x, z, y, rho)
         n = q.shape[1]
         _, g, r, k = Ab.shape
-        nbytes = iteration_bytes(n, g, r, k, Ad.shape[1], jnp.dtype(dt).itemsize, check_every=s_inv.check_every)
-        nplain = iteration_bytes(n, g, r, k, Ad.shape[1], jnp.dtype(dt).itemsize, residual=False)
+        nbytes = iteration_bytes(n, g, r, k, Ad.shape[1], jnp.dtype(dt).itemsize)
+        ncheck = check_bytes(n, g, r, k, Ad.shape[1], jnp.dtype(dt).itemsize)
         bw = b * nbytes / (t["chunk_inv"] / s_inv.check_every)
-        bw_plain = b * nplain / (t["chunk_plain"] / s_inv.check_every)
+        bw_plain = b * nbytes / (t["chunk_plain"] / s_inv.check_every)
+        bw_check = b * ncheck / t["check"]
         row = dict(batch=b, problem=desc, **{f"{key}_ms": 1e3 * v for key, v in t.items()},
                    iteration_bytes_per_qp=nbytes, bandwidth_inv=bw,
                    bandwidth_fraction=None if peak is None else bw / peak,
-                   iteration_bytes_plain=nplain, bandwidth_plain=bw_plain,
-                   bandwidth_fraction_plain=None if peak is None else bw_plain / peak)  # fmt: skip
+                   bandwidth_plain=bw_plain,
+                   bandwidth_fraction_plain=None if peak is None else bw_plain / peak,
+                   check_bytes_per_qp=ncheck, bandwidth_check=bw_check)  # fmt: skip
         rows.append(row)
         frac = "–" if peak is None else f"{100 * bw / peak:.0f} %"
-        frac_plain = "–" if peak is None else f"{100 * bw_plain / peak:.0f} %"
         print(f"{b:>6} {row['setup_ms']:>9.2f} {row['factor_chol_ms']:>8.2f} {row['factor_inv_ms']:>8.2f} "
-              f"{row['chunk_chol_ms']:>10.2f} {row['chunk_inv_ms']:>10.2f} {row['check_ms']:>9.2f} "
-              f"{nbytes / 1e3:>7.0f} {bw / 1e9:>9.1f} {frac:>8} | {row['chunk_plain_ms']:>11.2f} "
-              f"{nplain / 1e3:>6.0f} {bw_plain / 1e9:>7.1f} {frac_plain:>8}", flush=True)  # fmt: skip
+              f"{row['chunk_chol_ms']:>10.2f} {row['chunk_inv_ms']:>10.2f} {nbytes / 1e3:>6.0f} {bw / 1e9:>9.1f} "
+              f"{frac:>8} | {row['chunk_plain_ms']:>11.2f} {bw_plain / 1e9:>7.1f} | {row['check_ms']:>9.2f} "
+              f"{ncheck / 1e3:>5.0f} {bw_check / 1e9:>7.1f}", flush=True)  # fmt: skip
     print("  it: one chunk of check_every iterations; kB/it: matrix bytes an inverse-KKT iteration reads per QP "
-          "(iteration_bytes); GB/s: those bytes over the batch's time per iteration; plain: the same chunk "
-          "without the residual-form step (residual_rhs=False: no restart from the exact residual)")
+          "(iteration_bytes, either form); GB/s: those bytes over the batch's time per iteration; plain: the same "
+          "chunk without the residual-form step (residual_rhs=False); check: one termination check with the "
+          "residual form's restart (check_bytes)")
     return dict(peak_bandwidth=peak, rows=rows)
 
 

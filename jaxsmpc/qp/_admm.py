@@ -204,12 +204,21 @@ def _residual_step(prob, F, rho_vec, x, z, y, ax, r, s: Settings):
     return x_new, z_new, y_new, ax + s.alpha * ad, r_new
 
 
-def _chunk(prob, F, rho_vec, x, z, y, s: Settings):
-    """``check_every`` iterations; returns the last iterate and the last differences δx, δy."""
+def _restart(prob, rho_vec, x, z, y):
+    """(Ax, r) at (x, z, y): the residual form's carried quantities, computed from scratch."""
+    Ab, Ad = prob["Ab"], prob["Ad"]
+    ax = _mv(Ab, Ad, x)
+    r = _rmv(Ab, Ad, rho_vec * (z - ax) - y) - (_dot("ij,j->i", prob["P"], x) + prob["q"])
+    return ax, r
+
+
+def _chunk(prob, F, rho_vec, x, z, y, s: Settings, carried=None):
+    """``check_every`` iterations; returns the last iterate and the last differences δx, δy.
+
+    ``carried``: the residual form's (Ax, r) at (x, z, y), as ``_check`` leaves them for the next
+    chunk; None computes them here (one product with P, two with A)."""
     if _residual_rhs(s, x.dtype):
-        Ab, Ad = prob["Ab"], prob["Ad"]
-        ax = _mv(Ab, Ad, x)
-        r = _rmv(Ab, Ad, rho_vec * (z - ax) - y) - (_dot("ij,j->i", prob["P"], x) + prob["q"])
+        ax, r = _restart(prob, rho_vec, x, z, y) if carried is None else carried
 
         def step(c):
             return _residual_step(prob, F, rho_vec, *c, s)
@@ -227,10 +236,13 @@ def _chunk(prob, F, rho_vec, x, z, y, s: Settings):
     return x1, z1, y1, x1 - x, y1 - y
 
 
-def _residuals(prob, x, z, y):
-    """Unscaled and scaled residuals and their normalisers (eq. 24)."""
+def _residuals(prob, x, z, y, products=None):
+    """Unscaled and scaled residuals and their normalisers (eq. 24); ``products``: (Ax, Px, Aᵀy)
+    if already computed."""
     P, q, Ab, Ad, D, E, c = (prob[k] for k in ("P", "q", "Ab", "Ad", "D", "E", "c"))
-    Ax, Px, Aty = _mv(Ab, Ad, x), _dot("ij,j->i", P, x), _rmv(Ab, Ad, y)
+    if products is None:
+        products = (_mv(Ab, Ad, x), _dot("ij,j->i", P, x), _rmv(Ab, Ad, y))
+    Ax, Px, Aty = products
     Einv, Dinv = 1.0 / E, 1.0 / D
     out = dict(
         prim=_inf_norm(Einv * (Ax - z)),
@@ -293,6 +305,30 @@ def _dual_infeasible(prob, dx, s: Settings):
     return (nrm > _TINY) & (pdx <= tol) & (qdx < -tol) & cone
 
 
+def _check(prob, x1, z1, y1, dx, dy, s: Settings):
+    """A termination check: residuals (eq. 24) and certificates (eq. 25-26) at the chunk's end.
+
+    Returns (residuals, primal-infeasible, dual-infeasible, restart); restart, for the
+    residual-form step, holds what the next chunk's exact r = −(Px + q + Aᵀy) + Aᵀρ(z − Ax)
+    needs from the check's own products, (Ax, Px + q + Aᵀy, z − Ax), so that only Aᵀρ(z − Ax)
+    remains to compute once ρ is known (``_restart_from``); None for the plain step.
+    """
+    Ab, Ad = prob["Ab"], prob["Ad"]
+    ax, px, aty = _mv(Ab, Ad, x1), _dot("ij,j->i", prob["P"], x1), _rmv(Ab, Ad, y1)
+    res = _residuals(prob, x1, z1, y1, (ax, px, aty))
+    pinf = _primal_infeasible(prob, dy, s)
+    dinf = _dual_infeasible(prob, dx, s)
+    restart = (ax, px + prob["q"] + aty, z1 - ax) if _residual_rhs(s, x1.dtype) else None
+    return res, pinf, dinf, restart
+
+
+def _restart_from(prob, restart, rho_vec):
+    """The residual form's carried (Ax, r) for the next chunk, from ``_check``'s restart at the
+    ρ the check chose: one product with Aᵀ instead of ``_restart``'s P and two A."""
+    ax, grad, w = restart
+    return ax, _rmv(prob["Ab"], prob["Ad"], rho_vec * w) - grad
+
+
 # ----------------------------------------------------------------------------- batched driver
 
 
@@ -335,6 +371,10 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
         iters=jnp.zeros((B,), jnp.int32), nfact=jnp.ones((B,), jnp.int32),
         prim=zero, dual=zero, it=jnp.zeros((), jnp.int32),
     )  # fmt: skip
+    residual = _residual_rhs(s, dt)
+    if residual:
+        # the residual form's Ax and r, carried from each check to the next chunk
+        state["ax"], state["r"] = vm(_restart)(prob, rho_vec, x, z, y)
 
     def cond(st):
         return (st["it"] < s.max_iter) & ~jnp.all(st["done"])
@@ -342,18 +382,17 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
     def body(prob, st):
         B = st["rho"].shape[0]  # the whole batch or its compacted tail
         done = st["done"]
-        x1, z1, y1, dx, dy = vm(lambda pr, F_, rv, x_, z_, y_: _chunk(pr, F_, rv, x_, z_, y_, s))(
-            prob, st["F"], st["rho_vec"], st["x"], st["z"], st["y"]
+        carried = (st["ax"], st["r"]) if residual else None
+        x1, z1, y1, dx, dy = vm(lambda pr, F_, rv, x_, z_, y_, c_: _chunk(pr, F_, rv, x_, z_, y_, s, c_))(
+            prob, st["F"], st["rho_vec"], st["x"], st["z"], st["y"], carried
         )
         it = st["it"] + s.check_every
-        res = vm(_residuals)(prob, x1, z1, y1)
+        res, pinf, dinf, restart = vm(lambda *a: _check(*a, s))(prob, x1, z1, y1, dx, dy)
         converged = (res["prim"] <= s.eps_abs + s.eps_rel * res["prim_norm"]) & (
             res["dual"] <= s.eps_abs + s.eps_rel * res["dual_norm"]
         )
         if s.eps_gap is not None:
             converged = converged & (res["gap"] <= s.eps_gap + s.eps_rel * res["gap_norm"])
-        pinf = vm(lambda pr, d: _primal_infeasible(pr, d, s))(prob, dy)
-        dinf = vm(lambda pr, d: _dual_infeasible(pr, d, s))(prob, dx)
         fin = (
             jnp.all(jnp.isfinite(x1), axis=1)
             & jnp.all(jnp.isfinite(y1), axis=1)
@@ -421,6 +460,9 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
             else:
                 rho_vec, F = lax.cond(n_change > 0, whole, lambda a: a, (rho_vec, F))
             nfact = nfact + change.astype(jnp.int32)
+        if residual:
+            # an element that is done keeps whatever it carries: its chunks are discarded
+            upd["ax"], upd["r"] = vm(_restart_from)(prob, restart, rho_vec)
         return dict(upd, done=done_new, rho=rho, rho_vec=rho_vec, F=F, nfact=nfact, it=it)
 
     # Batch sizes of the loops: the whole batch, then (compact_fraction < 1) each tail.

@@ -74,10 +74,10 @@ class Settings:
     r = −(Px + q + Aᵀy) + Aᵀρ(z − Ax) instead of for x̃ itself. The right-hand side then shrinks
     to zero at convergence, so rounding no longer floors the residuals near ε_mach·1e3·ρ‖z‖
     (equality rows); None means on for float32 and off for float64, where the plain form is
-    accurate enough. Each chunk of ``check_every`` iterations starts from the exact r (one product
-    with P, two with A); within it r and Ax are carried (r⁺ = (1 − α)r + ασd + Aᵀ(ρΔz − Δy),
-    from K d = r), so an iteration reads K⁻¹ and A twice, as the plain form does
-    (`jaxsmpc.bench.qp.iteration_bytes`). In float32 on the HyQ MPC QP (CPU) the two forms match
+    accurate enough. Each chunk of ``check_every`` iterations starts from the exact r, which the
+    check before it computes from its own products with P and A (for whatever ρ it picks); within
+    the chunk r and Ax are carried (r⁺ = (1 − α)r + ασd + Aᵀ(ρΔz − Δy), from K d = r), so an
+    iteration reads K⁻¹ and A twice, as the plain form does (`jaxsmpc.bench.qp.iteration_bytes`). In float32 on the HyQ MPC QP (CPU) the two forms match
     cold at 1e-3 (256 QPs: mean 23.3 iterations either way) but not in the closed loop's
     warm-started solves at 1e-4 (mean 83 against 26 iterations per QP, the 1000-iteration cap
     reached; `bench closed-loop --qp fast,residual_rhs=False`).
