@@ -84,8 +84,13 @@ LOOP_QP = qp.Settings(eps_abs=1e-4, eps_rel=1e-4, max_iter=1000, compact_fractio
 # 4 % of the running elements per check on the pallet course) factorises only those, not the whole
 # batch; the iterates are the same (bit-identical on the CPU), only the factorisation work moves:
 # 6-12 % less loop time on the 2-core CPU (float32, batch 96, 1 s; issue 7's notes).
+# scaling 0 (no Ruiz equilibration): the MPC QP comes out of `mpc.build_qp` scaled well enough, and
+# equilibrating it made the slow elements slower. sweeps/thesis.toml's settings, float32, this CPU,
+# 30 trials per preset, scaling 10 against 0: trials that hit the 1000-iteration cap 5 against 0,
+# SMPC mean iterations 54.3 against 27.8, largest 1000 against 320; goals 152 against 154 of 180.
+# Cold HyQ MPC QPs (float32, 128): mean 239 against 37 iterations, largest 1000 against 80.
 FAST_QP = dataclasses.replace(LOOP_QP, kkt_solver="inverse", warm_rho=True, compact_levels=2,
-                              refactor_fraction=0.125)
+                              refactor_fraction=0.125, scaling=0)
 
 
 # Friction coefficient of the closed loop's MPC: 0.4, below eq 50's μ = 0.7 and the simulated
