@@ -461,7 +461,7 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
                 rho_vec, F = lax.cond(n_change > 0, whole, lambda a: a, (rho_vec, F))
             nfact = nfact + change.astype(jnp.int32)
         if residual:
-            # an element that is done keeps whatever it carries: its chunks are discarded
+            # every element, done or not, carries (Ax, r) at its x1: a done element's chunks are discarded
             upd["ax"], upd["r"] = vm(_restart_from)(prob, restart, rho_vec)
         return dict(upd, done=done_new, rho=rho, rho_vec=rho_vec, F=F, nfact=nfact, it=it)
 
