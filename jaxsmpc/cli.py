@@ -13,7 +13,7 @@ import sys
 
 # name -> (module, one-line help). Add a line here when a subcommand lands.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "bench": ("jaxsmpc.bench", "benchmarks: qp, mpc, closed-loop"),
+    "bench": ("jaxsmpc.bench", "benchmarks: qp, mpc, closed-loop, physics, trunk"),
     "course": ("jaxsmpc.closed_loop", "run a course with each controller preset and count trials that reach the goal"),
     "render": ("jaxsmpc.render", "render one closed-loop trial to a GIF (or MP4)"),
     "stand": ("jaxsmpc.stand", "standing demo: joint PD + gravity compensation holds HyQ in MJX"),

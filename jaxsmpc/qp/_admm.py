@@ -262,7 +262,7 @@ def _residuals(prob, x, z, y, products=None):
     # terms cancelled before rounding (xᵀPx + qᵀx = xᵀ(Px + q + Aᵀy) − (Ax)ᵀy). The first term
     # still rounds at about ε·|x|ᵀ|Px| (the dual residual's own rounding); the support terms no
     # longer round at ε·|uᵀy|. On the peer set in float32 this moved 1e-3 from 95.2 % to 98.4 %
-    # with the direct step (README).
+    # with the direct step (docs/qp.md).
     l, u = prob["l"], prob["u"]
     lf, uf = jnp.where(jnp.isfinite(l), l, 0.0), jnp.where(jnp.isfinite(u), u, 0.0)
     xPx, qx = _dot("i,i->", x, Px) / c, _dot("i,i->", q, x) / c
