@@ -13,9 +13,11 @@ def test_iteration_bytes_count_the_matrices_an_iteration_reads():
     # either form: 2 A + K⁻¹ (or the factor's triangle, twice) per step
     assert bq.iteration_bytes(168, 56, 5, 3, 48, 4) == 4 * (2 * a + 168**2)
     assert bq.iteration_bytes(168, 56, 5, 3, 48, 8, kkt_solver="cholesky") == 8 * (2 * a + 168 * 169)
-    # a check: residuals (P, A, Aᵀ), certificates (Aᵀ; P, A) and the residual form's restart (Aᵀ)
-    assert bq.check_bytes(168, 56, 5, 3, 48, 4) == 4 * (2 * 168**2 + 5 * a)
-    assert bq.check_bytes(168, 56, 5, 3, 48, 4, residual=False) == 4 * (2 * 168**2 + 4 * a)
+    # a check: residuals (P, A, Aᵀ), the dual certificate's cone (A) and the residual form's
+    # restart (Aᵀ); with the certificates' products (Aᵀδy, Pδx) where their cheaper conditions hold
+    assert bq.check_bytes(168, 56, 5, 3, 48, 4) == 4 * (168**2 + 4 * a)
+    assert bq.check_bytes(168, 56, 5, 3, 48, 4, residual=False) == 4 * (168**2 + 3 * a)
+    assert bq.check_bytes(168, 56, 5, 3, 48, 4, certificates=True) == 4 * (2 * 168**2 + 5 * a)
 
 
 def test_peak_bandwidth_by_device_kind():

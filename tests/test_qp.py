@@ -362,6 +362,48 @@ def test_check_restarts_the_residual_from_its_own_products_at_any_rho(hyq_batch)
     assert _admm._check(prob, x, z, y, dx, dy, Settings(residual_rhs=False))[3] is None
 
 
+@pytest.mark.parametrize("n_cert", [0, 1, 2, 5, 16])
+def test_batch_check_gives_every_certificate_the_full_test_gives(n_cert):
+    """`_batch_check` spends the certificates' matrix products only on the active elements that
+    pass the cheaper conditions; its booleans equal the full per-element tests (masked by
+    ``active``) whether none, few (gathered, at most B/8 = 2 of 16) or many elements qualify."""
+    from jaxsmpc.qp import _admm
+
+    B, inf = 16, np.inf
+    s = Settings(scaling=0)
+    # element i < n_cert: x1 >= 1 and x1 <= 0 with the certificate δy = (-1, 1) (eq. 25), and
+    # min -x1 over 0 <= x2 <= 1 with δx = (1, 0) (eq. 26); the others: feasible, bounded problems
+    # and random differences
+    rng = np.random.default_rng(n_cert)
+    cert = np.arange(B) < n_cert
+    P = np.where(cert[:, None, None], 0.0, np.eye(2))
+    q = np.where(cert[:, None], [-1.0, 0.0], rng.normal(size=(B, 2)))
+    A = np.where(cert[:, None, None], [[1.0, 0.0], [0.0, 1.0]], rng.normal(size=(B, 2, 2)))
+    l = np.where(cert[:, None], [1.0, 0.0], -1.0)
+    u = np.where(cert[:, None], [inf, 1.0], 1.0)
+    # primal: rows (x1 >= 1, x1 <= 0) for the certificate elements
+    Ap = np.where(cert[:, None, None], [[1.0, 0.0], [1.0, 0.0]], A)
+    lp, up = np.where(cert[:, None], [1.0, -inf], l), np.where(cert[:, None], [inf, 0.0], u)
+    dx = np.where(cert[:, None], [1.0, 0.0], rng.normal(size=(B, 2)))
+    dy = np.where(cert[:, None], [-1.0, 1.0], rng.normal(size=(B, 2)))
+    active = np.ones(B, bool)
+    active[1] = False
+    z0 = jnp.zeros((B, 2))
+    for Am, lo, hi in ((A, l, u), (Ap, lp, up)):
+        setup = jax.vmap(lambda *a: _admm._setup(*a, s)[0])
+        prob = setup(*(jnp.asarray(v) for v in (P, q, np.zeros((B, 1, 0, 2)), Am, lo, hi)))
+        _, pinf, dinf, _ = _admm._batch_check(prob, z0, z0, z0, jnp.asarray(dx), jnp.asarray(dy),
+                                              jnp.asarray(active), s)
+        full_p = jax.vmap(lambda p, d: _admm._primal_infeasible(p, d, s))(prob, jnp.asarray(dy))
+        full_d = jax.vmap(lambda p, d: _admm._dual_infeasible(p, d, s))(prob, jnp.asarray(dx))
+        np.testing.assert_array_equal(pinf, np.asarray(full_p) & active)
+        np.testing.assert_array_equal(dinf, np.asarray(full_d) & active)
+        if Am is A:
+            np.testing.assert_array_equal(dinf, cert & active)  # the unbounded ones, and only they
+        else:
+            np.testing.assert_array_equal(pinf, cert & active)  # the infeasible ones, and only they
+
+
 @pytest.mark.parametrize("residual", [True, False])
 def test_chunk_follows_the_textbook_admm_step(hyq_batch, residual):
     """Ten steps of `_chunk` (either form) equal ten OSQP steps computed from scratch (float64)."""

@@ -534,20 +534,23 @@ def iteration_bytes(n: int, g: int, r: int, k: int, m_d: int, itemsize: int,
     Either form of the step reads A twice (A d or A x̃, and Aᵀ of a vector) and the KKT inverse
     (n²) or the Cholesky factor's triangle (n(n+1)/2, read twice, forward and back). The residual
     form's restart from the exact residual comes out of the check's products
-    (``jaxsmpc.qp._admm._check``, ``check_bytes``), so it reads nothing more.
+    (``jaxsmpc.qp._admm._batch_check``, ``check_bytes``), so it reads nothing more.
     """
     a = g * r * k + m_d * n
     kkt = n * n if kkt_solver == "inverse" else n * (n + 1)
     return float(itemsize * (2 * a + kkt))
 
 
-def check_bytes(n: int, g: int, r: int, k: int, m_d: int, itemsize: int, residual: bool = True) -> float:
-    """Matrix bytes one termination check reads per QP (``jaxsmpc.qp._admm._check``): P, A and Aᵀ
-    at the iterate for the residuals, P, A and Aᵀ at the last step's differences for the two
-    infeasibility certificates, and for the residual form one more Aᵀ product for the next
-    chunk's r (``_restart_from``)."""
+def check_bytes(n: int, g: int, r: int, k: int, m_d: int, itemsize: int, residual: bool = True,
+                certificates: bool = False) -> float:
+    """Matrix bytes one termination check reads per QP (``jaxsmpc.qp._admm._batch_check``): P, A
+    and Aᵀ at the iterate for the residuals, A at the last step's δx for the dual certificate's
+    cone condition, and for the residual form one more Aᵀ product for the next chunk's r
+    (``_restart_from``). ``certificates``: also the products an element makes once its
+    certificates' cheaper conditions hold (Pδx and Aᵀδy); on the HyQ MPC QPs that is rare."""
     a = g * r * k + m_d * n
-    return float(itemsize * (2 * n * n + (5 if residual else 4) * a))
+    return float(itemsize * ((2 if certificates else 1) * n * n
+                             + (3 + int(residual) + int(certificates)) * a))
 
 
 def run_profile(args, info) -> dict:
@@ -578,9 +581,10 @@ def run_profile(args, info) -> dict:
         Ab, Ad = A.blocks, A.dense
         t = {}
 
-        def timed(key, fn, *a):
-            """Run the jitted, vmapped ``fn`` once (compile), then time it; returns its output."""
-            f = jax.jit(vm(fn))
+        def timed(key, fn, *a, batched=False):
+            """Run the jitted, vmapped (``batched``: already batched) ``fn`` once (compile), then
+            time it; returns its output."""
+            f = jax.jit(fn if batched else vm(fn))
             out = jax.block_until_ready(f(*a))
             t[key] = median_time(f, *a, repeat=args.repeat, warmup=False)
             return out
@@ -594,10 +598,11 @@ def run_profile(args, info) -> dict:
             timed(f"chunk_{name}", lambda *a, st=st: _admm._chunk(*a[:6], st, a[6]), prob, F, rho, x, z, y, carried)
         timed("chunk_plain", lambda *a: _admm._chunk(*a, s_plain), prob, F, rho, x, z, y)  # F: the inverse
         def check(pr, x, z, y, rv):
-            res, pinf, dinf, restart = _admm._check(pr, x, z, y, x, y, s_inv)
-            return res, pinf, dinf, _admm._restart_from(pr, restart, rv)
+            # at x = y = 0 (δx = δy = 0) no certificate qualifies: the usual check
+            res, pinf, dinf, restart = _admm._batch_check(pr, x, z, y, x, y, jnp.ones(x.shape[0], bool), s_inv)
+            return res, pinf, dinf, vm(_admm._restart_from)(pr, restart, rv)
 
-        timed("check", check, prob, x, z, y, rho)
+        timed("check", check, prob, x, z, y, rho, batched=True)
         n = q.shape[1]
         _, g, r, k = Ab.shape
         nbytes = iteration_bytes(n, g, r, k, Ad.shape[1], jnp.dtype(dt).itemsize)
@@ -620,7 +625,7 @@ def run_profile(args, info) -> dict:
     print("  it: one chunk of check_every iterations; kB/it: matrix bytes an inverse-KKT iteration reads per QP "
           "(iteration_bytes, either form); GB/s: those bytes over the batch's time per iteration; plain: the same "
           "chunk without the residual-form step (residual_rhs=False); check: one termination check with the "
-          "residual form's restart (check_bytes)")
+          "residual form's restart, no certificate qualifying (check_bytes)")
     return dict(peak_bandwidth=peak, rows=rows)
 
 

@@ -277,48 +277,111 @@ def _residuals(prob, x, z, y, products=None):
     return out
 
 
-def _primal_infeasible(prob, dy, s: Settings):
-    """Certificate δy (eq. 25): ‖Aᵀδy‖∞ <= ε‖δy‖∞ and uᵀδy₊ + lᵀδy₋ < -ε‖δy‖∞ (unscaled)."""
-    E, D, l, u = prob["E"], prob["D"], prob["l"], prob["u"]
+def _primal_infeasible_cheap(prob, dy, s: Settings):
+    """The vector conditions of the primal certificate (eq. 25), O(m): δy ≠ 0, its support
+    uᵀδy₊ + lᵀδy₋ < -ε‖δy‖∞ and its signs on one-sided rows (unscaled)."""
+    E, l, u = prob["E"], prob["l"], prob["u"]
     dyu = E * dy
     nrm = _inf_norm(dyu)
-    aty = _inf_norm(_rmv(prob["Ab"], prob["Ad"], dy) / D)
     support = jnp.sum(jnp.where(jnp.isfinite(u), u * jnp.maximum(dy, 0.0), 0.0)) + jnp.sum(
         jnp.where(jnp.isfinite(l), l * jnp.minimum(dy, 0.0), 0.0)
     )
     tol = s.eps_prim_inf * nrm
     signs = jnp.all(jnp.where(jnp.isinf(u), dyu <= tol, True) & jnp.where(jnp.isinf(l), dyu >= -tol, True))
-    return (nrm > _TINY) & (aty <= tol) & (support < -tol) & signs
+    return (nrm > _TINY) & (support < -tol) & signs
 
 
-def _dual_infeasible(prob, dx, s: Settings):
-    """Certificate δx (eq. 26): ‖Pδx‖ <= ε‖δx‖, qᵀδx < -ε‖δx‖, Aδx in the recession cone."""
+def _primal_infeasible(prob, dy, s: Settings):
+    """Certificate δy (eq. 25): ‖Aᵀδy‖∞ <= ε‖δy‖∞ and uᵀδy₊ + lᵀδy₋ < -ε‖δy‖∞ (unscaled)."""
+    tol = s.eps_prim_inf * _inf_norm(prob["E"] * dy)
+    aty = _inf_norm(_rmv(prob["Ab"], prob["Ad"], dy) / prob["D"])
+    return _primal_infeasible_cheap(prob, dy, s) & (aty <= tol)
+
+
+def _dual_infeasible_cheap(prob, dx, s: Settings):
+    """The conditions of the dual certificate (eq. 26) other than ‖Pδx‖ <= ε‖δx‖: δx ≠ 0,
+    qᵀδx < -ε‖δx‖ and Aδx in the recession cone of [l, u] (one product with A, unscaled)."""
     D, E, c, l, u = prob["D"], prob["E"], prob["c"], prob["l"], prob["u"]
     nrm = _inf_norm(D * dx)
     tol = s.eps_dual_inf * nrm
-    pdx = _inf_norm(_dot("ij,j->i", prob["P"], dx) / D) / c
     qdx = _dot("i,i->", prob["q"], dx) / c
     adx = _mv(prob["Ab"], prob["Ad"], dx) / E
     cone = jnp.all(
         jnp.where(jnp.isfinite(u), adx <= tol, True) & jnp.where(jnp.isfinite(l), adx >= -tol, True)
     )
-    return (nrm > _TINY) & (pdx <= tol) & (qdx < -tol) & cone
+    return (nrm > _TINY) & (qdx < -tol) & cone
 
 
-def _check(prob, x1, z1, y1, dx, dy, s: Settings):
-    """A termination check: residuals (eq. 24) and certificates (eq. 25-26) at the chunk's end.
+def _dual_infeasible(prob, dx, s: Settings):
+    """Certificate δx (eq. 26): ‖Pδx‖ <= ε‖δx‖, qᵀδx < -ε‖δx‖, Aδx in the recession cone."""
+    D, c = prob["D"], prob["c"]
+    pdx = _inf_norm(_dot("ij,j->i", prob["P"], dx) / D) / c
+    return _dual_infeasible_cheap(prob, dx, s) & (pdx <= s.eps_dual_inf * _inf_norm(D * dx))
 
-    Returns (residuals, primal-infeasible, dual-infeasible, restart); restart, for the
-    residual-form step, holds what the next chunk's exact r = −(Px + q + Aᵀy) + Aᵀρ(z − Ax)
-    needs from the check's own products, (Ax, Px + q + Aᵀy, z − Ax), so that only Aᵀρ(z − Ax)
-    remains to compute once ρ is known (``_restart_from``); None for the plain step.
-    """
+
+# A check gathers the elements that pass a certificate's vector conditions into a batch of at most
+# this share of the whole (more: the whole batch) for the certificate's matrix products.
+_CERTIFICATE_FRACTION = 0.125
+
+
+def _gated(cheap_test, full_test, prob, d, active):
+    """``full_test`` over a batch (leading axis B), its matrix products spent only on the elements
+    that are ``active`` and pass ``cheap_test`` (a necessary condition of it): none when no element
+    passes, a gathered batch of at most ⌈B/8⌉ when few do, the whole batch otherwise. The same
+    booleans as ``vmap(full_test)`` where active, False elsewhere; under an outer vmap the branches
+    become selects (all computed)."""
+    B = d.shape[0]
+    cheap = jax.vmap(cheap_test)(prob, d) & active
+    k = max(1, math.ceil(_CERTIFICATE_FRACTION * B))
+    n = jnp.sum(cheap)
+
+    def whole(_):
+        return jax.vmap(full_test)(prob, d) & active
+
+    def part(_):
+        idx = jnp.argsort(~cheap, stable=True)[:k]
+        sub = jax.vmap(full_test)(jax.tree.map(lambda a: a[idx], prob), d[idx])
+        return jnp.zeros_like(cheap).at[idx].set(sub & cheap[idx])
+
+    if k < B:
+        return lax.switch(jnp.where(n == 0, 0, jnp.where(n <= k, 1, 2)), [lambda _: cheap, part, whole], None)
+    return lax.cond(n > 0, whole, lambda _: cheap, None)
+
+
+def _check_residuals(prob, x1, z1, y1, s: Settings):
+    """A termination check's residuals (eq. 24) at the chunk's end, and the residual form's restart:
+    what the next chunk's exact r = −(Px + q + Aᵀy) + Aᵀρ(z − Ax) needs from the check's own
+    products, (Ax, Px + q + Aᵀy, z − Ax), so that only Aᵀρ(z − Ax) remains to compute once ρ is
+    known (``_restart_from``); None for the plain step."""
     Ab, Ad = prob["Ab"], prob["Ad"]
     ax, px, aty = _mv(Ab, Ad, x1), _dot("ij,j->i", prob["P"], x1), _rmv(Ab, Ad, y1)
     res = _residuals(prob, x1, z1, y1, (ax, px, aty))
-    pinf = _primal_infeasible(prob, dy, s)
-    dinf = _dual_infeasible(prob, dx, s)
     restart = (ax, px + prob["q"] + aty, z1 - ax) if _residual_rhs(s, x1.dtype) else None
+    return res, restart
+
+
+def _check(prob, x1, z1, y1, dx, dy, s: Settings):
+    """A termination check of one element: residuals (eq. 24), certificates (eq. 25-26), restart.
+
+    Returns (residuals, primal-infeasible, dual-infeasible, restart) as ``_check_residuals`` and
+    the two certificates give them; ``_batch_check`` is the same over a batch."""
+    res, restart = _check_residuals(prob, x1, z1, y1, s)
+    return res, _primal_infeasible(prob, dy, s), _dual_infeasible(prob, dx, s), restart
+
+
+def _batch_check(prob, x1, z1, y1, dx, dy, active, s: Settings):
+    """``_check`` over a batch (leading axis), the certificates only for the ``active`` elements
+    (False elsewhere) and their costliest products only where the cheaper conditions hold
+    (``_gated``): the primal certificate's Aᵀδy where δy's support and signs qualify (O(m)), the
+    dual certificate's Pδx where qᵀδx < 0 and Aδx lies in the recession cone. On the HyQ MPC QPs
+    the dual certificate's cheaper conditions never held at a check and the primal's for about 3 %
+    of the running elements, so a check reads P once and A about four times (the residuals' Px,
+    Ax, Aᵀy, Aδx and the restart's Aᵀ) instead of P twice and A five times."""
+    res, restart = jax.vmap(lambda *a: _check_residuals(*a, s))(prob, x1, z1, y1)
+    pinf = _gated(lambda p, d: _primal_infeasible_cheap(p, d, s), lambda p, d: _primal_infeasible(p, d, s),
+                  prob, dy, active)
+    dinf = _gated(lambda p, d: _dual_infeasible_cheap(p, d, s), lambda p, d: _dual_infeasible(p, d, s),
+                  prob, dx, active)
     return res, pinf, dinf, restart
 
 
@@ -387,7 +450,7 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
             prob, st["F"], st["rho_vec"], st["x"], st["z"], st["y"], carried
         )
         it = st["it"] + s.check_every
-        res, pinf, dinf, restart = vm(lambda *a: _check(*a, s))(prob, x1, z1, y1, dx, dy)
+        res, pinf, dinf, restart = _batch_check(prob, x1, z1, y1, dx, dy, ~done, s)
         converged = (res["prim"] <= s.eps_abs + s.eps_rel * res["prim_norm"]) & (
             res["dual"] <= s.eps_abs + s.eps_rel * res["dual_norm"]
         )
