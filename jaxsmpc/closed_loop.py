@@ -78,19 +78,24 @@ Q_WALK = (200.0, 200.0, 50.0, 20.0, 20.0, 50.0, 1.0, 1.0, 1.0, 20.0, 20.0, 50.0)
 # ticks per 1,000 over 1.5 kN against 0.65-0.8 without it). Goals were not worse: 164 of 180
 # `sweeps/thesis.toml` trials on the H100 against 158 without it; MPC and SMPC 10/10 each in 10
 # CPU trials. The GPU studies in `sweeps/` (thesis.toml, sigma_p.toml) set `FAST_QP`.
-LOOP_QP = qp.Settings(eps_abs=1e-4, eps_rel=1e-4, max_iter=1000, compact_fraction=0.25)
+# scaling 0 (no Ruiz equilibration): the MPC QP comes out of `mpc.build_qp` scaled well enough, and
+# equilibrating it (the default 10 passes) made the slow elements slower. `jaxsmpc course --trials
+# 30`'s 180 trials, float64, 2-core CPU: 161 goals against 157 with 10 passes (89a49fc), no tick at
+# the 1000-iteration cap, the largest 130 iterations, the batch's slowest per tick 36.9 on average;
+# 2,279 s against 3,094 s wall. Cold HyQ MPC QPs at 1e-4 (float64, 64, FAST_QP): mean 200 against 35
+# iterations, largest 860 against 80. (Scaling 1 with ρ = 0.01, above, is a different setting.)
+LOOP_QP = qp.Settings(eps_abs=1e-4, eps_rel=1e-4, max_iter=1000, compact_fraction=0.25, scaling=0)
 # LOOP_QP with the inverse KKT, warm ρ and a two-level compacted tail: the fastest measured on a GPU.
 # refactor_fraction 1/8: a check where at most an eighth of the batch changes ρ (with warm ρ, about
 # 4 % of the running elements per check on the pallet course) factorises only those, not the whole
 # batch; the iterates are the same (bit-identical on the CPU), only the factorisation work moves:
 # 6-12 % less loop time on the 2-core CPU (float32, batch 96, 1 s; issue 7's notes).
-# scaling 0 (no Ruiz equilibration): the MPC QP comes out of `mpc.build_qp` scaled well enough, and
-# equilibrating it made the slow elements slower. sweeps/thesis.toml's settings, float32, this CPU,
-# 30 trials per preset, scaling 10 against 0: trials that hit the 1000-iteration cap 5 against 0,
-# SMPC mean iterations 54.3 against 27.8, largest 1000 against 320; goals 152 against 154 of 180.
-# Cold HyQ MPC QPs (float32, 128): mean 239 against 37 iterations, largest 1000 against 80.
+# Without equilibration, as LOOP_QP: sweeps/thesis.toml's settings, float32, the 2-core CPU, 30 trials
+# per preset, scaling 10 against 0: trials that hit the 1000-iteration cap 5 against 0, SMPC mean
+# iterations 54.3 against 27.8, largest 1000 against 320; goals 152 against 154 of 180. Cold HyQ
+# MPC QPs (float32, 128): mean 239 against 37 iterations, largest 1000 against 80.
 FAST_QP = dataclasses.replace(LOOP_QP, kkt_solver="inverse", warm_rho=True, compact_levels=2,
-                              refactor_fraction=0.125, scaling=0)
+                              refactor_fraction=0.125)
 
 
 # Friction coefficient of the closed loop's MPC: 0.4, below eq 50's μ = 0.7 and the simulated
