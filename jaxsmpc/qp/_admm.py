@@ -291,11 +291,15 @@ def _primal_infeasible_cheap(prob, dy, s: Settings):
     return (nrm > _TINY) & (support < -tol) & signs
 
 
+def _primal_infeasible_product(prob, dy, s: Settings):
+    """The primal certificate's matrix condition (eq. 25), one product with Aᵀ: ‖Aᵀδy‖∞ <= ε‖δy‖∞."""
+    tol = s.eps_prim_inf * _inf_norm(prob["E"] * dy)
+    return _inf_norm(_rmv(prob["Ab"], prob["Ad"], dy) / prob["D"]) <= tol
+
+
 def _primal_infeasible(prob, dy, s: Settings):
     """Certificate δy (eq. 25): ‖Aᵀδy‖∞ <= ε‖δy‖∞ and uᵀδy₊ + lᵀδy₋ < -ε‖δy‖∞ (unscaled)."""
-    tol = s.eps_prim_inf * _inf_norm(prob["E"] * dy)
-    aty = _inf_norm(_rmv(prob["Ab"], prob["Ad"], dy) / prob["D"])
-    return _primal_infeasible_cheap(prob, dy, s) & (aty <= tol)
+    return _primal_infeasible_cheap(prob, dy, s) & _primal_infeasible_product(prob, dy, s)
 
 
 def _dual_infeasible_cheap(prob, dx, s: Settings):
@@ -312,40 +316,55 @@ def _dual_infeasible_cheap(prob, dx, s: Settings):
     return (nrm > _TINY) & (qdx < -tol) & cone
 
 
+def _dual_infeasible_product(prob, dx, s: Settings):
+    """The dual certificate's costliest condition (eq. 26), one product with P: ‖Pδx‖ <= ε‖δx‖."""
+    D, c = prob["D"], prob["c"]
+    return _inf_norm(_dot("ij,j->i", prob["P"], dx) / D) / c <= s.eps_dual_inf * _inf_norm(D * dx)
+
+
 def _dual_infeasible(prob, dx, s: Settings):
     """Certificate δx (eq. 26): ‖Pδx‖ <= ε‖δx‖, qᵀδx < -ε‖δx‖, Aδx in the recession cone."""
-    D, c = prob["D"], prob["c"]
-    pdx = _inf_norm(_dot("ij,j->i", prob["P"], dx) / D) / c
-    return _dual_infeasible_cheap(prob, dx, s) & (pdx <= s.eps_dual_inf * _inf_norm(D * dx))
+    return _dual_infeasible_cheap(prob, dx, s) & _dual_infeasible_product(prob, dx, s)
 
 
-# A check gathers the elements that pass a certificate's vector conditions into a batch of at most
-# this share of the whole (more: the whole batch) for the certificate's matrix products.
+def _where_some(mask, fraction, fn, args, default):
+    """``fn(*args)`` over a batch (leading axis B) where ``mask`` holds, ``default`` elsewhere, with
+    fn's work spent on the masked elements only: none when no element is masked, the masked ones
+    gathered into a batch of k = ⌈fraction·B⌉ and scattered back when at most k are, the whole
+    batch otherwise. The result does not depend on ``fraction``; under an outer vmap the branches
+    become selects (all computed). Used for the factorisations of the elements that change ρ
+    (``Settings.refactor_fraction``) and for the certificates' products (``_batch_check``)."""
+    B = mask.shape[0]
+    k = max(1, math.ceil(fraction * B))
+    n = jnp.sum(mask)
+
+    def pick(m, new, old):
+        return jax.tree.map(lambda a, b: jnp.where(m.reshape(m.shape + (1,) * (a.ndim - 1)), a, b), new, old)
+
+    def whole(_):
+        return pick(mask, fn(*args), default)
+
+    def part(_):
+        idx = jnp.argsort(~mask, stable=True)[:k]
+        sub = fn(*jax.tree.map(lambda a: a[idx], args))
+        new = pick(mask[idx], sub, jax.tree.map(lambda a: a[idx], default))
+        return jax.tree.map(lambda d, v: d.at[idx].set(v), default, new)
+
+    if k < B:
+        return lax.switch(jnp.where(n == 0, 0, jnp.where(n <= k, 1, 2)), [lambda _: default, part, whole], None)
+    return lax.cond(n > 0, whole, lambda _: default, None)
+
+
+# A check gives a certificate's matrix product to the elements that pass its cheaper conditions,
+# gathered into a batch of at most this share of the whole (more: the whole batch).
 _CERTIFICATE_FRACTION = 0.125
 
 
-def _gated(cheap_test, full_test, prob, d, active):
-    """``full_test`` over a batch (leading axis B), its matrix products spent only on the elements
-    that are ``active`` and pass ``cheap_test`` (a necessary condition of it): none when no element
-    passes, a gathered batch of at most ⌈B/8⌉ when few do, the whole batch otherwise. The same
-    booleans as ``vmap(full_test)`` where active, False elsewhere; under an outer vmap the branches
-    become selects (all computed)."""
-    B = d.shape[0]
+def _certificate(cheap_test, product_test, prob, d, active):
+    """A certificate over a batch: ``cheap_test`` (vector conditions) for every element,
+    ``product_test`` (the matrix product's condition) only where the active elements pass it."""
     cheap = jax.vmap(cheap_test)(prob, d) & active
-    k = max(1, math.ceil(_CERTIFICATE_FRACTION * B))
-    n = jnp.sum(cheap)
-
-    def whole(_):
-        return jax.vmap(full_test)(prob, d) & active
-
-    def part(_):
-        idx = jnp.argsort(~cheap, stable=True)[:k]
-        sub = jax.vmap(full_test)(jax.tree.map(lambda a: a[idx], prob), d[idx])
-        return jnp.zeros_like(cheap).at[idx].set(sub & cheap[idx])
-
-    if k < B:
-        return lax.switch(jnp.where(n == 0, 0, jnp.where(n <= k, 1, 2)), [lambda _: cheap, part, whole], None)
-    return lax.cond(n > 0, whole, lambda _: cheap, None)
+    return _where_some(cheap, _CERTIFICATE_FRACTION, jax.vmap(product_test), (prob, d), cheap)
 
 
 def _check_residuals(prob, x1, z1, y1, s: Settings):
@@ -372,16 +391,16 @@ def _check(prob, x1, z1, y1, dx, dy, s: Settings):
 def _batch_check(prob, x1, z1, y1, dx, dy, active, s: Settings):
     """``_check`` over a batch (leading axis), the certificates only for the ``active`` elements
     (False elsewhere) and their costliest products only where the cheaper conditions hold
-    (``_gated``): the primal certificate's Aᵀδy where δy's support and signs qualify (O(m)), the
+    (``_certificate``): the primal certificate's Aᵀδy where δy's support and signs qualify (O(m)), the
     dual certificate's Pδx where qᵀδx < 0 and Aδx lies in the recession cone. On the HyQ MPC QPs
     the dual certificate's cheaper conditions never held at a check and the primal's for about 3 %
     of the running elements, so a check reads P once and A about four times (the residuals' Px,
     Ax, Aᵀy, Aδx and the restart's Aᵀ) instead of P twice and A five times."""
     res, restart = jax.vmap(lambda *a: _check_residuals(*a, s))(prob, x1, z1, y1)
-    pinf = _gated(lambda p, d: _primal_infeasible_cheap(p, d, s), lambda p, d: _primal_infeasible(p, d, s),
-                  prob, dy, active)
-    dinf = _gated(lambda p, d: _dual_infeasible_cheap(p, d, s), lambda p, d: _dual_infeasible(p, d, s),
-                  prob, dx, active)
+    pinf = _certificate(lambda p, d: _primal_infeasible_cheap(p, d, s),
+                        lambda p, d: _primal_infeasible_product(p, d, s), prob, dy, active)
+    dinf = _certificate(lambda p, d: _dual_infeasible_cheap(p, d, s),
+                        lambda p, d: _dual_infeasible_product(p, d, s), prob, dx, active)
     return res, pinf, dinf, restart
 
 
@@ -497,31 +516,7 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
             # A check where some elements change ρ factorises them: at most k of them (k < B, from
             # refactor_fraction) gathered into a batch of k, more the whole batch. Either way every
             # change takes effect now, so the iterates do not depend on refactor_fraction.
-            k = max(1, math.ceil(s.refactor_fraction * B))
-            n_change = jnp.sum(change)
-
-            def whole(args):
-                # every element factorised; jnp.where keeps the unchanged elements' factors
-                rho_vec, F = args
-                rv, Fn = factorise(prob, rho)
-                return jnp.where(change[:, None], rv, rho_vec), jnp.where(change[:, None, None], Fn, F)
-
-            def part(args):
-                # the (at most k) changing elements gathered, factorised and scattered back
-                rho_vec, F = args
-                idx = jnp.argsort(~change, stable=True)[:k]
-                take = change[idx]
-                rv, Fn = factorise(jax.tree.map(lambda a: a[idx], prob), rho[idx])
-                return (
-                    rho_vec.at[idx].set(jnp.where(take[:, None], rv, rho_vec[idx])),
-                    F.at[idx].set(jnp.where(take[:, None, None], Fn, F[idx])),
-                )
-
-            if k < B:
-                branch = jnp.where(n_change == 0, 0, jnp.where(n_change <= k, 1, 2))
-                rho_vec, F = lax.switch(branch, [lambda a: a, part, whole], (rho_vec, F))
-            else:
-                rho_vec, F = lax.cond(n_change > 0, whole, lambda a: a, (rho_vec, F))
+            rho_vec, F = _where_some(change, s.refactor_fraction, factorise, (prob, rho), (rho_vec, F))
             nfact = nfact + change.astype(jnp.int32)
         if residual:
             # every element, done or not, carries (Ax, r) at its x1: a done element's chunks are discarded
