@@ -2,8 +2,12 @@
 
 Tables give, per controller (or per combination of swept values), the mean and the sample standard
 deviation σ over trials as the thesis does, plus the 95 % confidence interval of the mean
-(t-distribution, n − 1 degrees of freedom). Grids over two numeric settings (e.g. Σw scale × p) also
-get pivot tables and heatmaps. Everything is printed and written to DIR/report/ (markdown, CSV, PNG).
+(t-distribution, n − 1 degrees of freedom; Wilson's score interval for the goal and fall rates).
+The comparisons table answers "is the SMPC worth it" pair by pair (MPC → SMPC, MPC-L → SMPC-L, ...):
+the change of each headline metric, its 95 % interval and a p-value, from trials paired on their
+seed (the same noise and start phase in every controller), ``results.compare``. Grids over two
+numeric settings (e.g. Σw scale × p) also get pivot tables and heatmaps. Everything is printed and
+written to DIR/report/ (markdown, CSV, PNG).
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from jaxsmpc import results
 from jaxsmpc.logs import Outcome
 
 MAX_TABLE_COLUMNS = 12  # more groups than this: thesis tables go to CSV only
+MAX_COMPARISON_ROWS = 60  # more rows than this: the comparisons go to CSV only
 PRESET_ORDER = ("MPC", "MPC-C", "SMPC", "MPC-L", "MPC-CL", "SMPC-L")
 
 # (table title, [(column, label, scale)]) in the thesis's row order.
@@ -48,6 +53,19 @@ TABLES: list[tuple[str, str, list[tuple[str, str, float]]]] = [
         ("qp_iters_mean", "QP iterations, mean", 1.0), ("qp_iters_max", "QP iterations, max", 1.0),
         ("qp_not_solved", "ticks with QP not SOLVED", 1.0),
     ]),
+]  # fmt: skip
+
+
+PROPORTIONS = ("goal", "fall")  # 0/1 per trial: Wilson intervals, exact tests
+
+# (baseline, candidate) controller pairs of the comparisons table: the chance constraints alone
+# (MPC → SMPC), against hard constraints (MPC-C → SMPC), the same with the L̇ weighting, and the
+# L̇ weighting alone (thesis Section 5).
+PAIRS = [("MPC", "SMPC"), ("MPC-C", "SMPC"), ("MPC-L", "SMPC-L"), ("MPC-CL", "SMPC-L"),
+         ("MPC", "MPC-L"), ("SMPC", "SMPC-L")]  # fmt: skip
+COMPARE_METRICS = [
+    ("n_viol_total", "ω violations"), ("n_viol_wx_max", "n ω_x,max"), ("rms_ldot_x", "RMS L̇_φ [N·m]"),
+    ("rms_ldot_y", "RMS L̇_θ [N·m]"), ("cost_mean", "J_c"), ("goal", "reached goal"), ("fall", "fell"),
 ]  # fmt: skip
 
 
@@ -97,7 +115,7 @@ def fmt(x: float) -> str:
 def thesis_table(df: pd.DataFrame, by: list[str], rows: list[tuple[str, str, float]]) -> pd.DataFrame:
     """Rows = (mean, σ, 95 % CI) of each metric, columns = groups (controllers), strings."""
     cols = [c for c, _, _ in rows if c in df.columns]
-    s = results.summary(_order(df, by), by=by, metrics=cols)
+    s = results.summary(_order(df, by), by=by, metrics=cols, proportions=[c for c in PROPORTIONS if c in cols])
     out = {}
     for c, label, scale in rows:
         if c not in cols:
@@ -110,6 +128,50 @@ def thesis_table(df: pd.DataFrame, by: list[str], rows: list[tuple[str, str, flo
     t = pd.DataFrame(out, index=[_label(k) for k in s.index]).T
     t.index.name = "parameter"
     return t
+
+
+def comparisons(df: pd.DataFrame, by: list[str]) -> pd.DataFrame:
+    """``results.compare`` for every pair of ``PAIRS`` present, within each combination of the other
+    grouping keys (e.g. per Σw scale × p point), trials paired on seed and start phase. Columns: the
+    other keys, comparison ("MPC → SMPC"), metric (its label), then compare's columns. Empty when
+    ``by`` has no preset or no pair is present."""
+    if "preset" not in by:
+        return pd.DataFrame()
+    rest = [k for k in by if k != "preset"]
+    labels = dict(COMPARE_METRICS)
+    metrics = [c for c, _ in COMPARE_METRICS if c in df.columns]
+    parts = []
+    for gk, g in (df.groupby(rest, sort=False) if rest else [((), df)]):
+        present = set(g["preset"])
+        for a, b in PAIRS:
+            if a not in present or b not in present:
+                continue
+            c = results.compare(g, a, b, metrics, proportions=[m for m in PROPORTIONS if m in metrics])
+            c.insert(0, "comparison", f"{a} → {b}")
+            for k, v in zip(rest, gk if isinstance(gk, tuple) else (gk,), strict=True):
+                c.insert(0, k, v)
+            c["metric"] = c["metric"].map(labels)
+            parts.append(c)
+    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+
+
+def comparisons_text(c: pd.DataFrame) -> pd.DataFrame:
+    """The comparisons table formatted for print and markdown, one row per comparison and metric:
+    the two means, the change (and in % of the baseline), its 95 % interval, p, n (trials; pairs
+    when paired)."""
+    keys = [k for k in c.columns if k not in results.COMPARE_COLUMNS and k not in ("comparison", "metric")]
+    index = [_label(tuple(r)) for r in c[keys + ["comparison"]].itertuples(index=False)]
+    out = pd.DataFrame({
+        "metric": c["metric"].to_numpy(),
+        "baseline → candidate": [f"{fmt(a)} → {fmt(b)}" for a, b in zip(c["baseline"], c["candidate"], strict=True)],
+        "change": [f"{fmt(d)} ({fmt(pc)} %)" if np.isfinite(pc) else fmt(d)
+                   for d, pc in zip(c["change"], c["change_pct"], strict=True)],
+        "95% CI": [f"[{fmt(lo)}, {fmt(hi)}]" for lo, hi in zip(c["ci_lo"], c["ci_hi"], strict=True)],
+        "p": [("< 0.001" if p < 1e-3 else f"{p:.3f}") if np.isfinite(p) else "–" for p in c["p_value"]],
+        "n": [str(a) if pr else f"{a} / {b}" for a, b, pr in zip(c["n_baseline"], c["n_candidate"], c["paired"],
+                                                                 strict=True)],
+    }, index=pd.Index(index, name="comparison"))  # fmt: skip
+    return out
 
 
 def markdown(df: pd.DataFrame) -> str:
@@ -283,7 +345,8 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
     rep = out / "report"
 
     md = [f"# Report: {out.name}", "", f"{len(df)} trials; groups by {', '.join(by)}; "
-          "mean, σ (sample) and 95 % confidence interval of the mean (t-distribution).", ""]
+          "mean, σ (sample) and 95 % confidence interval of the mean (t-distribution; Wilson's score "
+          "interval for the goal and fall rates).", ""]
     n_groups = len(df.groupby(by))
     wide = n_groups > MAX_TABLE_COLUMNS
     if wide:
@@ -300,8 +363,21 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
             md += [f"## {title}", "", markdown(t), ""]
             print(f"\n{title}\n{t.to_string()}", file=stream)
 
+    cmp = comparisons(df, by)
+    if not cmp.empty:
+        results.write_csv(rep / "comparisons.csv", cmp.set_index([c for c in cmp if c not in results.COMPARE_COLUMNS]))
+        if len(cmp) <= MAX_COMPARISON_ROWS:
+            t = comparisons_text(cmp)
+            title = ("Comparisons – change from baseline to candidate controller, trials paired on their seed "
+                     "(95 % CI of the change; p: paired t-test, exact McNemar test for the rates)")
+            md += [f"## {title}", "", markdown(t), ""]
+            print(f"\n{title}\n{t.to_string()}", file=stream)
+        else:
+            print(f"\n{len(cmp)} comparison rows -> {rep}/comparisons.csv", file=stream)
+
     metrics = [c for _, _, rows in TABLES for c, _, _ in rows if c in df.columns] + ["n_viol_total"]
-    results.write_csv(rep / "summary.csv", results.summary(_order(df, by), by=by, metrics=metrics))
+    results.write_csv(rep / "summary.csv", results.summary(_order(df, by), by=by, metrics=metrics,
+                                                          proportions=[c for c in PROPORTIONS if c in metrics]))
 
     pvs = pivots(df, by, ["n_viol_total", "n_viol_wx_max", "cost_mean", "qp_not_solved", "fall"])
     for name, pv in pvs.items():

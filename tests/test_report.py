@@ -71,6 +71,24 @@ def test_thesis_tables_values(thesis_like):
     assert "Table 3" in buf.getvalue()
 
 
+def test_comparisons_table(thesis_like, grid):
+    buf = io.StringIO()
+    rep = report.write_report(thesis_like, stream=buf)
+    df = report.add_derived(results.load(thesis_like))
+    c = pd.read_csv(rep / "comparisons.csv")
+    assert set(c["comparison"]) == {"MPC → SMPC", "MPC-C → SMPC"}  # the pairs present
+    row = c[(c["comparison"] == "MPC → SMPC") & (c["metric"] == "n ω_x,max")].iloc[0]
+    a = df[df.preset == "MPC"].sort_values("seed")["n_viol_wx_max"].to_numpy(float)
+    b = df[df.preset == "SMPC"].sort_values("seed")["n_viol_wx_max"].to_numpy(float)
+    assert bool(row["paired"]) and row["change"] == pytest.approx((b - a).mean())
+    assert row["baseline"] == pytest.approx(a.mean()) and row["candidate"] == pytest.approx(b.mean())
+    assert "Comparisons" in buf.getvalue() and "MPC-C → SMPC" in (rep / "tables.md").read_text()
+    g = report.comparisons(report.add_derived(results.load(grid)), ["preset", "sigma_w_scale", "p"])
+    assert len(g) == 6 * len(report.COMPARE_METRICS) and set(g["comparison"]) == {"SMPC → SMPC-L"}
+    assert g["paired"].all() and (g["n_baseline"] == 3).all()  # paired within each grid point
+    assert report.comparisons(df, ["sigma_w_scale"]).empty
+
+
 def test_grid_pivots_and_heatmaps(grid):
     rep = report.write_report(grid, stream=io.StringIO())
     df = report.add_derived(results.load(grid))

@@ -59,6 +59,73 @@ def test_summary_mean_std_and_t_interval():
     assert np.isnan(one.loc["A", ("x", "ci_lo")])  # no interval from one sample
 
 
+def test_wilson_interval_known_values_and_summary_proportions():
+    # 25 of 30: z = 1.96, centre (p̂ + z²/2n)/(1 + z²/n), half-width z·√(p̂q̂/n + z²/4n²)/(1 + z²/n)
+    lo, hi = results.wilson_interval(25, 30)
+    z = stats.norm.ppf(0.975)
+    ph, den = 25 / 30, 1 + z**2 / 30
+    half = z * np.sqrt(ph * (1 - ph) / 30 + z**2 / 3600) / den
+    assert lo == pytest.approx((ph + z**2 / 60) / den - half) and hi == pytest.approx((ph + z**2 / 60) / den + half)
+    assert (round(float(lo), 4), round(float(hi), 4)) == (0.6644, 0.9266)
+    lo, hi = results.wilson_interval(30, 30)  # all reached the goal: an interval with width, inside [0, 1]
+    assert hi == pytest.approx(1.0, abs=1e-12) and lo == pytest.approx(30 / (30 + z**2))
+    df = pd.DataFrame({"preset": ["A"] * 30 + ["B"] * 4, "goal": [1.0] * 25 + [0.0] * 5 + [1.0] * 4,
+                       "x": np.arange(34.0)})  # fmt: skip
+    s = results.summary(df, metrics=["goal", "x"], proportions=["goal"])
+    assert s.loc["A", ("goal", "ci_lo")] == pytest.approx(0.6644, abs=1e-4)
+    assert s.loc["B", ("goal", "ci_lo")] == pytest.approx(4 / (4 + z**2)) and s.loc["B", ("goal", "ci_hi")] == pytest.approx(1.0)
+    half = stats.t.ppf(0.975, 29) * np.std(np.arange(30.0), ddof=1) / np.sqrt(30)  # x keeps the t interval
+    assert s.loc["A", ("x", "ci_hi")] == pytest.approx(14.5 + half)
+    with pytest.raises(ValueError, match="proportions.*x"):
+        results.summary(df, metrics=["x"], proportions=["x"])
+
+
+def _paired_frame(rng, n=30, shift=-2.0):
+    base = rng.normal(10.0, 3.0, n)  # a trial's difficulty, shared by both controllers (same seed)
+    return pd.DataFrame({
+        "preset": ["MPC"] * n + ["SMPC"] * n, "seed": np.tile(np.arange(n), 2), "start_phase": np.tile(np.arange(n) / n, 2),
+        "v": np.concatenate([base, base + shift + rng.normal(0, 0.5, n)]),
+    })  # fmt: skip
+
+
+def test_compare_paired_recovers_the_shift_and_pairing_matters():
+    df = _paired_frame(np.random.default_rng(1))
+    c = results.compare(df, "MPC", "SMPC", ["v"]).iloc[0]
+    assert c["paired"] and c["n_baseline"] == 30 and c["n_candidate"] == 30
+    d = df["v"].to_numpy()[30:] - df["v"].to_numpy()[:30]
+    t = stats.ttest_rel(df["v"].to_numpy()[30:], df["v"].to_numpy()[:30])
+    assert c["change"] == pytest.approx(d.mean()) and c["p_value"] == pytest.approx(t.pvalue)
+    half = stats.t.ppf(0.975, 29) * d.std(ddof=1) / np.sqrt(30)
+    assert c["ci_lo"] == pytest.approx(d.mean() - half) and c["ci_hi"] == pytest.approx(d.mean() + half)
+    assert c["ci_lo"] < -2.0 < c["ci_hi"] and c["ci_hi"] < 0 and c["p_value"] < 1e-6
+    assert c["change_pct"] == pytest.approx(100 * d.mean() / df["v"][:30].mean())
+    # the same numbers without the seeds to pair on: Welch's test, far weaker (σ = 3 between trials)
+    u = results.compare(df.drop(columns=["seed"]), "MPC", "SMPC", ["v"]).iloc[0]
+    w = stats.ttest_ind(df["v"][30:], df["v"][:30], equal_var=False)
+    assert not u["paired"] and u["p_value"] == pytest.approx(w.pvalue) and u["p_value"] > c["p_value"] * 1e3
+    assert u["ci_hi"] - u["ci_lo"] > 3 * (c["ci_hi"] - c["ci_lo"])
+    # no effect: the interval holds 0
+    z = results.compare(_paired_frame(np.random.default_rng(2), shift=0.0), "MPC", "SMPC", ["v"]).iloc[0]
+    assert z["ci_lo"] < 0 < z["ci_hi"] and z["p_value"] > 0.05
+    with pytest.raises(KeyError, match="SMPC-L"):
+        results.compare(df, "MPC", "SMPC-L", ["v"])
+
+
+def test_compare_rates_exact_mcnemar_and_fisher():
+    n = 30
+    a = np.ones(n)
+    b = np.ones(n)
+    a[:8] = 0.0  # 8 trials fall with the baseline only, none with the candidate only
+    b[8:9] = 0.0  # ... and one falls with the candidate only
+    df = pd.DataFrame({"preset": ["MPC"] * n + ["SMPC"] * n, "seed": np.tile(np.arange(n), 2),
+                       "start_phase": 0.0, "goal": np.concatenate([a, b])})  # fmt: skip
+    c = results.compare(df, "MPC", "SMPC", ["goal"], proportions=["goal"]).iloc[0]
+    assert c["paired"] and c["change"] == pytest.approx(7 / 30)
+    assert c["p_value"] == pytest.approx(2 * sum(stats.binom.pmf(k, 9, 0.5) for k in (0, 1)))  # 0.039
+    u = results.compare(df.drop(columns=["seed"]), "MPC", "SMPC", ["goal"], proportions=["goal"]).iloc[0]
+    assert u["p_value"] == pytest.approx(stats.fisher_exact([[22, 8], [29, 1]]).pvalue)
+
+
 def test_atomic_parquet_and_load_refuses_duplicates(tmp_path):
     df = pd.DataFrame({"setting_id": [0, 0], "trial": [0, 1], "v": [1.0, 2.0]})
     results.write_parquet(tmp_path / "trials" / "part-00000-a.parquet", df)
