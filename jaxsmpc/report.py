@@ -300,6 +300,34 @@ def plot_bars(df: pd.DataFrame, by: list[str], metrics: list[str], path: Path) -
     _save(fig, path)
 
 
+def plot_comparisons(c: pd.DataFrame, path: Path) -> None:
+    """A forest plot of ``comparisons``: per metric, each pair's change in % of its baseline's mean
+    (the goal and fall rates: in percentage points) with the 95 % interval, a zero line; black
+    where p < 0.05."""
+    plt = _plt()
+    metrics = list(dict.fromkeys(c["metric"]))
+    labels = list(dict.fromkeys(comparisons_text(c).index))
+    fig, axes = plt.subplots(1, len(metrics), figsize=(2.6 * len(metrics), 0.45 * len(labels) + 1.4),
+                             sharey=True, squeeze=False)  # fmt: skip
+    for ax, m in zip(axes[0], metrics, strict=True):
+        r = c[c["metric"] == m]
+        rate = m in {dict(COMPARE_METRICS)[k] for k in PROPORTIONS}
+        scale = 100.0 if rate else 100 / r["baseline"].abs().replace(0, np.nan)
+        mid, lo, hi = r["change"] * scale, r["ci_lo"] * scale, r["ci_hi"] * scale
+        y = np.arange(len(r))[::-1]
+        sig = (r["p_value"] < 0.05).to_numpy()
+        for colour, sel in (("k", sig), ("0.6", ~sig)):
+            ax.errorbar(mid[sel], y[sel], xerr=np.vstack([(mid - lo)[sel], (hi - mid)[sel]]), fmt="o",
+                        color=colour, capsize=3)  # fmt: skip
+        ax.axvline(0, color="r", lw=0.8)
+        ax.set_yticks(y, list(dict.fromkeys(comparisons_text(r).index)), fontsize=7)
+        ax.set_title(m, fontsize=8)
+        ax.set_xlabel("change [percentage points]" if rate else "change [% of baseline]", fontsize=7)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    _save(fig, path)
+
+
 def plot_omega_trace(traces: pd.DataFrame, df: pd.DataFrame, path: Path, t0: float | None = None,
                      span: float = 12.0) -> bool:
     """ω_x and ω_y of the first trial of one setting per controller, with the bounds (Figure 15)."""
@@ -370,8 +398,9 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
             t = comparisons_text(cmp)
             title = ("Comparisons – change from baseline to candidate controller, trials paired on their seed "
                      "(95 % CI of the change; p: paired t-test, exact McNemar test for the rates)")
-            md += [f"## {title}", "", markdown(t), ""]
+            md += [f"## {title}", "", markdown(t), "", "![comparisons](comparisons.png)", ""]
             print(f"\n{title}\n{t.to_string()}", file=stream)
+            plot_comparisons(cmp, rep / "comparisons.png")
         else:
             print(f"\n{len(cmp)} comparison rows -> {rep}/comparisons.csv", file=stream)
 

@@ -83,6 +83,7 @@ def test_comparisons_table(thesis_like, grid):
     assert bool(row["paired"]) and row["change"] == pytest.approx((b - a).mean())
     assert row["baseline"] == pytest.approx(a.mean()) and row["candidate"] == pytest.approx(b.mean())
     assert "Comparisons" in buf.getvalue() and "MPC-C → SMPC" in (rep / "tables.md").read_text()
+    assert (rep / "comparisons.png").stat().st_size > 5000
     g = report.comparisons(report.add_derived(results.load(grid)), ["preset", "sigma_w_scale", "p"])
     assert len(g) == 6 * len(report.COMPARE_METRICS) and set(g["comparison"]) == {"SMPC → SMPC-L"}
     assert g["paired"].all() and (g["n_baseline"] == 3).all()  # paired within each grid point
