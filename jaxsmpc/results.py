@@ -301,7 +301,7 @@ def compare(
             se, dof = (d.std(ddof=1) / np.sqrt(n) if n > 1 else np.nan), n - 1
             if c in proportions:  # exact McNemar: the discordant pairs' split under H0 is Bin(·, 1/2)
                 up, down = int(np.sum(d > 0)), int(np.sum(d < 0))
-                p = stats.binomtest(up, up + down, 0.5).pvalue if up + down else 1.0
+                p = stats.binomtest(up, up + down, 0.5).pvalue if up + down else (1.0 if n else np.nan)
         else:
             xa, xb = a[c].dropna().to_numpy(float), b[c].dropna().to_numpy(float)
             na, nb = len(xa), len(xb)
@@ -311,7 +311,7 @@ def compare(
             dof = (va + vb) ** 2 / (va**2 / (na - 1) + vb**2 / (nb - 1)) if se > 0 else na + nb - 2
             if c in proportions:
                 ka, kb = int(xa.sum()), int(xb.sum())
-                p = stats.fisher_exact([[ka, na - ka], [kb, nb - kb]]).pvalue
+                p = stats.fisher_exact([[ka, na - ka], [kb, nb - kb]]).pvalue if na and nb else np.nan
         mean_a = xa.mean() if len(xa) else np.nan
         mean_b = xb.mean() if len(xb) else np.nan
         change = mean_b - mean_a

@@ -124,6 +124,10 @@ def test_compare_rates_exact_mcnemar_and_fisher():
     assert c["p_value"] == pytest.approx(2 * sum(stats.binom.pmf(k, 9, 0.5) for k in (0, 1)))  # 0.039
     u = results.compare(df.drop(columns=["seed"]), "MPC", "SMPC", ["goal"], proportions=["goal"]).iloc[0]
     assert u["p_value"] == pytest.approx(stats.fisher_exact([[22, 8], [29, 1]]).pvalue)
+    df.loc[df.preset == "MPC", "goal"] = np.nan  # no baseline samples: no test, not p = 1
+    for d in (df, df.drop(columns=["seed"])):
+        e = results.compare(d, "MPC", "SMPC", ["goal"], proportions=["goal"]).iloc[0]
+        assert np.isnan(e["p_value"]) and np.isnan(e["change"]) and e["n_baseline"] == 0
 
 
 def test_atomic_parquet_and_load_refuses_duplicates(tmp_path):
