@@ -115,7 +115,7 @@ def fmt(x: float) -> str:
 def thesis_table(df: pd.DataFrame, by: list[str], rows: list[tuple[str, str, float]]) -> pd.DataFrame:
     """Rows = (mean, σ, 95 % CI) of each metric, columns = groups (controllers), strings."""
     cols = [c for c, _, _ in rows if c in df.columns]
-    s = results.summary(_order(df, by), by=by, metrics=cols, proportions=[c for c in PROPORTIONS if c in cols])
+    s = results.summary(_order(df, by), by=by, metrics=cols, proportions=PROPORTIONS)
     out = {}
     for c, label, scale in rows:
         if c not in cols:
@@ -146,22 +146,26 @@ def comparisons(df: pd.DataFrame, by: list[str]) -> pd.DataFrame:
         for a, b in PAIRS:
             if a not in present or b not in present:
                 continue
-            c = results.compare(g, a, b, metrics, proportions=[m for m in PROPORTIONS if m in metrics])
+            c = results.compare(g, a, b, metrics, proportions=PROPORTIONS)
             c.insert(0, "comparison", f"{a} → {b}")
-            for k, v in zip(rest, gk if isinstance(gk, tuple) else (gk,), strict=True):
-                c.insert(0, k, v)
+            for i, (k, v) in enumerate(zip(rest, gk if isinstance(gk, tuple) else (gk,), strict=True)):
+                c.insert(i, k, v)
             c["metric"] = c["metric"].map(labels)
             parts.append(c)
     return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+
+
+def _comparison_labels(c: pd.DataFrame) -> list[str]:
+    """Each row's comparison with the other grouping keys before it ("1.0 0.05 SMPC → SMPC-L")."""
+    keys = [k for k in c.columns if k not in results.COMPARE_COLUMNS and k != "metric"]
+    return [_label(tuple(r)) for r in c[keys].itertuples(index=False)]
 
 
 def comparisons_text(c: pd.DataFrame) -> pd.DataFrame:
     """The comparisons table formatted for print and markdown, one row per comparison and metric:
     the two means, the change (and in % of the baseline), its 95 % interval, p, n (trials; pairs
     when paired)."""
-    keys = [k for k in c.columns if k not in results.COMPARE_COLUMNS and k not in ("comparison", "metric")]
-    index = [_label(tuple(r)) for r in c[keys + ["comparison"]].itertuples(index=False)]
-    out = pd.DataFrame({
+    return pd.DataFrame({
         "metric": c["metric"].to_numpy(),
         "baseline → candidate": [f"{fmt(a)} → {fmt(b)}" for a, b in zip(c["baseline"], c["candidate"], strict=True)],
         "change": [f"{fmt(d)} ({fmt(pc)} %)" if np.isfinite(pc) else fmt(d)
@@ -170,8 +174,7 @@ def comparisons_text(c: pd.DataFrame) -> pd.DataFrame:
         "p": [("< 0.001" if p < 1e-3 else f"{p:.3f}") if np.isfinite(p) else "–" for p in c["p_value"]],
         "n": [str(a) if pr else f"{a} / {b}" for a, b, pr in zip(c["n_baseline"], c["n_candidate"], c["paired"],
                                                                  strict=True)],
-    }, index=pd.Index(index, name="comparison"))  # fmt: skip
-    return out
+    }, index=pd.Index(_comparison_labels(c), name="comparison"))  # fmt: skip
 
 
 def markdown(df: pd.DataFrame) -> str:
@@ -306,12 +309,13 @@ def plot_comparisons(c: pd.DataFrame, path: Path) -> None:
     where p < 0.05."""
     plt = _plt()
     metrics = list(dict.fromkeys(c["metric"]))
-    labels = list(dict.fromkeys(comparisons_text(c).index))
+    labels = list(dict.fromkeys(_comparison_labels(c)))
+    rates = {label for k, label in COMPARE_METRICS if k in PROPORTIONS}
     fig, axes = plt.subplots(1, len(metrics), figsize=(2.6 * len(metrics), 0.45 * len(labels) + 1.4),
                              sharey=True, squeeze=False)  # fmt: skip
     for ax, m in zip(axes[0], metrics, strict=True):
         r = c[c["metric"] == m]
-        rate = m in {dict(COMPARE_METRICS)[k] for k in PROPORTIONS}
+        rate = m in rates
         scale = 100.0 if rate else 100 / r["baseline"].abs().replace(0, np.nan)
         mid, lo, hi = r["change"] * scale, r["ci_lo"] * scale, r["ci_hi"] * scale
         y = np.arange(len(r))[::-1]
@@ -320,7 +324,7 @@ def plot_comparisons(c: pd.DataFrame, path: Path) -> None:
             ax.errorbar(mid[sel], y[sel], xerr=np.vstack([(mid - lo)[sel], (hi - mid)[sel]]), fmt="o",
                         color=colour, capsize=3)  # fmt: skip
         ax.axvline(0, color="r", lw=0.8)
-        ax.set_yticks(y, list(dict.fromkeys(comparisons_text(r).index)), fontsize=7)
+        ax.set_yticks(y, _comparison_labels(r), fontsize=7)
         ax.set_title(m, fontsize=8)
         ax.set_xlabel("change [percentage points]" if rate else "change [% of baseline]", fontsize=7)
         ax.grid(alpha=0.3)
@@ -406,7 +410,7 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
 
     metrics = [c for _, _, rows in TABLES for c, _, _ in rows if c in df.columns] + ["n_viol_total"]
     results.write_csv(rep / "summary.csv", results.summary(_order(df, by), by=by, metrics=metrics,
-                                                          proportions=[c for c in PROPORTIONS if c in metrics]))
+                                                          proportions=PROPORTIONS))
 
     pvs = pivots(df, by, ["n_viol_total", "n_viol_wx_max", "cost_mean", "qp_not_solved", "fall"])
     for name, pv in pvs.items():
