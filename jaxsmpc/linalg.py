@@ -133,3 +133,9 @@ def spd_solve(a: jax.Array, b: jax.Array) -> jax.Array:
         x[i] = s / L[i][i][..., None]
     out = jnp.stack(x, axis=-2)
     return out[..., 0] if vec else out
+
+
+def tree_where(mask: jax.Array, a, b):
+    """Elementwise ``where(mask, a, b)`` over two pytrees of batched arrays whose leading axes are
+    ``mask``'s: the masked update of a batch in which some elements are done (frozen) and others not."""
+    return jax.tree.map(lambda x, y: jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - mask.ndim)), x, y), a, b)

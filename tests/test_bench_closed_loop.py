@@ -2,7 +2,7 @@
 
 import pytest
 
-from jaxsmpc import closed_loop as cl
+from jaxsmpc import control as cl
 from jaxsmpc.bench.closed_loop import parse_qp_spec
 
 

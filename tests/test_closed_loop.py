@@ -5,8 +5,9 @@ import jax
 import numpy as np
 import pytest
 
-from jaxsmpc import closed_loop as cl
-from jaxsmpc.logs import Outcome
+from jaxsmpc import control as cl
+from jaxsmpc.evaluator import run_trials, trial_inputs
+from jaxsmpc.control.logs import Outcome
 
 SPEED = 0.15
 
@@ -37,7 +38,7 @@ def loop_run():
     cols = _columns("pallets", [0.0, 0.25, 0.5, 0.75, 0.0, 0.5], ["MPC"] * 5 + ["SMPC"])
     xy = np.zeros((6, 2))
     xy[FLAT, 1] = FLAT_Y
-    log, diag = cl.run_batch(cfg, cols, diagnostics=True, start_xy=xy)
+    log, diag = run_trials(cfg, cols, diagnostics=True, start_xy=xy)
     jax.block_until_ready(log)
     return cfg, log, diag
 
@@ -202,11 +203,11 @@ def test_pallet_course_runs_without_nan(pallet_run):
 def test_bad_settings_rejected():
     cfg = cl.LoopConfig(course="flat", duration=1.0)
     with pytest.raises(ValueError, match="start_phase"):
-        cl.trial_inputs(cfg, _columns("flat", [1.5]))
+        trial_inputs(cfg, _columns("flat", [1.5]))
     with pytest.raises(ValueError, match="course"):
-        cl.trial_inputs(cfg, _columns("pallets", [0.0]))
+        trial_inputs(cfg, _columns("pallets", [0.0]))
     with pytest.raises(ValueError, match="preset"):
-        cl.trial_inputs(cfg, _columns("flat", [0.0], ["PID"]))
+        trial_inputs(cfg, _columns("flat", [0.0], ["PID"]))
     with pytest.raises(ValueError, match="duration"):
         cl.LoopConfig(duration=-1.0)
     with pytest.raises(ValueError, match="leg_rate"):
@@ -223,7 +224,7 @@ def mapping_run():
     cols = _columns("flat", [0.25, 0.25])
     cols["seed"] = np.zeros(2, int)
     cols["stance_mapping"] = np.array(["jt", "wbc"])
-    log = cl.run_batch(cfg, cols)
+    log = run_trials(cfg, cols)
     jax.block_until_ready(log)
     return cfg, log
 
@@ -252,8 +253,9 @@ def test_stance_mapping_validated():
     cols = _columns("flat", [0.0])
     cols["stance_mapping"] = np.array(["pid"])
     with pytest.raises(ValueError, match="stance_mapping"):
-        cl.trial_inputs(cfg, cols)
+        trial_inputs(cfg, cols)
     cols["stance_mapping"] = np.array(["wbc"])
+    assert trial_inputs(cfg, cols)[0].trunk_controller  # a 'wbc' trial compiles the trunk controller in
+    config, trial, keys = trial_inputs(cfg, cols)
     with pytest.raises(ValueError, match="trunk_controller"):
-        cl.trial_inputs(cfg, cols)  # run_batch would turn it on; trial_inputs only checks
-    assert cl.config_for(cfg, cols).trunk_controller
+        cl.run_batch(cfg, trial, keys)  # without it, the batch runner refuses

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsmpc import footholds as fh
+from jaxsmpc.control import footholds as fh
 
 
 def _box_terrain(xy, x0=0.5, height=0.15):

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsmpc import gait as g
+from jaxsmpc.control import gait as g
 
 GAIT = g.GaitParams()
 

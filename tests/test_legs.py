@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsmpc import legs
+from jaxsmpc.control import legs
 
 GEOM = legs.LegGeometry()
 STAND = jnp.array([[-0.2, 0.75, -1.5], [-0.2, 0.75, -1.5], [-0.2, -0.75, 1.5], [-0.2, -0.75, 1.5]])

@@ -6,8 +6,8 @@ import jax
 import numpy as np
 import pytest
 
-from jaxsmpc import metrics
-from jaxsmpc.logs import Outcome, TickLog
+from jaxsmpc.evaluator import metrics
+from jaxsmpc.control.logs import Outcome, TickLog
 
 
 def make_log(B=2, T=5, **over):

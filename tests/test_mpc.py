@@ -206,8 +206,8 @@ def test_one_compiled_program_serves_all_presets(batch):
     out = batch["out"]
     assert len(batch["traces"]) == 1
     paths = np.asarray(out.path)
-    expect = {"MPC": mpc.Path.NOMINAL, "MPC-L": mpc.Path.NOMINAL, "MPC-C": mpc.Path.CONSTRAINED,
-              "MPC-CL": mpc.Path.CONSTRAINED, "SMPC": mpc.Path.TIGHTENED, "SMPC-L": mpc.Path.TIGHTENED}  # fmt: skip
+    expect = {"MPC": mpc.SolvePath.NOMINAL, "MPC-L": mpc.SolvePath.NOMINAL, "MPC-C": mpc.SolvePath.CONSTRAINED,
+              "MPC-CL": mpc.SolvePath.CONSTRAINED, "SMPC": mpc.SolvePath.TIGHTENED, "SMPC-L": mpc.SolvePath.TIGHTENED}  # fmt: skip
     for name, path in expect.items():
         for scene in ("trot", "stand"):
             i = idx(f"{name}/{scene}")
@@ -226,7 +226,7 @@ def test_qp_matches_reference_and_satisfies_constraints(batch, label):
     out, prob = element(batch["out"], i), element(batch["prob"], i)
     inputs = {k: v[i] for k, v in batch["inputs"].items()}
     fs = PARAMS.unit_force
-    fallback = out.path == mpc.Path.FALLBACK
+    fallback = out.path == mpc.SolvePath.FALLBACK
     l, u = (prob.l_fallback, prob.u_fallback) if fallback else (prob.qp.l, prob.qp.u)
     A = np.asarray(qp.BlockRows(prob.qp.A.blocks, prob.qp.A.dense).todense())
     x_ref, status = reference_solve(prob.qp.P, prob.qp.q, A, l, u)
@@ -256,7 +256,7 @@ def test_qp_matches_reference_and_satisfies_constraints(batch, label):
     assert np.all((fz[st] >= PARAMS.f_min - tol_f) & (fz[st] <= PARAMS.f_max + tol_f))
     assert np.all(plan[~st] == 0.0)  # applied swing forces are exactly zero (eq 52)
     s = batch["settings"]
-    if bool(s.omega_bounds[i]) and out.path != mpc.Path.SOFTENED:
+    if bool(s.omega_bounds[i]) and out.path != mpc.SolvePath.SOFTENED:
         lam = 0.0 if fallback else out.tightening
         w = out.x_pred[:, 6:8]
         slack = out.slack_max if fallback else 0.0
@@ -283,7 +283,7 @@ def test_smpc_with_vanishing_noise_equals_mpc_c(batch):
     ref = idx("MPC-C/trot")
     for label in ("SMPC/sigma0", "SMPC/sigma_tiny"):
         i = idx(label)
-        assert out.path[i] == mpc.Path.TIGHTENED
+        assert out.path[i] == mpc.SolvePath.TIGHTENED
         np.testing.assert_allclose(out.x_pred[i], out.x_pred[ref], atol=1e-4)
         assert abs(out.cost[i] - out.cost[ref]) < 1e-4 * abs(out.cost[ref])
     np.testing.assert_array_equal(batch["prob"].qp.u[idx("SMPC/sigma0")], batch["prob"].qp.u[ref])
@@ -294,11 +294,11 @@ def test_infeasibility_paths(batch):
     hard, soft, fb = idx("SMPC/untruncated"), idx("SMPC/untruncated/soften"), idx("SMPC/untruncated/fallback")
     # Untruncated, λ exceeds the 0.5 rad/s bound from step 5 on (§4.3.1): no hard solution.
     assert out.status[hard] == qp.Status.PRIMAL_INFEASIBLE
-    assert out.path[hard] == mpc.Path.TIGHTENED
+    assert out.path[hard] == mpc.SolvePath.TIGHTENED
     assert np.all(np.isfinite(out.grf[hard]))
-    assert out.status[soft] == qp.Status.SOLVED and out.path[soft] == mpc.Path.SOFTENED
+    assert out.status[soft] == qp.Status.SOLVED and out.path[soft] == mpc.SolvePath.SOFTENED
     assert out.slack_max[soft] > 0.1
-    assert out.status[fb] == qp.Status.SOLVED and out.path[fb] == mpc.Path.FALLBACK
+    assert out.status[fb] == qp.Status.SOLVED and out.path[fb] == mpc.SolvePath.FALLBACK
     # The fallback is the untightened problem: MPC-C's solution (its bounds are feasible here).
     d = out.x_pred[fb] - out.x_pred[idx("MPC-C/trot")]
     assert np.sum(np.asarray(PARAMS.Q) * np.asarray(d) ** 2) < 1e-2
@@ -307,7 +307,7 @@ def test_infeasibility_paths(batch):
     # Softening where the hard problem is feasible changes nothing (exact penalty).
     i = idx("SMPC-L/chebyshev/soften")
     assert out.status[i] == qp.Status.SOLVED
-    assert out.path[i] in (mpc.Path.TIGHTENED, mpc.Path.SOFTENED)
+    assert out.path[i] in (mpc.SolvePath.TIGHTENED, mpc.SolvePath.SOFTENED)
 
 
 def test_warm_start_of_the_next_tick(batch):

@@ -331,43 +331,43 @@ def test_block_rows_match_the_dense_path(hyq_batch):
 
 
 def test_check_restarts_the_residual_from_its_own_products_at_any_rho(hyq_batch):
-    """`_check` gives what the residuals and the certificates give alone, and its restart gives
+    """`check_termination` gives what the residuals and the certificates give alone, and its restart gives
     the residual form's exact (Ax, r) at whatever ρ the check picks, with free and equality rows
     present (float64)."""
-    from jaxsmpc.qp import _admm
+    from jaxsmpc.qp import admm
 
     P, q, A, l, u = hyq_batch
     l, u = np.array(l[0]), np.array(u[0])
     l[3], u[3] = -np.inf, np.inf  # a free row
     l[7] = u[7] = 0.5 * (l[7] + u[7]) if np.isfinite(l[7] + u[7]) else 0.0  # an equality row
     s = Settings(kkt_solver="inverse", residual_rhs=True)
-    prob, _, _ = _admm._setup(P[0], q[0], A.blocks[0], A.dense[0], jnp.asarray(l), jnp.asarray(u), s)
+    prob, _, _ = admm.setup_problem(P[0], q[0], A.blocks[0], A.dense[0], jnp.asarray(l), jnp.asarray(u), s)
     assert bool(prob["free"][3]) and bool(prob["eq"][7])
     rng = np.random.default_rng(5)
     x, dx = (jnp.asarray(rng.normal(size=q.shape[1:])) for _ in range(2))
     z = jnp.clip(jnp.asarray(rng.normal(size=l.shape)), prob["l"], prob["u"])
     y, dy = (jnp.asarray(rng.normal(size=l.shape)) for _ in range(2))
-    res, pinf, dinf, restart = _admm._check(prob, x, z, y, dx, dy, s)
-    alone = _admm._residuals(prob, x, z, y)
+    res, pinf, dinf, restart = admm.check_termination(prob, x, z, y, dx, dy, s)
+    alone = admm.residuals_of(prob, x, z, y)
     for key, v in alone.items():
         assert float(res[key]) == pytest.approx(float(v), rel=1e-12, abs=1e-14), key
-    assert bool(pinf) == bool(_admm._primal_infeasible(prob, dy, s))
-    assert bool(dinf) == bool(_admm._dual_infeasible(prob, dx, s))
+    assert bool(pinf) == bool(admm.primal_infeasible(prob, dy, s))
+    assert bool(dinf) == bool(admm.dual_infeasible(prob, dx, s))
     for rho in (0.1, 37.0):
-        rv = _admm._rho_vec(prob, rho, s)
-        ax, r = _admm._restart_from(prob, restart, rv)
-        ax0, r0 = _admm._restart(prob, rv, x, z, y)
+        rv = admm.rho_vector(prob, rho, s)
+        ax, r = admm.restart_from_check(prob, restart, rv)
+        ax0, r0 = admm.exact_restart(prob, rv, x, z, y)
         np.testing.assert_allclose(ax, ax0, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(r, r0, rtol=0, atol=1e-10 * float(jnp.max(jnp.abs(r0))))
-    assert _admm._check(prob, x, z, y, dx, dy, Settings(residual_rhs=False))[3] is None
+    assert admm.check_termination(prob, x, z, y, dx, dy, Settings(residual_rhs=False))[3] is None
 
 
 @pytest.mark.parametrize("n_cert", [0, 1, 2, 5, 16])
 def test_batch_check_gives_every_certificate_the_full_test_gives(n_cert):
-    """`_batch_check` spends the certificates' matrix products only on the active elements that
+    """`batch_check` spends the certificates' matrix products only on the active elements that
     pass the cheaper conditions; its booleans equal the full per-element tests (masked by
     ``active``) whether none, few (gathered, at most B/8 = 2 of 16) or many elements qualify."""
-    from jaxsmpc.qp import _admm
+    from jaxsmpc.qp import admm
 
     B, inf = 16, np.inf
     s = Settings(scaling=0)
@@ -390,12 +390,12 @@ def test_batch_check_gives_every_certificate_the_full_test_gives(n_cert):
     active[1] = False
     z0 = jnp.zeros((B, 2))
     for Am, lo, hi in ((A, l, u), (Ap, lp, up)):
-        setup = jax.vmap(lambda *a: _admm._setup(*a, s)[0])
+        setup = jax.vmap(lambda *a: admm.setup_problem(*a, s)[0])
         prob = setup(*(jnp.asarray(v) for v in (P, q, np.zeros((B, 1, 0, 2)), Am, lo, hi)))
-        _, pinf, dinf, _ = _admm._batch_check(prob, z0, z0, z0, jnp.asarray(dx), jnp.asarray(dy),
+        _, pinf, dinf, _ = admm.batch_check(prob, z0, z0, z0, jnp.asarray(dx), jnp.asarray(dy),
                                               jnp.asarray(active), s)
-        full_p = jax.vmap(lambda p, d: _admm._primal_infeasible(p, d, s))(prob, jnp.asarray(dy))
-        full_d = jax.vmap(lambda p, d: _admm._dual_infeasible(p, d, s))(prob, jnp.asarray(dx))
+        full_p = jax.vmap(lambda p, d: admm.primal_infeasible(p, d, s))(prob, jnp.asarray(dy))
+        full_d = jax.vmap(lambda p, d: admm.dual_infeasible(p, d, s))(prob, jnp.asarray(dx))
         np.testing.assert_array_equal(pinf, np.asarray(full_p) & active)
         np.testing.assert_array_equal(dinf, np.asarray(full_d) & active)
         if Am is A:
@@ -406,19 +406,19 @@ def test_batch_check_gives_every_certificate_the_full_test_gives(n_cert):
 
 @pytest.mark.parametrize("residual", [True, False])
 def test_chunk_follows_the_textbook_admm_step(hyq_batch, residual):
-    """Ten steps of `_chunk` (either form) equal ten OSQP steps computed from scratch (float64)."""
-    from jaxsmpc.qp import _admm
+    """Ten steps of `iterate_chunk` (either form) equal ten OSQP steps computed from scratch (float64)."""
+    from jaxsmpc.qp import admm
 
     P, q, A, l, u = hyq_batch
     s = Settings(kkt_solver="inverse", residual_rhs=residual)
-    prob, _, _ = _admm._setup(P[0], q[0], A.blocks[0], A.dense[0], l[0], u[0], s)
-    rv = _admm._rho_vec(prob, 0.1, s)
-    F = _admm._factor(prob, rv, s)
+    prob, _, _ = admm.setup_problem(P[0], q[0], A.blocks[0], A.dense[0], l[0], u[0], s)
+    rv = admm.rho_vector(prob, 0.1, s)
+    F = admm.factorize(prob, rv, s)
     rng = np.random.default_rng(3)
     x = rng.normal(size=q.shape[1:]) * 0.1
     z = np.clip(rng.normal(size=l.shape[1:]), prob["l"], prob["u"])
     y = rng.normal(size=l.shape[1:]) * 0.1
-    x1, z1, y1, dx, dy = _admm._chunk(prob, F, rv, jnp.asarray(x), jnp.asarray(z), jnp.asarray(y), s)
+    x1, z1, y1, dx, dy = admm.iterate_chunk(prob, F, rv, jnp.asarray(x), jnp.asarray(z), jnp.asarray(y), s)
     rho = np.asarray(rv)
     Pn, qn = np.asarray(prob["P"]), np.asarray(prob["q"])
     An = np.asarray(BlockRows(prob["Ab"], prob["Ad"]).todense())
@@ -533,17 +533,17 @@ def test_float32_solved_status_holds_in_float64_for_a_gpu_built_mpc_qp():
 def test_duality_gap_is_the_benchmark_sum(random_batch):
     """The termination test's gap, evaluated with the large terms cancelled, equals
     |xᵀPx + qᵀx + uᵀy₊ + lᵀy₋| (mpc_qpbenchmark's sum) at any (x, y), not only at the optimum."""
-    from jaxsmpc.qp import _admm
+    from jaxsmpc.qp import admm
 
     P, q, A, l, u, _, _ = random_batch
     rng = np.random.default_rng(11)
     s0 = Settings(scaling=0)  # D = E = 1, c = 1: the scaled problem is the problem
     for i in range(P.shape[0]):
         n = q.shape[1]
-        prob, _, _ = _admm._setup(P[i], q[i], jnp.zeros((1, 0, n)), A[i], l[i], u[i], s0)
+        prob, _, _ = admm.setup_problem(P[i], q[i], jnp.zeros((1, 0, n)), A[i], l[i], u[i], s0)
         x, y = rng.normal(size=n), rng.normal(size=l.shape[1])
         z = np.clip(A[i] @ x, l[i], u[i])
-        res = _admm._residuals(prob, jnp.asarray(x), jnp.asarray(z), jnp.asarray(y))
+        res = admm.residuals_of(prob, jnp.asarray(x), jnp.asarray(z), jnp.asarray(y))
         lf, uf = np.where(np.isfinite(l[i]), l[i], 0.0), np.where(np.isfinite(u[i]), u[i], 0.0)
         gap = x @ P[i] @ x + q[i] @ x + uf @ np.maximum(y, 0.0) + lf @ np.minimum(y, 0.0)
         assert float(res["gap"]) == pytest.approx(abs(gap), rel=1e-9, abs=1e-12)

@@ -3,7 +3,7 @@
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsmpc import reference as ref
+from jaxsmpc.control import com_reference as ref
 
 
 def test_plane_fit_recovers_tilted_plane():

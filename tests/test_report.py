@@ -7,7 +7,8 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from jaxsmpc import cli, report, results, sweep
+from jaxsmpc import cli
+from jaxsmpc.evaluator import report, results, sweep
 from test_sweep import FakeRunner, quiet, study_from
 
 

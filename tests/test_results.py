@@ -5,7 +5,8 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from jaxsmpc import noise, results
+from jaxsmpc.evaluator import noise, results
+from jaxsmpc.evaluator import study as st
 from test_metrics import make_log
 
 
@@ -145,7 +146,8 @@ def test_atomic_parquet_and_load_refuses_duplicates(tmp_path):
 
 def test_estimate_noise_cli(tmp_path, monkeypatch, capsys):
     """The CLI runs nominal-MPC trials through the runner and writes a file a sweep can use."""
-    from jaxsmpc import cli, sweep
+    from jaxsmpc import cli
+    from jaxsmpc.evaluator import sweep
     from test_sweep import FakeRunner
 
     seen = []
@@ -164,7 +166,7 @@ def test_estimate_noise_cli(tmp_path, monkeypatch, capsys):
     assert len(est["sigma_w"]) == 3 and all(v > 0 for v in est["sigma_w"]) and est["trials"] == 3
     assert "file:" in capsys.readouterr().out
     monkeypatch.chdir(tmp_path)
-    s = sweep.parse_study({"fixed": {"sigma_w": "file:sigma_w.toml"}})
+    s = st.parse_study({"fixed": {"sigma_w": "file:sigma_w.toml"}})
     assert s.settings[0]["sigma_w"] == tuple(est["sigma_w"])
     assert cli.main(["estimate-noise", "--set", "preset='SMPC'"]) == 2
     assert cli.main(["estimate-noise", "--set", "p=3"]) == 2

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from jaxsmpc import sim
+from jaxsmpc.physics import sim
 from sims import scenes
 from sims.hyq import constants as C
 

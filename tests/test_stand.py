@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsmpc import sim, stand
+from jaxsmpc.physics import sim, stand
 from sims.hyq import constants as C
 
 

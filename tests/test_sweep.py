@@ -1,6 +1,6 @@
 """Sweep machinery: validation, grid expansion, chunking, resume after a kill, shards, determinism.
 
-These tests drive `jaxsmpc.sweep.run_study` with `fake_runner`, a small deterministic jitted test
+These tests drive `jaxsmpc.evaluator.sweep.run_study` with `fake_runner`, a small deterministic jitted test
 double of the closed loop (settings -> TickLog). The sweep with the real closed loop is tested in
 tests/test_sweep_smoke.py.
 """
@@ -14,8 +14,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from jaxsmpc import results, sweep
-from jaxsmpc.logs import TickLog
+from jaxsmpc.evaluator import results, sweep
+from jaxsmpc.presets import PRESETS
+from jaxsmpc.evaluator import study as st
+from jaxsmpc.control.logs import TickLog
 
 T_FAKE = 25
 
@@ -73,7 +75,7 @@ class FakeRunner:
         if self.die_at is not None and self.calls == self.die_at:
             raise KeyboardInterrupt("simulated kill")
         self.shardings.append(getattr(s["p"], "sharding", None))
-        code = np.array([sweep.PRESETS.index(str(x)) for x in s["preset"]], np.int32)
+        code = np.array([list(PRESETS).index(str(x)) for x in s["preset"]], np.int32)
         return _fake(s["seed"], s["p"], s["sigma_w_scale"], s["sigma_w"], s["omega_max"], code, s["speed"])
 
 
@@ -96,7 +98,7 @@ p = [0.01, 0.05]
 def study_from(text, name="t"):
     import tomllib
 
-    return sweep.parse_study(tomllib.loads(textwrap.dedent(text)), default_name=name, source=text)
+    return st.parse_study(tomllib.loads(textwrap.dedent(text)), default_name=name, source=text)
 
 
 METRIC_COLS = None
@@ -131,7 +133,7 @@ def quiet(_):
         ("[fixed]\ntruncation=13", "fixed.truncation: 13 out of range"),
         ("[fixed]\ntightening='student'", "fixed.tightening: 'student' is not one of gaussian, chebyshev"),
         ("[fixed]\ninfeasible='retry'", "is not one of truncate, soften, fallback"),
-        ("[fixed]\ncourse='stairs'", "fixed.course: 'stairs' is not one of pallets, flat"),
+        ("[fixed]\ncourse='stairs'", "fixed.course: 'stairs' is not one of flat, pallets"),
         ("[fixed]\nstart_phase=1.0", "fixed.start_phase: 1.0 out of range"),
         ("[fixed]\nomega_max=[0.5, -0.4]", "fixed.omega_max[1]: -0.4 out of range"),
         ("[study]\ntrials=0", "study.trials: 0 out of range"),
@@ -145,7 +147,7 @@ def quiet(_):
     ],
 )
 def test_bad_files_name_the_key(text, needle):
-    with pytest.raises(sweep.StudyError) as e:
+    with pytest.raises(st.StudyError) as e:
         study_from(text)
     assert needle in str(e.value)
 
@@ -195,11 +197,11 @@ def test_grid_times_cases_and_trial_settings():
     assert set(s.swept) == {"preset", "p", "sigma_w_scale", "R_L"}
     assert s.settings[0]["sigma_w"] == (10e-3, 5e-3, 0.74e-3)  # default of eq 89
     assert [x["sigma_w_scale"] for x in s.settings[:2]] == [0.5, 2.0]
-    ts = [sweep.trial_settings(s, 0, t) for t in range(4)]
+    ts = [st.trial_settings(s, 0, t) for t in range(4)]
     assert [t["seed"] for t in ts] == [100, 101, 102, 103]
     assert [t["start_phase"] for t in ts] == [0.0, 0.25, 0.5, 0.75]
     # common random numbers: trial t has the same seed under every setting
-    assert sweep.trial_settings(s, 7, 2)["seed"] == 102
+    assert st.trial_settings(s, 7, 2)["seed"] == 102
 
 
 def test_chunks_group_by_course_and_are_deterministic():
@@ -213,20 +215,20 @@ def test_chunks_group_by_course_and_are_deterministic():
         preset = ["MPC", "SMPC"]
         """
     )
-    chunks = sweep.plan_chunks(s)
+    chunks = st.plan_chunks(s)
     assert [len(c.trials) for c in chunks] == [4, 2, 4, 2]
     for c in chunks:
         assert len({s.settings[i]["course"] for i, _ in c.trials}) == 1
     assert sorted(t for c in chunks for t in c.trials) == [(i, t) for i in range(4) for t in range(3)]
-    assert [c.name for c in chunks] == [c.name for c in sweep.plan_chunks(study_from(s.source))]
+    assert [c.name for c in chunks] == [c.name for c in st.plan_chunks(study_from(s.source))]
     other = study_from(s.source.replace('"SMPC"', '"SMPC-L"'))
     changed = []
-    for c, o in zip(sweep.plan_chunks(s, 3), sweep.plan_chunks(other, 3), strict=True):
+    for c, o in zip(st.plan_chunks(s, 3), st.plan_chunks(other, 3), strict=True):
         has_smpc = any(s.settings[i]["preset"] == "SMPC" for i, _ in c.trials)
         assert (c.name != o.name) == has_smpc  # a chunk's name changes iff its trials do
         changed.append(has_smpc)
     assert changed == [False, True, False, True]
-    b = sweep.settings_batch(s, chunks[1], pad_to=4)
+    b = st.settings_batch(s, chunks[1], pad_to=4)
     assert b["p"].shape == (4,) and b["sigma_w"].shape == (4, 3) and b["omega_max"].shape == (4, 2)
     assert list(b["seed"]) == [1, 2, 2, 2]  # padded with the last trial
 
@@ -242,7 +244,7 @@ def test_chunks_group_by_stance_mapping():
         stance_mapping = ["jt", "wbc"]
         """
     )
-    chunks = sweep.plan_chunks(s)
+    chunks = st.plan_chunks(s)
     # 6 trials of each mapping: no chunk mixes them (a mixed batch would run the trunk QP for all)
     assert [(c.stance_mapping, len(c.trials)) for c in chunks] == [("jt", 4), ("jt", 2), ("wbc", 4), ("wbc", 2)]
     for c in chunks:
@@ -252,21 +254,21 @@ def test_chunks_group_by_stance_mapping():
 
 def test_shipped_sweep_files_validate():
     root = Path(__file__).resolve().parents[1] / "sweeps"
-    smoke = sweep.load_study(root / "smoke.toml")
-    thesis = sweep.load_study(root / "thesis.toml")
-    sp = sweep.load_study(root / "sigma_p.toml")
+    smoke = st.load_study(root / "smoke.toml")
+    thesis = st.load_study(root / "thesis.toml")
+    sp = st.load_study(root / "sigma_p.toml")
     assert smoke.n_trials <= 8
-    assert [x["preset"] for x in thesis.settings] == list(sweep.PRESETS) and thesis.trials == 30
+    assert [x["preset"] for x in thesis.settings] == list(PRESETS) and thesis.trials == 30
     assert {x["course"] for x in thesis.settings} == {"pallets"}
     assert {x["preset"] for x in sp.settings} == {"SMPC", "SMPC-L"} and sp.trials == 30
     ps = sorted({x["p"] for x in sp.settings})
     scales = sorted({x["sigma_w_scale"] for x in sp.settings})
     assert ps[0] == 0.005 and ps[-1] == 0.2 and scales[0] == 0.25 and scales[-1] == 4.0 and 1.0 in scales
-    from jaxsmpc import closed_loop as cl
+    from jaxsmpc import control as cl
 
     for study in (thesis, sp):  # the GPU studies run the fast QP settings
-        assert sweep.loop_config(study.loop, "pallets").mpc.qp_settings == cl.FAST_QP
-    assert sweep.loop_config(smoke.loop, "flat").mpc.qp_settings == cl.LOOP_QP
+        assert st.loop_config(study.loop, "pallets").mpc.qp_settings == cl.FAST_QP
+    assert st.loop_config(smoke.loop, "flat").mpc.qp_settings == cl.LOOP_QP
 
 
 # ---------------------------------------------------------------------------------------------
@@ -323,7 +325,7 @@ def test_resume_after_kill_loses_and_duplicates_nothing(reference, tmp_path):
     first = next((tmp_path / "trials").glob("part-*.parquet"))
     mtime = first.stat().st_mtime_ns
     (tmp_path / "trials" / ".part-00001-x.parquet.tmp-1").write_bytes(b"half a file")  # an interrupted write
-    with pytest.raises(sweep.StudyError, match="pass --resume"):
+    with pytest.raises(st.StudyError, match="pass --resume"):
         sweep.run_study(s, tmp_path, runner=FakeRunner(), progress=quiet)
     r = FakeRunner()
     ran = sweep.run_study(s, tmp_path, runner=r, resume=True, progress=quiet)
@@ -340,7 +342,7 @@ def test_resume_after_kill_loses_and_duplicates_nothing(reference, tmp_path):
 def test_other_study_into_same_folder_is_refused(reference):
     s, out, _, _, _ = reference
     other = study_from(STUDY.replace("trials = 3", "trials = 2"))
-    with pytest.raises(sweep.StudyError, match="different study"):
+    with pytest.raises(st.StudyError, match="different study"):
         sweep.run_study(other, out, runner=FakeRunner(), resume=True, progress=quiet)
 
 
@@ -357,7 +359,7 @@ def test_shards_cover_the_study_once(reference, tmp_path):
 def test_parse_shard():
     assert sweep.parse_shard("2/8") == (2, 8)
     for bad in ("8/8", "-1/3", "a/b", "3"):
-        with pytest.raises(sweep.StudyError, match="--shard"):
+        with pytest.raises(st.StudyError, match="--shard"):
             sweep.parse_shard(bad)
 
 
@@ -381,8 +383,8 @@ def test_failure_in_one_trial_stays_in_its_row(tmp_path):
 
 
 def test_loop_table_is_validated_against_loop_config():
-    cl = pytest.importorskip("jaxsmpc.closed_loop", reason="jaxsmpc.closed_loop is not importable")
-    cfg = sweep.loop_config({"duration": 2.0, "mpc": {"horizon": 12, "fallback": False}}, "flat")
+    cl = pytest.importorskip("jaxsmpc.control.loop", reason="jaxsmpc.control.loop is not importable")
+    cfg = st.loop_config({"duration": 2.0, "mpc": {"horizon": 12, "fallback": False}}, "flat")
     assert isinstance(cfg, cl.LoopConfig) and cfg.course == "flat" and cfg.duration == 2.0
     assert cfg.mpc.fallback is False
     for loop, needle in [
@@ -392,7 +394,7 @@ def test_loop_table_is_validated_against_loop_config():
         ({"mpc": {"horizn": 3}}, "loop.mpc.horizn: unknown option"),
         ({"duration": {"x": 1}}, "loop.duration: expected a value, got a table"),
     ]:
-        with pytest.raises(sweep.StudyError, match=None) as e:
+        with pytest.raises(st.StudyError, match=None) as e:
             sweep.default_runner(loop)
         assert needle in str(e.value), (loop, str(e.value))
 

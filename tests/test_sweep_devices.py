@@ -16,7 +16,7 @@ from pathlib import Path
 import jax
 import pandas as pd
 
-from jaxsmpc import results, sweep
+from jaxsmpc.evaluator import results, sweep
 from test_sweep import STUDY, FakeRunner, _compare_cols, quiet, study_from
 
 HERE = Path(__file__).resolve().parent
@@ -27,7 +27,7 @@ SCRIPT = textwrap.dedent(
     import jax
     jax.config.update("jax_enable_x64", True)
     sys.path.insert(0, {tests!r})
-    from jaxsmpc import sweep
+    from jaxsmpc.evaluator import sweep
     from test_sweep import STUDY, FakeRunner, quiet, study_from
     r = FakeRunner()
     s = study_from(STUDY)

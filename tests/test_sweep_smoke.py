@@ -12,16 +12,18 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from jaxsmpc import cli, metrics, results, sweep
+from jaxsmpc import cli
+from jaxsmpc.evaluator import metrics, results, sweep
+from jaxsmpc.evaluator import study as st
 
 try:
-    import jaxsmpc.closed_loop  # noqa: F401
+    import jaxsmpc.control.loop  # noqa: F401
 
     HAVE_LOOP = True
     WHY = ""
 except ImportError as e:  # only reason to skip: the closed loop cannot be imported
     HAVE_LOOP = False
-    WHY = f"jaxsmpc.closed_loop is not importable: {e}"
+    WHY = f"jaxsmpc.control.loop is not importable: {e}"
 
 pytestmark = pytest.mark.skipif(not HAVE_LOOP, reason=WHY)
 
@@ -36,7 +38,7 @@ def smoke_run(tmp_path_factory):
 
 
 def test_smoke_sweep_rows(smoke_run):
-    study = sweep.load_study(SMOKE)
+    study = st.load_study(SMOKE)
     df = results.load(smoke_run)
     assert len(df) == study.n_trials
     assert list(df["preset"]) == [s["preset"] for s in study.settings for _ in range(study.trials)]

@@ -11,7 +11,8 @@ import pytest
 import quadprog
 
 from jaxsmpc import qp as qpsolve
-from jaxsmpc import sim, trunk
+from jaxsmpc.physics import sim
+from jaxsmpc.control import trunk
 
 PARAMS = trunk.TrunkParams()
 B = 6  # stand, stand + push, trot diagonal A, trot diagonal B (moving), torque-limited, NaN input

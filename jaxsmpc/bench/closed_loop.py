@@ -24,8 +24,8 @@ import time
 import numpy as np
 
 from jaxsmpc.bench import median_time
+from jaxsmpc.presets import PRESETS
 
-PRESETS = ("MPC", "MPC-C", "SMPC", "MPC-L", "MPC-CL", "SMPC-L")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -53,7 +53,7 @@ def parse_qp_spec(spec: str):
     field or value raises SystemExit naming it, before anything is compiled."""
     import dataclasses
 
-    from jaxsmpc import closed_loop as cl
+    from jaxsmpc import control as cl
     from jaxsmpc import qp
 
     head, _, rest = spec.strip().partition(",")
@@ -120,7 +120,8 @@ def _physics_program(cfg, m, steps: int):
     import jax
     import jax.numpy as jnp
 
-    from jaxsmpc import linalg, sim
+    from jaxsmpc import linalg
+    from jaxsmpc.physics import sim
     from sims.hyq import constants as hyq
 
     q_des = jnp.asarray(hyq.STAND_JOINT_POSE)
@@ -139,19 +140,23 @@ def _physics_program(cfg, m, steps: int):
 
 @functools.lru_cache(maxsize=4)
 def _component_programs(cfg):
-    """Jitted batched parts of one tick, each as the loop calls it (`closed_loop._plan`,
-    `_leg_control`, `sim.step`, `sim.non_foot_contacts`), for timing one at a time."""
+    """Jitted batched parts of one tick, each as the loop calls it (`control.tick.make_plan`,
+    `tick.leg_control`, `sim.step`, `sim.non_foot_contacts`), for timing one at a time."""
     import jax
 
-    from jaxsmpc import closed_loop as cl
-    from jaxsmpc import linalg, sim
+    from jaxsmpc import control as cl
+    from jaxsmpc import linalg
+    from jaxsmpc.physics import sim
 
-    _, mj_model, m, terrain = cl._program(cfg)
-    geom = cl._geometry()
-    static = cl._standing_static(geom, mj_model)
-    init = jax.jit(lambda trial, d0: cl._init_carry(cfg, m, trial, d0))
-    plan = jax.jit(jax.vmap(lambda c, sp, ph: cl._plan(cfg, geom, static, m, terrain, c, sp, ph)))
-    leg = jax.jit(jax.vmap(lambda c, ph: cl._leg_control(cfg, geom, m, c, ph).tau))
+    from jaxsmpc.control import legs, tick
+
+    prog = cl.program(cfg)
+    m, terrain = prog.model, prog.terrain
+    geom = legs.LegGeometry()
+    static = tick.standing_static(geom, prog.mj_model)
+    init = jax.jit(lambda trial, d0: cl.initial_carry(cfg, m, trial, d0))
+    plan = jax.jit(jax.vmap(lambda c, sp, ph: tick.make_plan(cfg, geom, static, m, terrain, c, sp, ph)))
+    leg = jax.jit(jax.vmap(lambda c, ph: tick.leg_control(cfg, geom, m, c, ph).tau))
     step = jax.jit(lambda d, tau: linalg.chunked_vmap(lambda dd, t: sim.step(m, dd, t), d, tau))
     check = jax.jit(jax.vmap(lambda d: sim.non_foot_contacts(m, d)))
     return init, plan, leg, step, check
@@ -229,8 +234,8 @@ def main(args: argparse.Namespace) -> int:
     import jax
     import jax.numpy as jnp
 
-    from jaxsmpc import closed_loop as cl
-    from jaxsmpc import sim
+    from jaxsmpc import control as cl
+    from jaxsmpc.physics import sim
 
     if any(b < 1 for b in args.batch) or args.duration <= 0:
         raise SystemExit("--batch sizes must be >= 1 and --duration > 0")
@@ -240,7 +245,7 @@ def main(args: argparse.Namespace) -> int:
     base = cl.LoopConfig(course=args.course, duration=args.duration)
     cfgs = [dataclasses.replace(base, trunk_controller=sm == "wbc", mpc=dataclasses.replace(base.mpc, qp_settings=q))
             for sm, _, q in variants]  # fmt: skip
-    _, _, m, terrain = cl._program(base)
+    m, terrain = cl.program(base).model, cl.program(base).terrain
     ticks = base.ticks
     phys_steps = ticks * base.leg_steps * base.physics_substeps
     dev = jax.devices()[0]
@@ -259,14 +264,14 @@ def main(args: argparse.Namespace) -> int:
               f"warm_rho={q.warm_rho}, compact_fraction={q.compact_fraction:g}")
     print(f"{'batch':>6} {'var':>3} {'compile s':>9} {'run s':>8} {'robot-s/s':>10} {'phys steps/s':>13} {'QP/s':>9} "
           f"{'MiB/trial':>9} {'QP it':>10} {'tick max':>8} | {'bare phys s':>11} {'MPC build s':>11} {'MPC solve s':>11} {'explained':>9}")
-    programs = [(cl._program(c)[0], cl._program(c, record_mpc=True)[0]) + _replay_programs(c) for c in cfgs]
+    programs = [(cl.program(c).run, cl.program(c, record_mpc=True).run) + _replay_programs(c) for c in cfgs]
     rows = []
     for b in args.batch:
-        cols = cl.course_settings(list(PRESETS), max(1, -(-b // len(PRESETS))), args.course)
+        cols = course_settings(list(PRESETS), max(1, -(-b // len(PRESETS))), args.course)
         cols = {k: np.asarray(v)[:b] for k, v in cols.items()}
         t_phys = None
         for k, ((sm, spec, _), cfg, (run, run_rec, replay_solve, replay_build)) in enumerate(zip(variants, cfgs, programs)):
-            trial, keys = cl.trial_inputs(cfg, dict(cols, stance_mapping=np.full(b, sm)))
+            _, trial, keys = trial_inputs(cfg, dict(cols, stance_mapping=np.full(b, sm)))
             data0 = sim.reset(m, keys, terrain=terrain)
             row = _loop_row(cfg, run if args.no_split else run_rec, trial, data0, b, split=not args.no_split)
             row.update(stance_mapping=sm, qp=spec, variant=k)

@@ -19,9 +19,11 @@ import time
 
 import numpy as np
 
+from jaxsmpc.presets import PRESETS
+
 N = 12
 FEET0 = np.array([[0.37, 0.21, -0.58], [0.37, -0.21, -0.58], [-0.37, 0.21, -0.58], [-0.37, -0.21, -0.58]])
-PRESET_ORDER = ("MPC", "MPC-C", "SMPC", "MPC-L", "MPC-CL", "SMPC-L")
+
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -118,7 +120,7 @@ def main(args: argparse.Namespace) -> int:
     print(header)
     for b in args.batch:
         sc = scenes(b, args.seed)
-        settings = mpc.stack_settings([mpc.preset(PRESET_ORDER[i % 6]) for i in range(b)])
+        settings = mpc.stack_settings([mpc.preset(list(PRESETS)[i % 6]) for i in range(b)])
         inputs = [jnp.asarray(sc[k]) for k in ("x0", "x_ref", "theta_ref", "contact", "feet")]
         c_build, t_build, m_build, qps = _time(lambda: build(settings, *inputs), args.repeat)
         c_solve, t_solve, m_solve, sol = _time(lambda: solve_qp(qps), args.repeat)

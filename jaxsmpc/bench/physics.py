@@ -2,7 +2,7 @@
 
 For each candidate `SimConfig` (in one process, same machine), a batch of HyQ trials on a scene:
 
-- stand: the `jaxsmpc.stand` controller (250 Hz) holds the standing pose for ``--duration`` s
+- stand: the `jaxsmpc.physics.stand` controller (250 Hz) holds the standing pose for ``--duration`` s
   from feet just touching; reported: final trunk-height error vs that nominal, drift of the
   trunk height over the last half of the run, deepest foot penetration at the end (steady
   state) and over the run (settling), non-foot contacts, NaN;
@@ -21,7 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsmpc import linalg, sim, stand
+from jaxsmpc import linalg
+from jaxsmpc.physics import sim, stand
 from sims.hyq import constants as C
 
 _STIFF = dict(contact_solref=(0.01, 1.0), contact_solimp=(0.9, 0.99, 0.001, 0.5, 2.0))

@@ -216,13 +216,14 @@ def headline_qps(kind: str, batch: int, seed: int, dtype):
     if kind == "mpc":
         try:
             from jaxsmpc import mpc
-            from jaxsmpc.bench.mpc import PRESET_ORDER, scenes
+            from jaxsmpc.bench.mpc import scenes
+            from jaxsmpc.presets import PRESETS
         except ImportError:
             kind = "synthetic"
     if kind == "mpc":
         params = mpc.MPCParams()
         sc = scenes(batch, seed)
-        settings = mpc.stack_settings([mpc.preset(PRESET_ORDER[i % 6]) for i in range(batch)])
+        settings = mpc.stack_settings([mpc.preset(list(PRESETS)[i % 6]) for i in range(batch)])
         inputs = [jnp.asarray(sc[k], dtype if k != "contact" else bool)
                   for k in ("x0", "x_ref", "theta_ref", "contact", "feet")]  # fmt: skip
         build = jax.jit(jax.vmap(lambda s, *a: mpc.build_qp(params, s, *a)))
@@ -534,7 +535,7 @@ def iteration_bytes(n: int, g: int, r: int, k: int, m_d: int, itemsize: int,
     Either form of the step reads A twice (A d or A x̃, and Aᵀ of a vector) and the KKT inverse
     (n²) or the Cholesky factor's triangle (n(n+1)/2, read twice, forward and back). The residual
     form's restart from the exact residual comes out of the check's products
-    (``jaxsmpc.qp._admm._batch_check``, ``check_bytes``), so it reads nothing more.
+    (``jaxsmpc.qp.admm.batch_check``, ``check_bytes``), so it reads nothing more.
     """
     a = g * r * k + m_d * n
     kkt = n * n if kkt_solver == "inverse" else n * (n + 1)
@@ -543,10 +544,10 @@ def iteration_bytes(n: int, g: int, r: int, k: int, m_d: int, itemsize: int,
 
 def check_bytes(n: int, g: int, r: int, k: int, m_d: int, itemsize: int, residual: bool = True,
                 certificates: bool = False) -> float:
-    """Matrix bytes one termination check reads per QP (``jaxsmpc.qp._admm._batch_check``): P, A
+    """Matrix bytes one termination check reads per QP (``jaxsmpc.qp.admm.batch_check``): P, A
     and Aᵀ at the iterate for the residuals, A at the last step's δx for the dual certificate's
     cone condition, and for the residual form one more Aᵀ product for the next chunk's r
-    (``_restart_from``). ``certificates``: also the products an element makes once its
+    (``restart_from_check``). ``certificates``: also the products an element makes once its
     certificates' cheaper conditions hold (Pδx and Aᵀδy); on the HyQ MPC QPs that is rare."""
     a = g * r * k + m_d * n
     return float(itemsize * ((2 if certificates else 1) * n * n
@@ -560,8 +561,8 @@ def run_profile(args, info) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from jaxsmpc import closed_loop as cl
-    from jaxsmpc.qp import _admm
+    from jaxsmpc.control import loop as cl
+    from jaxsmpc.qp import admm
 
     dt = jnp.float32
     s_inv = dataclasses.replace(cl.LOOP_QP, kkt_solver="inverse")
@@ -589,18 +590,18 @@ def run_profile(args, info) -> dict:
             t[key] = median_time(f, *a, repeat=args.repeat, warmup=False)
             return out
 
-        prob = timed("setup", lambda *a: _admm._setup(*a, s_inv), P, q, Ab, Ad, l, u)[0]
-        rho = vm(lambda pr: _admm._rho_vec(pr, s_inv.rho, s_inv))(prob)
+        prob = timed("setup", lambda *a: admm.setup_problem(*a, s_inv), P, q, Ab, Ad, l, u)[0]
+        rho = vm(lambda pr: admm.rho_vector(pr, s_inv.rho, s_inv))(prob)
         x, z, y = jnp.zeros_like(q), jnp.zeros_like(l), jnp.zeros_like(l)
-        carried = vm(_admm._restart)(prob, rho, x, z, y)  # as the previous check leaves them
+        carried = vm(admm.exact_restart)(prob, rho, x, z, y)  # as the previous check leaves them
         for name, st in (("chol", s_chol), ("inv", s_inv)):
-            F = timed(f"factor_{name}", lambda pr, rv, st=st: _admm._factor(pr, rv, st), prob, rho)
-            timed(f"chunk_{name}", lambda *a, st=st: _admm._chunk(*a[:6], st, a[6]), prob, F, rho, x, z, y, carried)
-        timed("chunk_plain", lambda *a: _admm._chunk(*a, s_plain), prob, F, rho, x, z, y)  # F: the inverse
+            F = timed(f"factor_{name}", lambda pr, rv, st=st: admm.factorize(pr, rv, st), prob, rho)
+            timed(f"chunk_{name}", lambda *a, st=st: admm.iterate_chunk(*a[:6], st, a[6]), prob, F, rho, x, z, y, carried)
+        timed("chunk_plain", lambda *a: admm.iterate_chunk(*a, s_plain), prob, F, rho, x, z, y)  # F: the inverse
         def check(pr, x, z, y, rv):
             # at x = y = 0 (δx = δy = 0) no certificate qualifies: the usual check
-            res, pinf, dinf, restart = _admm._batch_check(pr, x, z, y, x, y, jnp.ones(x.shape[0], bool), s_inv)
-            return res, pinf, dinf, vm(_admm._restart_from)(pr, restart, rv)
+            res, pinf, dinf, restart = admm.batch_check(pr, x, z, y, x, y, jnp.ones(x.shape[0], bool), s_inv)
+            return res, pinf, dinf, vm(admm.restart_from_check)(pr, restart, rv)
 
         timed("check", check, prob, x, z, y, rho, batched=True)
         n = q.shape[1]

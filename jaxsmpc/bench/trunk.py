@@ -5,8 +5,8 @@ Both paths map the same MPC GRFs on the same batch of states (standing pose with
 random velocities, trot stance pairs) to stance torques:
 
 - jt: what the closed loop does now, τ = −Jᵀ F + h_a − K_d q̇ with the analytic leg Jacobians
-  (`jaxsmpc.legs`) and a per-leg torque scaling;
-- wbc: `jaxsmpc.trunk.stance_torque_wbc`: MJX kinematics/M/h refresh, foot Jacobians and J̇v, QP
+  (`jaxsmpc.control.legs`) and a per-leg torque scaling;
+- wbc: `jaxsmpc.control.trunk.stance_torque_wbc`: MJX kinematics/M/h refresh, foot Jacobians and J̇v, QP
   build, batched ADMM.
 
 With ``--physics`` the cost of the physics a leg step runs (``--substeps`` MJX steps) is timed too,
@@ -19,8 +19,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsmpc import legs as lg
-from jaxsmpc import sim, trunk
+from jaxsmpc.control import legs as lg
+from jaxsmpc.physics import sim
+from jaxsmpc.control import trunk
 from jaxsmpc.bench import median_time
 
 

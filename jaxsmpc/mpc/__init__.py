@@ -1,15 +1,15 @@
 """The thesis's MPC and SMPC (chapter 4) as batched QPs: model, chance tightening, the six controllers.
 
 Public surface: `MPCParams` (static), `ControllerSettings` (array data, batchable) with `preset`,
-`make_settings`, `settings_from_columns`, `stack_settings`; `solve` (one robot), `solve_batch`,
-`build_qp`; `chance_tightening`, `truncate_tightening`; `Path`, `Infeasible`, `Tightening`.
+`make_settings`, `stack_settings`; `solve` (one robot), `solve_batch`,
+`build_qp`; `chance_tightening`, `truncate_tightening`; `SolvePath`, `Infeasible`, `Tightening`.
 """
 
 from jaxsmpc.mpc.chance import Tightening, chance_tightening, quantile_factor, truncate_tightening
 from jaxsmpc.mpc.controller import (
     QP,
     MPCOutput,
-    Path,
+    SolvePath,
     Problem,
     WarmStart,
     build,
@@ -33,15 +33,14 @@ from jaxsmpc.mpc.settings import (
     MPCParams,
     make_settings,
     preset,
-    settings_from_columns,
     stack_settings,
     validate_settings,
 )
 
 __all__ = [
     "PRESETS", "QP", "Condensed", "ControllerSettings", "DiscreteModel", "Infeasible", "MPCOutput",
-    "MPCParams", "Path", "Problem", "Tightening", "WarmStart", "angular_momentum_rate", "build",
+    "MPCParams", "SolvePath", "Problem", "Tightening", "WarmStart", "angular_momentum_rate", "build",
     "build_qp", "cold_start", "chance_tightening", "condense", "discretise", "make_settings", "preset",
-    "quantile_factor", "rollout", "settings_from_columns", "solve", "solve_batch", "stack_settings",
+    "quantile_factor", "rollout", "solve", "solve_batch", "stack_settings",
     "truncate_tightening", "validate_settings",
 ]  # fmt: skip

@@ -37,7 +37,7 @@ ROWS_PER_GROUP = 5
 GROUP = 3
 
 
-class Path(enum.IntEnum):
+class SolvePath(enum.IntEnum):
     """Which problem produced the applied GRFs (one integer per robot and tick)."""
 
     NOMINAL = 0  # no ω bounds in the problem (MPC, MPC-L)
@@ -67,7 +67,7 @@ class Problem(NamedTuple):
     Su: jax.Array  # (N·12, N·12) in newtons
     cost_offset: jax.Array  # ½‖x_free − x̄_d‖²_Q̄ (objective + offset = ½ J of eq 75)
     tightening: jax.Array  # (N, 2) λ of the upper ω_x, ω_y bounds per step (eq 90 layout)
-    bounds_mode: jax.Array  # () int Path of the first solve (NOMINAL/CONSTRAINED/TIGHTENED)
+    bounds_mode: jax.Array  # () int SolvePath of the first solve (NOMINAL/CONSTRAINED/TIGHTENED)
 
 
 class WarmStart(NamedTuple):
@@ -91,7 +91,7 @@ class MPCOutput(NamedTuple):
     slack_max: jax.Array  # () largest ω-bound slack in the solution used, rad/s
     status: jax.Array  # () int jaxsmpc.qp.Status of the solution used
     iterations: jax.Array  # () int ADMM iterations, all solves of this tick
-    path: jax.Array  # () int Path
+    path: jax.Array  # () int SolvePath
     cost: jax.Array  # () QP objective ½ūᵀHū + fᵀū of eq 75 (Table 6's J_c), slack penalty excluded
     prim_res: jax.Array  # () primal residual of the QP solution used (solver units)
     warm_start: WarmStart  # feed to the next tick's solve
@@ -222,7 +222,7 @@ def build(
     lb, ub = bounds_vec(lam_hi, lam_lo, soften)
     zero = jnp.zeros_like(lam_hi)
     lb_fb, ub_fb = bounds_vec(zero, zero, jnp.asarray(True))
-    mode = jnp.where(bounds, jnp.where(settings.chance, Path.TIGHTENED, Path.CONSTRAINED), Path.NOMINAL)
+    mode = jnp.where(bounds, jnp.where(settings.chance, SolvePath.TIGHTENED, SolvePath.CONSTRAINED), SolvePath.NOMINAL)
     return Problem(
         qp=QP(P, q, qp.BlockRows(blocks, dense), lb, ub),
         l_fallback=lb_fb,
@@ -392,14 +392,14 @@ def solve_batch(
     first_ok = sol.status == qp.Status.SOLVED
     soften = jnp.asarray(settings.infeasible) == Infeasible.SOFTEN
     path = jnp.where(
-        soften & (prob.bounds_mode != Path.NOMINAL) & (_slack_max(params, sol.x) > params.slack_tol),
-        Path.SOFTENED,
+        soften & (prob.bounds_mode != SolvePath.NOMINAL) & (_slack_max(params, sol.x) > params.slack_tol),
+        SolvePath.SOFTENED,
         prob.bounds_mode,
     )
     if params.fallback:
         need = (
             (jnp.asarray(settings.infeasible) == Infeasible.FALLBACK)
-            & (prob.bounds_mode != Path.NOMINAL)
+            & (prob.bounds_mode != SolvePath.NOMINAL)
             & ~first_ok
         )
 
@@ -408,9 +408,9 @@ def solve_batch(
                             settings=params.qp_settings, warm_start=ws)  # fmt: skip
 
         sol2 = jax.lax.cond(jnp.any(need), second, lambda _: sol, None)
-        sol = jax.tree.map(lambda a, b: jnp.where(need.reshape(need.shape + (1,) * (a.ndim - 1)), b, a), sol, sol2)
+        sol = linalg.tree_where(need, sol2, sol)
         iters = iters + jnp.where(need, sol2.iterations, 0)
-        path = jnp.where(need, Path.FALLBACK, path)
+        path = jnp.where(need, SolvePath.FALLBACK, path)
     return jax.vmap(lambda pr, so, pa, it, c, f: _finish(params, pr, so, pa, it, c, f))(
         prob, sol, path, iters, jnp.asarray(contact, bool), jnp.asarray(feet)
     )

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import jax
@@ -13,6 +13,8 @@ import numpy as np
 
 from jaxsmpc import qp
 from jaxsmpc.mpc.chance import Tightening, tightening_kind
+from jaxsmpc.presets import PRESETS
+from jaxsmpc.validation import field_checker
 
 # Body-frame inertia tensor of the trunk, eq 85 (kg m²), as printed (slightly asymmetric).
 INERTIA_EQ85 = (
@@ -64,7 +66,7 @@ class MPCParams:
     (it must exceed the ω-bound multipliers for the softened problem to equal the hard one when
     that is feasible); soft_weight: small quadratic weight on the slacks (keeps the QP strictly
     convex in them; it does not change the solution when no slack is needed).
-    slack_tol: a slack above this (rad/s) marks the tick as softened (`Path.SOFTENED`).
+    slack_tol: a slack above this (rad/s) marks the tick as softened (`SolvePath.SOFTENED`).
     force_scale: the QP's force unit (N); decision variables are u / force_scale, so they are
     O(1) for float32 (outputs are always in newtons). None: m·|g|/4, one foot's share of the weight.
     fallback: compile the second QP solve used by ``infeasible="fallback"``; with False that mode
@@ -92,9 +94,7 @@ class MPCParams:
     qp_settings: qp.Settings = dataclasses.field(default_factory=_default_qp_settings)
 
     def __post_init__(self):
-        def need(ok: bool, field: str, rule: str):
-            if not ok:
-                raise ValueError(f"MPCParams.{field} = {getattr(self, field)!r} is out of range: must be {rule}")
+        need = field_checker(self)
 
         need(isinstance(self.horizon, int) and not isinstance(self.horizon, bool) and self.horizon >= 1,
              "horizon", "an integer >= 1")  # fmt: skip
@@ -186,15 +186,6 @@ _FIELD_DTYPES = {
     "sigma_w": float, "p": float, "tightening": np.int32, "truncation": np.int32, "infeasible": np.int32,
 }  # fmt: skip
 
-# The six controllers of §5.2: (omega_bounds, chance, L̇ weighting).
-PRESETS: dict[str, tuple[bool, bool, bool]] = {
-    "MPC": (False, False, False),
-    "MPC-C": (True, False, False),
-    "SMPC": (True, True, False),
-    "MPC-L": (False, False, True),
-    "MPC-CL": (True, False, True),
-    "SMPC-L": (True, True, True),
-}
 
 
 def validate_settings(settings: ControllerSettings, horizon: int = 12) -> tuple[int, ...]:
@@ -343,49 +334,3 @@ def stack_settings(items: Sequence[ControllerSettings]) -> ControllerSettings:
         raise ValueError("stack_settings: need at least one ControllerSettings")
     return ControllerSettings(*(np.stack([np.asarray(getattr(s, f)) for s in items]) for f in ControllerSettings._fields))
 
-
-def settings_from_columns(columns: Mapping[str, Any], *, horizon: int = 12) -> ControllerSettings:
-    """Batched settings from sweep columns named as in `jaxsmpc.logs.TRIAL_SETTINGS`.
-
-    Columns have a leading batch axis (numpy arrays, or lists of strings for preset, tightening,
-    infeasible): preset (B,), sigma_w (B, 3), sigma_w_scale (B,), p (B,), R_L (B,) (applies to the
-    -L presets only, as TRIAL_SETTINGS says), tightening (B,), truncation (B,), infeasible (B,),
-    omega_max (B, 2). Missing columns take the TRIAL_SETTINGS defaults; trial columns that do not
-    concern the MPC (speed, start_phase, seed, course) are ignored; unknown names raise.
-    """
-    from jaxsmpc.logs import TRIAL_SETTINGS
-
-    unknown = set(columns) - set(TRIAL_SETTINGS)
-    if unknown:
-        raise ValueError(f"settings_from_columns: unknown column(s) {sorted(unknown)}; known: {sorted(TRIAL_SETTINGS)}")
-    if "preset" not in columns:
-        raise ValueError("settings_from_columns: the 'preset' column is required (it sets the batch size)")
-    names = [n.decode() if isinstance(n, bytes) else str(n) for n in np.asarray(columns["preset"], dtype=object).ravel()]
-    if np.ndim(columns["preset"]) != 1:
-        raise ValueError(f"preset: expected a 1-D column (B,), got shape {np.shape(columns['preset'])}")
-    b = len(names)
-    for n in names:
-        if n not in PRESETS:
-            raise ValueError(f"preset: unknown name {n!r}; allowed: {', '.join(PRESETS)}")
-
-    def col(name, tail=()):
-        if name in columns:
-            a = np.asarray(columns[name])
-        else:
-            a = np.broadcast_to(np.asarray(TRIAL_SETTINGS[name][0]), (b, *tail))
-        if a.shape[:1] != (b,) or a.shape[1:] != tail:
-            raise ValueError(f"{name}: expected shape {(b, *tail)}, got {a.shape}")
-        return a
-
-    sw = col("sigma_w", (3,)).astype(np.float64)
-    scale = col("sigma_w_scale").astype(np.float64)
-    if np.any(~np.isfinite(scale) | (scale < 0)):
-        raise ValueError(f"sigma_w_scale = {scale.tolist()} is out of range: must be finite and >= 0")
-    om = col("omega_max", (2,)).astype(np.float64)
-    flags = np.array([PRESETS[n] for n in names], dtype=bool).reshape(b, 3)
-    r_l = np.where(flags[:, 2], col("R_L").astype(np.float64), 0.0)
-    return make_settings(
-        omega_bounds=flags[:, 0], chance=flags[:, 1], R_L=r_l, omega_hi=om, omega_lo=-om,
-        sigma_w=sw * scale[:, None], p=col("p"), tightening=col("tightening"),
-        truncation=col("truncation"), infeasible=col("infeasible"), horizon=horizon,
-    )  # fmt: skip

@@ -14,7 +14,7 @@ set at 1e-6 and 1e-9). See ``jaxsmpc bench qp`` for the figures. Every contracti
 products is TF32 (about 5e-4 relative rounding, the size of a 1e-3 tolerance).
 """
 
-from jaxsmpc.qp._admm import solve
+from jaxsmpc.qp.admm import solve
 from jaxsmpc.qp._types import BlockRows, Settings, Solution, Status
 
 __all__ = ["BlockRows", "Settings", "Solution", "Status", "solve"]

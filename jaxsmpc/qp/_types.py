@@ -8,6 +8,8 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
+from jaxsmpc.validation import field_checker
+
 
 class Status(enum.IntEnum):
     """Per-problem outcome of :func:`jaxsmpc.qp.solve` (an int32 array in the solution)."""
@@ -159,11 +161,7 @@ class Settings:
     group_size: int = 0
 
     def __post_init__(self):
-        def need(ok: bool, field: str, rule: str):
-            if not ok:
-                raise ValueError(
-                    f"Settings.{field} = {getattr(self, field)!r} is out of range: must be {rule}"
-                )
+        need = field_checker(self)
 
         for f in ("max_iter", "check_every"):
             need(isinstance(getattr(self, f), int) and getattr(self, f) >= 1, f, "an integer >= 1")

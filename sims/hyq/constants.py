@@ -42,7 +42,7 @@ IMU_SITE = "imu"
 TRUNK_SITE = "trunk"  # trunk (base) frame origin
 
 # Standing pose "standing" of hyq.srdf, in JOINT_NAMES order. The SRDF's root height 0.5775 m puts
-# the foot sphere centres on the ground; jaxsmpc.sim.reset lifts the trunk so the spheres touch it.
+# the foot sphere centres on the ground; jaxsmpc.physics.sim.reset lifts the trunk so the spheres touch it.
 STAND_JOINT_POSE = np.array(
     [-0.2, 0.75, -1.5, -0.2, 0.75, -1.5, -0.2, -0.75, 1.5, -0.2, -0.75, 1.5]
 )

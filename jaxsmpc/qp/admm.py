@@ -87,7 +87,7 @@ def _limit(v):
 # ----------------------------------------------------------------------------- per problem
 
 
-def _setup(P, q, Ab, Ad, l, u, s: Settings):
+def setup_problem(P, q, Ab, Ad, l, u, s: Settings):
     """Sanitise, equilibrate (Ruiz + cost scaling) and classify rows of one problem."""
     dt = P.dtype
     finite = (
@@ -141,13 +141,13 @@ def _setup(P, q, Ab, Ad, l, u, s: Settings):
     return prob, finite, bounds_ok
 
 
-def _rho_vec(prob, rho, s: Settings):
+def rho_vector(prob, rho, s: Settings):
     return jnp.where(
         prob["free"], s.rho_min, jnp.where(prob["eq"], s.rho_eq_scale * rho, rho)
     ).astype(prob["q"].dtype)
 
 
-def _factor(prob, rho_vec, s: Settings):
+def factorize(prob, rho_vec, s: Settings):
     """Cholesky factor (or inverse) of P + σI + Aᵀdiag(ρ)A; the KKT system of step 3, reduced."""
     n = prob["q"].shape[0]
     K = prob["P"] + s.sigma * jnp.eye(n, dtype=prob["q"].dtype) + _gram(prob["Ab"], prob["Ad"], rho_vec)
@@ -188,7 +188,7 @@ def _residual_step(prob, F, rho_vec, x, z, y, ax, r, s: Settings):
     residual is r⁺ = (1 − α) r + ασ d + Aᵀ(ρ(z⁺ − z) − (y⁺ − y)), and Ax⁺ = Ax + αA d: one
     product with K⁻¹ (or its factor) and two with A per step, none with P. Every term shrinks to
     zero at convergence, so rounding does not floor the residuals (the point of this form in
-    float32); the recursion is exact up to K d = r, and ``_chunk`` restarts it from the exact r
+    float32); the recursion is exact up to K d = r, and ``iterate_chunk`` restarts it from the exact r
     each chunk.
     """
     Ab, Ad = prob["Ab"], prob["Ad"]
@@ -204,7 +204,7 @@ def _residual_step(prob, F, rho_vec, x, z, y, ax, r, s: Settings):
     return x_new, z_new, y_new, ax + s.alpha * ad, r_new
 
 
-def _restart(prob, rho_vec, x, z, y):
+def exact_restart(prob, rho_vec, x, z, y):
     """(Ax, r) at (x, z, y): the residual form's carried quantities, computed from scratch."""
     Ab, Ad = prob["Ab"], prob["Ad"]
     ax = _mv(Ab, Ad, x)
@@ -212,13 +212,13 @@ def _restart(prob, rho_vec, x, z, y):
     return ax, r
 
 
-def _chunk(prob, F, rho_vec, x, z, y, s: Settings, carried=None):
+def iterate_chunk(prob, F, rho_vec, x, z, y, s: Settings, carried=None):
     """``check_every`` iterations; returns the last iterate and the last differences δx, δy.
 
-    ``carried``: the residual form's (Ax, r) at (x, z, y), as ``_check`` leaves them for the next
+    ``carried``: the residual form's (Ax, r) at (x, z, y), as ``check_termination`` leaves them for the next
     chunk; None computes them here (one product with P, two with A)."""
     if _residual_rhs(s, x.dtype):
-        ax, r = _restart(prob, rho_vec, x, z, y) if carried is None else carried
+        ax, r = exact_restart(prob, rho_vec, x, z, y) if carried is None else carried
 
         def step(c):
             return _residual_step(prob, F, rho_vec, *c, s)
@@ -236,7 +236,7 @@ def _chunk(prob, F, rho_vec, x, z, y, s: Settings, carried=None):
     return x1, z1, y1, x1 - x, y1 - y
 
 
-def _residuals(prob, x, z, y, products=None):
+def residuals_of(prob, x, z, y, products=None):
     """Unscaled and scaled residuals and their normalisers (eq. 24); ``products``: (Ax, Px, Aᵀy)
     if already computed."""
     P, q, Ab, Ad, D, E, c = (prob[k] for k in ("P", "q", "Ab", "Ad", "D", "E", "c"))
@@ -297,7 +297,7 @@ def _primal_infeasible_product(prob, dy, s: Settings):
     return _inf_norm(_rmv(prob["Ab"], prob["Ad"], dy) / prob["D"]) <= tol
 
 
-def _primal_infeasible(prob, dy, s: Settings):
+def primal_infeasible(prob, dy, s: Settings):
     """Certificate δy (eq. 25): ‖Aᵀδy‖∞ <= ε‖δy‖∞ and uᵀδy₊ + lᵀδy₋ < -ε‖δy‖∞ (unscaled)."""
     return _primal_infeasible_cheap(prob, dy, s) & _primal_infeasible_product(prob, dy, s)
 
@@ -322,7 +322,7 @@ def _dual_infeasible_product(prob, dx, s: Settings):
     return _inf_norm(_dot("ij,j->i", prob["P"], dx) / D) / c <= s.eps_dual_inf * _inf_norm(D * dx)
 
 
-def _dual_infeasible(prob, dx, s: Settings):
+def dual_infeasible(prob, dx, s: Settings):
     """Certificate δx (eq. 26): ‖Pδx‖ <= ε‖δx‖, qᵀδx < -ε‖δx‖, Aδx in the recession cone."""
     return _dual_infeasible_cheap(prob, dx, s) & _dual_infeasible_product(prob, dx, s)
 
@@ -333,21 +333,18 @@ def _where_some(mask, fraction, fn, args, default):
     gathered into a batch of k = ⌈fraction·B⌉ and scattered back when at most k are, the whole
     batch otherwise. The result does not depend on ``fraction``; under an outer vmap the branches
     become selects (all computed). Used for the factorisations of the elements that change ρ
-    (``Settings.refactor_fraction``) and for the certificates' products (``_batch_check``)."""
+    (``Settings.refactor_fraction``) and for the certificates' products (``batch_check``)."""
     B = mask.shape[0]
     k = max(1, math.ceil(fraction * B))
     n = jnp.sum(mask)
 
-    def pick(m, new, old):
-        return jax.tree.map(lambda a, b: jnp.where(m.reshape(m.shape + (1,) * (a.ndim - 1)), a, b), new, old)
-
     def whole(_):
-        return pick(mask, fn(*args), default)
+        return linalg.tree_where(mask, fn(*args), default)
 
     def part(_):
         idx = jnp.argsort(~mask, stable=True)[:k]
         sub = fn(*jax.tree.map(lambda a: a[idx], args))
-        new = pick(mask[idx], sub, jax.tree.map(lambda a: a[idx], default))
+        new = linalg.tree_where(mask[idx], sub, jax.tree.map(lambda a: a[idx], default))
         return jax.tree.map(lambda d, v: d.at[idx].set(v), default, new)
 
     if k < B:
@@ -371,25 +368,25 @@ def _check_residuals(prob, x1, z1, y1, s: Settings):
     """A termination check's residuals (eq. 24) at the chunk's end, and the residual form's restart:
     what the next chunk's exact r = −(Px + q + Aᵀy) + Aᵀρ(z − Ax) needs from the check's own
     products, (Ax, Px + q + Aᵀy, z − Ax), so that only Aᵀρ(z − Ax) remains to compute once ρ is
-    known (``_restart_from``); None for the plain step."""
+    known (``restart_from_check``); None for the plain step."""
     Ab, Ad = prob["Ab"], prob["Ad"]
     ax, px, aty = _mv(Ab, Ad, x1), _dot("ij,j->i", prob["P"], x1), _rmv(Ab, Ad, y1)
-    res = _residuals(prob, x1, z1, y1, (ax, px, aty))
+    res = residuals_of(prob, x1, z1, y1, (ax, px, aty))
     restart = (ax, px + prob["q"] + aty, z1 - ax) if _residual_rhs(s, x1.dtype) else None
     return res, restart
 
 
-def _check(prob, x1, z1, y1, dx, dy, s: Settings):
+def check_termination(prob, x1, z1, y1, dx, dy, s: Settings):
     """A termination check of one element: residuals (eq. 24), certificates (eq. 25-26), restart.
 
     Returns (residuals, primal-infeasible, dual-infeasible, restart) as ``_check_residuals`` and
-    the two certificates give them; ``_batch_check`` is the same over a batch."""
+    the two certificates give them; ``batch_check`` is the same over a batch."""
     res, restart = _check_residuals(prob, x1, z1, y1, s)
-    return res, _primal_infeasible(prob, dy, s), _dual_infeasible(prob, dx, s), restart
+    return res, primal_infeasible(prob, dy, s), dual_infeasible(prob, dx, s), restart
 
 
-def _batch_check(prob, x1, z1, y1, dx, dy, active, s: Settings):
-    """``_check`` over a batch (leading axis), the certificates only for the ``active`` elements
+def batch_check(prob, x1, z1, y1, dx, dy, active, s: Settings):
+    """``check_termination`` over a batch (leading axis), the certificates only for the ``active`` elements
     (False elsewhere) and their costliest products only where the cheaper conditions hold
     (``_certificate``): the primal certificate's Aᵀδy where δy's support and signs qualify (O(m)), the
     dual certificate's Pδx where qᵀδx < 0 and Aδx lies in the recession cone. On the HyQ MPC QPs
@@ -404,9 +401,9 @@ def _batch_check(prob, x1, z1, y1, dx, dy, active, s: Settings):
     return res, pinf, dinf, restart
 
 
-def _restart_from(prob, restart, rho_vec):
-    """The residual form's carried (Ax, r) for the next chunk, from ``_check``'s restart at the
-    ρ the check chose: one product with Aᵀ instead of ``_restart``'s P and two A."""
+def restart_from_check(prob, restart, rho_vec):
+    """The residual form's carried (Ax, r) for the next chunk, from ``check_termination``'s restart at the
+    ρ the check chose: one product with Aᵀ instead of ``exact_restart``'s P and two A."""
     ax, grad, w = restart
     return ax, _rmv(prob["Ab"], prob["Ad"], rho_vec * w) - grad
 
@@ -421,10 +418,10 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
 
     def factorise(pr, rho):
         """Per-row ρ and KKT factors of a batch of problems at scalar ρ (B,)."""
-        rv = vm(lambda p_, r: _rho_vec(p_, r, s))(pr, rho)
-        return rv, vm(lambda p_, r: _factor(p_, r, s))(pr, rv)
+        rv = vm(lambda p_, r: rho_vector(p_, r, s))(pr, rho)
+        return rv, vm(lambda p_, r: factorize(p_, r, s))(pr, rv)
 
-    prob, finite, bounds_ok = vm(lambda *a: _setup(*a, s))(P, q, Ab, Ad, l, u)
+    prob, finite, bounds_ok = vm(lambda *a: setup_problem(*a, s))(P, q, Ab, Ad, l, u)
     dt = q.dtype
     B = q.shape[0]
 
@@ -456,7 +453,7 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
     residual = _residual_rhs(s, dt)
     if residual:
         # the residual form's Ax and r, carried from each check to the next chunk
-        state["ax"], state["r"] = vm(_restart)(prob, rho_vec, x, z, y)
+        state["ax"], state["r"] = vm(exact_restart)(prob, rho_vec, x, z, y)
 
     def cond(st):
         return (st["it"] < s.max_iter) & ~jnp.all(st["done"])
@@ -465,11 +462,11 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
         B = st["rho"].shape[0]  # the whole batch or its compacted tail
         done = st["done"]
         carried = (st["ax"], st["r"]) if residual else None
-        x1, z1, y1, dx, dy = vm(lambda pr, F_, rv, x_, z_, y_, c_: _chunk(pr, F_, rv, x_, z_, y_, s, c_))(
+        x1, z1, y1, dx, dy = vm(lambda pr, F_, rv, x_, z_, y_, c_: iterate_chunk(pr, F_, rv, x_, z_, y_, s, c_))(
             prob, st["F"], st["rho_vec"], st["x"], st["z"], st["y"], carried
         )
         it = st["it"] + s.check_every
-        res, pinf, dinf, restart = _batch_check(prob, x1, z1, y1, dx, dy, ~done, s)
+        res, pinf, dinf, restart = batch_check(prob, x1, z1, y1, dx, dy, ~done, s)
         converged = (res["prim"] <= s.eps_abs + s.eps_rel * res["prim_norm"]) & (
             res["dual"] <= s.eps_abs + s.eps_rel * res["dual_norm"]
         )
@@ -520,7 +517,7 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
             nfact = nfact + change.astype(jnp.int32)
         if residual:
             # every element, done or not, carries (Ax, r) at its x1: a done element's chunks are discarded
-            upd["ax"], upd["r"] = vm(_restart_from)(prob, restart, rho_vec)
+            upd["ax"], upd["r"] = vm(restart_from_check)(prob, restart, rho_vec)
         return dict(upd, done=done_new, rho=rho, rho_vec=rho_vec, F=F, nfact=nfact, it=it)
 
     # Batch sizes of the loops: the whole batch, then (compact_fraction < 1) each tail.

@@ -1,8 +1,8 @@
 """The `jaxsmpc` command: a thin shell that dispatches to one module per subcommand.
 
-Each subcommand module exposes ``add_arguments(parser)`` and ``main(args) -> int``; modules are
-imported only when their command runs, so ``jaxsmpc --help`` stays fast. Process-wide JAX settings
-(precision, devices) are made here and nowhere in the library.
+Each subcommand module (`jaxsmpc.cli.<name>`) exposes ``add_arguments(parser)`` and
+``main(args) -> int``; only the module of the command given is imported, so ``jaxsmpc --help``
+stays fast. Process-wide JAX settings (precision, devices) are made here and nowhere in the library.
 """
 
 from __future__ import annotations
@@ -14,12 +14,12 @@ import sys
 # name -> (module, one-line help). Add a line here when a subcommand lands.
 COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("jaxsmpc.bench", "benchmarks: qp, mpc, closed-loop, physics, trunk"),
-    "course": ("jaxsmpc.closed_loop", "run a course with each controller preset and count trials that reach the goal"),
-    "render": ("jaxsmpc.render", "render one closed-loop trial to a GIF (or MP4)"),
-    "stand": ("jaxsmpc.stand", "standing demo: joint PD + gravity compensation holds HyQ in MJX"),
-    "sweep": ("jaxsmpc.sweep", "run a study file (sweeps/*.toml) into a parquet dataset"),
-    "report": ("jaxsmpc.report", "thesis-style tables and plots of a sweep's results"),
-    "estimate-noise": ("jaxsmpc.noise", "estimate Σw from nominal-MPC prediction errors (eq 87-88)"),
+    "course": ("jaxsmpc.cli.course", "run a course with each controller preset and count trials that reach the goal"),
+    "render": ("jaxsmpc.cli.render", "render one closed-loop trial to a GIF (or MP4)"),
+    "stand": ("jaxsmpc.cli.stand", "standing demo: joint PD + gravity compensation holds HyQ in MJX"),
+    "sweep": ("jaxsmpc.cli.sweep", "run a study file (sweeps/*.toml) into a parquet dataset"),
+    "report": ("jaxsmpc.cli.report", "thesis-style tables and plots of a sweep's results"),
+    "estimate-noise": ("jaxsmpc.cli.noise", "estimate Σw from nominal-MPC prediction errors (eq 87-88)"),
 }
 
 
@@ -52,10 +52,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
+    argv = sys.argv[1:] if argv is None else list(argv)
+    chosen = next((a for a in argv if a in COMMANDS), None)  # only this command's module is imported
     for name, (module, help_) in COMMANDS.items():
         p = sub.add_parser(name, help=help_, description=help_)
         p.set_defaults(_module=module)
-        importlib.import_module(module).add_arguments(p)
+        if name == chosen:
+            importlib.import_module(module).add_arguments(p)
     args = parser.parse_args(argv)
     _configure_jax(args.precision, args.matmul_precision)
     return int(importlib.import_module(args._module).main(args) or 0)

@@ -1,10 +1,6 @@
-"""Data contracts between the closed loop, the metrics and the sweep runner.
-
-The closed loop (`jaxsmpc.closed_loop`) takes a batch of per-trial settings (``TRIAL_SETTINGS``,
-each an array with a leading batch axis) and returns a `TickLog`: one row per MPC tick (Ts = 40 ms)
-per trial. `jaxsmpc.metrics` reduces a `TickLog` to per-trial metrics (Tables 2-6 of the thesis);
-`jaxsmpc.sweep` turns sweep-file rows into settings batches and metrics into parquet rows.
-"""
+"""What the closed loop returns: a `TickLog` (one row per MPC tick, Ts = 40 ms, per trial) and
+each trial's `Outcome`. `jaxsmpc.evaluator.metrics` reduces a `TickLog` to the per-trial metrics
+of Tables 2-6 of the thesis."""
 
 from __future__ import annotations
 
@@ -53,24 +49,3 @@ class TickLog(NamedTuple):
     # stance legs fell back to the Jacobian-transpose torques; 0 for 'jt' trials; None = all 0
     tc_fallback: jax.Array | None = None
 
-
-# Per-trial settings a sweep may vary: name -> (default, description). Every one is array data
-# with a leading batch axis, so one compiled program serves a whole grid. `course` is the one
-# exception: it selects the scene, hence the compiled program, and batches are grouped by it.
-TRIAL_SETTINGS: dict[str, tuple[object, str]] = {
-    "preset": ("MPC", "controller preset: MPC, MPC-C, SMPC, MPC-L, MPC-CL, SMPC-L (thesis §5.2)"),
-    "sigma_w": ((10e-3, 5e-3, 0.74e-3), "Σw, per-axis variance of the ω noise (eq 89), rad²/s²"),
-    "sigma_w_scale": (1.0, "scale applied to sigma_w"),
-    "p": (0.01, "chance-constraint violation probability, in (0, 1) (eq 79)"),
-    "R_L": (1e-4, "weight of L̇ in the cost for the -L presets (eq 75, 86)"),
-    "tightening": ("gaussian", "gaussian (eq 20) or chebyshev (eq 21)"),
-    "truncation": (4, "tightening held constant after this prediction step (eq 91); 12 = none"),
-    "infeasible": ("truncate", "when the tightened QP is infeasible: truncate, soften, fallback"),
-    "omega_max": ((0.5, 0.4), "|ω_x|, |ω_y| bounds in rad/s (eq 83-84)"),
-    "speed": (0.15, "forward speed command V_f,x in m/s (Table 1)"),
-    "start_phase": (0.0, "gait phase at the start command, in [0, 1)"),
-    "seed": (0, "trial seed (start phase jitter, perturbations, noise)"),
-    "course": ("pallets", "scene: pallets or flat (static: batches are grouped by it)"),
-    "stance_mapping": ("jt", "stance torques from the MPC's GRFs: jt (Jacobian transpose, §3.4.8) or wbc "
-                             "(the trunk controller's whole-body QP, eq 59, §3.4.9)"),
-}

@@ -1,6 +1,6 @@
 """Per-trial metrics of a batch of closed-loop trials (thesis §5.2, Tables 2-6), computed on device.
 
-`trial_metrics(log)` reduces a `jaxsmpc.logs.TickLog` of B trials × T MPC ticks to a dict of
+`trial_metrics(log)` reduces a `jaxsmpc.control.logs.TickLog` of B trials × T MPC ticks to a dict of
 per-trial arrays (leading axis B). It is jittable and works on any batch size: every reduction is a
 masked sum over the tick axis, so ticks with ``valid=False`` (after a trial ended) and non-finite
 samples are left out, and a trial that failed (fall, NaN, infeasible QP) never affects another.
@@ -34,50 +34,26 @@ Definitions (index k runs over the valid MPC ticks of one trial, n = their numbe
   valid ticks that took each MPC path (nominal, tightened, softened, fallback);
   ``trunk_qp_fallbacks`` the number of 250 Hz leg-control steps whose trunk-controller QP (eq 59,
   stance_mapping 'wbc') failed, so the stance legs used the Jacobian-transpose torques.
-- ``n_ticks`` valid ticks, ``outcome`` (`jaxsmpc.logs.Outcome`), ``outcome_time`` [s],
+- ``n_ticks`` valid ticks, ``outcome`` (`jaxsmpc.control.logs.Outcome`), ``outcome_time`` [s],
   ``distance`` forward CoM distance [m].
 
 The computation time per tick (Table 6's t_c) is not a property of the log: the sweep measures it
-on the host per batch and adds it as a column (``tc_ms``, see `jaxsmpc.sweep`).
+on the host per batch and adds it as a column (``tc_ms``, see `jaxsmpc.evaluator.sweep`).
 """
 
 from __future__ import annotations
 
-import enum
-
 import jax
 import jax.numpy as jnp
 
-from jaxsmpc.logs import TickLog
+from jaxsmpc import mpc, qp
+from jaxsmpc.control.logs import TickLog
 
 AXES = ("x", "y", "z")
 
 
-def _qp_status_enum() -> type[enum.IntEnum]:
-    """`jaxsmpc.qp.Status` when the solver package exists, else the codes it is specified with."""
-    try:
-        from jaxsmpc.qp import Status  # type: ignore[attr-defined]
-
-        return Status
-    except (ImportError, AttributeError):
-        return enum.IntEnum(
-            "Status",
-            [("SOLVED", 0), ("MAX_ITER", 1), ("PRIMAL_INFEASIBLE", 2), ("DUAL_INFEASIBLE", 3), ("NON_FINITE", 4)],
-        )
-
-
-def _qp_path_names() -> tuple[str, ...]:
-    """Names of the MPC paths, index = code in ``TickLog.qp_path``."""
-    try:
-        from jaxsmpc.mpc import Path  # type: ignore[attr-defined]
-
-        return tuple(m.name.lower() for m in sorted(Path, key=int))
-    except (ImportError, AttributeError, TypeError):
-        return ("nominal", "tightened", "softened", "fallback")
-
-
-QP_STATUS = _qp_status_enum()
-QP_PATHS = _qp_path_names()
+QP_STATUS = qp.Status
+QP_PATHS = tuple(m.name.lower() for m in sorted(mpc.SolvePath, key=int))  # index = code in TickLog.qp_path
 
 # Columns of the four violation counts, in the order of Table 2.
 VIOLATION_COLUMNS = ("n_viol_wx_max", "n_viol_wx_min", "n_viol_wy_max", "n_viol_wy_min")

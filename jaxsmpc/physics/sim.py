@@ -3,7 +3,7 @@
 Pure functions of (mjx.Model, mjx.Data); nothing here sets JAX flags or holds state. Everything
 is written for one trial and is vmappable, except `reset`, which is batched over its keys::
 
-    from jaxsmpc import sim
+    from jaxsmpc.physics import sim
     mj_model, m = sim.load("pallets", sim.SimConfig())
     d = sim.reset(m, jax.random.split(key, B), terrain=sims.scenes.terrain("pallets"))  # (B,) Data
     d = jax.vmap(sim.step, in_axes=(None, 0, 0))(m, d, tau)                            # tau (B, 12)
@@ -37,7 +37,7 @@ import numpy as np
 from mujoco import mjx
 
 from sims.hyq import constants as C
-from sims.scenes import terrain_height_normal
+from sims.scenes import COURSES, terrain_height_normal
 
 _SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
 _CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
@@ -105,7 +105,7 @@ class SimConfig:
             bad("integrator", " or ".join(_INTEGRATORS))
 
 
-SCENES = ("flat", "pallets")
+SCENES = tuple(COURSES)  # the courses of sims.scenes
 
 
 def load(scene: str, config: SimConfig = SimConfig()) -> tuple[mujoco.MjModel, mjx.Model]:

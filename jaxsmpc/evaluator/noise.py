@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsmpc.logs import TickLog
+from jaxsmpc.control.logs import TickLog
 
 
 def prediction_errors(log: TickLog) -> tuple[jax.Array, jax.Array]:
@@ -57,7 +57,7 @@ def prediction_error_stats(log: TickLog) -> dict[str, jax.Array]:
 
 
 def estimate(log: TickLog) -> dict[str, Any]:
-    """Host-side dict ready for `jaxsmpc.results.write_noise_estimate`."""
+    """Host-side dict ready for `jaxsmpc.evaluator.results.write_noise_estimate`."""
     s = jax.device_get(prediction_error_stats(log))
     return {
         "sigma_w": [float(x) for x in s["var"]],
@@ -66,58 +66,3 @@ def estimate(log: TickLog) -> dict[str, Any]:
         "trials": int(np.shape(log.valid)[0]),
         "sigma_w_trial": np.asarray(s["var_trial"]).tolist(),
     }
-
-
-# --------------------------------------------------------------------------------------------
-# CLI
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--trials", type=int, default=1, help="nominal-MPC trials (the thesis used 1)")
-    parser.add_argument("--course", default="pallets", help="pallets or flat")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="other trial setting, TOML value (e.g. speed=0.2); repeatable")
-    parser.add_argument("--loop", action="append", default=[], metavar="KEY=VALUE",
-                        help="closed-loop option of LoopConfig, TOML value (e.g. duration=20.0); repeatable")
-    parser.add_argument("--out", default="results/noise/sigma_w.toml", help="where to write the estimate")
-
-
-def _kv(items: list[str], flag: str) -> dict[str, Any]:
-    import tomllib
-
-    out = {}
-    for it in items:
-        if "=" not in it:
-            raise ValueError(f"{flag} {it!r}: expected KEY=VALUE")
-        k, v = it.split("=", 1)
-        try:
-            out[k.strip()] = tomllib.loads(f"v = {v}")["v"]
-        except tomllib.TOMLDecodeError:
-            out[k.strip()] = v  # a bare string
-    return out
-
-
-def main(args: argparse.Namespace) -> int:
-    from jaxsmpc import results, sweep
-
-    try:
-        fixed = _kv(args.set, "--set")
-        if "preset" in fixed and fixed["preset"] != "MPC":
-            raise sweep.StudyError("--set preset: the estimate uses the nominal MPC (eq 87); leave preset out")
-        fixed.update(course=args.course, preset="MPC", start_phase="spread")
-        doc = {"study": {"name": "noise", "trials": args.trials, "batch_size": args.trials, "store_traces": False},
-               "loop": _kv(args.loop, "--loop"), "fixed": fixed}
-        study = sweep.parse_study(doc, default_name="noise")
-        runner = sweep.default_runner(study.loop)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    (chunk,) = sweep.plan_chunks(study)
-    log = runner(sweep.settings_batch(study, chunk, pad_to=len(chunk.trials)))
-    est = estimate(log)
-    est["course"] = args.course
-    results.write_noise_estimate(args.out, est)
-    sw = ", ".join(f"{x:.4g}" for x in est["sigma_w"])
-    print(f"Σw = [{sw}] rad²/s² from {est['n_samples']} ticks of {est['trials']} trial(s) -> {args.out}")
-    print(f'use it in a sweep file:  sigma_w = "file:{args.out}"')
-    return 0

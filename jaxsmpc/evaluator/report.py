@@ -20,12 +20,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from jaxsmpc import results
-from jaxsmpc.logs import Outcome
+from jaxsmpc.evaluator import results
+from jaxsmpc.control.logs import Outcome
+from jaxsmpc.presets import PRESETS
 
 MAX_TABLE_COLUMNS = 12  # more groups than this: thesis tables go to CSV only
 MAX_COMPARISON_ROWS = 60  # more rows than this: the comparisons go to CSV only
-PRESET_ORDER = ("MPC", "MPC-C", "SMPC", "MPC-L", "MPC-CL", "SMPC-L")
+
 
 # (table title, [(column, label, scale)]) in the thesis's row order.
 TABLES: list[tuple[str, str, list[tuple[str, str, float]]]] = [
@@ -95,7 +96,7 @@ def _label(row_key) -> str:
 
 def _order(df: pd.DataFrame, by: list[str]) -> pd.DataFrame:
     if "preset" in by:
-        df = df.assign(_p=df["preset"].map({p: i for i, p in enumerate(PRESET_ORDER)}).fillna(99))
+        df = df.assign(_p=df["preset"].map({p: i for i, p in enumerate(PRESETS)}).fillna(99))
         return df.sort_values(["_p"] + [b for b in by if b != "preset"]).drop(columns="_p")
     return df.sort_values(by)
 
@@ -428,19 +429,3 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
     results.write_text(rep / "tables.md", "\n".join(md) + "\n")
     print(f"\nreport written to {rep}/", file=stream)
     return rep
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dir", help="a study folder written by jaxsmpc sweep (e.g. results/smoke)")
-    parser.add_argument("--by", nargs="+", help="columns to group by (default: the swept settings)")
-    parser.add_argument("--trace-start", type=float, help="start [s] of the ω trace window (default: whole trial)")
-    parser.add_argument("--trace-span", type=float, default=12.0, help="length [s] of the ω trace window (Figure 15: 12)")
-
-
-def main(args: argparse.Namespace) -> int:
-    try:
-        write_report(args.dir, by=args.by, trace_start=args.trace_start, trace_span=args.trace_span)
-    except (FileNotFoundError, KeyError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    return 0

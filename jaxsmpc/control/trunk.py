@@ -48,7 +48,8 @@ from mujoco import mjx
 from mujoco.mjx._src.support import jac_dot as _mjx_jac_dot
 
 from jaxsmpc import qp as qpsolve
-from jaxsmpc import sim
+from jaxsmpc.physics import sim
+from jaxsmpc.validation import field_checker
 from sims.hyq import constants as hyq
 
 N_VDOT = 18
@@ -98,9 +99,7 @@ class TrunkParams:
     qp: qpsolve.Settings = dataclasses.field(default_factory=_default_qp_settings)
 
     def __post_init__(self):
-        def need(ok, field, rule):
-            if not ok:
-                raise ValueError(f"TrunkParams.{field} = {getattr(self, field)!r} is out of range: must be {rule}")
+        need = field_checker(self)
 
         need(len(self.q_wrench) == 6 and all(np.isfinite(self.q_wrench)) and min(self.q_wrench) >= 0.0,
              "q_wrench", "6 finite weights >= 0")
@@ -299,7 +298,7 @@ def solve_batch(params: TrunkParams, m: mjx.Model, d: mjx.Data, grf, stance, ddq
 def stance_torque_wbc(params: TrunkParams, m: mjx.Model, d: mjx.Data, grf, stance, ddq_d, leg_wrench: bool = True):
     """Drop-in for the closed loop's stance path: (τ (4, 3), status (), iterations ()).
 
-    Same role as `jaxsmpc.legs.stance_torque` (MPC GRFs -> stance-leg torques), but from the whole
+    Same role as `jaxsmpc.control.legs.stance_torque` (MPC GRFs -> stance-leg torques), but from the whole
     body QP of eq 59; the closed loop keeps its swing torques for swing legs and selects per trial
     between the two stance paths with ``jnp.where(wbc, tau_wbc, tau_jt)``.
     """

@@ -4,7 +4,7 @@ This is the one library module that touches files. A study folder (default ``res
 
     config.json          the resolved study (every setting row, loop options, fingerprint)
     study.toml           the sweep file as given
-    trials/part-*.parquet  one row per trial (see `jaxsmpc.sweep` for the columns); one file per chunk
+    trials/part-*.parquet  one row per trial (see `jaxsmpc.evaluator.sweep` for the columns); one file per chunk
     traces/part-*.parquet  per-tick ω traces of the first trial of each setting (optional)
     report/              tables and plots written by `jaxsmpc report`
 
@@ -110,7 +110,7 @@ def read_toml(path: str | os.PathLike) -> tuple[dict, str]:
 
 
 def write_noise_estimate(path: str | os.PathLike, est: dict) -> None:
-    """Write a Σw estimate (see `jaxsmpc.noise`) as TOML a sweep file can refer to.
+    """Write a Σw estimate (see `jaxsmpc.evaluator.noise`) as TOML a sweep file can refer to.
 
     `est` holds ``sigma_w`` (3 floats) and any further scalar / list / string entries.
     """

@@ -1,0 +1,60 @@
+"""`jaxsmpc estimate-noise`: Σw from nominal-MPC prediction errors (eq 87-88)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--trials", type=int, default=1, help="nominal-MPC trials (the thesis used 1)")
+    parser.add_argument("--course", default="pallets", help="pallets or flat")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="other trial setting, TOML value (e.g. speed=0.2); repeatable")
+    parser.add_argument("--loop", action="append", default=[], metavar="KEY=VALUE",
+                        help="closed-loop option of LoopConfig, TOML value (e.g. duration=20.0); repeatable")
+    parser.add_argument("--out", default="results/noise/sigma_w.toml", help="where to write the estimate")
+
+
+def _kv(items: list[str], flag: str) -> dict[str, Any]:
+    import tomllib
+
+    out = {}
+    for it in items:
+        if "=" not in it:
+            raise ValueError(f"{flag} {it!r}: expected KEY=VALUE")
+        k, v = it.split("=", 1)
+        try:
+            out[k.strip()] = tomllib.loads(f"v = {v}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[k.strip()] = v  # a bare string
+    return out
+
+
+def main(args: argparse.Namespace) -> int:
+    from jaxsmpc.evaluator import results, sweep, study as st
+    from jaxsmpc.evaluator.noise import estimate
+    from jaxsmpc.evaluator.schema import StudyError
+
+    try:
+        fixed = _kv(args.set, "--set")
+        if "preset" in fixed and fixed["preset"] != "MPC":
+            raise StudyError("--set preset: the estimate uses the nominal MPC (eq 87); leave preset out")
+        fixed.update(course=args.course, preset="MPC", start_phase="spread")
+        doc = {"study": {"name": "noise", "trials": args.trials, "batch_size": args.trials, "store_traces": False},
+               "loop": _kv(args.loop, "--loop"), "fixed": fixed}
+        study = st.parse_study(doc, default_name="noise")
+        runner = sweep.default_runner(study.loop)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    (chunk,) = st.plan_chunks(study)
+    log = runner(st.settings_batch(study, chunk, pad_to=len(chunk.trials)))
+    est = estimate(log)
+    est["course"] = args.course
+    results.write_noise_estimate(args.out, est)
+    sw = ", ".join(f"{x:.4g}" for x in est["sigma_w"])
+    print(f"Σw = [{sw}] rad²/s² from {est['n_samples']} ticks of {est['trials']} trial(s) -> {args.out}")
+    print(f'use it in a sweep file:  sigma_w = "file:{args.out}"')
+    return 0

@@ -1,0 +1,56 @@
+"""`jaxsmpc render`: one closed-loop trial to a GIF (or MP4)."""
+
+from __future__ import annotations
+
+from jaxsmpc.mpc import PRESETS
+from sims.scenes import COURSES
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--course", default="pallets", choices=list(COURSES), help="scene (default pallets)")
+    parser.add_argument("--preset", default="MPC", choices=list(PRESETS), help="controller preset")
+    parser.add_argument("--start-phase", type=float, default=0.0, help="gait phase at the start, [0, 1)")
+    parser.add_argument("--seed", type=int, default=0, help="trial seed")
+    parser.add_argument("--duration", type=float, default=45.0, help="time limit [s]")
+    parser.add_argument("--out", default="results/trial.gif", help="output file (.gif, or .mp4 with imageio-ffmpeg)")
+    parser.add_argument("--width", type=int, default=640)
+    parser.add_argument("--height", type=int, default=360)
+    parser.add_argument("--fps", type=float, default=12.5, help="frames per second of the video")
+
+
+def main(args) -> int:
+    import jax
+
+    import os
+    import pathlib
+
+    import numpy as np
+
+    from jaxsmpc import control
+    from jaxsmpc.control.logs import Outcome
+    from jaxsmpc.evaluator import run_trials
+    from jaxsmpc.physics.render import render_frames, write_video
+
+    if not 0.0 <= args.start_phase < 1.0:
+        raise SystemExit(f"--start-phase = {args.start_phase}: must be in [0, 1)")
+    if not (16 <= args.width <= 1280 and 16 <= args.height <= 720):
+        raise SystemExit("--width/--height: must be within 16..1280 x 16..720 (the scene's offscreen buffer)")
+    if not 1.0 <= args.fps <= 25.0:
+        raise SystemExit(f"--fps = {args.fps}: must be in [1, 25] (frames are recorded at 25 Hz)")
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    cfg = control.LoopConfig(course=args.course, duration=args.duration)
+    cols = {"preset": np.array([args.preset]), "start_phase": np.array([args.start_phase]),
+            "seed": np.array([args.seed]), "course": np.array([args.course])}  # fmt: skip
+    log, diag = run_trials(cfg, cols, diagnostics=True)
+    jax.block_until_ready(log)
+    n = int(np.asarray(log.valid)[0].sum())
+    qpos = np.asarray(diag.qpos)[0, :n]
+    mj_model = control.program(control.with_trunk_controller(cfg, [False]), True).mj_model
+    every = max(1, int(round(25.0 / args.fps)))
+    frames = render_frames(mj_model, qpos, args.width, args.height, every=every)
+    pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    path = write_video(frames, args.out, fps=25.0 / every)
+    out = Outcome(int(np.asarray(log.outcome)[0])).name
+    print(f"{path}: {len(frames)} frames, trial {args.preset} start phase {args.start_phase:g} seed {args.seed}: "
+          f"{out} at {float(np.asarray(log.outcome_time)[0]):.2f} s, distance {float(np.asarray(log.distance)[0]):.2f} m")
+    return 0

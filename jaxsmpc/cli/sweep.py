@@ -1,0 +1,44 @@
+"""`jaxsmpc sweep FILE`: run a study file (sweeps/*.toml) into a parquet dataset."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("file", help="study file (TOML, see sweeps/README.md)")
+    parser.add_argument("--out", help="output folder (default results/<study name>/)")
+    parser.add_argument("--resume", action="store_true", help="skip chunks already written to the output folder")
+    parser.add_argument("--shard", default="0/1", help="run slice i of N of the study's chunks (0-based), e.g. 2/8")
+    parser.add_argument("--batch-size", type=int, help="trials per batch (overrides study.batch_size)")
+    parser.add_argument("--check", action="store_true", help="validate the file, print the plan, run nothing")
+
+
+def main(args: argparse.Namespace) -> int:
+    from jaxsmpc.evaluator.schema import StudyError
+    from jaxsmpc.evaluator.study import count_option, load_study, plan_chunks
+    from jaxsmpc.evaluator.sweep import default_runner, parse_shard, run_study
+
+    try:
+        study = load_study(args.file)
+        shard = parse_shard(args.shard)
+        if args.batch_size is not None:
+            study = dataclasses.replace(study, batch_size=count_option("--batch-size", args.batch_size))
+        out = Path(args.out) if args.out else Path("results") / study.name
+        if args.check:
+            chunks = plan_chunks(study)
+            print(f"{study.name}: {len(study.settings)} setting(s) x {study.trials} trial(s) = {study.n_trials} trials, "
+                  f"{len(chunks)} chunk(s); swept: {', '.join(study.swept) or 'nothing'}")
+            return 0
+        runner = default_runner(study.loop)
+        t0 = time.perf_counter()
+        ran = run_study(study, out, runner=runner, resume=args.resume, shard=shard)
+    except StudyError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"{study.name}: wrote {len(ran)} chunk(s) to {out} in {time.perf_counter() - t0:.1f} s")
+    return 0

@@ -1,0 +1,251 @@
+"""The closed loop of the thesis's control architecture (§3.4, Figure 11) as one jitted program.
+
+One MPC tick (25 Hz, Ts = 40 ms) of a batch of trials:
+
+    state from the simulator (ground truth, optional seeded noise)
+    → gait phases and contact sequence over the horizon (eq 27-28)
+    → footholds: nominal (eq 26-28) adapted on the exact terrain (§3.4.3)
+    → CoM reference (eq 29-33), plane fitted to the terrain under the feet
+    → batched MPC/SMPC (`jaxsmpc.mpc.solve_batch`, warm-started from the previous tick)
+    → inner `lax.scan` over leg-control steps (250 Hz): swing trajectories + IK + inverse-dynamics
+      feed-forward + PD for swing legs, τ = -Jᵀ F (+ leg bias) for stance legs with the held GRFs
+      and the current Jacobians, optional leg-inertia compensation (eq 55-56); each leg step runs
+      `physics_substeps` MJX steps
+    → outcome checks (goal line, fall, non-finite); a finished trial is frozen and masked.
+
+The outer `lax.scan` runs over ticks and returns a `jaxsmpc.control.logs.TickLog`. Trials are batched
+with `vmap` inside the tick, so everything has static shapes and one compiled program serves a
+batch that mixes controller presets, noise settings, start phases and seeds.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from mujoco import mjx
+
+from jaxsmpc import linalg, mpc, qp
+from jaxsmpc.control import com_reference as rf
+from jaxsmpc.control import gait as gt
+from jaxsmpc.control import legs as lg
+from jaxsmpc.control.config import LoopConfig
+from jaxsmpc.control.logs import Outcome, TickLog
+from jaxsmpc.control.tick import (Carry, Trial, leg_control, make_plan, physics_step, standing_static, stance_wbc,
+                                  trial_outcome)
+from jaxsmpc.physics import sim
+from sims import scenes
+from sims.hyq import constants as hyq
+
+
+class Program(NamedTuple):
+    """The compiled closed loop of one config: ``run(trial, data0)`` → `TickLog` (or with extras),
+    the MuJoCo and MJX models it simulates, the course's terrain data and the per-tick function
+    ``tick(carry, trial)`` → (carry, row) that ``run`` scans (`rollout`)."""
+
+    run: object
+    mj_model: object
+    model: object
+    terrain: object
+    tick: object
+
+
+class Diagnostics(NamedTuple):
+    """Extra per-tick signals for tests and tuning (B, T, ...), sampled at the start of each tick."""
+
+    feet: jax.Array  # (B, T, 4, 3) foot sphere centres
+    target: jax.Array  # (B, T, 4, 3) footholds planned at the tick (terrain surface)
+    grf: jax.Array  # (B, T, 4, 3) GRFs applied over the tick
+    stance: jax.Array  # (B, T, 4) bool scheduled stance at the tick
+    foot_contact: jax.Array  # (B, T, 4) bool measured foot contact at the tick
+    qpos: jax.Array  # (B, T, 19) MuJoCo qpos (for rendering)
+    qvel: jax.Array  # (B, T, 18) MuJoCo qvel (with qpos, the state a tick's plan starts from)
+    nonfoot: jax.Array  # (B, T, 5) bool trunk / LF, RF, LH, RH shin touched the terrain in the tick
+    qpos_end: jax.Array  # (B, T, 19) MuJoCo qpos at the tick's end (where a fall is detected)
+    foot_force_end: jax.Array  # (B, T, 4, 3) world contact force on each foot in the tick's last physics step
+    # at every leg-control step (L = leg steps per tick), sampled after its physics substeps:
+    leg_feet: jax.Array  # (B, T, L, 4, 3) foot sphere centres
+    leg_force: jax.Array  # (B, T, L, 4, 3) world contact force on each foot (last physics substep)
+    leg_loaded: jax.Array  # (B, T, L, 4) bool stance torques applied in the step
+    leg_tau: jax.Array  # (B, T, L, 12) joint torques applied in the step
+
+
+class MPCRecord(NamedTuple):
+    """The inputs of every tick's batched MPC solve, as the loop passed them (B, T, ...): replaying
+    ``mpc.solve_batch(cfg.mpc, settings, x0[:, k], ..., warm[k])`` redoes tick k's QPs exactly
+    (`jaxsmpc bench closed-loop` times the loop's MPC share this way)."""
+
+    x0: jax.Array  # (B, T, 12)
+    x_ref: jax.Array  # (B, T, N, 12)
+    theta_ref: jax.Array  # (B, T, N, 3)
+    contact: jax.Array  # (B, T, N, 4)
+    feet: jax.Array  # (B, T, N, 4, 3)
+    warm: mpc.WarmStart  # fields (B, T, ...)
+
+
+@functools.lru_cache(maxsize=8)
+def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False):
+    """The closed loop of one config as a `Program` (cached: one trace and compile per config).
+
+    ``run`` returns the `TickLog`; with ``diagnostics``, ``(log, Diagnostics)``; with
+    ``record_mpc`` (benchmarks), ``(log, MPCRecord)`` (not combinable with ``diagnostics``)."""
+    if diagnostics and record_mpc:
+        raise ValueError("program: diagnostics and record_mpc are exclusive")
+    mj_model, m = sim.load(cfg.course, cfg.sim)
+    terrain = scenes.terrain(cfg.course)
+    geom = lg.LegGeometry()
+    static = standing_static(geom, mj_model)
+    goal_x = scenes.course(cfg.course).goal_x
+
+    def tick(carry: Carry, trial: Trial):
+        plan = jax.vmap(lambda c, sp, ph: make_plan(cfg, geom, static, m, terrain, c, sp, ph))(
+            carry, trial.speed, trial.start_phase)
+        out = mpc.solve_batch(cfg.mpc, trial.settings, plan.x0, plan.x_ref, plan.theta_ref, plan.contact,
+                              plan.feet, carry.warm)
+        # A QP that missed its iteration budget (MAX_ITER) applies the step of the latest converged
+        # plan that falls on this tick, as a real-time MPC does; its iterate still warm-starts the
+        # next tick. Failed QPs (infeasible, non-finite) keep the MPC's weight split.
+        solved = out.status == qp.Status.SOLVED
+        late = out.status == qp.Status.MAX_ITER
+        shifted = jnp.concatenate([carry.plan[:, 1:], carry.plan[:, -1:]], axis=1)
+        held = jnp.where(plan.contact[:, 0, :, None], shifted[:, 0], 0.0)
+        grf = jnp.where(late[:, None, None], held, out.grf)
+        grf = jnp.where(jnp.isfinite(grf), grf, 0.0)
+        u_plan = out.u_plan.reshape(shifted.shape)
+        keep = solved & jnp.all(jnp.isfinite(u_plan), axis=(1, 2, 3))
+        new_plan = jnp.where(keep[:, None, None, None], u_plan, shifted)
+        warm = jax.tree.map(_finite_or_zero, out.warm_start)
+        c = carry._replace(target=plan.target, plane=plan.plane, apex=plan.apex, grf=grf, plan=new_plan, warm=warm, key=plan.key)
+
+        def leg(state, _):
+            cc, n_fail, hit = state
+            ctl = jax.vmap(lambda x, ph: leg_control(cfg, geom, m, x, ph))(cc, trial.start_phase)
+            tau, failed = ctl.tau, jnp.zeros_like(trial.wbc)
+            if cfg.trunk_controller:  # the QP runs only in leg steps where some trial uses it
+                tau, failed = jax.lax.cond(jnp.any(trial.wbc), lambda: stance_wbc(cfg, m, cc.data, cc.grf, ctl, trial.wbc),
+                                           lambda: (tau, failed))  # fmt: skip
+            cc, touched = linalg.chunked_vmap(lambda x, t, k: physics_step(cfg, m, x, t, k), cc, tau, ctl)
+            trace = None
+            if diagnostics:
+                trace = dict(feet=jax.vmap(lambda dd: sim.observe(m, dd).feet)(cc.data),
+                             force=jax.vmap(lambda dd: sim.foot_forces(m, dd))(cc.data), loaded=ctl.stance, tau=tau)
+            return (cc, n_fail + failed.astype(jnp.int32), hit | touched), trace
+
+        start = (c, jnp.zeros(trial.wbc.shape, jnp.int32), jnp.zeros((*trial.wbc.shape, len(hyq.NON_FOOT_GEOMS)), bool))
+        (c, tc_fail, nonfoot_geoms), trace = jax.lax.scan(leg, start, None, length=cfg.leg_steps)
+        # a trunk/shin touch at any substep of the tick, or at its end pose (the tick's start pose
+        # was the previous tick's end, and a trial's first pose is checked by its first substep)
+        nonfoot_geoms = nonfoot_geoms | jax.vmap(lambda dd: sim.non_foot_contacts(m, sim.refresh(m, dd)))(c.data)
+        nonfoot = jnp.any(nonfoot_geoms, axis=1)
+        fin, oc = jax.vmap(lambda cc, nf: trial_outcome(cfg, terrain, goal_x, cc, nf))(c, nonfoot)
+        c = c._replace(omega_pred=out.omega_pred, ref_pred=plan.x_ref[:, 0])
+        newly = fin & ~carry.done
+        c = c._replace(done=carry.done | fin, outcome=jnp.where(newly, oc, carry.outcome),
+                       outcome_time=jnp.where(newly, c.t, carry.outcome_time))
+        c = linalg.tree_where(carry.done, carry, c)
+
+        feet_app = plan.feet[:, 0]
+        contact0 = plan.contact[:, 0]
+        ldot = jnp.sum(jnp.cross(jnp.where(contact0[..., None], feet_app, 0.0), grf), axis=1)
+        row = dict(
+            valid=~carry.done, omega=plan.omega, omega_pred=carry.omega_pred, omega_ref=jnp.zeros_like(plan.omega),
+            theta=plan.theta, theta_ref=carry.ref_pred[:, 0:3], pos=plan.pos, pos_ref=carry.ref_pred[:, 3:6],
+            vel=plan.vel, vel_ref=carry.ref_pred[:, 9:12], ldot=ldot, cost=out.cost, qp_status=out.status,
+            qp_iters=out.iterations, qp_path=out.path, tc_fallback=tc_fail,
+        )
+        if diagnostics:
+            obs = jax.vmap(lambda dd: sim.observe(m, dd))(carry.data)
+            row.update(diag_feet=obs.feet, diag_target=plan.target, diag_grf=grf,
+                       diag_stance=jax.vmap(lambda t, ph: gt.schedule(
+                           cfg.gait, t, ph, gt.start_hold(cfg.gait, ph) if cfg.start_hold else None)[1])(
+                           carry.t, trial.start_phase),
+                       diag_foot_contact=obs.foot_contact, diag_qpos=carry.data.qpos, diag_qvel=carry.data.qvel,
+                       diag_nonfoot=nonfoot_geoms, diag_qpos_end=c.data.qpos,
+                       diag_foot_force_end=jax.vmap(lambda dd: sim.foot_forces(m, dd))(c.data),
+                       **{f"diag_leg_{k}": jnp.swapaxes(v, 0, 1) for k, v in trace.items()})
+        if record_mpc:
+            row.update(rec_x0=plan.x0, rec_x_ref=plan.x_ref, rec_theta_ref=plan.theta_ref, rec_contact=plan.contact,
+                       rec_feet=plan.feet, rec_warm_x=carry.warm.x, rec_warm_y=carry.warm.y, rec_warm_z=carry.warm.z,
+                       rec_warm_rho=carry.warm.rho)
+        return c, row
+
+    def run(trial: Trial, data0: mjx.Data):
+        b, dt = trial.speed.shape[0], data0.qpos.dtype
+        carry = initial_carry(cfg, m, trial, data0)
+        final, rows = rollout(tick, carry, trial, cfg.ticks)
+        rows = {k: jnp.swapaxes(v, 0, 1) for k, v in rows.items()}
+        diag = {k[5:]: rows.pop(k) for k in list(rows) if k.startswith("diag_")}
+        rec = {k[4:]: rows.pop(k) for k in list(rows) if k.startswith("rec_")}
+        end_x = jnp.where(final.done, rows["pos"][jnp.arange(b), _last_valid(rows["valid"]), 0],
+                          jax.vmap(lambda dd: sim.observe(m, dd).com_pos[0])(final.data))
+        log = TickLog(
+            **rows,
+            omega_lo=jnp.asarray(trial.settings.omega_lo, dt),
+            omega_hi=jnp.asarray(trial.settings.omega_hi, dt),
+            outcome=final.outcome,
+            outcome_time=final.outcome_time,
+            distance=end_x - final.x_start,
+        )
+        if record_mpc:
+            warm = mpc.WarmStart(rec.pop("warm_x"), rec.pop("warm_y"), rec.pop("warm_z"), rec.pop("warm_rho"))
+            return log, MPCRecord(warm=warm, **rec)
+        return (log, Diagnostics(**diag)) if diagnostics else log
+
+    return Program(jax.jit(run), mj_model, m, terrain, tick)
+
+
+def initial_carry(cfg: LoopConfig, m, trial: Trial, data0: mjx.Data) -> Carry:
+    """The loop's state at the start command, batched (B = the trials of ``trial``)."""
+    b = trial.speed.shape[0]
+    dt = data0.qpos.dtype
+    obs = jax.vmap(lambda dd: sim.observe(m, dd))(data0)
+    return Carry(
+        data=data0,
+        t=jnp.zeros(b, dt),
+        liftoff=obs.feet,
+        touched=jnp.ones((b, 4), bool),
+        air=jnp.zeros((b, 4), jnp.int32),
+        target=obs.feet.at[..., 2].add(-hyq.FOOT_RADIUS),
+        plane=jax.vmap(lambda f: jnp.broadcast_to(rf.fit_plane(f), (cfg.mpc.horizon, 3)))(
+            obs.feet.at[..., 2].add(-hyq.FOOT_RADIUS)),
+        apex=obs.feet[..., 2] + cfg.step_height,
+        grf=jnp.zeros((b, 4, 3), dt),
+        plan=jnp.zeros((b, cfg.mpc.horizon, 4, 3), dt).at[..., 2].set(cfg.mpc.mass * abs(cfg.mpc.gravity) / 4),
+        warm=mpc.cold_start(cfg.mpc, (b,), dt),
+        omega_pred=jnp.full((b, 3), jnp.nan, dt),
+        ref_pred=jnp.full((b, 12), jnp.nan, dt),
+        done=jnp.zeros(b, bool),
+        outcome=jnp.full(b, int(Outcome.TIMEOUT), jnp.int32),
+        outcome_time=jnp.full(b, cfg.ticks * cfg.mpc.ts, dt),
+        x_start=obs.com_pos[:, 0],
+        y_start=obs.com_pos[:, 1],
+        key=trial.key,
+    )
+
+
+def rollout(tick, carry, trial, ticks):
+    """Scan ``tick`` over the ticks; once every trial of the batch has ended, the remaining ticks
+    skip the controller and the physics (a batch-level `lax.cond`) and log invalid rows."""
+    _, row_shape = jax.eval_shape(tick, carry, trial)
+
+    def skip(c):
+        row = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), row_shape)
+        row["valid"] = jnp.zeros_like(row["valid"])
+        row["omega_pred"] = jnp.full_like(row["omega_pred"], jnp.nan)
+        return c, row
+
+    def body(c, _):
+        return jax.lax.cond(jnp.all(c.done), skip, lambda cc: tick(cc, trial), c)
+
+    return jax.lax.scan(body, carry, None, length=ticks)
+
+
+def _last_valid(valid):
+    t = valid.shape[1]
+    return jnp.maximum(t - 1 - jnp.argmax(valid[:, ::-1], axis=1), 0)
+
+
+def _finite_or_zero(x):
+    return jnp.where(jnp.isfinite(x), x, 0.0)

@@ -1,0 +1,326 @@
+"""The parts of one MPC tick of one trial (§3.4, Figure 11): plan, leg control, physics, outcome.
+
+`make_plan` turns the measured state into the MPC's inputs (gait eq 27-28, footholds eq 26-28 and
+§3.4.3, CoM reference eq 29-33); `leg_control` is one 250 Hz leg-control step (swing, §3.4.7, and
+Jacobian-transpose stance torques, §3.4.8); `stance_wbc` swaps in the trunk controller's torques
+(eq 59); `physics_step` runs the MJX substeps of a leg step; `trial_outcome` checks goal and fall.
+Each works on one trial; `jaxsmpc.control.loop` vmaps them over the batch.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from jaxsmpc import linalg, mpc
+from jaxsmpc.control import com_reference as rf
+from jaxsmpc.control import footholds as fh
+from jaxsmpc.control import gait as gt
+from jaxsmpc.control import legs as lg
+from jaxsmpc.control import trunk as tc
+from jaxsmpc.control.config import LoopConfig
+from jaxsmpc.control.logs import Outcome
+from jaxsmpc.physics import sim
+from sims import scenes
+from sims.hyq import constants as hyq
+
+
+class Trial(NamedTuple):
+    """Per-trial inputs of the loop (leading batch axis B)."""
+
+    settings: mpc.ControllerSettings
+    speed: jax.Array  # (B,) V_f,x
+    start_phase: jax.Array  # (B,)
+    key: jax.Array  # (B, 2) PRNG keys
+    wbc: jax.Array  # (B,) bool: stance torques from the trunk controller (eq 59), else Jacobian transpose
+
+
+class Carry(NamedTuple):
+    """Closed-loop state of one trial (batched with a leading axis in the scan)."""
+
+    data: mjx.Data
+    t: jax.Array  # () time since the start command
+    liftoff: jax.Array  # (4, 3) foot centre at the latest lift-off (the swing start)
+    touched: jax.Array  # (4,) bool the foot has touched the terrain since its stance began
+    air: jax.Array  # (4,) int32 consecutive leg steps a touched foot has been out of contact
+    target: jax.Array  # (4, 3) current foothold of each leg (terrain surface)
+    plane: jax.Array  # (N, 3) terrain plane of each horizon step, filtered (plane_tau)
+    apex: jax.Array  # (4,) swing apex height of each leg
+    grf: jax.Array  # (4, 3) GRFs held between MPC ticks
+    plan: jax.Array  # (N, 4, 3) GRF plan of the latest tick whose QP converged, shifted to now
+    warm: mpc.WarmStart
+    omega_pred: jax.Array  # (3,) ω_{k|k-1}
+    ref_pred: jax.Array  # (12,) x_d[k|k-1], the reference for this tick set at the previous one
+    done: jax.Array  # () bool
+    outcome: jax.Array  # () int Outcome
+    outcome_time: jax.Array  # ()
+    x_start: jax.Array  # () CoM x at the start
+    y_start: jax.Array  # () CoM y at the start
+    key: jax.Array  # (2,)
+
+
+class Standing(NamedTuple):
+    """Arrays derived once per config (closed over by the jitted program)."""
+
+    neutral: np.ndarray  # (4, 2) standing foot positions relative to the CoM, trunk frame
+    com_offset: np.ndarray  # (3,) CoM relative to the trunk origin at the standing pose, trunk frame
+
+
+def standing_static(geom: lg.LegGeometry, mj_model) -> Standing:
+    import mujoco
+
+    d = mujoco.MjData(mj_model)
+    d.qpos[7:19] = hyq.STAND_JOINT_POSE
+    mujoco.mj_forward(mj_model, d)
+    trunk = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_BODY, hyq.TRUNK_BODY)
+    com = np.array(d.subtree_com[trunk]) - np.array(d.qpos[:3])
+    feet = np.asarray(lg.forward_kinematics(geom, jnp.asarray(hyq.STAND_JOINT_POSE.reshape(4, 3))))
+    # The neutral points are the standing feet centred on the CoM: HyQ's CoM sits ~4 cm ahead of
+    # the hips' centre, and in a trot's diagonal support the CoM must stay on the support line
+    # (no GRF has a moment about it), so footholds centred on the hips make it fall forward.
+    return Standing(neutral=feet[:, :2] - feet[:, :2].mean(axis=0, keepdims=True), com_offset=com)
+
+
+# --------------------------------------------------------------------------------------------
+# helpers (one trial)
+
+
+def _rot_z(yaw):
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    return jnp.array([[c, -s], [s, c]])
+
+
+def _apex(cfg: LoopConfig, height, p0, pf_centre):
+    """Swing apex per leg: step_height above the highest of lift-off, touchdown, terrain between."""
+    u = jnp.linspace(-0.1, 1.1, 13)
+    path = p0[:, None, :2] + (pf_centre[:, None, :2] - p0[:, None, :2]) * u[None, :, None]
+    h = height(path.reshape(-1, 2))
+    top = jnp.max(h.reshape(4, -1), axis=1) + hyq.FOOT_RADIUS
+    return jnp.maximum(jnp.maximum(p0[:, 2], pf_centre[:, 2]), top) + cfg.step_height
+
+
+def _leg_wrench_forces(qm, rot, feet_rel, stance, ddq_d):
+    """ΔF (4, 3) on the stance feet that produces the legs' wrench W_leg = M_ua q̈_d (eq 55-56);
+    qm: the full (18, 18) mass matrix."""
+    w = qm[0:6, 6:18] @ ddq_d  # free joint: force (world), torque (body frame, about the base)
+    w = jnp.concatenate([w[:3], rot @ w[3:6]])
+    cols = []
+    for i in range(4):
+        s = jnp.array([[0.0, -feet_rel[i, 2], feet_rel[i, 1]],
+                       [feet_rel[i, 2], 0.0, -feet_rel[i, 0]],
+                       [-feet_rel[i, 1], feet_rel[i, 0], 0.0]])  # fmt: skip
+        cols.append(jnp.concatenate([jnp.eye(3), s]) * stance[i])
+    g = jnp.concatenate(cols, axis=1)  # (6, 12)
+    df = g.T @ linalg.spd_solve(g @ g.T + 1e-3 * jnp.eye(6), w)
+    return df.reshape(4, 3)
+
+
+class LegCommand(NamedTuple):
+    """Torques of one 250 Hz leg-control step of one trial, before the stance mapping is chosen."""
+
+    tau: jax.Array  # (12,) swing legs: swing controller; stance legs: Jacobian-transpose mapping
+    stance: jax.Array  # (4,) bool stance torques applied: scheduled stance, foot touched down in it
+    ddq_d: jax.Array  # (12,) swing-leg joint accelerations commanded (0 for stance legs)
+    liftoff: jax.Array  # (4, 3)
+    touched: jax.Array  # (4,) bool
+    air: jax.Array  # (4,) int32
+
+
+def leg_control(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_phase) -> LegCommand:
+    """One 250 Hz leg-control step of one trial: swing and Jacobian-transpose stance torques."""
+    g = cfg.gait
+    d = carry.data
+    hold = gt.start_hold(g, start_phase) if cfg.start_hold else None
+    _, stance, s, _ = gt.schedule(g, carry.t, start_phase, hold)
+    q = d.qpos[7:19].reshape(4, 3)
+    dq = d.qvel[6:18].reshape(4, 3)
+    base = d.qpos[0:3]
+    rot = sim.quat_to_rotation(d.qpos[3:7])
+    v_base = d.qvel[0:3]
+    w = rot @ d.qvel[3:6]
+    feet = base + lg.forward_kinematics(geom, q) @ rot.T
+    jac = lg.jacobian(geom, q)
+    jac_w = jnp.einsum("ij,ljk->lik", rot, jac)
+    liftoff = jnp.where(stance[:, None], feet, carry.liftoff)
+    # stance torques only once the foot has touched the terrain in this stance; a late foot keeps
+    # descending (see LegControlParams.touchdown_speed); a foot that bounces keeps them, unless it
+    # stays off the terrain for LegControlParams.release_steps leg steps
+    contact = sim.foot_contacts(m, d)
+    air = jnp.where(stance & carry.touched & ~contact, carry.air + 1, 0)
+    kept = carry.touched if cfg.legs.release_steps == 0 else carry.touched & (air < cfg.legs.release_steps)
+    touched = stance & (kept | contact)
+    loaded = touched if cfg.legs.touchdown_speed > 0.0 else stance
+    search = stance & ~loaded
+
+    # swing: world-frame trajectory to the foothold -> trunk frame -> IK
+    centre = carry.target.at[:, 2].add(hyq.FOOT_RADIUS)
+    pos_d, vel_d, acc_d = lg.swing_trajectory(liftoff, centre, carry.apex, s, g.swing_time,
+                                                cfg.legs.swing_xy_delay)
+    pos_d = jnp.where(search[:, None], feet, pos_d)
+    vel_d = jnp.where(search[:, None], jnp.array([0.0, 0.0, -cfg.legs.touchdown_speed]), vel_d)
+    acc_d = jnp.where(search[:, None], 0.0, acc_d)
+    rel = (pos_d - base) @ rot
+    q_d, _ = lg.inverse_kinematics(geom, rel)
+    v_rel = (vel_d - v_base - jnp.cross(w, pos_d - base)) @ rot
+    a_rel = acc_d @ rot
+    j_d = lg.jacobian(geom, q_d)
+    jtj = jnp.einsum("lki,lkj->lij", j_d, j_d) + 1e-4 * jnp.eye(3)
+    dq_d = linalg.spd_solve(jtj, jnp.einsum("lki,lk->li", j_d, v_rel))
+    ddq_d = linalg.spd_solve(jtj, jnp.einsum("lki,lk->li", j_d, a_rel))
+    ddq_d = jnp.where(loaded[:, None], 0.0, ddq_d)
+
+    qm = mjx.full_m(m, d)
+    idx = 6 + jnp.arange(12).reshape(4, 3)
+    m_leg = qm[idx[:, :, None], idx[:, None, :]]  # (4, 3, 3)
+    bias = d.qfrc_bias[6:18].reshape(4, 3)
+    tau_sw = lg.swing_torque(cfg.legs, m_leg, bias, q, dq, q_d, dq_d, ddq_d)
+    grf = carry.grf
+    if cfg.leg_inertia:
+        grf = grf + _leg_wrench_forces(qm, rot, feet - base, loaded, ddq_d.reshape(-1))
+    tau_st = lg.stance_torque(cfg.legs, jac_w, grf, bias, dq)
+    tau = jnp.where(loaded[:, None], lg.limit_torque(tau_st, cfg.legs.torque_limit),
+                    jnp.clip(tau_sw, -cfg.legs.torque_limit, cfg.legs.torque_limit)).reshape(-1)
+    return LegCommand(tau, loaded, ddq_d.reshape(-1), liftoff, touched, air.astype(jnp.int32))
+
+
+def stance_wbc(cfg: LoopConfig, m, data, grf, ctl: LegCommand, wbc):
+    """Stance-leg torques from the trunk controller (eq 59) for the trials with ``wbc`` (batch).
+
+    Returns (τ (B, 12), failed (B,) bool): swing legs keep the swing controller's torques; a trial
+    whose trunk QP failed keeps the Jacobian-transpose torques (`jaxsmpc.control.trunk.solve`'s fallback)
+    and is flagged. Trials without ``wbc`` are returned unchanged (flag False).
+    """
+    out = tc.solve_batch(cfg.trunk, m, data, grf, ctl.stance, ctl.ddq_d, leg_wrench=cfg.leg_inertia)
+    use = wbc[:, None] & jnp.repeat(ctl.stance, 3, axis=1)
+    return jnp.where(use, out.tau, ctl.tau), wbc & out.fallback
+
+
+def physics_step(cfg: LoopConfig, m, carry: Carry, tau, ctl: LegCommand) -> tuple[Carry, jax.Array]:
+    """The physics substeps of one leg-control step of one trial under torques ``tau`` (12,); the
+    step's per-leg state (lift-off points, touchdown latch) comes from ``ctl``. Also returns (5,)
+    bool: the trunk / each shin penetrated the terrain at the start of some substep
+    (`sim.non_foot_contacts`; the capsules do not collide, so a touch is caught where it happens)."""
+
+    def physics(state, _):
+        dd, hit = state
+        dd = sim.step(m, dd, tau)  # its derived poses are those at the substep's start
+        return (dd, hit | sim.non_foot_contacts(m, dd)), None
+
+    hit0 = jnp.zeros(len(hyq.NON_FOOT_GEOMS), bool)
+    (d, hit), _ = jax.lax.scan(physics, (carry.data, hit0), None, length=cfg.physics_substeps)
+    carry = carry._replace(data=d, t=carry.t + 1.0 / cfg.leg_rate, liftoff=ctl.liftoff, touched=ctl.touched, air=ctl.air)
+    return carry, hit
+
+
+class Plan(NamedTuple):
+    x0: jax.Array
+    x_ref: jax.Array
+    theta_ref: jax.Array
+    contact: jax.Array
+    feet: jax.Array
+    target: jax.Array
+    apex: jax.Array
+    theta: jax.Array
+    omega: jax.Array
+    pos: jax.Array
+    vel: jax.Array
+    key: jax.Array
+    plane: jax.Array
+
+
+def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry, speed, start_phase):
+    """State → gait → footholds → reference → MPC inputs, for one trial at an MPC tick."""
+    g, p = cfg.gait, cfg.mpc
+    n, ts = p.horizon, p.ts
+    height_normal = functools.partial(scenes.terrain_height_normal, terrain)
+    height = functools.partial(scenes.terrain_height, terrain)
+    # the shin check's highest terrain within the shin's radius: one query on the grown boxes
+    shin_top = functools.partial(scenes.terrain_height, scenes.dilate(terrain, cfg.footholds.shin_radius))
+    obs = sim.observe(m, carry.data)
+    key, k1, k2, k3, k4 = jax.random.split(carry.key, 5)
+    dt = obs.com_pos.dtype
+    theta = obs.theta + cfg.noise_theta * jax.random.normal(k1, (3,), dt)
+    omega = obs.omega + cfg.noise_omega * jax.random.normal(k2, (3,), dt)
+    pos = obs.com_pos + cfg.noise_pos * jax.random.normal(k3, (3,), dt)
+    vel = obs.com_vel + cfg.noise_vel * jax.random.normal(k4, (3,), dt)
+    yaw = theta[2]
+    # footholds: velocity of the CoM as a point of the rigid trunk (the swing legs' momentum, up to
+    # 0.3 m/s of the whole-body CoM velocity in a swing, left out; measurement noise kept)
+    vel_fh = vel
+    if cfg.foothold_rigid_velocity:
+        vel_fh = obs.base_vel + jnp.cross(obs.omega, obs.com_pos - obs.base_pos) + (vel - obs.com_vel)
+    x0 = jnp.concatenate([theta, pos, omega, vel])
+
+    hold = gt.start_hold(g, start_phase) if cfg.start_hold else None
+    _, stance, s, dt_td = gt.schedule(g, carry.t, start_phase, hold)  # dt_td: time to the next touchdown
+    contact = gt.contact_sequence(g, carry.t, start_phase, n, ts, whole_interval=True, hold=hold)  # (N, 4)
+
+    # footholds (eq 26-28) around the neutral points under the hips, horizontal frame
+    if cfg.speed_ramp > 0.0:  # the commanded speed rises linearly from 0 over speed_ramp seconds
+        speed = speed * jnp.clip(carry.t / cfg.speed_ramp, 0.0, 1.0)
+    v_cmd = jnp.stack([speed, jnp.zeros_like(speed)])
+    rz = _rot_z(yaw)
+    neutral = pos[None, :2] + jnp.asarray(static.neutral) @ rz.T
+    nominal = fh.nominal_footholds(neutral, vel_fh[:2], v_cmd, dt_td, g.stance_time, cfg.footholds.raibert_gain)
+    hip_xy = obs.base_pos[None, :2] + jnp.asarray(hyq.HIP_POSITIONS)[:, :2] @ rz.T + dt_td[:, None] * v_cmd[None]
+    ground_td = height(nominal)
+    hip_z = ground_td + cfg.com_height + (obs.base_pos[2] - obs.com_pos[2])
+    hip = jnp.concatenate([hip_xy, hip_z[:, None]], axis=1)
+    hip_liftoff = hip.at[:, :2].add(g.stance_time * v_cmd[None])  # the hip half a step past the foot
+    previous, same_touchdown = None, None
+    fp = cfg.footholds
+    if fp.keep_previous or fp.w_hold > 0.0 or fp.w_switch > 0.0:  # the previous tick's foothold for
+        # the same touchdown: a candidate of its own, and hysteresis towards it
+        _, _, _, dt_td_prev = gt.schedule(g, carry.t - ts, start_phase, hold)
+        previous = carry.target
+        same_touchdown = (carry.t > 0.5 * ts) & (jnp.abs(dt_td_prev - ts - dt_td) < 0.25 * ts)
+    new_target = fh.adapt_footholds(cfg.footholds, height_normal, nominal, hip,
+                                    heading=jnp.stack([jnp.cos(yaw), jnp.sin(yaw)]), hip_liftoff=hip_liftoff,
+                                    previous=previous, hold=same_touchdown, height_within=shin_top)
+    keep = (~stance) & (s > cfg.foothold_freeze)
+    target = jnp.where(keep[:, None], carry.target, new_target)
+
+    # foot positions over the horizon: the planted foot until the next touchdown, then the foothold
+    contact_pt = obs.feet.at[:, 2].add(-hyq.FOOT_RADIUS)
+    tk = ts * jnp.arange(n)
+    landed = tk[:, None] >= dt_td[None, :] - 1e-9  # (N, 4)
+    feet_world = jnp.where(landed[..., None], target[None], contact_pt[None])
+    plane_pts = jnp.where((landed | ~stance[None, :])[..., None], target[None], contact_pt[None])
+
+    lat = carry.y_start if cfg.lateral_anchor else None
+    plane = rf.filter_plane(carry.plane, rf.fit_plane(plane_pts), ts, cfg.plane_tau)  # (N, 3)
+    x_ref, _ = rf.com_reference(pos, yaw, v_cmd, jnp.zeros_like(speed), plane_pts, cfg.com_height, n, ts,
+                                lateral_anchor=lat, plane=plane)
+    theta_ref = jnp.concatenate([theta[None], x_ref[:-1, 0:3]], axis=0)  # linearisation at steps 0..N-1
+    if cfg.arms_on_anchor or not cfg.lateral_anchor:
+        x_arm = x_ref
+    else:
+        x_arm, _ = rf.com_reference(pos, yaw, v_cmd, jnp.zeros_like(speed), plane_pts, cfg.com_height, n, ts,
+                                    plane=plane)
+    com_k = jnp.concatenate([pos[None], x_arm[:-1, 3:6]], axis=0)
+    feet_rel = feet_world - com_k[:, None, :]
+
+    p0 = jnp.where(stance[:, None], obs.feet, carry.liftoff)
+    apex = _apex(cfg, height, p0, target.at[:, 2].add(hyq.FOOT_RADIUS))
+    apex = jnp.where(keep, carry.apex, apex)
+    return Plan(x0, x_ref, theta_ref, contact, feet_rel, target, apex, obs.theta, obs.omega, obs.com_pos,
+                 obs.com_vel, key, plane)
+
+
+def trial_outcome(cfg: LoopConfig, terrain, goal_x, carry: Carry, nonfoot):
+    """(finished, outcome) of one trial after a tick, from the ground-truth state."""
+    d = carry.data
+    finite = sim.is_finite(d)
+    base = d.qpos[0:3]
+    theta = sim.base_euler(d)
+    h, _ = scenes.terrain_height_normal(terrain, base[:2])
+    fell = (base[2] - h < cfg.fall_height) | (jnp.abs(theta[0]) > cfg.fall_angle) | (jnp.abs(theta[1]) > cfg.fall_angle)
+    fell = fell | nonfoot
+    goal = base[0] >= goal_x
+    out = jnp.where(~finite, Outcome.NON_FINITE, jnp.where(fell, Outcome.FALL, jnp.where(goal, Outcome.GOAL, Outcome.TIMEOUT)))
+    return (~finite) | fell | goal, out.astype(jnp.int32)

@@ -1,0 +1,295 @@
+"""The per-trial settings a study may vary: one schema that every part of the evaluator reads.
+
+`TRIAL_SETTINGS` names each setting with its kind, allowed values or range, default, unit and a
+one-line doc. It drives the study-file validation (`validate_setting`), ``jaxsmpc sweep --check``,
+the parquet columns of a trial row (`setting_columns`), the report's axis labels (`label`), the
+settings table of ``sweeps/README.md`` (`markdown_table`) and the check of named columns before a
+batch runs (`trial_inputs`). Every setting is array data with a leading batch axis, so one compiled
+program serves a whole grid; ``course`` selects the scene (static), so batches are grouped by it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jaxsmpc import mpc
+from jaxsmpc.mpc.settings import OMEGA_MAX_EQ83, R_L_EQ86, SIGMA_W_EQ89
+from jaxsmpc.control.batch import make_trial, run_batch, with_trunk_controller
+from jaxsmpc.control.config import LoopConfig
+from jaxsmpc.control.trunk import STANCE_MAPPINGS
+from jaxsmpc.presets import PRESETS
+from jaxsmpc.validation import is_finite_number
+from sims import scenes
+
+SEED_MAX = 2**31 - 1  # seeds are stored as int32 in a batch and become uint32 PRNG keys
+
+
+class StudyError(ValueError):
+    """A study, or a setting in it, that cannot be run; the message names the key and what is allowed."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Setting:
+    """One per-trial setting. kind: 'choice' (one of ``choices``), 'number', 'integer', 'vector'
+    (``size`` numbers, each in the range); lo/hi: the range (open where ``lo_open``/``hi_open``);
+    ``special``: strings allowed besides the kind's values (e.g. "spread")."""
+
+    name: str
+    kind: str
+    default: Any
+    doc: str
+    unit: str = ""
+    choices: tuple[str, ...] = ()
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    size: int = 0
+    special: tuple[str, ...] = ()
+
+    def rule(self, horizon: int | None = None) -> str:
+        """The allowed values, as an error message and the docs say them."""
+        if self.kind == "choice":
+            return "one of " + ", ".join(self.choices)
+        hi = horizon if self.name == "truncation" and horizon else self.hi
+        what = {"number": "a number", "integer": "an integer", "vector": f"a list of {self.size} numbers, each"}[self.kind]
+        lo_b, hi_b = ("(" if self.lo_open else "["), (")" if self.hi_open or hi is None else "]")
+        rng = f" in {lo_b}{'-inf' if self.lo is None else _g(self.lo)}, {'inf' if hi is None else _g(hi)}{hi_b}"
+        extra = "".join(f" or {s!r}" for s in self.special)
+        return what + rng + (f" {self.unit}" if self.unit else "") + extra
+
+    def check(self, where: str, v: Any, horizon: int | None = None) -> Any:
+        """``v`` normalised (float / int / tuple / str), or StudyError naming ``where`` and the rule."""
+        if isinstance(v, str) and v in self.special:
+            return v
+        if self.kind == "choice":
+            if not isinstance(v, str) or v not in self.choices:
+                raise StudyError(f"{where}: {v!r} is not one of {', '.join(self.choices)}")
+            return v
+        if self.kind == "vector":
+            if not isinstance(v, (list, tuple)) or len(v) != self.size:
+                raise StudyError(f"{where}: expected a list of {self.size} numbers, got {v!r}")
+            return tuple(self._scalar(f"{where}[{i}]", x, horizon) for i, x in enumerate(v))
+        return self._scalar(where, v, horizon)
+
+    def _scalar(self, where: str, v: Any, horizon: int | None):
+        hi = horizon if self.name == "truncation" and horizon else self.hi
+        kind = "an integer" if self.kind == "integer" else "a number"
+        lo_b, hi_b = ("(" if self.lo_open else "["), (")" if self.hi_open or hi is None else "]")
+        rng = f" in {lo_b}{'-inf' if self.lo is None else _g(self.lo)}, {'inf' if hi is None else _g(hi)}{hi_b}"
+        alt = "".join(f" or {s!r}" for s in self.special)
+        if not is_finite_number(v) or (self.kind == "integer" and not isinstance(v, int)):
+            raise StudyError(f"{where}: expected {kind}{rng}{alt}, got {v!r}")
+        if (self.lo is not None and (v < self.lo or (self.lo_open and v == self.lo))) or (
+                hi is not None and (v > hi or (self.hi_open and v == hi))):
+            raise StudyError(f"{where}: {v!r} out of range, allowed {kind}{rng}{alt}")
+        return int(v) if self.kind == "integer" else float(v)
+
+    def check_column(self, a: np.ndarray, horizon: int | None = None) -> None:
+        """Check a (B,) or (B, size) column of values: ValueError naming the setting and the rule."""
+        if self.kind == "choice":
+            names = {x.decode() if isinstance(x, bytes) else str(x) for x in np.asarray(a, dtype=object).ravel()}
+            if not names <= set(self.choices):
+                raise ValueError(f"{self.name}: {sorted(names - set(self.choices))} not allowed; "
+                                 f"expected {self.rule()}")  # fmt: skip
+            return
+        a = np.asarray(a)
+        ok = np.issubdtype(a.dtype, np.integer) if self.kind == "integer" else (
+            np.issubdtype(a.dtype, np.number) and not np.issubdtype(a.dtype, np.complexfloating))
+        if ok:
+            x = a.astype(np.float64)
+            hi = horizon if self.name == "truncation" and horizon else self.hi
+            ok = bool(np.all(np.isfinite(x)))
+            ok &= self.lo is None or bool(np.all(x > self.lo if self.lo_open else x >= self.lo))
+            ok &= hi is None or bool(np.all(x < hi if self.hi_open else x <= hi))
+        if not ok:
+            raise ValueError(f"{self.name} = {a.tolist()} is out of range: must be {self.rule(horizon)}")
+
+    @property
+    def label(self) -> str:
+        """Axis label of a plot over this setting: name [unit]."""
+        return f"{self.name} [{self.unit}]" if self.unit else self.name
+
+
+def _g(x: float) -> str:
+    return f"{x:g}"
+
+
+TRIAL_SETTINGS: dict[str, Setting] = {s.name: s for s in (
+    Setting("preset", "choice", "MPC", "controller (thesis §5.2)", choices=tuple(PRESETS)),
+    Setting("sigma_w", "vector", SIGMA_W_EQ89, "Σw, per-axis variance of the ω noise (eq 89), or "
+            "\"file:PATH\" of a noise estimate", "rad²/s²", lo=0.0, size=3),
+    Setting("sigma_w_scale", "number", 1.0, "multiplies sigma_w", lo=0.0),
+    Setting("p", "number", 0.01, "chance-constraint violation probability (eq 79)", lo=0.0, hi=1.0, lo_open=True,
+            hi_open=True),
+    Setting("R_L", "number", R_L_EQ86, "weight of L̇ in the cost of the -L presets (eq 75, 86)", lo=0.0),
+    Setting("tightening", "choice", "gaussian", "quantile factor: gaussian (eq 20) or chebyshev (eq 21)",
+            choices=tuple(t.name.lower() for t in mpc.Tightening)),
+    Setting("truncation", "integer", 4, "tightening held after this prediction step (eq 91); the horizon = none",
+            lo=1, hi=12),
+    Setting("infeasible", "choice", "truncate", "what to do when the tightened QP is infeasible (§4.3.1)",
+            choices=tuple(m.name.lower() for m in mpc.Infeasible)),
+    Setting("omega_max", "vector", OMEGA_MAX_EQ83, "[ω_x, ω_y] bounds (eq 83-84)", "rad/s", lo=0.0,
+            lo_open=True, size=2),
+    Setting("speed", "number", 0.15, "forward speed command V_f,x (Table 1)", "m/s", lo=0.0, hi=0.5),
+    Setting("start_phase", "number", 0.0, "gait phase at the start command; \"spread\": trial i of N starts at i/N",
+            lo=0.0, hi=1.0, hi_open=True, special=("spread",)),
+    Setting("seed", "integer", 0, "base seed; trial i gets seed + i", lo=0, hi=SEED_MAX),
+    Setting("course", "choice", "pallets", "scene (static: trials are batched per course)",
+            choices=tuple(scenes.COURSES)),
+    Setting("stance_mapping", "choice", "jt", "stance torques: jt (Jacobian transpose of the MPC's GRFs, §3.4.8) "
+            "or wbc (the trunk controller's whole-body QP, eq 59, §3.4.9)", choices=STANCE_MAPPINGS),
+)}  # fmt: skip
+
+
+def validate_setting(key: str, value: Any, where: str | None = None, horizon: int | None = None) -> Any:
+    """Check one trial-setting value; returns it normalised (tuples for vectors, floats / ints).
+    ``sigma_w = "file:PATH"`` is read from a noise estimate (`jaxsmpc estimate-noise`)."""
+    where = where or key
+    if key not in TRIAL_SETTINGS:
+        raise StudyError(f"{where}: unknown setting {key!r}; allowed: {', '.join(TRIAL_SETTINGS)}")
+    if key == "sigma_w" and isinstance(value, str):
+        value = _sigma_w_file(where, value)
+    return TRIAL_SETTINGS[key].check(where, value, horizon)
+
+
+def _sigma_w_file(where: str, v: str):
+    from jaxsmpc.evaluator import results
+
+    if not v.startswith("file:"):
+        raise StudyError(f"{where}: expected 3 variances [x, y, z] or \"file:PATH\", got {v!r}")
+    path = Path(v[5:])
+    if not path.is_file():
+        raise StudyError(f"{where}: noise estimate {str(path)!r} not found (written by jaxsmpc estimate-noise)")
+    try:
+        return results.read_noise_estimate(path)["sigma_w"]
+    except ValueError as e:
+        raise StudyError(f"{where}: {e}") from None
+
+
+def defaults() -> dict[str, Any]:
+    """Every setting at its default, normalised."""
+    return {k: s.check(f"default {k}", s.default) for k, s in TRIAL_SETTINGS.items()}
+
+
+def setting_columns(s: Mapping[str, Any]) -> dict[str, Any]:
+    """The parquet columns of one trial's settings: vectors split into ``_x/_y/_z`` columns, plus
+    the effective ``sigma_w_eff_*`` = sigma_w · sigma_w_scale."""
+    cols: dict[str, Any] = {}
+    for k in TRIAL_SETTINGS:
+        v = s[k]
+        if isinstance(v, tuple):
+            for ax, x in zip("xyz", v):
+                cols[f"{k}_{ax}"] = x
+        else:
+            cols[k] = v
+    for ax, x in zip("xyz", s["sigma_w"]):
+        cols[f"sigma_w_eff_{ax}"] = x * s["sigma_w_scale"]
+    return cols
+
+
+def label(column: str) -> str:
+    """Axis label of a setting's parquet column (``sigma_w_eff_x`` → ``sigma_w_eff_x [rad²/s²]``)."""
+    base = column.removeprefix("sigma_w_eff_").removesuffix("_x").removesuffix("_y").removesuffix("_z")
+    if column.startswith("sigma_w_eff_"):
+        base = "sigma_w"
+    s = TRIAL_SETTINGS.get(column) or TRIAL_SETTINGS.get(base)
+    return f"{column} [{s.unit}]" if s is not None and s.unit else column
+
+
+def markdown_table() -> str:
+    """The settings table of ``sweeps/README.md`` (a test keeps the two equal)."""
+    lines = ["| key | values | default | meaning |", "| --- | --- | --- | --- |"]
+    for s in TRIAL_SETTINGS.values():
+        d = s.default if not isinstance(s.default, tuple) else list(s.default)
+        lines.append(f"| `{s.name}` | {s.rule()} | `{d}` | {s.doc} |")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------------
+# named columns -> the loop's inputs
+
+
+def settings_from_columns(columns: Mapping[str, Any], *, horizon: int = 12) -> mpc.ControllerSettings:
+    """Batched `jaxsmpc.mpc.ControllerSettings` from columns named as in `TRIAL_SETTINGS`.
+
+    Columns have a leading batch axis (numpy arrays, or lists of strings): preset (B,), sigma_w (B, 3),
+    sigma_w_scale (B,), p (B,), R_L (B,) (applies to the -L presets only), tightening (B,),
+    truncation (B,), infeasible (B,), omega_max (B, 2). Missing columns take their defaults;
+    columns that do not concern the MPC are ignored; unknown names raise."""
+    unknown = set(columns) - set(TRIAL_SETTINGS)
+    if unknown:
+        raise ValueError(f"settings: unknown column(s) {sorted(unknown)}; known: {sorted(TRIAL_SETTINGS)}")
+    if "preset" not in columns:
+        raise ValueError("settings: the 'preset' column is required (it sets the batch size)")
+    if np.ndim(columns["preset"]) != 1:
+        raise ValueError(f"preset: expected a 1-D column (B,), got shape {np.shape(columns['preset'])}")
+    names = [n.decode() if isinstance(n, bytes) else str(n) for n in np.asarray(columns["preset"], dtype=object).ravel()]
+    TRIAL_SETTINGS["preset"].check_column(np.asarray(names, dtype=object))
+    b = len(names)
+
+    def col(name, tail=()):
+        a = np.asarray(columns[name]) if name in columns else np.broadcast_to(
+            np.asarray(TRIAL_SETTINGS[name].default), (b, *tail))
+        if a.shape[:1] != (b,) or a.shape[1:] != tail:
+            raise ValueError(f"{name}: expected shape {(b, *tail)}, got {a.shape}")
+        return a
+
+    sw = col("sigma_w", (3,)).astype(np.float64)
+    scale = col("sigma_w_scale").astype(np.float64)
+    TRIAL_SETTINGS["sigma_w_scale"].check_column(scale)
+    om = col("omega_max", (2,)).astype(np.float64)
+    flags = np.array([PRESETS[n] for n in names], dtype=bool).reshape(b, 3)
+    r_l = np.where(flags[:, 2], col("R_L").astype(np.float64), 0.0)
+    return mpc.make_settings(
+        omega_bounds=flags[:, 0], chance=flags[:, 1], R_L=r_l, omega_hi=om, omega_lo=-om,
+        sigma_w=sw * scale[:, None], p=col("p"), tightening=col("tightening"),
+        truncation=col("truncation"), infeasible=col("infeasible"), horizon=horizon,
+    )  # fmt: skip
+
+
+def trial_inputs(config: LoopConfig, columns: Mapping[str, Any]):
+    """Check the named per-trial columns against `TRIAL_SETTINGS` and build the loop's inputs:
+    (``config`` with the trunk controller compiled in if a trial asks for it, Trial, reset keys)."""
+    if "preset" not in columns:
+        raise ValueError("settings: the 'preset' column is required (it sets the batch size)")
+    unknown = set(columns) - set(TRIAL_SETTINGS)
+    if unknown:
+        raise ValueError(f"settings: unknown column(s) {sorted(unknown)}; known: {sorted(TRIAL_SETTINGS)}")
+    b = len(np.asarray(columns["preset"], dtype=object).ravel())
+
+    def col(name, dtype=np.float64):
+        a = np.asarray(columns[name]) if name in columns else np.full(b, TRIAL_SETTINGS[name].default)
+        if a.shape != (b,):
+            raise ValueError(f"{name}: expected shape ({b},), got {a.shape}")
+        TRIAL_SETTINGS[name].check_column(a)
+        return a.astype(dtype) if dtype is not None else a
+
+    course = col("course", None)
+    if np.any(course != config.course):
+        raise ValueError(f"course: every trial of a batch must use the config's course {config.course!r}, "
+                         f"got {sorted(set(map(str, course)))}")  # fmt: skip
+    speed, phase, seed = col("speed"), col("start_phase"), col("seed", None)
+    wbc = np.asarray([str(x) == "wbc" for x in col("stance_mapping", None)], bool)
+    config = with_trunk_controller(config, wbc)
+    mpc_cols = {k: v for k, v in columns.items() if k not in ("speed", "start_phase", "seed", "course", "stance_mapping")}
+    ctrl = settings_from_columns(mpc_cols, horizon=config.mpc.horizon)
+    trial, keys = make_trial(ctrl, speed, phase, seed, wbc)
+    return config, trial, keys
+
+
+def run_trials(config: LoopConfig, columns: Mapping[str, Any], *, diagnostics: bool = False, start_xy=None,
+               mesh=None):
+    """Run a batch of closed-loop trials on ``config.course``, one entry of each column per trial.
+
+    columns: named as in `TRIAL_SETTINGS` (leading batch axis B; missing ones take their defaults;
+    'preset' is required). Returns a `TickLog` (B, T), or ``(TickLog, Diagnostics)`` with
+    ``diagnostics``; ``start_xy`` and ``mesh`` as `jaxsmpc.control.batch.run_batch`."""
+    config, trial, keys = trial_inputs(config, columns)
+    return run_batch(config, trial, keys, start_xy=start_xy, diagnostics=diagnostics, mesh=mesh)
+

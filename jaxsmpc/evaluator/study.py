@@ -1,0 +1,280 @@
+"""Study files: a TOML file → a validated `Study` → its trials cut into chunks.
+
+A study file (format in ``sweeps/README.md``) names a grid and/or a list of cases over the trial
+settings of `jaxsmpc.evaluator.schema.TRIAL_SETTINGS`, a number of seeded trials per setting, and
+static loop options ([loop], fields of `jaxsmpc.control.LoopConfig`). `load_study` validates the
+whole file before anything is computed. Chunks are defined by the study and the batch size only
+(not by the devices, the shard or what is already on disk) and are named
+``part-<index>-<hash of its rows>``, so a resumed or sharded sweep finds exactly its own chunks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import re
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jaxsmpc.control import LoopConfig
+from jaxsmpc.evaluator import results
+from jaxsmpc.evaluator.schema import TRIAL_SETTINGS, StudyError, defaults, validate_setting
+
+STUDY_KEYS = {
+    "name": "study name, also the default output folder results/<name>/ (letters, digits, _ . -)",
+    "description": "free text",
+    "trials": "seeded trials per setting, integer >= 1",
+    "batch_size": "trials per batch (chunk), integer >= 1",
+    "store_traces": "store per-tick traces of the first trial of each setting, true/false",
+}
+SECTIONS = {
+    "study": "study options: " + ", ".join(STUDY_KEYS),
+    "loop": "static closed-loop options (fields of jaxsmpc.control.LoopConfig)",
+    "fixed": "trial settings held fixed for the whole study",
+    "grid": "trial settings swept as a cartesian product: key = [values]",
+    "cases": "array of tables [[cases]], each a set of trial settings; combined with the grid",
+}
+_NAME_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
+
+
+def count_option(where: str, v: Any, hi: int = 10**6) -> int:
+    """An integer option in [1, hi] (trials, batch size), or StudyError naming ``where``."""
+    if not isinstance(v, int) or isinstance(v, bool):
+        raise StudyError(f"{where}: expected an integer in [1, {hi}], got {v!r}")
+    if not 1 <= v <= hi:
+        raise StudyError(f"{where}: {v!r} out of range, allowed an integer in [1, {hi}]")
+    return v
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    """A validated study. ``settings`` holds one fully resolved dict per grid point/case."""
+
+    name: str
+    description: str
+    trials: int
+    batch_size: int
+    store_traces: bool
+    loop: Mapping[str, Any]
+    settings: tuple[Mapping[str, Any], ...]
+    swept: tuple[str, ...]  # setting keys that take more than one value
+    source: str = ""
+
+    @property
+    def n_trials(self) -> int:
+        return self.trials * len(self.settings)
+
+    def resolved(self) -> dict:
+        """JSON-able resolved form (written to config.json); its hash is the study's fingerprint."""
+        return {
+            "name": self.name,
+            "description": self.description,
+            "trials": self.trials,
+            "batch_size": self.batch_size,
+            "store_traces": self.store_traces,
+            "loop": dict(self.loop),
+            "swept": list(self.swept),
+            "settings": [{k: _jsonable(v) for k, v in s.items()} for s in self.settings],
+        }
+
+    def fingerprint(self) -> str:
+        return _hash(self.resolved())
+
+
+def _jsonable(v: Any) -> Any:
+    return list(v) if isinstance(v, tuple) else v
+
+
+def _hash(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def parse_study(doc: Mapping[str, Any], *, default_name: str = "study", source: str = "") -> Study:
+    """Validate a parsed sweep file and expand its grid/cases into resolved settings."""
+    for sec in doc:
+        if sec not in SECTIONS:
+            raise StudyError(f"unknown section [{sec}]; allowed: " + "; ".join(f"[{k}] {v}" for k, v in SECTIONS.items()))
+    st = doc.get("study", {})
+    if not isinstance(st, dict):
+        raise StudyError("[study] must be a table")
+    for k in st:
+        if k not in STUDY_KEYS:
+            raise StudyError(f"study.{k}: unknown key; allowed: " + "; ".join(f"{a} ({b})" for a, b in STUDY_KEYS.items()))
+    name = st.get("name", default_name)
+    if not isinstance(name, str) or not _NAME_RE.match(name):
+        raise StudyError(f"study.name: {name!r} must be letters, digits, '_', '.', '-'")
+    description = st.get("description", "")
+    if not isinstance(description, str):
+        raise StudyError("study.description: expected a string")
+    trials = count_option("study.trials", st.get("trials", 1))
+    batch_size = count_option("study.batch_size", st.get("batch_size", 32))
+    store_traces = st.get("store_traces", True)
+    if not isinstance(store_traces, bool):
+        raise StudyError(f"study.store_traces: expected true or false, got {store_traces!r}")
+
+    loop = doc.get("loop", {})
+    if not isinstance(loop, dict):
+        raise StudyError("[loop] must be a table")
+    horizon = loop_config(loop, "flat").mpc.horizon  # validates [loop] before any compute
+
+    base = defaults()
+    fixed = doc.get("fixed", {})
+    if not isinstance(fixed, dict):
+        raise StudyError("[fixed] must be a table of settings")
+    for k, v in fixed.items():
+        base[k] = validate_setting(k, v, f"fixed.{k}", horizon)
+
+    grid = doc.get("grid", {})
+    if not isinstance(grid, dict):
+        raise StudyError("[grid] must be a table of key = [values]")
+    axes: list[tuple[str, list]] = []
+    for k, vals in grid.items():
+        if k in fixed:
+            raise StudyError(f"grid.{k}: also set in [fixed]; set it in one place")
+        if not isinstance(vals, list) or not vals:
+            raise StudyError(f"grid.{k}: expected a non-empty list of values, got {vals!r} (single values go in [fixed])")
+        norm = [validate_setting(k, v, f"grid.{k}[{i}]", horizon) for i, v in enumerate(vals)]
+        if len(set(norm)) != len(norm):
+            raise StudyError(f"grid.{k}: duplicated values in {vals!r}")
+        axes.append((k, norm))
+
+    cases = doc.get("cases", [{}])
+    if not isinstance(cases, list) or not all(isinstance(c, dict) for c in cases) or not cases:
+        raise StudyError("cases: expected an array of tables [[cases]]")
+    norm_cases = []
+    for i, c in enumerate(cases):
+        nc = {}
+        for k, v in c.items():
+            if k in grid or k in fixed:
+                where = "swept in [grid]" if k in grid else "set in [fixed]"
+                raise StudyError(f"cases[{i}].{k}: also {where}; set it in one place")
+            nc[k] = validate_setting(k, v, f"cases[{i}].{k}", horizon)
+        norm_cases.append(nc)
+
+    settings = []
+    for c in norm_cases:
+        for combo in itertools.product(*(vals for _, vals in axes)):
+            s = dict(base)
+            s.update(c)
+            s.update({k: v for (k, _), v in zip(axes, combo, strict=True)})
+            settings.append(s)
+    keys = [json.dumps({k: _jsonable(v) for k, v in s.items()}, sort_keys=True) for s in settings]
+    if len(set(keys)) != len(keys):
+        raise StudyError("cases/grid: some settings occur twice; every case × grid point must differ")
+    swept = tuple(k for k in TRIAL_SETTINGS if len({json.dumps(_jsonable(s[k])) for s in settings}) > 1)
+    return Study(name, description, trials, batch_size, store_traces, dict(loop), tuple(settings), swept, source)
+
+
+def load_study(path: str | Path) -> Study:
+    """Read and validate a sweep file. Raises `StudyError` naming the bad key before any compute."""
+    path = Path(path)
+    if not path.is_file():
+        raise StudyError(f"{path}: no such sweep file")
+    try:
+        doc, text = results.read_toml(path)
+    except ValueError as e:
+        raise StudyError(str(e)) from None
+    try:
+        return parse_study(doc, default_name=path.stem, source=text)
+    except StudyError as e:
+        raise StudyError(f"{path}: {e}") from None
+
+
+@dataclasses.dataclass(frozen=True)
+class Chunk:
+    index: int
+    course: str
+    trials: tuple[tuple[int, int], ...]  # (setting_id, trial)
+    name: str
+    stance_mapping: str = "jt"
+
+    @property
+    def group(self) -> tuple[str, str]:
+        """Chunks of one group share a compiled closed loop."""
+        return self.course, self.stance_mapping
+
+
+def trial_settings(study: Study, setting_id: int, trial: int) -> dict[str, Any]:
+    """Settings of one trial: the setting's values, seed = base seed + trial, spread start phase."""
+    s = dict(study.settings[setting_id])
+    s["seed"] = int(s["seed"]) + trial
+    if s["start_phase"] == "spread":
+        s["start_phase"] = trial / study.trials
+    return s
+
+
+def plan_chunks(study: Study, batch_size: int | None = None) -> list[Chunk]:
+    """The study's chunks: trials grouped by course and stance mapping (in order of appearance),
+    then cut by batch size. The stance mapping is array data in the closed loop, but a batch with
+    one 'wbc' trial runs the trunk QP (eq 59) for all of its trials; a group per mapping keeps
+    the 'jt' batches free of it."""
+    bs = batch_size or study.batch_size
+    group = [(s["course"], s.get("stance_mapping", "jt")) for s in study.settings]
+    chunks: list[Chunk] = []
+    for course, mapping in dict.fromkeys(group):
+        ids = [(i, t) for i, g in enumerate(group) if g == (course, mapping) for t in range(study.trials)]
+        for j in range(0, len(ids), bs):
+            part = tuple(ids[j : j + bs])
+            h = _hash(
+                {
+                    "loop": dict(study.loop),
+                    "rows": [{k: _jsonable(v) for k, v in trial_settings(study, i, t).items()} for i, t in part],
+                    "ids": part,
+                }
+            )
+            k = len(chunks)
+            chunks.append(Chunk(k, course, part, f"part-{k:05d}-{h}", mapping))
+    return chunks
+
+
+def settings_batch(study: Study, chunk: Chunk, pad_to: int) -> dict[str, np.ndarray]:
+    """Settings arrays of a chunk (leading axis = pad_to); padding repeats the chunk's last trial."""
+    rows = [trial_settings(study, i, t) for i, t in chunk.trials]
+    rows += [rows[-1]] * (pad_to - len(rows))
+    out = {}
+    for k in TRIAL_SETTINGS:
+        vals = [r[k] for r in rows]
+        v0 = vals[0]
+        if isinstance(v0, str):
+            out[k] = np.array(vals)
+        elif isinstance(v0, bool):
+            out[k] = np.array(vals, bool)
+        elif isinstance(v0, int):
+            out[k] = np.array(vals, np.int32)
+        else:
+            out[k] = np.array(vals, np.float64)
+    return out
+
+
+def _with_overrides(default: Any, where: str, over: Mapping[str, Any]) -> Any:
+    """`dataclasses.replace` of a frozen config, recursing into nested dataclass fields (TOML subtables)."""
+    names = {f.name: f for f in dataclasses.fields(default)}
+    kw = {}
+    for k, v in over.items():
+        if k not in names:
+            raise StudyError(f"{where}.{k}: unknown option; allowed: {', '.join(sorted(names))}")
+        cur = getattr(default, k)
+        if isinstance(v, dict):
+            if not dataclasses.is_dataclass(cur):
+                raise StudyError(f"{where}.{k}: expected a value, got a table")
+            v = _with_overrides(cur, f"{where}.{k}", v)
+        elif isinstance(v, list):
+            v = tuple(v)
+        kw[k] = v
+    try:
+        return dataclasses.replace(default, **kw)
+    except (TypeError, ValueError) as e:
+        raise StudyError(f"{where}: {e}") from None
+
+
+def loop_config(loop: Mapping[str, Any], course: str) -> Any:
+    """The `jaxsmpc.control.LoopConfig` of a study's [loop] table for one course (validated)."""
+
+    if "course" in loop:
+        raise StudyError("loop.course: the course is a trial setting; set it in [fixed] or [grid]")
+    return _with_overrides(LoopConfig(course=course), "loop", loop)

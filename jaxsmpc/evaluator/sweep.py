@@ -1,0 +1,234 @@
+"""Sweeps: a validated `Study` (`jaxsmpc.evaluator.study`) → batched closed-loop runs → parquet rows.
+
+`run_study` expands a study into
+trials, groups them by course (the one static setting) and stance mapping (a batch with any 'wbc'
+trial runs the trunk QP for all of its trials), cuts each group into chunks of
+``batch_size`` trials, pads every chunk to the same batch size (one compile serves all chunks),
+places the batch on all local JAX devices along the batch axis when there are several, runs it,
+reduces the tick log to per-trial metrics on the device (`jaxsmpc.evaluator.metrics`) and writes one parquet
+file per chunk with `jaxsmpc.evaluator.results`.
+
+Chunks are defined by the study and the batch size only (not by the devices, the shard or what is
+already on disk) and are named ``part-<index>-<hash of its rows>``: a killed sweep resumed with
+``resume=True`` skips exactly the chunks whose files exist, and ``shard=(i, n)`` runs chunks
+``i, i+n, i+2n, ...`` so n processes (or machines sharing the folder) cover the study once.
+
+Columns of a trial row: ``study, setting_id, trial, chunk`` | every trial setting (vectors split
+into ``_x/_y/_z`` columns, plus the effective ``sigma_w_eff_*`` = sigma_w · sigma_w_scale) |
+the metrics of `jaxsmpc.evaluator.metrics.metric_columns` and ``outcome_name`` | timing: ``batch_wall_s``
+(wall time of the batch's closed-loop call, first call of a process includes the compile, flagged
+by ``includes_compile``), ``batch_compile_s`` (the part of it JAX spent tracing, lowering and
+compiling, from `jax.monitoring`'s compile events), ``tc_ms`` (= batch_wall_s / ticks: wall time per MPC tick of the whole
+batch, Table 6's t_c on this hardware), ``tc_trial_ms`` (= tc_ms / padded batch size),
+``batch_size``, ``n_devices``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import sys
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+import pandas as pd
+
+from jaxsmpc.control.logs import Outcome, TickLog
+from jaxsmpc.evaluator import metrics, results, schema
+from jaxsmpc.evaluator.schema import StudyError
+from jaxsmpc.evaluator.study import (Chunk, Study, count_option, loop_config, plan_chunks, settings_batch,
+                                     trial_settings)
+
+Runner = Callable[[dict[str, np.ndarray]], TickLog]
+TRACE_FIELDS = ("omega", "omega_pred", "omega_ref", "theta", "theta_ref", "ldot")
+TS = 0.04  # MPC sampling time, s (thesis: 25 Hz), unless the study's [loop.mpc] sets ts
+
+
+def default_runner(loop: Mapping[str, Any]) -> Runner:
+    """`jaxsmpc.evaluator.run_trials` with a `LoopConfig` from the study's [loop] table.
+
+    One config per course (the course is static in the closed loop). When the settings arrive
+    sharded over several devices (see `run_study`), the loop's inputs are placed with the same
+    batch-axis sharding so that one jitted program runs spread over all the devices.
+    """
+    loop_config(loop, "flat")  # validate before any compute
+    configs: dict[str, Any] = {}
+
+    def run(settings: dict[str, Any]) -> TickLog:
+        course = str(np.asarray(settings["course"])[0])
+        if course not in configs:
+            configs[course] = loop_config(loop, course)
+        cfg = configs[course]
+        sharding = getattr(settings.get("p"), "sharding", None)
+        mesh = sharding.mesh if sharding is not None and len(sharding.device_set) > 1 else None
+        return schema.run_trials(cfg, settings, mesh=mesh)
+
+    return run
+
+
+def _place(settings: dict[str, np.ndarray], devices: list) -> dict[str, Any]:
+    """Shard the numeric settings along the batch axis over `devices` (no-op for one device)."""
+    if len(devices) < 2:
+        return settings
+    mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
+    out = {}
+    for k, v in settings.items():
+        if v.dtype.kind in "biuf":
+            spec = jax.sharding.PartitionSpec("batch", *([None] * (v.ndim - 1)))
+            out[k] = jax.device_put(v, jax.sharding.NamedSharding(mesh, spec))
+        else:
+            out[k] = v
+    return out
+
+
+def _trace_frame(study: Study, chunk: Chunk, log: TickLog) -> pd.DataFrame:
+    """Long table of the ticks of the chunk's first-trial-of-a-setting elements."""
+    frames = []
+    ts = float(study.loop.get("mpc", {}).get("ts", TS))
+    for b, (sid, t) in enumerate(chunk.trials):
+        if t != 0:
+            continue
+        valid = np.asarray(log.valid[b]).astype(bool)
+        ticks = np.nonzero(valid)[0]
+        d = {"setting_id": sid, "trial": t, "tick": ticks, "time": ticks * ts}
+        for f in TRACE_FIELDS:
+            a = np.asarray(getattr(log, f)[b])[ticks]
+            for i, ax in enumerate("xyz"):
+                d[f"{f}_{ax}"] = a[:, i]
+        for i, ax in enumerate("xy"):
+            d[f"omega_lo_{ax}"] = float(np.asarray(log.omega_lo[b])[i])
+            d[f"omega_hi_{ax}"] = float(np.asarray(log.omega_hi[b])[i])
+        d["cost"] = np.asarray(log.cost[b])[ticks]
+        d["qp_path"] = np.asarray(log.qp_path[b])[ticks]
+        frames.append(pd.DataFrame(d))
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+
+
+# JAX reports how long tracing, lowering and XLA compilation took through jax.monitoring; summed
+# over a runner call, that is the compile part of its wall time.
+_COMPILE_EVENTS = (
+    "/jax/core/compile/jaxpr_trace_duration",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration",
+    "/jax/core/compile/backend_compile_duration",
+)
+_compile_seconds = [0.0]
+
+
+def _on_duration(event: str, seconds: float, **_) -> None:
+    if event in _COMPILE_EVENTS:
+        _compile_seconds[0] += seconds
+
+
+jax.monitoring.register_event_duration_secs_listener(_on_duration)
+
+
+def run_chunk(study: Study, chunk: Chunk, runner: Runner, pad_to: int, devices: list) -> tuple[pd.DataFrame, pd.DataFrame, float]:
+    """Run one chunk; returns (trial rows, traces, wall time of the runner call)."""
+    settings = _place(settings_batch(study, chunk, pad_to), devices)
+    c0 = _compile_seconds[0]
+    t0 = time.perf_counter()
+    log = runner(settings)
+    log = jax.block_until_ready(log)
+    wall = time.perf_counter() - t0
+    compile_s = min(_compile_seconds[0] - c0, wall)
+    m = jax.device_get(metrics.trial_metrics_jit(log))
+    n_ticks = int(np.shape(log.valid)[1])
+    rows = []
+    for b, (sid, t) in enumerate(chunk.trials):
+        r: dict[str, Any] = {"study": study.name, "setting_id": sid, "trial": t, "chunk": chunk.index}
+        r.update(schema.setting_columns(trial_settings(study, sid, t)))
+        for k in metrics.metric_columns():
+            r[k] = np.asarray(m[k])[b].item()
+        r["outcome_name"] = Outcome(r["outcome"]).name if r["outcome"] in set(Outcome) else "UNKNOWN"
+        r["batch_wall_s"] = wall
+        r["batch_compile_s"] = compile_s
+        r["tc_ms"] = 1e3 * wall / n_ticks
+        r["tc_trial_ms"] = 1e3 * wall / n_ticks / pad_to
+        r["batch_size"] = pad_to
+        r["n_devices"] = len(devices)
+        rows.append(r)
+    traces = _trace_frame(study, chunk, log) if study.store_traces else pd.DataFrame()
+    return pd.DataFrame(rows), traces, wall
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """'i/N' with 0 <= i < N -> (i, N)."""
+    m = re.fullmatch(r"(\d+)/(\d+)", text.strip())
+    if not m or not (0 <= int(m.group(1)) < int(m.group(2))):
+        raise StudyError(f"--shard: expected i/N with 0 <= i < N (0-based), got {text!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+def run_study(
+    study: Study,
+    out: str | Path,
+    *,
+    runner: Runner | None = None,
+    resume: bool = False,
+    shard: tuple[int, int] = (0, 1),
+    batch_size: int | None = None,
+    devices: list | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> list[str]:
+    """Run the study's chunks of this shard into `out`; returns the names of the chunks run now."""
+    out = Path(out)
+    if batch_size is not None:
+        study = dataclasses.replace(study, batch_size=count_option("--batch-size", batch_size))
+    devices = list(jax.local_devices()) if devices is None else list(devices)
+    say = progress or (lambda s: print(s, file=sys.stderr, flush=True))
+    chunks = plan_chunks(study)
+    i, n = shard
+    mine = [c for c in chunks if c.index % n == i]
+
+    cfg_path = out / results.CONFIG_FILE
+    fp = study.fingerprint()
+    if cfg_path.exists():
+        old = results.read_json(cfg_path).get("fingerprint")
+        if old != fp:
+            raise StudyError(
+                f"{out}: holds results of a different study or batch size (fingerprint {old}, this one {fp}); "
+                "choose another --out"
+            )
+    done = results.completed_chunks(out)
+    present = [c.name for c in mine if c.name in done]
+    if present and not resume:
+        raise StudyError(f"{out}: {len(present)} chunk(s) of this study are already there; pass --resume to continue")
+    runner = runner or default_runner(study.loop)
+
+    cfg = {"fingerprint": fp, **study.resolved(), "chunks": [c.name for c in chunks]}
+    results.write_json(cfg_path, cfg)
+    if study.source:
+        results.write_text(out / "study.toml", study.source)
+    results.remove_temp_files(out)
+
+    todo = [c for c in mine if c.name not in done]
+    pad_to = -(-study.batch_size // len(devices)) * len(devices)
+    say(
+        f"{study.name}: {study.n_trials} trials in {len(chunks)} chunk(s) of {study.batch_size} "
+        f"(padded to {pad_to}, {len(devices)} device(s)); shard {i}/{n}: {len(mine)} chunk(s), "
+        f"{len(mine) - len(todo)} already done"
+    )
+    ran, times = [], []
+    t_start = time.perf_counter()
+    for j, c in enumerate(todo):
+        first = j == 0 or c.group != todo[j - 1].group
+        if first:
+            say(f"  chunk {j + 1}/{len(todo)} ({c.course}, {c.stance_mapping}): compiling the closed loop and running {len(c.trials)} trials ...")
+        rows, traces, wall = run_chunk(study, c, runner, pad_to, devices)
+        rows["includes_compile"] = first
+        if not traces.empty:
+            results.write_parquet(results.chunk_path(out, c.name, results.TRACES_DIR), traces)
+        results.write_parquet(results.chunk_path(out, c.name), rows)  # last: marks the chunk done
+        ran.append(c.name)
+        times.append(wall)
+        steady = times[1:] or times
+        eta = (len(todo) - j - 1) * float(np.mean(steady))
+        elapsed = time.perf_counter() - t_start
+        comp = float(rows["batch_compile_s"].iloc[0]) if len(rows) else 0.0
+        say(f"  chunk {c.name}: {len(c.trials)} trials in {wall:.1f} s ({comp:.1f} s of it compiling)  "
+            f"[{j + 1}/{len(todo)}, {elapsed:.0f} s elapsed, ~{eta:.0f} s left]")
+    return ran

@@ -1,0 +1,15 @@
+"""The six controllers compared in the thesis (§5.2), by name: which of the MPC's variants each turns on.
+
+(omega_bounds, chance, L̇ weighting): the angular-velocity bounds of eq 65-69, their chance-constraint
+tightening of eq 80-81 (needs the bounds), and the angular-momentum-rate weight R_L of eq 75, 86.
+A light module on purpose (no JAX), so that commands and reports can name the presets cheaply.
+"""
+
+PRESETS: dict[str, tuple[bool, bool, bool]] = {
+    "MPC": (False, False, False),
+    "MPC-C": (True, False, False),
+    "SMPC": (True, True, False),
+    "MPC-L": (False, False, True),
+    "MPC-CL": (True, False, True),
+    "SMPC-L": (True, True, True),
+}
