@@ -271,7 +271,7 @@ def test_refactor_fraction_moves_work_but_not_the_iterates():
         r = solve(P, q, A, l, u, settings=dataclasses.replace(s, refactor_fraction=f))
         for a, b in zip(r, full):
             np.testing.assert_array_equal(a, b)
-    # the same with a compacted tail (each loop's own cap), as in closed_loop.FAST_QP
+    # the same with a compacted tail (each loop's own cap), as in control.FAST_QP
     sc = dataclasses.replace(s, compact_fraction=0.5, compact_levels=2)
     for a, b in zip(solve(P, q, A, l, u, settings=dataclasses.replace(sc, refactor_fraction=1 / 4)),
                     solve(P, q, A, l, u, settings=sc)):
@@ -334,32 +334,32 @@ def test_check_restarts_the_residual_from_its_own_products_at_any_rho(hyq_batch)
     """`check_termination` gives what the residuals and the certificates give alone, and its restart gives
     the residual form's exact (Ax, r) at whatever ρ the check picks, with free and equality rows
     present (float64)."""
-    from jaxsmpc.qp import admm
+    from jaxsmpc.qp import checks, iteration
 
     P, q, A, l, u = hyq_batch
     l, u = np.array(l[0]), np.array(u[0])
     l[3], u[3] = -np.inf, np.inf  # a free row
     l[7] = u[7] = 0.5 * (l[7] + u[7]) if np.isfinite(l[7] + u[7]) else 0.0  # an equality row
     s = Settings(kkt_solver="inverse", residual_rhs=True)
-    prob, _, _ = admm.setup_problem(P[0], q[0], A.blocks[0], A.dense[0], jnp.asarray(l), jnp.asarray(u), s)
+    prob, _, _ = iteration.setup_problem(P[0], q[0], A.blocks[0], A.dense[0], jnp.asarray(l), jnp.asarray(u), s)
     assert bool(prob["free"][3]) and bool(prob["eq"][7])
     rng = np.random.default_rng(5)
     x, dx = (jnp.asarray(rng.normal(size=q.shape[1:])) for _ in range(2))
     z = jnp.clip(jnp.asarray(rng.normal(size=l.shape)), prob["l"], prob["u"])
     y, dy = (jnp.asarray(rng.normal(size=l.shape)) for _ in range(2))
-    res, pinf, dinf, restart = admm.check_termination(prob, x, z, y, dx, dy, s)
-    alone = admm.residuals_of(prob, x, z, y)
+    res, pinf, dinf, restart = checks.check_termination(prob, x, z, y, dx, dy, s)
+    alone = checks.residuals_of(prob, x, z, y)
     for key, v in alone.items():
         assert float(res[key]) == pytest.approx(float(v), rel=1e-12, abs=1e-14), key
-    assert bool(pinf) == bool(admm.primal_infeasible(prob, dy, s))
-    assert bool(dinf) == bool(admm.dual_infeasible(prob, dx, s))
+    assert bool(pinf) == bool(checks.primal_infeasible(prob, dy, s))
+    assert bool(dinf) == bool(checks.dual_infeasible(prob, dx, s))
     for rho in (0.1, 37.0):
-        rv = admm.rho_vector(prob, rho, s)
-        ax, r = admm.restart_from_check(prob, restart, rv)
-        ax0, r0 = admm.exact_restart(prob, rv, x, z, y)
+        rv = iteration.rho_vector(prob, rho, s)
+        ax, r = checks.restart_from_check(prob, restart, rv)
+        ax0, r0 = iteration.exact_restart(prob, rv, x, z, y)
         np.testing.assert_allclose(ax, ax0, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(r, r0, rtol=0, atol=1e-10 * float(jnp.max(jnp.abs(r0))))
-    assert admm.check_termination(prob, x, z, y, dx, dy, Settings(residual_rhs=False))[3] is None
+    assert checks.check_termination(prob, x, z, y, dx, dy, Settings(residual_rhs=False))[3] is None
 
 
 @pytest.mark.parametrize("n_cert", [0, 1, 2, 5, 16])
@@ -367,7 +367,7 @@ def test_batch_check_gives_every_certificate_the_full_test_gives(n_cert):
     """`batch_check` spends the certificates' matrix products only on the active elements that
     pass the cheaper conditions; its booleans equal the full per-element tests (masked by
     ``active``) whether none, few (gathered, at most B/8 = 2 of 16) or many elements qualify."""
-    from jaxsmpc.qp import admm
+    from jaxsmpc.qp import checks, iteration
 
     B, inf = 16, np.inf
     s = Settings(scaling=0)
@@ -390,12 +390,12 @@ def test_batch_check_gives_every_certificate_the_full_test_gives(n_cert):
     active[1] = False
     z0 = jnp.zeros((B, 2))
     for Am, lo, hi in ((A, l, u), (Ap, lp, up)):
-        setup = jax.vmap(lambda *a: admm.setup_problem(*a, s)[0])
+        setup = jax.vmap(lambda *a: iteration.setup_problem(*a, s)[0])
         prob = setup(*(jnp.asarray(v) for v in (P, q, np.zeros((B, 1, 0, 2)), Am, lo, hi)))
-        _, pinf, dinf, _ = admm.batch_check(prob, z0, z0, z0, jnp.asarray(dx), jnp.asarray(dy),
+        _, pinf, dinf, _ = checks.batch_check(prob, z0, z0, z0, jnp.asarray(dx), jnp.asarray(dy),
                                               jnp.asarray(active), s)
-        full_p = jax.vmap(lambda p, d: admm.primal_infeasible(p, d, s))(prob, jnp.asarray(dy))
-        full_d = jax.vmap(lambda p, d: admm.dual_infeasible(p, d, s))(prob, jnp.asarray(dx))
+        full_p = jax.vmap(lambda p, d: checks.primal_infeasible(p, d, s))(prob, jnp.asarray(dy))
+        full_d = jax.vmap(lambda p, d: checks.dual_infeasible(p, d, s))(prob, jnp.asarray(dx))
         np.testing.assert_array_equal(pinf, np.asarray(full_p) & active)
         np.testing.assert_array_equal(dinf, np.asarray(full_d) & active)
         if Am is A:
@@ -407,18 +407,18 @@ def test_batch_check_gives_every_certificate_the_full_test_gives(n_cert):
 @pytest.mark.parametrize("residual", [True, False])
 def test_chunk_follows_the_textbook_admm_step(hyq_batch, residual):
     """Ten steps of `iterate_chunk` (either form) equal ten OSQP steps computed from scratch (float64)."""
-    from jaxsmpc.qp import admm
+    from jaxsmpc.qp import iteration
 
     P, q, A, l, u = hyq_batch
     s = Settings(kkt_solver="inverse", residual_rhs=residual)
-    prob, _, _ = admm.setup_problem(P[0], q[0], A.blocks[0], A.dense[0], l[0], u[0], s)
-    rv = admm.rho_vector(prob, 0.1, s)
-    F = admm.factorize(prob, rv, s)
+    prob, _, _ = iteration.setup_problem(P[0], q[0], A.blocks[0], A.dense[0], l[0], u[0], s)
+    rv = iteration.rho_vector(prob, 0.1, s)
+    F = iteration.factorize(prob, rv, s)
     rng = np.random.default_rng(3)
     x = rng.normal(size=q.shape[1:]) * 0.1
     z = np.clip(rng.normal(size=l.shape[1:]), prob["l"], prob["u"])
     y = rng.normal(size=l.shape[1:]) * 0.1
-    x1, z1, y1, dx, dy = admm.iterate_chunk(prob, F, rv, jnp.asarray(x), jnp.asarray(z), jnp.asarray(y), s)
+    x1, z1, y1, dx, dy = iteration.iterate_chunk(prob, F, rv, jnp.asarray(x), jnp.asarray(z), jnp.asarray(y), s)
     rho = np.asarray(rv)
     Pn, qn = np.asarray(prob["P"]), np.asarray(prob["q"])
     An = np.asarray(BlockRows(prob["Ab"], prob["Ad"]).todense())
@@ -533,17 +533,17 @@ def test_float32_solved_status_holds_in_float64_for_a_gpu_built_mpc_qp():
 def test_duality_gap_is_the_benchmark_sum(random_batch):
     """The termination test's gap, evaluated with the large terms cancelled, equals
     |xᵀPx + qᵀx + uᵀy₊ + lᵀy₋| (mpc_qpbenchmark's sum) at any (x, y), not only at the optimum."""
-    from jaxsmpc.qp import admm
+    from jaxsmpc.qp import checks, iteration
 
     P, q, A, l, u, _, _ = random_batch
     rng = np.random.default_rng(11)
     s0 = Settings(scaling=0)  # D = E = 1, c = 1: the scaled problem is the problem
     for i in range(P.shape[0]):
         n = q.shape[1]
-        prob, _, _ = admm.setup_problem(P[i], q[i], jnp.zeros((1, 0, n)), A[i], l[i], u[i], s0)
+        prob, _, _ = iteration.setup_problem(P[i], q[i], jnp.zeros((1, 0, n)), A[i], l[i], u[i], s0)
         x, y = rng.normal(size=n), rng.normal(size=l.shape[1])
         z = np.clip(A[i] @ x, l[i], u[i])
-        res = admm.residuals_of(prob, jnp.asarray(x), jnp.asarray(z), jnp.asarray(y))
+        res = checks.residuals_of(prob, jnp.asarray(x), jnp.asarray(z), jnp.asarray(y))
         lf, uf = np.where(np.isfinite(l[i]), l[i], 0.0), np.where(np.isfinite(u[i]), u[i], 0.0)
         gap = x @ P[i] @ x + q[i] @ x + uf @ np.maximum(y, 0.0) + lf @ np.minimum(y, 0.0)
         assert float(res["gap"]) == pytest.approx(abs(gap), rel=1e-9, abs=1e-12)

@@ -209,7 +209,6 @@ def test_accessors_against_mujoco_c(pallets, jit_observe):
 
 def test_mjx_step_matches_mujoco_c(pallets, reset3, jit_step):
     mj, m, _ = pallets
-    from mujoco import mjx
 
     d = reset3  # element 0 is compared; the batch of 3 reuses the compiled step
     tau = jnp.asarray(np.random.default_rng(0).uniform(-40, 40, (3, 12)))

@@ -13,7 +13,7 @@ import pandas as pd
 import pytest
 
 from jaxsmpc import cli
-from jaxsmpc.evaluator import metrics, results, sweep
+from jaxsmpc.evaluator import metrics, results
 from jaxsmpc.evaluator import study as st
 
 try:

@@ -4,7 +4,7 @@ Per batch size, in one process: the full loop (gait, footholds, reference, batch
 250 Hz leg control, MJX physics) on a mix of the six controller presets; then, as the baselines
 that bound it, the same number of bare MJX physics steps (joint PD towards the standing pose, no
 controller) and a replay of the loop's own MPC solves: every tick's `jaxsmpc.mpc.solve_batch`
-call redone with the inputs and warm starts the loop recorded (`closed_loop.MPCRecord`), timed
+call redone with the inputs and warm starts the loop recorded (`control.MPCRecord`), timed
 whole and as QP build alone; and the tick's other parts (plan, leg control,
 trunk/shin check), each timed alone as one batched call and scaled by the calls the run made.
 Reported: simulated robot-seconds per wall-second,
@@ -37,16 +37,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stance torques: jt (Jacobian transpose) and/or wbc (the trunk-controller QP, "
                              "eq 59); several are timed side by side")
     parser.add_argument("--qp", nargs="+", default=["loop"], metavar="SPEC",
-                        help="MPC QP settings to compare, side by side: 'loop' (closed_loop.LOOP_QP), 'fast' "
-                             "(closed_loop.FAST_QP), comma-separated jaxsmpc.qp.Settings overrides of LOOP_QP, e.g. "
+                        help="MPC QP settings to compare, side by side: 'loop' (control.LOOP_QP), 'fast' "
+                             "(control.FAST_QP), comma-separated jaxsmpc.qp.Settings overrides of LOOP_QP, e.g. "
                              "kkt_solver=inverse,scaling=1,rho=0.01,max_iter=300, or overrides of one of the two "
                              "named first, e.g. fast,refactor_fraction=1")
     parser.add_argument("--json", metavar="FILE", default=None, help="also write the figures as JSON")
 
 
 def parse_qp_spec(spec: str):
-    """`closed_loop.LOOP_QP` with the overrides of a ``--qp`` spec: 'loop', 'fast' for
-    `closed_loop.FAST_QP`, 'field=value,...' over LOOP_QP, or 'loop,field=value,...' /
+    """`control.LOOP_QP` with the overrides of a ``--qp`` spec: 'loop', 'fast' for
+    `control.FAST_QP`, 'field=value,...' over LOOP_QP, or 'loop,field=value,...' /
     'fast,field=value,...' over the one named first.
 
     Values are read by the type of the field's default (int, float, bool, str, or None); a bad
@@ -235,6 +235,8 @@ def main(args: argparse.Namespace) -> int:
     import jax.numpy as jnp
 
     from jaxsmpc import control as cl
+    from jaxsmpc.cli.course import course_settings
+    from jaxsmpc.evaluator.schema import trial_inputs
     from jaxsmpc.physics import sim
 
     if any(b < 1 for b in args.batch) or args.duration <= 0:

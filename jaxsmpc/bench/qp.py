@@ -19,7 +19,6 @@ random gait phases); ``--problem synthetic`` uses `jaxsmpc.qp.problems.hyq_like_
 from __future__ import annotations
 
 import argparse
-import glob
 import json
 import os
 import platform
@@ -29,13 +28,13 @@ from pathlib import Path
 import numpy as np
 
 from jaxsmpc.bench import median_time
+from jaxsmpc.bench.qp_profile import check_bytes, iteration_bytes, peak_bandwidth, run_profile  # noqa: F401
+from jaxsmpc.bench.qp_suite import TOLS, default_suite, run_accuracy  # noqa: F401
 
-TOLS = (1e-3, 1e-6, 1e-9)
 # Settings for the HyQ MPC QP (its forces are already in O(1) units): one Ruiz pass and a smaller
 # initial ρ take the batch's slowest element from ~500 to ~40 iterations at 1e-3 (measured with
 # this benchmark); OSQP's defaults (``Settings()``) are kept for the general test set.
 MPC_TUNED = dict(scaling=1, rho=0.01)
-CSV_SETTINGS = {1e-3: "low_accuracy", 1e-6: "mid_accuracy", 1e-9: "high_accuracy"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -58,151 +57,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeat", type=int, default=5, help="timed runs per configuration (median)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", metavar="FILE", default=None, help="also write the figures as JSON")
-
-
-# ------------------------------------------------------------------------------- test set
-
-
-def default_suite() -> Path | None:
-    root = Path(__file__).resolve().parents[2]
-    p = (root / ".." / "shared" / "qpbench").resolve()
-    return p if p.is_dir() else None
-
-
-def load_suite_problem(path: str):
-    """One mpc_qpbenchmark problem: its parts (None if absent) and the l <= Ax <= u form.
-
-    Rows are [G; A; I] with l = [-inf; b; lb], u = [h; b; ub] (the identity rows only if bounds).
-    """
-    d = np.load(path, allow_pickle=True)
-
-    def get(k):
-        v = d[k] if k in d.files else None
-        if v is None or (v.ndim == 0 and v.item() is None):
-            return None
-        return np.asarray(v, float)
-
-    P, q, G, h, A, b, lb, ub = (get(k) for k in ("P", "q", "G", "h", "A", "b", "lb", "ub"))
-    n = q.size
-    P = np.atleast_2d(P)
-    rows, lo, up = [], [], []
-    if G is not None:
-        G = np.atleast_2d(G)
-        rows.append(G), lo.append(np.full(h.size, -np.inf)), up.append(h)
-    if A is not None:
-        A = np.atleast_2d(A)
-        rows.append(A), lo.append(b), up.append(b)
-    if lb is not None or ub is not None:
-        rows.append(np.eye(n))
-        lo.append(lb if lb is not None else np.full(n, -np.inf))
-        up.append(ub if ub is not None else np.full(n, np.inf))
-    parts = dict(P=P, q=q, G=G, h=h, A=A, b=b, lb=lb, ub=ub)
-    return parts, (P, q, np.vstack(rows), np.concatenate(lo), np.concatenate(up))
-
-
-def qpbenchmark_metrics(parts, x, y):
-    """mpc_qpbenchmark's primal residual, dual residual and duality gap of (x, y).
-
-    y splits into z (Gx <= h), y (Ax = b) and z_box (lb <= x <= ub) in row order; signs follow
-    qpsolvers (Px + q + Gᵀz + Aᵀy + z_box = 0), which is jaxsmpc.qp's convention.
-    """
-    P, q, G, h, A, b, lb, ub = (parts[k] for k in ("P", "q", "G", "h", "A", "b", "lb", "ub"))
-    prim = [0.0]
-    dual = P @ x + q
-    gap = x @ P @ x + q @ x
-    i = 0
-    if G is not None:
-        z = y[i:i + h.size]
-        i += h.size
-        prim.append(np.max(G @ x - h))
-        dual = dual + G.T @ z
-        gap += h @ z
-    if A is not None:
-        yy = y[i:i + b.size]
-        i += b.size
-        prim.append(np.max(np.abs(A @ x - b)))
-        dual = dual + A.T @ yy
-        gap += b @ yy
-    if lb is not None or ub is not None:
-        zb = y[i:]
-        dual = dual + zb
-        if lb is not None:
-            prim.append(np.max(lb - x))
-            gap += np.where(np.isfinite(lb), lb, 0.0) @ np.minimum(zb, 0.0)
-        if ub is not None:
-            prim.append(np.max(x - ub))
-            gap += np.where(np.isfinite(ub), ub, 0.0) @ np.maximum(zb, 0.0)
-    return float(max(prim)), float(np.max(np.abs(dual))), float(abs(gap))
-
-
-def reference_rates(csv: Path, names: list[str]) -> dict[str, dict[str, float]]:
-    """Success rate (%) per solver and tolerance from mpc_qpbenchmark's results, on ``names``."""
-    import pandas as pd
-
-    df = pd.read_csv(csv)
-    df = df[df.problem.isin(names)]
-    out: dict[str, dict[str, float]] = {}
-    for tol, setting in CSV_SETTINGS.items():
-        e = df[df.settings == setting]
-        ok = e.found.astype(bool) & (e.primal_residual <= tol) & (e.dual_residual <= tol) & (e.duality_gap <= tol)
-        for solver, rate in (100.0 * ok.groupby(e.solver).sum() / len(names)).items():
-            out.setdefault(solver, {})[f"{tol:g}"] = float(rate)
-    return out
-
-
-def run_accuracy(suite: Path, repeat_info: dict) -> dict:
-    import jax
-    import jax.numpy as jnp
-
-    from jaxsmpc import qp
-
-    files = sorted(glob.glob(str(suite / "*.npz")))
-    if not files:
-        raise SystemExit(f"--suite {suite}: no .npz problems there")
-    names = [Path(f).stem for f in files]
-    problems = [load_suite_problem(f) for f in files]
-    groups: dict[tuple, list[int]] = {}
-    for i, (_, (P, q, A, l, u)) in enumerate(problems):
-        groups.setdefault((q.size, A.shape[0]), []).append(i)
-    dtypes = [jnp.float64, jnp.float32] if jax.config.jax_enable_x64 else [jnp.float32]
-    results = {}
-    print(f"\n(a) accuracy on {suite} ({len(files)} problems, solved in {len(groups)} batches by shape)")
-    for dt in dtypes:
-        for tol in TOLS:
-            # Termination on the same three conditions the benchmark checks: absolute primal and
-            # dual residual and duality gap (eps_rel = 0), a factor 2 inside the tolerance.
-            s = qp.Settings(eps_abs=tol / 2, eps_rel=0.0, eps_gap=tol / 2,
-                            max_iter=40000 if dt == jnp.float64 else 10000,
-                            eps_prim_inf=1e-7, eps_dual_inf=1e-7)  # fmt: skip
-            ok = np.zeros(len(files), bool)
-            iters = np.zeros(len(files), int)
-            t0 = time.perf_counter()
-            for idx in groups.values():
-                stack = [np.stack([problems[i][1][j] for i in idx]) for j in range(5)]
-                sol = qp.solve(*[jnp.asarray(a, dt) for a in stack], settings=s)
-                x, y = np.asarray(sol.x, float), np.asarray(sol.y, float)
-                for k, i in enumerate(idx):
-                    p, d, g = qpbenchmark_metrics(problems[i][0], x[k], y[k])
-                    ok[i] = p <= tol and d <= tol and g <= tol
-                    iters[i] = int(sol.iterations[k])
-            name = jnp.dtype(dt).name
-            results[f"{name}@{tol:g}"] = dict(
-                dtype=name, tol=tol, success=float(100 * ok.mean()), solved=int(ok.sum()),
-                failed=[names[i] for i in np.flatnonzero(~ok)], median_iters=float(np.median(iters)),
-                wall_s=time.perf_counter() - t0,
-            )  # fmt: skip
-    ref = reference_rates(suite / "reference_results.csv", names) if (suite / "reference_results.csv").exists() else {}
-    print(f"{'solver':<22} {'1e-3':>7} {'1e-6':>7} {'1e-9':>7}")
-    for dt in dtypes:
-        name = jnp.dtype(dt).name
-        r = [results[f"{name}@{t:g}"]["success"] for t in TOLS]
-        print(f"{'jaxsmpc.qp ' + name:<22} {r[0]:>6.1f}% {r[1]:>6.1f}% {r[2]:>6.1f}%")
-    for solver, rates in sorted(ref.items()):
-        print(f"{solver + ' (CSV)':<22} " + " ".join(f"{rates.get(f'{t:g}', float('nan')):>6.1f}%" for t in TOLS))
-    for key, r in results.items():
-        if r["failed"]:
-            print(f"  {key} fails: {', '.join(r['failed'][:12])}{' …' if len(r['failed']) > 12 else ''}")
-    return dict(suite=str(suite), problems=len(files), ours=results, reference=ref)
 
 
 # ------------------------------------------------------------------------------- MPC QPs
@@ -517,117 +371,6 @@ def run_gpu(args, info, save_rows=lambda rows: None) -> dict:
     return dict(problem=desc, rows=rows)
 
 
-# ------------------------------------------------------------------------------- profile
-
-# Peak memory bandwidth [B/s] of cards by `device_kind` substring (vendor data sheets), first match.
-PEAK_BANDWIDTH = (("H100 PCIe", 2.0e12), ("H100", 3.35e12), ("H200", 4.8e12), ("A100-SXM4-80GB", 2.04e12),
-                  ("A100-PCIE-80GB", 1.94e12), ("A100", 1.56e12), ("L4", 0.3e12))
-
-
-def peak_bandwidth(device_kind: str) -> float | None:
-    return next((bw for name, bw in PEAK_BANDWIDTH if name.lower() in device_kind.lower()), None)
-
-
-def iteration_bytes(n: int, g: int, r: int, k: int, m_d: int, itemsize: int,
-                    kkt_solver: str = "inverse") -> float:
-    """Matrix bytes one ADMM iteration reads per QP (vectors left out: they are O(n + m)).
-
-    Either form of the step reads A twice (A d or A x̃, and Aᵀ of a vector) and the KKT inverse
-    (n²) or the Cholesky factor's triangle (n(n+1)/2, read twice, forward and back). The residual
-    form's restart from the exact residual comes out of the check's products
-    (``jaxsmpc.qp.admm.batch_check``, ``check_bytes``), so it reads nothing more.
-    """
-    a = g * r * k + m_d * n
-    kkt = n * n if kkt_solver == "inverse" else n * (n + 1)
-    return float(itemsize * (2 * a + kkt))
-
-
-def check_bytes(n: int, g: int, r: int, k: int, m_d: int, itemsize: int, residual: bool = True,
-                certificates: bool = False) -> float:
-    """Matrix bytes one termination check reads per QP (``jaxsmpc.qp.admm.batch_check``): P, A
-    and Aᵀ at the iterate for the residuals, A at the last step's δx for the dual certificate's
-    cone condition, and for the residual form one more Aᵀ product for the next chunk's r
-    (``restart_from_check``). ``certificates``: also the products an element makes once its
-    certificates' cheaper conditions hold (Pδx and Aᵀδy); on the HyQ MPC QPs that is rare."""
-    a = g * r * k + m_d * n
-    return float(itemsize * ((2 if certificates else 1) * n * n
-                             + (3 + int(residual) + int(certificates)) * a))
-
-
-def run_profile(args, info) -> dict:
-    """Time the parts of a batched solve (float32, the GPU's working precision) at each batch."""
-    import dataclasses
-
-    import jax
-    import jax.numpy as jnp
-
-    from jaxsmpc.control import loop as cl
-    from jaxsmpc.qp import admm
-
-    dt = jnp.float32
-    s_inv = dataclasses.replace(cl.LOOP_QP, kkt_solver="inverse")
-    s_chol = dataclasses.replace(cl.LOOP_QP, kkt_solver="cholesky")
-    s_plain = dataclasses.replace(s_inv, residual_rhs=False)
-    peak = peak_bandwidth(info["device"])
-    rows = []
-    vm = jax.vmap
-    print(f"\n(profile) parts of a batched solve on {info['device']} ({info['backend']}), float32, "
-          f"{s_inv.check_every} iterations per check; peak bandwidth "
-          f"{'unknown' if peak is None else f'{peak / 1e12:.2f} TB/s'}")
-    print(f"{'batch':>6} {'setup ms':>9} {'chol ms':>8} {'inv ms':>8} {'it chol ms':>10} {'it inv ms':>10} "
-          f"{'kB/it':>6} {'GB/s inv':>9} {'of peak':>8} | {'it plain ms':>11} {'GB/s':>7} | {'check ms':>9} "
-          f"{'kB':>5} {'GB/s':>7}")
-    for b in args.batches:
-        (P, q, A, l, u), desc = headline_qps(args.problem, b, args.seed + 2, dt)
-        Ab, Ad = A.blocks, A.dense
-        t = {}
-
-        def timed(key, fn, *a, batched=False):
-            """Run the jitted, vmapped (``batched``: already batched) ``fn`` once (compile), then
-            time it; returns its output."""
-            f = jax.jit(fn if batched else vm(fn))
-            out = jax.block_until_ready(f(*a))
-            t[key] = median_time(f, *a, repeat=args.repeat, warmup=False)
-            return out
-
-        prob = timed("setup", lambda *a: admm.setup_problem(*a, s_inv), P, q, Ab, Ad, l, u)[0]
-        rho = vm(lambda pr: admm.rho_vector(pr, s_inv.rho, s_inv))(prob)
-        x, z, y = jnp.zeros_like(q), jnp.zeros_like(l), jnp.zeros_like(l)
-        carried = vm(admm.exact_restart)(prob, rho, x, z, y)  # as the previous check leaves them
-        for name, st in (("chol", s_chol), ("inv", s_inv)):
-            F = timed(f"factor_{name}", lambda pr, rv, st=st: admm.factorize(pr, rv, st), prob, rho)
-            timed(f"chunk_{name}", lambda *a, st=st: admm.iterate_chunk(*a[:6], st, a[6]), prob, F, rho, x, z, y, carried)
-        timed("chunk_plain", lambda *a: admm.iterate_chunk(*a, s_plain), prob, F, rho, x, z, y)  # F: the inverse
-        def check(pr, x, z, y, rv):
-            # at x = y = 0 (δx = δy = 0) no certificate qualifies: the usual check
-            res, pinf, dinf, restart = admm.batch_check(pr, x, z, y, x, y, jnp.ones(x.shape[0], bool), s_inv)
-            return res, pinf, dinf, vm(admm.restart_from_check)(pr, restart, rv)
-
-        timed("check", check, prob, x, z, y, rho, batched=True)
-        n = q.shape[1]
-        _, g, r, k = Ab.shape
-        nbytes = iteration_bytes(n, g, r, k, Ad.shape[1], jnp.dtype(dt).itemsize)
-        ncheck = check_bytes(n, g, r, k, Ad.shape[1], jnp.dtype(dt).itemsize)
-        bw = b * nbytes / (t["chunk_inv"] / s_inv.check_every)
-        bw_plain = b * nbytes / (t["chunk_plain"] / s_inv.check_every)
-        bw_check = b * ncheck / t["check"]
-        row = dict(batch=b, problem=desc, **{f"{key}_ms": 1e3 * v for key, v in t.items()},
-                   iteration_bytes_per_qp=nbytes, bandwidth_inv=bw,
-                   bandwidth_fraction=None if peak is None else bw / peak,
-                   bandwidth_plain=bw_plain,
-                   bandwidth_fraction_plain=None if peak is None else bw_plain / peak,
-                   check_bytes_per_qp=ncheck, bandwidth_check=bw_check)  # fmt: skip
-        rows.append(row)
-        frac = "–" if peak is None else f"{100 * bw / peak:.0f} %"
-        print(f"{b:>6} {row['setup_ms']:>9.2f} {row['factor_chol_ms']:>8.2f} {row['factor_inv_ms']:>8.2f} "
-              f"{row['chunk_chol_ms']:>10.2f} {row['chunk_inv_ms']:>10.2f} {nbytes / 1e3:>6.0f} {bw / 1e9:>9.1f} "
-              f"{frac:>8} | {row['chunk_plain_ms']:>11.2f} {bw_plain / 1e9:>7.1f} | {row['check_ms']:>9.2f} "
-              f"{ncheck / 1e3:>5.0f} {bw_check / 1e9:>7.1f}", flush=True)  # fmt: skip
-    print("  it: one chunk of check_every iterations; kB/it: matrix bytes an inverse-KKT iteration reads per QP "
-          "(iteration_bytes, either form); GB/s: those bytes over the batch's time per iteration; plain: the same "
-          "chunk without the residual-form step (residual_rhs=False); check: one termination check with the "
-          "residual form's restart, no certificate qualifying (check_bytes)")
-    return dict(peak_bandwidth=peak, rows=rows)
 
 
 # ------------------------------------------------------------------------------- main

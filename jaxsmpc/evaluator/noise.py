@@ -15,8 +15,6 @@ the closed loop and writes ``sigma_w = [x, y, z]`` to a TOML file (default
 
 from __future__ import annotations
 
-import argparse
-import sys
 from typing import Any
 
 import jax

@@ -12,7 +12,6 @@ written to DIR/report/ (markdown, CSV, PNG).
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 from pathlib import Path

@@ -117,7 +117,7 @@ class Setting:
 
 
 def _g(x: float) -> str:
-    return f"{x:g}"
+    return str(x) if isinstance(x, int) else f"{x:g}"
 
 
 TRIAL_SETTINGS: dict[str, Setting] = {s.name: s for s in (
@@ -130,8 +130,8 @@ TRIAL_SETTINGS: dict[str, Setting] = {s.name: s for s in (
     Setting("R_L", "number", R_L_EQ86, "weight of L̇ in the cost of the -L presets (eq 75, 86)", lo=0.0),
     Setting("tightening", "choice", "gaussian", "quantile factor: gaussian (eq 20) or chebyshev (eq 21)",
             choices=tuple(t.name.lower() for t in mpc.Tightening)),
-    Setting("truncation", "integer", 4, "tightening held after this prediction step (eq 91); the horizon = none",
-            lo=1, hi=12),
+    Setting("truncation", "integer", 4, "tightening held after this prediction step (eq 91); at most the horizon "
+            "(12 unless [loop.mpc] sets another), which means no truncation", lo=1, hi=12),
     Setting("infeasible", "choice", "truncate", "what to do when the tightened QP is infeasible (§4.3.1)",
             choices=tuple(m.name.lower() for m in mpc.Infeasible)),
     Setting("omega_max", "vector", OMEGA_MAX_EQ83, "[ω_x, ω_y] bounds (eq 83-84)", "rad/s", lo=0.0,

@@ -23,7 +23,7 @@ import numpy as np
 
 from jaxsmpc.control import LoopConfig
 from jaxsmpc.evaluator import results
-from jaxsmpc.evaluator.schema import TRIAL_SETTINGS, StudyError, defaults, validate_setting
+from jaxsmpc.evaluator.schema import SEED_MAX, TRIAL_SETTINGS, StudyError, defaults, validate_setting
 
 STUDY_KEYS = {
     "name": "study name, also the default output folder results/<name>/ (letters, digits, _ . -)",
@@ -166,6 +166,10 @@ def parse_study(doc: Mapping[str, Any], *, default_name: str = "study", source: 
     keys = [json.dumps({k: _jsonable(v) for k, v in s.items()}, sort_keys=True) for s in settings]
     if len(set(keys)) != len(keys):
         raise StudyError("cases/grid: some settings occur twice; every case × grid point must differ")
+    for s in settings:  # trial i of a setting runs with seed + i, stored as int32
+        if s["seed"] + trials - 1 > SEED_MAX:
+            raise StudyError(f"seed: {s['seed']} + {trials - 1} (the last trial's offset) exceeds {SEED_MAX}; "
+                             f"use a seed <= {SEED_MAX - trials + 1}")
     swept = tuple(k for k in TRIAL_SETTINGS if len({json.dumps(_jsonable(s[k])) for s in settings}) > 1)
     return Study(name, description, trials, batch_size, store_traces, dict(loop), tuple(settings), swept, source)
 

@@ -1,9 +1,8 @@
-"""`jaxsmpc render`: a GIF (or MP4 where imageio-ffmpeg is installed) of one closed-loop trial.
+"""Frames of a trajectory (MuJoCo qpos per frame) and a GIF / MP4 of them (`jaxsmpc render`).
 
-The trial runs in the jitted closed loop (`jaxsmpc.control.loop`), which records the MuJoCo qpos at
-every MPC tick (25 Hz); the frames are drawn by MuJoCo's offscreen renderer (on a headless
-machine set ``MUJOCO_GL=egl``, or ``osmesa`` with libosmesa6 installed) from the scene's
-tracking camera. A GIF is written with Pillow.
+The frames are drawn by MuJoCo's offscreen renderer (on a headless machine set ``MUJOCO_GL=egl``,
+or ``osmesa`` with libosmesa6 installed) from the scene's tracking camera; a GIF is written with
+Pillow, an MP4 with imageio-ffmpeg where it is installed.
 """
 
 from __future__ import annotations
@@ -13,7 +12,6 @@ import pathlib
 
 import numpy as np
 
-from jaxsmpc.control.logs import Outcome
 
 
 def render_frames(mj_model, qpos: np.ndarray, width: int = 640, height: int = 360, camera: str = "track",

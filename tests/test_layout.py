@@ -1,0 +1,100 @@
+"""The package's architecture as rules a change can break: layers import one way, no module uses
+another module's underscore names, no source file grows past about 500 lines, and the sweep
+format's settings table is the schema's."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SOURCES = sorted([*(ROOT / "jaxsmpc").rglob("*.py"), *(ROOT / "sims").rglob("*.py")])
+
+# Lower layers never import higher ones: solvers < physics < controller < evaluator < commands.
+LAYERS = [
+    ("jaxsmpc.linalg", "jaxsmpc.validation", "jaxsmpc.presets", "jaxsmpc.qp", "jaxsmpc.mpc", "sims"),
+    ("jaxsmpc.physics",),
+    ("jaxsmpc.control",),
+    ("jaxsmpc.evaluator",),
+    ("jaxsmpc.cli", "jaxsmpc.bench", "jaxsmpc.__main__"),
+]
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def layer(mod: str) -> int | None:
+    for i, prefixes in enumerate(LAYERS):
+        if any(mod == p or mod.startswith(p + ".") for p in prefixes):
+            return i
+    return None
+
+
+def imports(tree: ast.AST):
+    """(imported module, names, node) of every import statement of a module, nested ones included."""
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                yield a.name, [], node
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            yield node.module, [a.name for a in node.names], node
+
+
+def package_of(mod: str) -> str:
+    return mod.rsplit(".", 1)[0] if "." in mod else mod
+
+
+@pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_layers_import_one_way(path):
+    me = module_name(path)
+    mine = layer(me)
+    tree = ast.parse(path.read_text())
+    for mod, names, node in imports(tree):
+        for target in [mod] + [f"{mod}.{n}" for n in names]:
+            theirs = layer(target)
+            if mine is not None and theirs is not None and not target.startswith("jaxsmpc.bench"):
+                assert theirs <= mine, f"{me} (layer {mine}) imports {target} (layer {theirs}), line {node.lineno}"
+
+
+@pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_no_module_uses_another_modules_underscore_names(path):
+    me = module_name(path)
+    tree = ast.parse(path.read_text())
+    aliases = {}  # local name -> module it stands for
+    for mod, names, node in imports(tree):
+        if not mod.startswith(("jaxsmpc", "sims")):
+            continue
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                aliases[a.asname or a.name.split(".")[0]] = a.name
+            continue
+        for a in node.names:
+            private = a.name.startswith("_") and not a.name.startswith("__")
+            private_mod = any(p.startswith("_") and not p.startswith("__") for p in mod.split("."))
+            # a package may use its own private modules and names (jaxsmpc.qp uses jaxsmpc.qp._types)
+            inside = me == mod or me.startswith(package_of(mod) + ".") or me == package_of(mod)
+            assert inside or not (private or private_mod), f"{me} imports {a.name} from {mod} (line {node.lineno})"
+            aliases[a.asname or a.name] = f"{mod}.{a.name}"
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases:
+            if node.attr.startswith("_") and not node.attr.startswith("__"):
+                raise AssertionError(f"{me} uses {aliases[node.value.id]}.{node.attr} (line {node.lineno})")
+
+
+@pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_source_files_stay_small(path):
+    n = len(path.read_text().splitlines())
+    assert n <= 520, f"{path.relative_to(ROOT)} has {n} lines; split it by what its parts are"
+
+
+def test_sweep_format_lists_the_schemas_settings():
+    from jaxsmpc.evaluator.schema import markdown_table
+
+    text = (ROOT / "sweeps" / "README.md").read_text()
+    assert markdown_table() in text, "sweeps/README.md's settings table differs from schema.markdown_table()"
