@@ -51,7 +51,7 @@ def run_profile(args, info) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from jaxsmpc.control import loop as cl
+    from jaxsmpc import control as cl
     from jaxsmpc.qp import checks, iteration
 
     dt = jnp.float32

@@ -50,7 +50,8 @@ def filter_plane(previous, fit, ts: float, tau: float):
     step on (step k now is step k+1 then; the last is repeated) and moved towards the fit by
     a = ts / (tau + ts), the discrete filter of time constant ``tau`` [s] at the tick ``ts``.
     Planes mix linearly (the height at any point is the same mix), so the filtered plane's height,
-    roll and pitch follow the fits with that lag. tau = 0 returns ``fit``.
+    roll and pitch follow the fits with that lag. tau = 0 returns ``fit`` (eq 32 as printed, a
+    fresh fit at every tick; why the loop filters: docs/design.md#plane_tau-terrain-plane-filter).
     """
     if tau <= 0.0:
         return fit
@@ -65,7 +66,8 @@ def com_reference(pos, yaw, vel_cmd, yaw_rate_cmd, feet_horizon, com_height, hor
     pos: (3,) CoM position r; yaw: ψ; vel_cmd: (2,) V_f in the world frame (eq 30); yaw_rate_cmd:
     ψ̇_d; feet_horizon: (N, 4, 3) world foot/foothold positions (terrain surface) the plane is fitted
     to at each step; com_height: CoM height above the fitted plane. ``lateral_anchor`` (optional
-    scalar): hold the world y of the reference at this value instead of r_y (keeps a straight course).
+    scalar): hold the world y of the reference at this value instead of eq 31's r_y (keeps a
+    straight course; why: docs/design.md#lateral_anchor-straight-course).
     ``plane`` (optional (N, 3)): the plane coefficients of each step, used instead of fitting
     ``feet_horizon`` (e.g. a fit filtered over the ticks).
     Returns (x_ref (N, 12) as [Θ, r, ω, ṙ], theta_ref (N, 3)).

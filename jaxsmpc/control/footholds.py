@@ -24,84 +24,51 @@ import jax.numpy as jnp
 
 @dataclasses.dataclass(frozen=True)
 class FootholdParams:
-    """Static foothold-adaptation settings.
+    """Static foothold-adaptation settings (the VFA criteria of §3.4.3 as a heuristic cost).
 
-    ``search_radius`` / ``grid``: candidates on a grid×grid square of half-width search_radius
+    ``search_radius`` / ``grid``: candidates on a grid×grid square of half-width search_radius [m]
     around the nominal foothold. ``search_back`` / ``search_ahead`` / ``grid_ahead`` (default:
-    search_radius, search_radius, grid): how far the window reaches behind and ahead of the
+    search_radius, search_radius, grid): how far [m] the window reaches behind and ahead of the
     nominal foothold along the trunk's heading and how many candidates span that, for a
-    rectangular window aligned with the heading (world x when no heading is given). Meant for a
-    step down: a front foot stepping off a 16 cm pallet must land about 0.2 m past the edge for
-    its shin (the knee points backward) to clear the edge, or stay 5 cm inside it on the top; a
-    ±0.12 m window can fall entirely in that gap, and the planner then picks the edge. Off by
-    default: on the pallet course (MPC, 10 trials, 45 s, CPU, with w_hold 200 and
-    ``LegControlParams.release_steps`` 3, which alone gave 8/10; before ``hip_over_candidate``)
-    -0.2..+0.2 m (21 candidates) gave 5/10 and -0.2..+0.12 m (17) 6/10: the hind shins then hit
-    pallet 1's slanted front edge, with feet placed up to 0.2 m behind the nominal foothold.
+    rectangular window aligned with the heading (world x when no heading is given); off by default
+    (why: docs/design.md#rectangular-search-window-off).
 
-    ``edge_radius``: ring radius at which the height difference to the candidate is measured
-    (edges and roughness). ``edge_rings`` (default 2): rings at edge_radius·j/edge_rings, j = 1..,
-    each adding its worst height step, so the edge cost grows towards the edge. With one ring
-    (the earlier default) every candidate within edge_radius of an edge paid the same, and when
-    the window held no clear candidate the distance term chose the one nearest the nominal
-    foothold: on the edge itself. The case: front feet stepping down off pallet 2 were placed
-    within a millimetre of its far edge, slid off the corner late in the stance and the shin met
-    the edge (falls at 30.6-30.8 s). Pallet course, 10 trials, 45 s, CPU, float64, presets run
-    three at a time: 53 of 60 goals with two rings against 48 of 60 with one (MPC-C, SMPC,
-    SMPC-L 8, 8, 8 against 7, 5, 8; MPC, MPC-L, MPC-CL 10, 9, 10 against 9, 9, 10); all six in
-    one batch (``jaxsmpc course --trials 10``) 52 of 60 with two rings, 53 of 60 once the shin
-    check used `sims.scenes.dilate` (b993794).
+    ``edge_radius`` [m]: ring radius at which the height difference to the candidate is measured
+    (edges and roughness). ``edge_rings``: rings at edge_radius·j/edge_rings, j = 1.., each adding
+    its worst height step beyond ``edge_threshold`` [m], so the edge cost grows towards the edge
+    (why: docs/design.md#edge_rings-two-rings).
 
     Weights multiply the cost terms: edge [per m of height difference, summed over the rings],
-    slope [1 - n_z], distance [per m² to nominal], reach [per m beyond the reach limits], shin
-    [per m the shin dips below ``shin_clearance`` above the highest terrain within
-    ``shin_radius`` of it (the shin capsule's radius, so a shin that passes just before a step's
-    edge counts as touching it), beyond what it dips on flat ground], hold [per m² from the
-    foothold chosen for the same touchdown at the previous tick, when the caller gives it:
-    hysteresis, so that a foothold does not flicker between two near-equal candidates, e.g. the
-    ground before a step and the step's top; off by default: on the pallet course, 10 MPC trials,
-    45 s, CPU, before ``hip_over_candidate``, w_hold 200 / 100 / 0 gave 8 / 7 / 6 goals, but with
-    200 or 100 a flat-ground trial of the closed-loop tests threw a front foot 6-16 cm at the end
-    of a stance (a foot that bounced off the ground while its stance torques were latched); see
-    ``LegControlParams.release_steps`` for the combination with a release of that latch], switch
-    [per m of terrain height between a candidate and the foothold chosen for the same touchdown
-    at the previous tick: hysteresis between surfaces that leaves a foothold free to follow the
-    nominal one on the same surface, so flat ground is unaffected; off by default: 5 gave 7/10
-    before ``hip_over_candidate`` and 9/10 with it, as many as without the switch term].
+    slope [1 - n_z], distance [per m² to nominal], reach [per m beyond ``reach_min`` /
+    ``reach_max``, the hip-foot distance limits in m], shin [per m the shin dips below
+    ``shin_clearance`` above the highest terrain within ``shin_radius`` of it (the shin capsule's
+    radius, so a shin that passes just before a step's edge counts as touching it), beyond what it
+    dips on flat ground], hold [per m² from the foothold chosen for the same touchdown at the
+    previous tick, when the caller gives it: hysteresis against a foothold flickering between two
+    near-equal candidates], switch [per m of terrain height between a candidate and that previous
+    foothold: hysteresis between surfaces only, so flat ground is unaffected]. Hold and switch are
+    off by default (why: docs/design.md#w_hold-and-w_switch-off).
 
-    ``keep_previous`` (default on): the foothold chosen for the same touchdown at the previous
-    tick is a candidate too, next to the grid, when the caller gives it. The grid moves with the
-    nominal foothold; without this, a foothold that was clear of an edge at one tick can drop out
-    of the window at the next and leave only candidates on the edge. The case (pallet course,
-    SMPC, a hind foot before pallet 2's 16 cm step-up, nominal foothold 0.08 m before the edge):
-    the window's front row moved from 5 cm to 4 cm past the edge, inside ``edge_radius``; every
-    candidate then cost >= 30 (edge) against 0.9 for the foothold of the tick before, the foot was
-    sent to the edge itself, slid off it and the shin met the edge. On flat ground it changes
-    nothing (the nominal foothold, cost 0, is always a candidate). Measured (pallet course, 10
-    trials, 45 s, CPU, float32): MPC 9/10 with it alone (the one fall: footholds flipping with the
-    terrain plane, see `closed_loop.LoopConfig.plane_tau`), SMPC 9/10; with ``plane_tau`` 0.2 as
-    well (both defaults), all six presets: 10, 10, 9, 9, 9, 8 of 10 (MPC, MPC-C, SMPC, MPC-L,
-    MPC-CL, SMPC-L).
+    ``keep_previous``: the foothold chosen for the same touchdown at the previous tick is a
+    candidate too, next to the grid, when the caller gives it (the grid moves with the nominal
+    foothold); on flat ground it changes nothing, the nominal foothold (cost 0) being a candidate
+    (why: docs/design.md#keep_previous-on).
 
-    ``hip_over_candidate`` (default on): the shin and reach checks place the hip at its height
-    above the terrain under each candidate (the caller's ``hip_world`` is over the nominal
-    foothold), as the trunk reference (a plane through the footholds) carries it. Without it, a
-    hind foot whose nominal foothold was just on a pallet's top saw the hip 0.09 m higher than it
-    rides over a ground foothold, took a ground candidate 0.12 m before the edge as clear, and its
-    shin struck the edge: on the pallet course (MPC, 10 trials, 45 s, CPU) 6/10 reached the goal
-    without it and 9/10 with it; all six presets, 30 trials each, one H100: 148/180.
+    ``hip_over_candidate``: the shin and reach checks place the hip at its height above the
+    terrain under each candidate (the caller's ``hip_world`` is over the nominal foothold), as the
+    trunk reference (a plane through the footholds, eq 32) carries it
+    (why: docs/design.md#hip_over_candidate-on).
 
-    ``raibert_gain`` adds k (ṙ - ṙ_d) to the nominal
-    foothold (0 reproduces eq 26 with ℓ_s = T_st ṙ_d). Eq 26 alone only places the foot at the
-    symmetric point of the stance (½ T_st ṙ), which leaves the lateral motion of a trot neutrally
-    stable; the default k ≈ ½ T_st + √(h/g) is the velocity feedback of Raibert's heuristic as
-    used by MIT's Cheetah controllers, and keeps HyQ from drifting sideways. Leg collision (a VFA
+    ``raibert_gain`` [s]: adds k (ṙ - ṙ_d) to the nominal foothold (0 reproduces eq 26 with
+    ℓ_s = T_st ṙ_d); the default k ≈ ½ T_st + √(h/g) is the velocity feedback of Raibert's
+    heuristic (why: docs/design.md#raibert_gain-velocity-feedback). Leg collision (a VFA
     criterion): the knee is placed by two-link geometry (``thigh``, ``shin``, HFE ``hip_drop``
-    below the HAA) in the vertical plane through hip and foot, front knees pointing backward and
-    hind knees forward as on HyQ, and the shin is checked against the terrain at touchdown and,
+    below the HAA, in m) in the vertical plane through hip and foot, front knees pointing backward
+    and hind knees forward as on HyQ, and the shin is checked against the terrain at touchdown and,
     when the caller gives the hip's position at lift-off, at the end of the stance as well (the
-    hip has moved half a step past the foot by then and a hind shin leans furthest forward: on the
-    pallet course that is when a hind shin standing before a step-up caught the pallet's edge).
+    hip has moved half a step past the foot by then and a hind shin leans furthest forward;
+    why: docs/design.md#shin-checked-at-lift-off-too).
+    ``adapt``: False returns the nominal footholds on the terrain.
     """
 
     search_radius: float = 0.12

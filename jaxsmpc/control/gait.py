@@ -97,7 +97,8 @@ def start_hold(gait: GaitParams, start_phase):
 
     A trial starts from a standing pose with every foot on the ground; a leg whose phase at t = 0 is
     in swing would have to jump to the middle of its swing trajectory, so it stays on the ground
-    until its scheduled touchdown and joins the gait there (its first swing is skipped).
+    until its scheduled touchdown and joins the gait there (its first swing is skipped)
+    (why: docs/design.md#start_hold).
     """
     phase = leg_phases(gait, 0.0, start_phase)
     return jnp.where(in_stance(gait, phase), 0.0, (1.0 - phase) / gait.step_frequency)

@@ -141,29 +141,20 @@ def swing_trajectory(p0, pf, apex_z, s, swing_time, xy_delay=0.0):
 class LegControlParams:
     """Static leg-controller gains.
 
-    Swing legs are feedback-linearised in joint space: τ = M_aa (q̈_d + Kp e + Kd ė) + h_a, with
-    the per-leg 3×3 joint-space inertia M_aa and bias h_a (Coriolis + gravity) from the simulator,
-    so the gains are accelerations per radian: ``swing_omega`` is the closed-loop natural
-    frequency [rad/s], ``swing_zeta`` the damping ratio. Stance legs apply τ = -Jᵀ F + h_a plus a
-    light joint damping ``stance_kd`` [N·m·s/rad]. ``swing_xy_delay``: see `swing_trajectory`;
-    0.15 (against 0) stopped front feet catching a pallet's front edge in the swing onto it
-    (pallet course, MPC, 10 start phases, 22 s, CPU: trials standing at the end 2 against 1, no
-    foot-on-edge trips against 1); on flat ground 10 of 10 trot 10 s at the commanded speed.
+    Swing legs are feedback-linearised in joint space (§3.4.6): τ = M_aa (q̈_d + Kp e + Kd ė) + h_a,
+    with the per-leg 3×3 joint-space inertia M_aa and bias h_a (Coriolis + gravity) from the
+    simulator, so the gains are accelerations per radian: ``swing_omega`` is the closed-loop
+    natural frequency [rad/s], ``swing_zeta`` the damping ratio. Stance legs apply τ = -Jᵀ F + h_a
+    plus a light joint damping ``stance_kd`` [N·m·s/rad]. ``torque_limit`` [N·m]: bound on each
+    joint's torque (a stance leg's three are scaled together, `limit_torque`).
+    ``swing_xy_delay``: see `swing_trajectory` (why: docs/design.md#swing_xy_delay).
     ``touchdown_speed`` [m/s]: a leg scheduled in stance whose foot has not yet touched the
     terrain (a late touchdown) keeps the swing controller, holding the foot's horizontal position
-    and descending at this speed; it gets stance torques from its first contact to its lift-off
-    (a foot that bounces keeps them: switching back to the swing controller on every lost contact
-    rolled a flat-ground trot to 0.53 rad). 0 applies stance torques by the schedule alone. Stance torques on a foot in the air throw
-    the foot sideways through the leg's anisotropic inertia: on the pallet course (MPC, 10 start
-    phases, 20 s) every stance that slid more than 5 cm had its foot in the air for 1-4 MPC ticks
-    (40-160 ms) of the scheduled stance, and it moved up to 45 cm before landing. With 0.2 m/s
-    the largest slide in 1128 stances was 1.1 cm (against 45 cm), and 9 of 10 trials stood at
-    20 s against 5. ``release_steps``: a touched foot out of contact for this many consecutive
-    leg-control steps loses its stance torques again until it is back on the terrain (0: never,
-    the default). Pallet course, MPC, 10 trials, 45 s, CPU, with ``FootholdParams.w_hold`` 200:
-    release_steps 3 kept every stance slide of the closed-loop tests' fixture under 7 mm (15.6 cm
-    with 0) and 8 of 10 trials reached the goal, but one trial fell at 0.6 s: a front foot
-    bounced at its first touchdown, lost its stance torques, and the trunk rolled.
+    and descending at this speed; it gets stance torques from its first contact to its lift-off,
+    also when the foot bounces. 0 applies stance torques by the schedule alone
+    (why: docs/design.md#touchdown_speed). ``release_steps``: a touched foot out of contact for
+    this many consecutive leg-control steps loses its stance torques again until it is back on
+    the terrain (0: never, the default; why: docs/design.md#release_steps-off).
     """
 
     swing_omega: float = 45.0

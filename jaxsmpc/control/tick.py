@@ -80,9 +80,9 @@ def standing_static(geom: lg.LegGeometry, mj_model) -> Standing:
     trunk = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_BODY, hyq.TRUNK_BODY)
     com = np.array(d.subtree_com[trunk]) - np.array(d.qpos[:3])
     feet = np.asarray(lg.forward_kinematics(geom, jnp.asarray(hyq.STAND_JOINT_POSE.reshape(4, 3))))
-    # The neutral points are the standing feet centred on the CoM: HyQ's CoM sits ~4 cm ahead of
-    # the hips' centre, and in a trot's diagonal support the CoM must stay on the support line
-    # (no GRF has a moment about it), so footholds centred on the hips make it fall forward.
+    # The neutral points (eq 26's p̄_i) are the standing feet centred on the CoM, not on the hips:
+    # in a trot's diagonal support the CoM must stay on the support line, and HyQ's CoM sits ahead
+    # of the hips' centre (why: docs/design.md#neutral-points-centred-on-the-com).
     return Standing(neutral=feet[:, :2] - feet[:, :2].mean(axis=0, keepdims=True), com_offset=com)
 
 
@@ -249,8 +249,8 @@ def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry,
     pos = obs.com_pos + cfg.noise_pos * jax.random.normal(k3, (3,), dt)
     vel = obs.com_vel + cfg.noise_vel * jax.random.normal(k4, (3,), dt)
     yaw = theta[2]
-    # footholds: velocity of the CoM as a point of the rigid trunk (the swing legs' momentum, up to
-    # 0.3 m/s of the whole-body CoM velocity in a swing, left out; measurement noise kept)
+    # footholds: velocity of the CoM as a point of the rigid trunk, without the swing legs' momentum
+    # (measurement noise kept; why: docs/design.md#foothold_rigid_velocity)
     vel_fh = vel
     if cfg.foothold_rigid_velocity:
         vel_fh = obs.base_vel + jnp.cross(obs.omega, obs.com_pos - obs.base_pos) + (vel - obs.com_vel)

@@ -27,13 +27,16 @@ Where everything comes from (MuJoCo's own quantities, `mujoco.mjx`):
   v̇ need no conversion; the only frame change is W_leg = M_ua q̈_d, whose torque rows are rotated
   to the world frame and moved from the trunk origin to the CoM before being added to W_MPC.
 
-Two changes to eq 59's cost: R_tc acts on F − F_MPC rather than on F (see `TrunkParams`), and, on by default (``swing_weight`` > 0; 0 drops the term): the swing legs' joint accelerations are pulled towards the acceleration the swing controller commands,
-so the base rows see the legs' reaction as it will be applied. The torques of swing legs that the
-QP computes are not used (the swing controller of §3.4.6 drives those legs).
+Two changes to eq 59's cost: R_tc acts on F − F_MPC rather than on F (see `TrunkParams`), and
+(``swing_weight`` > 0, the default; 0 drops the term) the swing legs' joint accelerations are
+pulled towards the acceleration the swing controller commands, so the base rows see the legs'
+reaction as it will be applied. The torques of swing legs that the QP computes are not used (the
+swing controller of §3.4.6 drives those legs).
 
 A QP that fails (infeasible or non-finite) is data: its status is returned and the stance legs fall
 back to the Jacobian-transpose torques τ = h_a − J_caᵀ F_MPC, so a batch element never poisons
-the others.
+the others. In the closed loop this is the per-trial stance mapping 'wbc'; the default 'jt' is the
+Jacobian transpose alone (why: docs/design.md#stance-mapping-jacobian-transpose).
 """
 
 from __future__ import annotations

@@ -48,7 +48,7 @@ class MPCParams:
     R_about_weight: False (eq 75): R weighs the forces u; True: it weighs u − u_g, u_g being each
     stance foot's share of the weight (m|g|/n_stance, vertical), so a large R regularises how the
     wrench is split over the feet without pulling the support below the weight (J_c then carries
-    the linear term −R u_gᵀu).
+    the linear term −R u_gᵀu); off by default (why: docs/design.md#r-eq-86-input-weight-kept).
     R_internal: weight (1/N², like R) on the internal forces of each step's stance forces: the
     part of u_k in the null space of the wrench map G_k = [Σ_i F_i; Σ_i p_i × F_i] (eq 74), i.e.
     ½R_int‖(I − G_k⁺G_k)u_k‖² added to eq 75. The centroidal model (eq 60-62) sees only G_k u_k,
@@ -56,12 +56,7 @@ class MPCParams:
     picks, among the force distributions of equal wrench, the least-squares one (G_k⁺G_k u_k).
     With eq 86's R = 1e-10 alone the cost is almost flat along those distributions, the ADMM
     takes many iterations to settle them and the GRFs applied depend on its path. 0: off (eq 75
-    as printed). Measured (pallet course, MPC and SMPC × 10 start phases, 45 s, float32): with
-    ``warm_rho``, 1e-4 cut the opposing horizontal GRFs between the feet (p99 216 -> 43 N) and
-    the ticks with a foot contact force > 1.5 kN (23 -> 11) but not the ADMM iterations (42 -> 40
-    per QP), and 15 of 20 trials reached the goal against 20 of 20 without it; with the loop's
-    QP settings, 1e-6 cut those GRFs as much (207 -> 48 N) but not the spikes (8 -> 11), 18 of 20
-    goals against 19 of 20. Off by default.
+    as printed), the default (why: docs/design.md#r_internal-off).
     soft_penalty: exact L1 penalty per rad/s of ω-bound slack, in units of the QP objective
     (it must exceed the ω-bound multipliers for the softened problem to equal the hard one when
     that is feasible); soft_weight: small quadratic weight on the slacks (keeps the QP strictly

@@ -22,7 +22,8 @@ foot contact flags, which come from the collision pass of the last step. The tru
 capsules only detect falls: they are checked against the terrain geometry (`non_foot_clearance`),
 not collided.
 
-Physics settings (`SimConfig`) were chosen by measurement; see sims/hyq/README.md.
+Physics settings (`SimConfig`) were chosen by measurement (sims/hyq/README.md); why these
+defaults: docs/design.md#simconfig-contact-impedance-and-physics-step.
 """
 
 from __future__ import annotations
@@ -54,18 +55,10 @@ class SimConfig:
     timestep: physics step [s]; solver: 'newton' or 'cg'; iterations / ls_iterations: constraint
     solver and line-search iteration caps (MJX runs them all: they set the step cost);
     cone: friction cone 'pyramidal' or 'elliptic'; impratio: frictional-to-normal impedance ratio;
-    contact_solref / contact_solimp: MuJoCo solref (timeconst, dampratio) and solimp of every
-    contact (set on all geoms); integrator: 'euler' or 'implicitfast'.
-
-    The contact impedance rises from 0.9 to 0.99 over 10 mm of penetration (solimp width 0.01).
-    Over 1 mm (the earlier default) a loaded foot sat in the middle of that ramp (0.6 mm deep
-    standing), where the contact's stiffness changes tenfold per millimetre: in four-leg
-    supports the feet chattered, 0 to 3 kN from one 4 ms leg step to the next. With 10 mm, on
-    the pallet course (MPC and SMPC, 8 start phases each, 20 s, float32): leg-control steps with
-    stance torques on a foot without contact force 0.35 % against 1.39 %, ticks with a foot
-    force over 750 N 0 against 15 of 8000, largest 664 N against 2805 N; a walking stance foot
-    sits 2.2 mm deep (median) and a 5 cm drop presses a foot 4 mm deep against 14 mm
-    (sims/hyq/README.md, `jaxsmpc bench physics`).
+    contact_solref / contact_solimp: MuJoCo solref (timeconst [s], dampratio) and solimp (dmin,
+    dmax, width [m], midpoint, power) of every contact (set on all geoms); integrator: 'euler' or
+    'implicitfast'. The default impedance rises from 0.9 to 0.99 over 10 mm of penetration
+    (why: docs/design.md#simconfig-contact-impedance-and-physics-step).
     """
 
     timestep: float = 0.002

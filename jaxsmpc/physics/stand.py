@@ -7,8 +7,8 @@ The controller (`stand_torques`) is
 where h = qfrc_bias (gravity and Coriolis forces of MJX, split into its 6 base rows h_b and 12
 joint rows h_j) and J_c = [J_c,b  J_c,j] stacks the translational Jacobians of the four feet.
 f are the foot forces that carry the whole robot in static equilibrium (min-norm, so shared
-nearly evenly), and τ_g the joint torques that produce them: without this feed-forward a pure
-joint PD with Kp = 300 sags about 7 cm under the 61 kg trunk. The controller runs at 250 Hz
+nearly evenly), and τ_g the joint torques that produce them, so the PD only corrects errors
+(why: docs/design.md#stand-controller-gravity-feed-forward). The controller runs at 250 Hz
 (torques held over the physics substeps), as the leg controller of the thesis does (§3.4.9).
 
 `jaxsmpc stand` runs a batch of trials for a few seconds and prints the trunk height, its error
@@ -17,7 +17,6 @@ against the nominal standing height, and the contacts of each trial.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import time
 from typing import NamedTuple

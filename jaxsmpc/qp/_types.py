@@ -62,6 +62,10 @@ _KKT_SOLVERS = ("cholesky", "inverse")
 class Settings:
     """Static hyper-parameters of the ADMM (OSQP, Stellato et al. 2020, Algorithm 1).
 
+    The defaults of ρ, σ, α, the tolerances, ``max_iter``, ``scaling`` (Ruiz passes) and the
+    adaptive-ρ rule are OSQP's; the batch options below default to plain OSQP behaviour
+    (why: docs/design.md#qp-settings-osqp-defaults).
+
     Termination (OSQP eq. 24): the unscaled residuals satisfy
     ``‖Ax − z‖∞ ≤ eps_abs + eps_rel·max(‖Ax‖∞, ‖z‖∞)`` and
     ``‖Px + q + Aᵀy‖∞ ≤ eps_abs + eps_rel·max(‖Px‖∞, ‖Aᵀy‖∞, ‖q‖∞)``, checked every
@@ -79,10 +83,8 @@ class Settings:
     accurate enough. Each chunk of ``check_every`` iterations starts from the exact r, which the
     check before it computes from its own products with P and A (for whatever ρ it picks); within
     the chunk r and Ax are carried (r⁺ = (1 − α)r + ασd + Aᵀ(ρΔz − Δy), from K d = r), so an
-    iteration reads K⁻¹ and A twice, as the plain form does (`jaxsmpc.bench.qp.iteration_bytes`). In float32 on the HyQ MPC QP (CPU) the two forms match
-    cold at 1e-3 (256 QPs: mean 23.3 iterations either way) but not in the closed loop's
-    warm-started solves at 1e-4 (mean 83 against 26 iterations per QP, the 1000-iteration cap
-    reached; `bench closed-loop --qp fast,residual_rhs=False`).
+    iteration reads K⁻¹ and A twice, as the plain form does (`jaxsmpc.bench.qp.iteration_bytes`)
+    (why: docs/design.md#residual_rhs-on-in-float32).
 
     ``adaptive_rho_interval``: iterations between the checks at which ρ may change (Section
     5.2's update interval); 0 means every check (every ``check_every`` iterations). Otherwise a
@@ -111,11 +113,10 @@ class Settings:
     they are gathered (with their problem data, factors and iterates) into a batch of that size,
     which alone iterates on; the results are scattered back. Every element runs the same
     iteration as without it (shapes stay fixed; only the work per pass of the tail shrinks):
-    bit-identical on the CPU; on a GPU the smaller batch's kernels may round differently (the
-    H100 micro-benchmark's mean iterations moved by 0.03 of 218 at batch 4096). 1.0:
-    off (one loop over the whole batch). ``compact_levels``: how many times the tail is compacted
-    again by the same fraction (batch sizes B, ⌈fB⌉, ⌈f²B⌉, ...; each level is one more
-    ``while_loop`` in the compiled program).
+    bit-identical on the CPU; on a GPU the smaller batch's kernels may round differently. 1.0: off
+    (one loop over the whole batch; why the loop uses it: docs/design.md#compact_fraction-compacted-tail).
+    ``compact_levels``: how many times the tail is compacted again by the same fraction (batch
+    sizes B, ⌈fB⌉, ⌈f²B⌉, ...; each level is one more ``while_loop`` in the compiled program).
 
     ``group_size``: solve the batch as consecutive groups of this many elements, one group after
     the other (``lax.map`` over groups; the last group is padded with copies of the batch's first
@@ -124,10 +125,8 @@ class Settings:
     its group, and a small group's working set stays in cache. The iterates are the same for every
     value (each element runs its own iteration; the compacted tail and ``refactor_fraction``
     apply within a group). It pays on a CPU, where a batch costs about the sum of its elements'
-    work: cold HyQ MPC QPs to 1e-3 (`jaxsmpc bench qp --parts cpu`, batch 256, 2-core CPU,
-    inverse KKT), float32 475 QP/s all at once, 756 QP/s in groups of 1 (float64 321 and 344).
-    On a GPU, where a batch's pass costs about the same
-    whatever its size, keep 0.
+    work; on a GPU, where a batch's pass costs about the same whatever its size, keep 0
+    (why: docs/design.md#group_size-0).
 
     ``eps_gap``: when set, SOLVED also needs the duality gap
     |xᵀPx + qᵀx + uᵀy₊ + lᵀy₋| <= eps_gap·(1 + max(|xᵀPx|, |qᵀx|, |uᵀy₊ + lᵀy₋|)·eps_rel/eps_gap)
