@@ -8,8 +8,11 @@ stays fast. Process-wide JAX settings (precision, devices) are made here and now
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import os
 import sys
+from pathlib import Path
 
 # name -> (module, one-line help). Add a line here when a subcommand lands.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -22,8 +25,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "estimate-noise": ("jaxsmpc.cli.noise", "estimate Σw from nominal-MPC prediction errors (eq 87-88)"),
 }
 
+# commands that load the physics (the others, e.g. report, never import MuJoCo)
+PHYSICS_COMMANDS = {"bench", "course", "render", "stand", "sweep", "estimate-noise"}
 
-def _configure_jax(precision: str, matmul: str = "highest") -> None:
+
+def _configure_jax(precision: str, matmul: str = "highest", cache: str | None = None) -> None:
     import jax
 
     if precision == "auto":
@@ -34,6 +40,27 @@ def _configure_jax(precision: str, matmul: str = "highest") -> None:
     # eq 63 loses digits. "highest" keeps float32 products float32.
     if matmul != "default":
         jax.config.update("jax_default_matmul_precision", matmul)
+    # The persistent compilation cache: a second run of the same program loads it instead of
+    # compiling it again (the closed loop takes a minute or two to compile on a CPU).
+    if cache:
+        jax.config.update("jax_compilation_cache_dir", cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def _compile_cache(flag: str | None) -> str | None:
+    """The cache folder: --compile-cache, else $JAXSMPC_COMPILE_CACHE, else ~/.cache/jaxsmpc/jax;
+    'off' (or an empty value) turns it off."""
+    value = flag if flag is not None else os.environ.get("JAXSMPC_COMPILE_CACHE")
+    if value is None:
+        value = str(Path.home() / ".cache" / "jaxsmpc" / "jax")
+    return None if value.strip().lower() in ("", "off", "0", "none") else value
+
+
+def _quiet_import(module: str) -> None:
+    """Import ``module`` with its import-time prints sent to stderr (mujoco-mjx prints that the
+    optional warp backend is missing), so that stdout carries only the command's output."""
+    with contextlib.redirect_stdout(sys.stderr):
+        importlib.import_module(module)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -50,17 +77,26 @@ def main(argv: list[str] | None = None) -> int:
         default="highest",
         help="float32 matrix-product precision (highest: true float32; default: the backend's, TF32 on recent GPUs)",
     )
+    parser.add_argument(
+        "--compile-cache",
+        metavar="DIR",
+        default=None,
+        help="persistent JAX compilation cache folder, or 'off' (default: $JAXSMPC_COMPILE_CACHE, else "
+             "~/.cache/jaxsmpc/jax)",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     argv = sys.argv[1:] if argv is None else list(argv)
     chosen = next((a for a in argv if a in COMMANDS), None)  # only this command's module is imported
+    if chosen in PHYSICS_COMMANDS:
+        _quiet_import("mujoco.mjx")
     for name, (module, help_) in COMMANDS.items():
         p = sub.add_parser(name, help=help_, description=help_)
         p.set_defaults(_module=module)
         if name == chosen:
             importlib.import_module(module).add_arguments(p)
     args = parser.parse_args(argv)
-    _configure_jax(args.precision, args.matmul_precision)
+    _configure_jax(args.precision, args.matmul_precision, _compile_cache(args.compile_cache))
     return int(importlib.import_module(args._module).main(args) or 0)
 
 

@@ -16,6 +16,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shard", default="0/1", help="run slice i of N of the study's chunks (0-based), e.g. 2/8")
     parser.add_argument("--batch-size", type=int, help="trials per batch (overrides study.batch_size)")
     parser.add_argument("--check", action="store_true", help="validate the file, print the plan, run nothing")
+    parser.add_argument("--allow-code-change", action="store_true",
+                        help="resume a folder whose chunks other code computed (recorded in config.json)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -36,7 +38,8 @@ def main(args: argparse.Namespace) -> int:
             return 0
         runner = default_runner(study.loop)
         t0 = time.perf_counter()
-        ran = run_study(study, out, runner=runner, resume=args.resume, shard=shard)
+        ran = run_study(study, out, runner=runner, resume=args.resume, shard=shard,
+                        allow_code_change=args.allow_code_change)
     except StudyError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

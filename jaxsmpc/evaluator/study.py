@@ -39,7 +39,7 @@ SECTIONS = {
     "grid": "trial settings swept as a cartesian product: key = [values]",
     "cases": "array of tables [[cases]], each a set of trial settings; combined with the grid",
 }
-_NAME_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
+_NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")  # a folder name: no path, not "." or ".."
 
 
 def count_option(where: str, v: Any, hi: int = 10**6) -> int:
@@ -107,7 +107,8 @@ def parse_study(doc: Mapping[str, Any], *, default_name: str = "study", source: 
             raise StudyError(f"study.{k}: unknown key; allowed: " + "; ".join(f"{a} ({b})" for a, b in STUDY_KEYS.items()))
     name = st.get("name", default_name)
     if not isinstance(name, str) or not _NAME_RE.match(name):
-        raise StudyError(f"study.name: {name!r} must be letters, digits, '_', '.', '-'")
+        raise StudyError(f"study.name: {name!r} must be letters, digits, '_', '.', '-', starting with a letter, "
+                         "digit or '_' (it names the output folder results/<name>/)")
     description = st.get("description", "")
     if not isinstance(description, str):
         raise StudyError("study.description: expected a string")
@@ -267,13 +268,37 @@ def _with_overrides(default: Any, where: str, over: Mapping[str, Any]) -> Any:
             if not dataclasses.is_dataclass(cur):
                 raise StudyError(f"{where}.{k}: expected a value, got a table")
             v = _with_overrides(cur, f"{where}.{k}", v)
-        elif isinstance(v, list):
-            v = tuple(v)
+        else:
+            v = _like(cur, f"{where}.{k}", v)
         kw[k] = v
     try:
         return dataclasses.replace(default, **kw)
     except (TypeError, ValueError) as e:
         raise StudyError(f"{where}: {e}") from None
+
+
+def _like(cur: Any, where: str, v: Any) -> Any:
+    """A TOML value for a config field whose default is ``cur``, checked against its type."""
+    if dataclasses.is_dataclass(cur):
+        raise StudyError(f"{where}: expected a table [{where}] of its fields, got {v!r}")
+    if isinstance(cur, bool):
+        if not isinstance(v, bool):
+            raise StudyError(f"{where}: expected true or false, got {v!r}")
+    elif isinstance(cur, (int, float)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise StudyError(f"{where}: expected a number, got {v!r}")
+        if isinstance(cur, int) and not isinstance(v, int):
+            raise StudyError(f"{where}: expected an integer, got {v!r}")
+    elif isinstance(cur, str):
+        if not isinstance(v, str):
+            raise StudyError(f"{where}: expected a string, got {v!r}")
+    elif isinstance(cur, tuple):
+        if not isinstance(v, list):
+            raise StudyError(f"{where}: expected a list, got {v!r}")
+        return tuple(tuple(x) if isinstance(x, list) else x for x in v)
+    elif isinstance(v, list):
+        return tuple(v)
+    return v
 
 
 def loop_config(loop: Mapping[str, Any], course: str) -> Any:

@@ -37,6 +37,7 @@ import jax
 import numpy as np
 import pandas as pd
 
+from jaxsmpc import provenance
 from jaxsmpc.control.logs import Outcome, TickLog
 from jaxsmpc.evaluator import metrics, results, schema
 from jaxsmpc.evaluator.schema import StudyError
@@ -155,6 +156,14 @@ def run_chunk(study: Study, chunk: Chunk, runner: Runner, pad_to: int, devices: 
     return pd.DataFrame(rows), traces, wall
 
 
+def _code_text(code: dict | None) -> str:
+    if not code:
+        return "unknown code"
+    commit = (code.get("commit") or "no git commit")[:12]
+    dirty = f" + uncommitted change {code['dirty']}" if code.get("dirty") else ""
+    return f"jaxsmpc {code.get('jaxsmpc')} at {commit}{dirty}, jax {code.get('jax')}, mujoco {code.get('mujoco')}"
+
+
 def parse_shard(text: str) -> tuple[int, int]:
     """'i/N' with 0 <= i < N -> (i, N)."""
     m = re.fullmatch(r"(\d+)/(\d+)", text.strip())
@@ -173,9 +182,16 @@ def run_study(
     batch_size: int | None = None,
     devices: list | None = None,
     progress: Callable[[str], None] | None = None,
+    allow_code_change: bool = False,
 ) -> list[str]:
-    """Run the study's chunks of this shard into `out`; returns the names of the chunks run now."""
+    """Run the study's chunks of this shard into `out`; returns the names of the chunks run now.
+
+    config.json records the resolved study, the full `LoopConfig` of each course, and the
+    provenance of the code and machine; resuming with other code (another version, commit,
+    uncommitted change or library version) is refused unless ``allow_code_change``."""
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise StudyError(f"--out {out}: is a file; give a folder (it is created if missing)")
     if batch_size is not None:
         study = dataclasses.replace(study, batch_size=count_option("--batch-size", batch_size))
     devices = list(jax.local_devices()) if devices is None else list(devices)
@@ -186,20 +202,38 @@ def run_study(
 
     cfg_path = out / results.CONFIG_FILE
     fp = study.fingerprint()
+    code = provenance.code_identity()
+    history: list = []
     if cfg_path.exists():
-        old = results.read_json(cfg_path).get("fingerprint")
+        try:
+            old_cfg = results.read_json(cfg_path)
+        except ValueError as e:
+            raise StudyError(f"{cfg_path}: unreadable ({e}); choose another --out") from None
+        old = old_cfg.get("fingerprint")
         if old != fp:
             raise StudyError(
                 f"{out}: holds results of a different study or batch size (fingerprint {old}, this one {fp}); "
                 "choose another --out"
             )
+        history = list(old_cfg.get("provenance_history", []))
+        if results.completed_chunks(out) and not provenance.same_code(old_cfg.get("code"), code):
+            if not allow_code_change:
+                raise StudyError(
+                    f"{out}: its chunks were computed by other code ({_code_text(old_cfg.get('code'))}; now "
+                    f"{_code_text(code)}); rows of two codes would mix. Choose another --out, or pass "
+                    "--allow-code-change to resume anyway (recorded in config.json)")
     done = results.completed_chunks(out)
     present = [c.name for c in mine if c.name in done]
     if present and not resume:
         raise StudyError(f"{out}: {len(present)} chunk(s) of this study are already there; pass --resume to continue")
     runner = runner or default_runner(study.loop)
 
-    cfg = {"fingerprint": fp, **study.resolved(), "chunks": [c.name for c in chunks]}
+    prov = provenance.provenance()
+    history.append(prov)
+    courses = list(dict.fromkeys(c.course for c in chunks))
+    cfg = {"fingerprint": fp, **study.resolved(), "chunks": [c.name for c in chunks], "code": code,
+           "provenance": prov, "provenance_history": history,
+           "loop_config": {c: dataclasses.asdict(loop_config(study.loop, c)) for c in courses}}  # fmt: skip
     results.write_json(cfg_path, cfg)
     if study.source:
         results.write_text(out / "study.toml", study.source)

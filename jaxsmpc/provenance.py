@@ -1,0 +1,69 @@
+"""What made a result: package and library versions, the git commit of the code, the JAX backend,
+device and precision. Recorded in every study's config.json and every benchmark JSON."""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+import platform
+import subprocess
+from pathlib import Path
+from typing import Any
+
+_ROOT = Path(__file__).resolve().parents[1]
+
+
+def _version(dist: str) -> str | None:
+    try:
+        return importlib.metadata.version(dist)
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+def git_state() -> dict[str, Any]:
+    """The commit of the checkout the package runs from and, where its tracked code differs from
+    that commit, a hash of the difference (False where it does not; None where the package is not a
+    git checkout, e.g. an installed wheel)."""
+    try:
+        run = lambda *a: subprocess.run(["git", "-C", str(_ROOT), *a], capture_output=True, text=True, timeout=10)  # noqa: E731
+        head = run("rev-parse", "HEAD")
+        if head.returncode != 0:
+            return {"commit": None, "dirty": None}
+        diff = run("diff", "HEAD", "--", "jaxsmpc", "sims", "pyproject.toml").stdout
+        dirty = hashlib.sha256(diff.encode()).hexdigest()[:12] if diff.strip() else False
+        return {"commit": head.stdout.strip(), "dirty": dirty}
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+
+
+def code_identity() -> dict[str, Any]:
+    """The part of the provenance that decides whether two runs ran the same code."""
+    return {"jaxsmpc": _version("jaxsmpc"), **git_state(), "jax": _version("jax"), "jaxlib": _version("jaxlib"),
+            "mujoco": _version("mujoco"), "mujoco_mjx": _version("mujoco-mjx")}  # fmt: skip
+
+
+def provenance() -> dict[str, Any]:
+    """Code identity plus the machine: backend, device kind and count, float precision."""
+    import jax
+
+    devices = jax.local_devices()
+    return {
+        **code_identity(),
+        "python": platform.python_version(),
+        "numpy": _version("numpy"),
+        "backend": jax.default_backend(),
+        "device_kind": devices[0].device_kind if devices else None,
+        "device_count": len(devices),
+        "precision": "float64" if jax.config.jax_enable_x64 else "float32",
+        "matmul_precision": str(jax.config.jax_default_matmul_precision),
+        "host": platform.node(),
+        "platform": platform.platform(),
+    }
+
+
+def same_code(a: dict[str, Any] | None, b: dict[str, Any] | None) -> bool:
+    """Whether two code identities name the same code (same versions, commit and uncommitted change)."""
+    if not a or not b:
+        return False
+    keys = ("jaxsmpc", "commit", "dirty", "jax", "jaxlib", "mujoco", "mujoco_mjx")
+    return all(a.get(k) == b.get(k) for k in keys)
