@@ -68,3 +68,97 @@ def test_resume_with_other_code_is_refused_unless_asked(tmp_path):
     ran = sweep.run_study(study, out, runner=FakeRunner(), resume=True, progress=quiet, allow_code_change=True)
     assert ran and len(results.load(out)) == study.n_trials
     assert len(results.load_config(out)["provenance_history"]) == 2
+
+
+@pytest.mark.parametrize("shard", [(3, 2), (0, 0), (-1, 2), (1.0, 2)])
+def test_bad_shards_are_errors(tmp_path, shard):
+    with pytest.raises(st.StudyError, match="shard"):
+        sweep.run_study(study_from(STUDY), tmp_path / "o", runner=FakeRunner(), shard=shard, progress=quiet)
+
+
+def _torn(path):
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])  # as a full disk or a copy cut short leaves it
+
+
+def test_a_torn_part_is_named_by_load_and_run_again_by_resume(tmp_path):
+    out = tmp_path / "o"
+    study = study_from(STUDY)
+    sweep.run_study(study, out, runner=FakeRunner(), progress=quiet)
+    full = results.load(out)
+    part = sorted((out / results.TRIALS_DIR).glob(results.PART_GLOB))[1]
+    _torn(part)
+    with pytest.raises(ValueError, match=part.name):
+        results.load(out)
+    assert part.stem not in results.completed_chunks(out)
+    said = []
+    runner = FakeRunner()
+    ran = sweep.run_study(study, out, runner=runner, resume=True, progress=said.append)
+    assert ran == [part.stem] and runner.calls == 1
+    assert any("moved aside" in s for s in said)
+    again = results.load(out)
+    cols = [c for c in full.columns if c not in ("batch_wall_s", "batch_compile_s", "tc_ms", "tc_trial_ms", "includes_compile")]
+    assert again[cols].equals(full[cols])
+
+
+def test_an_empty_part_is_not_taken_for_done(tmp_path):
+    out = tmp_path / "o"
+    study = study_from(STUDY)
+    sweep.run_study(study, out, runner=FakeRunner(), progress=quiet)
+    part = sorted((out / results.TRIALS_DIR).glob(results.PART_GLOB))[0]
+    part.write_bytes(b"")
+    assert results.part_problem(part) is not None
+    assert sweep.run_study(study, out, runner=FakeRunner(), resume=True, progress=quiet) == [part.stem]
+
+
+def test_a_foreign_part_is_reported_by_name(tmp_path):
+    out = tmp_path / "o"
+    study = study_from(STUDY)
+    sweep.run_study(study, out, runner=FakeRunner(), progress=quiet)
+    stray = out / results.TRIALS_DIR / "part-00099-000000000000.parquet"
+    stray.write_bytes((out / results.TRIALS_DIR / sorted(p.name for p in (out / results.TRIALS_DIR).glob("*.parquet"))[0]).read_bytes())
+    with pytest.raises(st.StudyError, match="part-00099"):
+        sweep.run_study(study, out, runner=FakeRunner(), resume=True, progress=quiet)
+
+
+def test_another_live_writers_temp_file_is_left_alone(tmp_path):
+    import os
+    import socket
+
+    folder = tmp_path / results.TRIALS_DIR
+    folder.mkdir()
+    host = socket.gethostname()
+    live = folder / f".part-00000-x.parquet.tmp-{host}-{os.getpid()}"
+    other_host = folder / f".part-00001-x.parquet.tmp-otherhost-{os.getpid()}"
+    dead = folder / f".part-00002-x.parquet.tmp-{host}-999999999"
+    for p in (live, other_host, dead):
+        p.write_bytes(b"x")
+    assert results.remove_temp_files(tmp_path) == 1
+    assert live.exists() and other_host.exists() and not dead.exists()
+
+
+def test_report_of_an_unfinished_study_says_what_is_missing(tmp_path):
+    import io
+
+    from jaxsmpc.evaluator import report
+
+    out = tmp_path / "o"
+    study = study_from(STUDY)
+    with pytest.raises(KeyboardInterrupt):
+        sweep.run_study(study, out, runner=FakeRunner(die_at=2), progress=quiet)
+    buf = io.StringIO()
+    report.write_report(out, stream=buf)
+    text = buf.getvalue()
+    assert text.startswith("INCOMPLETE:") and "of 3 trials missing" in text
+    assert "INCOMPLETE" in (out / "report" / "tables.md").read_text()
+
+
+def test_report_on_a_mixed_folder_is_a_clear_error(tmp_path, capsys):
+    from jaxsmpc import cli
+
+    out = tmp_path / "o"
+    sweep.run_study(study_from(STUDY), out, runner=FakeRunner(), progress=quiet)
+    part = sorted((out / results.TRIALS_DIR).glob(results.PART_GLOB))[0]
+    part.with_name("part-00007-copy.parquet").write_bytes(part.read_bytes())  # rows of "another" study
+    assert cli.main(["report", str(out)]) == 2
+    assert "duplicated" in capsys.readouterr().err

@@ -6,6 +6,7 @@ import pytest
 from scipy import stats
 
 from jaxsmpc.evaluator import noise, results
+from jaxsmpc.evaluator import stats as jstats
 from jaxsmpc.evaluator import study as st
 from test_metrics import make_log
 
@@ -49,36 +50,36 @@ def test_noise_estimate_roundtrip_and_large_sample(tmp_path):
 
 def test_summary_mean_std_and_t_interval():
     df = pd.DataFrame({"preset": ["A"] * 5 + ["B"] * 3, "x": [1.0, 2, 3, 4, 5, 10, 10, np.nan]})
-    s = results.summary(df, by="preset", metrics=["x"])
+    s = jstats.summary(df, by="preset", metrics=["x"])
     a = s.loc["A", "x"]
     assert a["mean"] == 3 and a["std"] == pytest.approx(np.std([1, 2, 3, 4, 5], ddof=1)) and a["n"] == 5
     half = stats.t.ppf(0.975, 4) * a["std"] / np.sqrt(5)
     assert a["ci_lo"] == pytest.approx(3 - half) and a["ci_hi"] == pytest.approx(3 + half)
     b = s.loc["B", "x"]
     assert b["n"] == 2 and b["mean"] == 10 and b["ci_lo"] == 10 and b["ci_hi"] == 10
-    one = results.summary(pd.DataFrame({"preset": ["A"], "x": [1.0]}), by="preset", metrics=["x"])
+    one = jstats.summary(pd.DataFrame({"preset": ["A"], "x": [1.0]}), by="preset", metrics=["x"])
     assert np.isnan(one.loc["A", ("x", "ci_lo")])  # no interval from one sample
 
 
 def test_wilson_interval_known_values_and_summary_proportions():
     # 25 of 30: z = 1.96, centre (p̂ + z²/2n)/(1 + z²/n), half-width z·√(p̂q̂/n + z²/4n²)/(1 + z²/n)
-    lo, hi = results.wilson_interval(25, 30)
+    lo, hi = jstats.wilson_interval(25, 30)
     z = stats.norm.ppf(0.975)
     ph, den = 25 / 30, 1 + z**2 / 30
     half = z * np.sqrt(ph * (1 - ph) / 30 + z**2 / 3600) / den
     assert lo == pytest.approx((ph + z**2 / 60) / den - half) and hi == pytest.approx((ph + z**2 / 60) / den + half)
     assert (round(float(lo), 4), round(float(hi), 4)) == (0.6644, 0.9266)
-    lo, hi = results.wilson_interval(30, 30)  # all reached the goal: an interval with width, inside [0, 1]
+    lo, hi = jstats.wilson_interval(30, 30)  # all reached the goal: an interval with width, inside [0, 1]
     assert hi == pytest.approx(1.0, abs=1e-12) and lo == pytest.approx(30 / (30 + z**2))
     df = pd.DataFrame({"preset": ["A"] * 30 + ["B"] * 4, "goal": [1.0] * 25 + [0.0] * 5 + [1.0] * 4,
                        "x": np.arange(34.0)})  # fmt: skip
-    s = results.summary(df, metrics=["goal", "x"], proportions=["goal"])
+    s = jstats.summary(df, metrics=["goal", "x"], proportions=["goal"])
     assert s.loc["A", ("goal", "ci_lo")] == pytest.approx(0.6644, abs=1e-4)
     assert s.loc["B", ("goal", "ci_lo")] == pytest.approx(4 / (4 + z**2)) and s.loc["B", ("goal", "ci_hi")] == pytest.approx(1.0)
     half = stats.t.ppf(0.975, 29) * np.std(np.arange(30.0), ddof=1) / np.sqrt(30)  # x keeps the t interval
     assert s.loc["A", ("x", "ci_hi")] == pytest.approx(14.5 + half)
     with pytest.raises(ValueError, match="proportions.*x"):
-        results.summary(df, metrics=["x"], proportions=["x"])
+        jstats.summary(df, metrics=["x"], proportions=["x"])
 
 
 def _paired_frame(rng, n=30, shift=-2.0):
@@ -91,7 +92,7 @@ def _paired_frame(rng, n=30, shift=-2.0):
 
 def test_compare_paired_recovers_the_shift_and_pairing_matters():
     df = _paired_frame(np.random.default_rng(1))
-    c = results.compare(df, "MPC", "SMPC", ["v"]).iloc[0]
+    c = jstats.compare(df, "MPC", "SMPC", ["v"]).iloc[0]
     assert c["paired"] and c["n_baseline"] == 30 and c["n_candidate"] == 30
     d = df["v"].to_numpy()[30:] - df["v"].to_numpy()[:30]
     t = stats.ttest_rel(df["v"].to_numpy()[30:], df["v"].to_numpy()[:30])
@@ -101,15 +102,15 @@ def test_compare_paired_recovers_the_shift_and_pairing_matters():
     assert c["ci_lo"] < -2.0 < c["ci_hi"] and c["ci_hi"] < 0 and c["p_value"] < 1e-6
     assert c["change_pct"] == pytest.approx(100 * d.mean() / df["v"][:30].mean())
     # the same numbers without the seeds to pair on: Welch's test, far weaker (σ = 3 between trials)
-    u = results.compare(df.drop(columns=["seed"]), "MPC", "SMPC", ["v"]).iloc[0]
+    u = jstats.compare(df.drop(columns=["seed"]), "MPC", "SMPC", ["v"]).iloc[0]
     w = stats.ttest_ind(df["v"][30:], df["v"][:30], equal_var=False)
     assert not u["paired"] and u["p_value"] == pytest.approx(w.pvalue) and u["p_value"] > c["p_value"] * 1e3
     assert u["ci_hi"] - u["ci_lo"] > 3 * (c["ci_hi"] - c["ci_lo"])
     # no effect: the interval holds 0
-    z = results.compare(_paired_frame(np.random.default_rng(2), shift=0.0), "MPC", "SMPC", ["v"]).iloc[0]
+    z = jstats.compare(_paired_frame(np.random.default_rng(2), shift=0.0), "MPC", "SMPC", ["v"]).iloc[0]
     assert z["ci_lo"] < 0 < z["ci_hi"] and z["p_value"] > 0.05
     with pytest.raises(KeyError, match="SMPC-L"):
-        results.compare(df, "MPC", "SMPC-L", ["v"])
+        jstats.compare(df, "MPC", "SMPC-L", ["v"])
 
 
 def test_compare_rates_exact_mcnemar_and_fisher():
@@ -120,14 +121,14 @@ def test_compare_rates_exact_mcnemar_and_fisher():
     b[8:9] = 0.0  # ... and one falls with the candidate only
     df = pd.DataFrame({"preset": ["MPC"] * n + ["SMPC"] * n, "seed": np.tile(np.arange(n), 2),
                        "start_phase": 0.0, "goal": np.concatenate([a, b])})  # fmt: skip
-    c = results.compare(df, "MPC", "SMPC", ["goal"], proportions=["goal"]).iloc[0]
+    c = jstats.compare(df, "MPC", "SMPC", ["goal"], proportions=["goal"]).iloc[0]
     assert c["paired"] and c["change"] == pytest.approx(7 / 30)
     assert c["p_value"] == pytest.approx(2 * sum(stats.binom.pmf(k, 9, 0.5) for k in (0, 1)))  # 0.039
-    u = results.compare(df.drop(columns=["seed"]), "MPC", "SMPC", ["goal"], proportions=["goal"]).iloc[0]
+    u = jstats.compare(df.drop(columns=["seed"]), "MPC", "SMPC", ["goal"], proportions=["goal"]).iloc[0]
     assert u["p_value"] == pytest.approx(stats.fisher_exact([[22, 8], [29, 1]]).pvalue)
     df.loc[df.preset == "MPC", "goal"] = np.nan  # no baseline samples: no test, not p = 1
     for d in (df, df.drop(columns=["seed"])):
-        e = results.compare(d, "MPC", "SMPC", ["goal"], proportions=["goal"]).iloc[0]
+        e = jstats.compare(d, "MPC", "SMPC", ["goal"], proportions=["goal"]).iloc[0]
         assert np.isnan(e["p_value"]) and np.isnan(e["change"]) and e["n_baseline"] == 0
 
 

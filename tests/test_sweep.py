@@ -5,6 +5,7 @@ double of the closed loop (settings -> TickLog). The sweep with the real closed 
 tests/test_sweep_smoke.py.
 """
 
+import socket
 import textwrap
 from pathlib import Path
 
@@ -324,7 +325,8 @@ def test_resume_after_kill_loses_and_duplicates_nothing(reference, tmp_path):
     assert len(done) == 1
     first = next((tmp_path / "trials").glob("part-*.parquet"))
     mtime = first.stat().st_mtime_ns
-    (tmp_path / "trials" / ".part-00001-x.parquet.tmp-1").write_bytes(b"half a file")  # an interrupted write
+    dead = f".part-00001-x.parquet.tmp-{socket.gethostname()}-999999999"  # a writer that died mid-write
+    (tmp_path / "trials" / dead).write_bytes(b"half a file")
     with pytest.raises(st.StudyError, match="pass --resume"):
         sweep.run_study(s, tmp_path, runner=FakeRunner(), progress=quiet)
     r = FakeRunner()

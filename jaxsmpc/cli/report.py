@@ -18,7 +18,7 @@ def main(args: argparse.Namespace) -> int:
 
     try:
         write_report(args.dir, by=args.by, trace_start=args.trace_start, trace_span=args.trace_span)
-    except (FileNotFoundError, KeyError) as e:
+    except (FileNotFoundError, KeyError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     return 0

@@ -5,7 +5,7 @@ deviation σ over trials as the thesis does, plus the 95 % confidence interval o
 (t-distribution, n − 1 degrees of freedom; Wilson's score interval for the goal and fall rates).
 The comparisons table answers "is the SMPC worth it" pair by pair (MPC → SMPC, MPC-L → SMPC-L, ...):
 the change of each headline metric, its 95 % interval and a p-value, from trials paired on their
-seed (the same noise and start phase in every controller), ``results.compare``. Grids over two
+seed (the same noise and start phase in every controller), ``stats.compare``. Grids over two
 numeric settings (e.g. Σw scale × p) also get pivot tables and heatmaps. Everything is printed and
 written to DIR/report/ (markdown, CSV, PNG).
 """
@@ -19,8 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from jaxsmpc.evaluator import results
-from jaxsmpc.control.logs import Outcome
+from jaxsmpc.evaluator import results, stats
 from jaxsmpc.presets import PRESETS
 
 MAX_TABLE_COLUMNS = 12  # more groups than this: thesis tables go to CSV only
@@ -74,8 +73,8 @@ def add_derived(df: pd.DataFrame) -> pd.DataFrame:
     df = df.copy()
     viol = [c for c in ("n_viol_wx_max", "n_viol_wx_min", "n_viol_wy_max", "n_viol_wy_min") if c in df]
     df["n_viol_total"] = df[viol].sum(axis=1)
-    df["goal"] = (df["outcome"] == int(Outcome.GOAL)).astype(float)
-    df["fall"] = (df["outcome"] == int(Outcome.FALL)).astype(float)
+    df["goal"] = (df["outcome_name"] == "GOAL").astype(float)  # jaxsmpc.control.Outcome's names
+    df["fall"] = (df["outcome_name"] == "FALL").astype(float)
     status = [c for c in df.columns if c.startswith("qp_status_")]
     if status and "qp_status_SOLVED" in df:
         df["qp_not_solved"] = df[status].sum(axis=1) - df["qp_status_SOLVED"]
@@ -115,7 +114,7 @@ def fmt(x: float) -> str:
 def thesis_table(df: pd.DataFrame, by: list[str], rows: list[tuple[str, str, float]]) -> pd.DataFrame:
     """Rows = (mean, σ, 95 % CI) of each metric, columns = groups (controllers), strings."""
     cols = [c for c, _, _ in rows if c in df.columns]
-    s = results.summary(_order(df, by), by=by, metrics=cols, proportions=PROPORTIONS)
+    s = stats.summary(_order(df, by), by=by, metrics=cols, proportions=PROPORTIONS)
     out = {}
     for c, label, scale in rows:
         if c not in cols:
@@ -131,10 +130,11 @@ def thesis_table(df: pd.DataFrame, by: list[str], rows: list[tuple[str, str, flo
 
 
 def comparisons(df: pd.DataFrame, by: list[str]) -> pd.DataFrame:
-    """``results.compare`` for every pair of ``PAIRS`` present, within each combination of the other
+    """``stats.compare`` for every pair of ``PAIRS`` present, within each combination of the other
     grouping keys (e.g. per Σw scale × p point), trials paired on seed and start phase. Columns: the
-    other keys, comparison ("MPC → SMPC"), metric (its label), then compare's columns. Empty when
-    ``by`` has no preset or no pair is present."""
+    other keys, comparison ("MPC → SMPC"), metric (its label), then compare's columns and
+    ``p_adjusted``: Benjamini-Hochberg over every row of the table (the family of comparisons).
+    Empty when ``by`` has no preset or no pair is present."""
     if "preset" not in by:
         return pd.DataFrame()
     rest = [k for k in by if k != "preset"]
@@ -146,18 +146,22 @@ def comparisons(df: pd.DataFrame, by: list[str]) -> pd.DataFrame:
         for a, b in PAIRS:
             if a not in present or b not in present:
                 continue
-            c = results.compare(g, a, b, metrics, proportions=PROPORTIONS)
+            c = stats.compare(g, a, b, metrics, proportions=PROPORTIONS)
             c.insert(0, "comparison", f"{a} → {b}")
             for i, (k, v) in enumerate(zip(rest, gk if isinstance(gk, tuple) else (gk,), strict=True)):
                 c.insert(i, k, v)
             c["metric"] = c["metric"].map(labels)
             parts.append(c)
-    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+    if not parts:
+        return pd.DataFrame()
+    out = pd.concat(parts, ignore_index=True)
+    out.insert(out.columns.get_loc("p_value") + 1, "p_adjusted", stats.adjust_p(out["p_value"]))  # the family
+    return out
 
 
 def _comparison_labels(c: pd.DataFrame) -> list[str]:
     """Each row's comparison with the other grouping keys before it ("1.0 0.05 SMPC → SMPC-L")."""
-    keys = [k for k in c.columns if k not in results.COMPARE_COLUMNS and k != "metric"]
+    keys = [k for k in c.columns if k not in stats.COMPARE_COLUMNS and k not in ("metric", "p_adjusted")]
     return [_label(tuple(r)) for r in c[keys].itertuples(index=False)]
 
 
@@ -171,10 +175,15 @@ def comparisons_text(c: pd.DataFrame) -> pd.DataFrame:
         "change": [f"{fmt(d)} ({fmt(pc)} %)" if np.isfinite(pc) else fmt(d)
                    for d, pc in zip(c["change"], c["change_pct"], strict=True)],
         "95% CI": [f"[{fmt(lo)}, {fmt(hi)}]" for lo, hi in zip(c["ci_lo"], c["ci_hi"], strict=True)],
-        "p": [("< 0.001" if p < 1e-3 else f"{p:.3f}") if np.isfinite(p) else "–" for p in c["p_value"]],
+        "p": [_p_text(p) for p in c["p_value"]],
+        "p (BH)": [_p_text(p) for p in c["p_adjusted"]],
         "n": [str(a) if pr else f"{a} / {b}" for a, b, pr in zip(c["n_baseline"], c["n_candidate"], c["paired"],
                                                                  strict=True)],
     }, index=pd.Index(_comparison_labels(c), name="comparison"))  # fmt: skip
+
+
+def _p_text(p: float) -> str:
+    return ("< 0.001" if p < 1e-3 else f"{p:.3f}") if np.isfinite(p) else "–"
 
 
 def markdown(df: pd.DataFrame) -> str:
@@ -244,7 +253,7 @@ def plot_against(df: pd.DataFrame, keys: list[str], metric: str, path: Path) -> 
             ax = axes[i, j]
             lines = g.groupby(hue, sort=True) if hue else [(None, g)]
             for hk, h in lines:
-                s = results.summary(h, by=x, metrics=[metric]).sort_index()
+                s = stats.summary(h, by=x, metrics=[metric]).sort_index()
                 mean, lo, hi = s[(metric, "mean")], s[(metric, "ci_lo")], s[(metric, "ci_hi")]
                 yerr = np.vstack([(mean - lo).fillna(0), (hi - mean).fillna(0)])
                 lab = f"{hue[0]}={hk[0] if isinstance(hk, tuple) else hk}" if hue else None
@@ -288,7 +297,7 @@ def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path) -> list[Path]:
 
 def plot_bars(df: pd.DataFrame, by: list[str], metrics: list[str], path: Path) -> None:
     plt = _plt()
-    s = results.summary(_order(df, by), by=by, metrics=metrics)
+    s = stats.summary(_order(df, by), by=by, metrics=metrics)
     fig, axes = plt.subplots(1, len(metrics), figsize=(3.2 * len(metrics), 3.2), squeeze=False)
     labels = [_label(k) for k in s.index]
     for ax, m in zip(axes[0], metrics, strict=True):
@@ -363,6 +372,22 @@ def plot_omega_trace(traces: pd.DataFrame, df: pd.DataFrame, path: Path, t0: flo
 # --------------------------------------------------------------------------------------------
 
 
+def missing_trials(df: pd.DataFrame, cfg: dict) -> list[tuple[str, int]]:
+    """(setting, trials missing) for each setting of the study's config.json with fewer rows than
+    its ``trials``; empty for a complete study (or without a config)."""
+    settings, trials = cfg.get("settings"), cfg.get("trials")
+    if not settings or not trials:
+        return []
+    have = df.groupby("setting_id").size() if "setting_id" in df else pd.Series(dtype=int)
+    swept = cfg.get("swept") or ["preset"]
+    out = []
+    for i, s in enumerate(settings):
+        k = trials - int(have.get(i, 0))
+        if k > 0:
+            out.append((", ".join(f"{key}={s.get(key)}" for key in swept), k))
+    return out
+
+
 def write_report(out: str | Path, by: list[str] | None = None, stream=None, trace_start: float | None = None,
                  trace_span: float = 12.0) -> Path:
     """Tables to `stream` (default stdout) and DIR/report/; plots as PNG. Returns the report folder."""
@@ -370,15 +395,23 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
     out = Path(out)
     df = add_derived(results.load(out))
     try:
-        swept = list(results.load_config(out).get("swept", []))
+        cfg = results.load_config(out)
     except FileNotFoundError:
-        swept = []
+        cfg = {}
+    swept = list(cfg.get("swept", []))
     by = by or group_keys(df, swept)
     rep = out / "report"
 
-    md = [f"# Report: {out.name}", "", f"{len(df)} trials; groups by {', '.join(by)}; "
-          "mean, σ (sample) and 95 % confidence interval of the mean (t-distribution; Wilson's score "
-          "interval for the goal and fall rates).", ""]
+    md = [f"# Report: {out.name}", ""]
+    missing = missing_trials(df, cfg)
+    if missing:
+        note = ("INCOMPLETE: " + "; ".join(f"{k} of {cfg['trials']} trials missing for {s}" for s, k in missing)
+                + " (run `jaxsmpc sweep FILE --resume` to finish the study)")
+        md += [note, ""]
+        print(note, file=stream)
+    md += [f"{len(df)} trials; groups by {', '.join(by)}; "
+           "mean, σ (sample) and 95 % confidence interval of the mean (t-distribution; Wilson's score "
+           "interval for the goal and fall rates).", ""]
     n_groups = len(df.groupby(by))
     wide = n_groups > MAX_TABLE_COLUMNS
     if wide:
@@ -397,11 +430,17 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
 
     cmp = comparisons(df, by)
     if not cmp.empty:
-        results.write_csv(rep / "comparisons.csv", cmp.set_index([c for c in cmp if c not in results.COMPARE_COLUMNS]))
+        results.write_csv(rep / "comparisons.csv", cmp.set_index([c for c in cmp if c not in stats.COMPARE_COLUMNS and c != "p_adjusted"]))
         if len(cmp) <= MAX_COMPARISON_ROWS:
             t = comparisons_text(cmp)
             title = ("Comparisons – change from baseline to candidate controller, trials paired on their seed "
-                     "(95 % CI of the change; p: paired t-test, exact McNemar test for the rates)")
+                     "(95 % CI of the change; p: paired t-test, exact McNemar test for the rates; p (BH): "
+                     "Benjamini-Hochberg adjusted over the table)")
+            if not cmp["paired"].all():
+                note = (f"{int((~cmp['paired']).sum())} comparison rows could not pair their trials one to one "
+                        "(missing or repeated seeds): they use Welch's / Fisher's unpaired tests (n shows both sides).")
+                md += [note, ""]
+                print(note, file=stream)
             md += [f"## {title}", "", markdown(t), "", "![comparisons](comparisons.png)", ""]
             print(f"\n{title}\n{t.to_string()}", file=stream)
             plot_comparisons(cmp, rep / "comparisons.png")
@@ -409,7 +448,7 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
             print(f"\n{len(cmp)} comparison rows -> {rep}/comparisons.csv", file=stream)
 
     metrics = [c for _, _, rows in TABLES for c, _, _ in rows if c in df.columns] + ["n_viol_total"]
-    results.write_csv(rep / "summary.csv", results.summary(_order(df, by), by=by, metrics=metrics,
+    results.write_csv(rep / "summary.csv", stats.summary(_order(df, by), by=by, metrics=metrics,
                                                           proportions=PROPORTIONS))
 
     pvs = pivots(df, by, ["n_viol_total", "n_viol_wx_max", "cost_mean", "qp_not_solved", "fall"])

@@ -8,21 +8,26 @@ This is the one library module that touches files. A study folder (default ``res
     traces/part-*.parquet  per-tick ω traces of the first trial of each setting (optional)
     report/              tables and plots written by `jaxsmpc report`
 
-Every file is written to a temporary name in the same folder and moved into place with
-`os.replace`, so a reader (or a resumed sweep) sees a chunk either complete or not at all.
+Every file is written to a temporary name in the same folder, flushed to disk and moved into
+place with `os.replace` (the folder is flushed too), so a reader (or a resumed sweep) sees a chunk
+either complete or not at all. A part that is unreadable all the same (a full disk, a copy cut
+short) is not taken for done: `completed_chunks` checks each part's parquet footer and row count,
+and `load` names a corrupt part instead of failing inside pyarrow.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import socket
 import tomllib
 from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
 import pandas as pd
-from scipy import stats
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 TRIALS_DIR = "trials"
 TRACES_DIR = "traces"
@@ -34,15 +39,38 @@ PART_GLOB = "part-*.parquet"
 # Atomic writes
 
 
+def _temp_name(path: Path) -> Path:
+    """A temporary name beside ``path``, unique to this host and process (``.NAME.tmp-HOST-PID``)."""
+    return path.with_name(f".{path.name}.tmp-{socket.gethostname()}-{os.getpid()}")
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _replace(tmp: Path, path: Path) -> None:
+    with open(tmp, "rb+") as f:
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp = _temp_name(path)
     with open(tmp, "wb") as f:
         f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    _replace(tmp, path)
 
 
 def write_bytes(path: str | os.PathLike, data: bytes) -> None:
@@ -82,17 +110,32 @@ def write_parquet(path: str | os.PathLike, df: pd.DataFrame) -> None:
     """Write a DataFrame as one parquet file, atomically (temp file + os.replace)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp = _temp_name(path)
     df.to_parquet(tmp, engine="pyarrow", index=False)
-    os.replace(tmp, path)
+    _replace(tmp, path)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def remove_temp_files(folder: str | os.PathLike) -> int:
-    """Delete leftovers of interrupted writes (``.*.tmp-*``) under `folder`; returns how many."""
-    n = 0
+    """Delete leftovers of interrupted writes under `folder`: temp files of this host whose process
+    is gone (another shard's file being written, here or on another machine sharing the folder,
+    is left alone). Returns how many were deleted."""
+    n, host = 0, socket.gethostname()
     for p in Path(folder).rglob(".*.tmp-*"):
-        p.unlink(missing_ok=True)
-        n += 1
+        owner = p.name.rsplit(".tmp-", 1)[1]
+        h, _, pid = owner.rpartition("-")
+        if h == host and pid.isdigit() and not _alive(int(pid)):
+            p.unlink(missing_ok=True)
+            n += 1
     return n
 
 
@@ -151,17 +194,51 @@ def chunk_path(out: str | os.PathLike, name: str, kind: str = TRIALS_DIR) -> Pat
     return Path(out) / kind / f"{name}.parquet"
 
 
+def part_problem(path: str | os.PathLike) -> str | None:
+    """Why a parquet part cannot be trusted (unreadable footer, no rows), or None if it reads."""
+    try:
+        meta = pq.read_metadata(path)
+    except (OSError, pa.ArrowException) as e:
+        return f"unreadable ({str(e).splitlines()[0][:120]})"
+    return "no rows" if meta.num_rows == 0 else None
+
+
 def completed_chunks(out: str | os.PathLike) -> set[str]:
-    """Names of the trial chunks present under `out` (complete by construction)."""
+    """Names of the trial chunks under `out` whose part (and traces part, if any) reads."""
     d = Path(out) / TRIALS_DIR
-    return {p.stem for p in d.glob(PART_GLOB)} if d.is_dir() else set()
+    if not d.is_dir():
+        return set()
+    done = set()
+    for p in d.glob(PART_GLOB):
+        traces = chunk_path(out, p.stem, TRACES_DIR)
+        if part_problem(p) is None and (not traces.exists() or part_problem(traces) is None):
+            done.add(p.stem)
+    return done
+
+
+def corrupt_parts(out: str | os.PathLike) -> dict[Path, str]:
+    """The parts under `out` that do not read, with the reason."""
+    bad = {}
+    for kind in (TRIALS_DIR, TRACES_DIR):
+        d = Path(out) / kind
+        for p in sorted(d.glob(PART_GLOB)) if d.is_dir() else []:
+            why = part_problem(p)
+            if why:
+                bad[p] = why
+    return bad
 
 
 def _read_parts(folder: Path) -> pd.DataFrame:
     parts = sorted(folder.glob(PART_GLOB)) if folder.is_dir() else []
     if not parts:
         return pd.DataFrame()
-    return pd.concat([pd.read_parquet(p) for p in parts], ignore_index=True)
+    frames = []
+    for p in parts:
+        why = part_problem(p)
+        if why:
+            raise ValueError(f"{p}: {why}; run `jaxsmpc sweep FILE --resume` on the study to compute it again")
+        frames.append(pd.read_parquet(p))
+    return pd.concat(frames, ignore_index=True)
 
 
 def load(out: str | os.PathLike) -> pd.DataFrame:
@@ -189,148 +266,3 @@ def load_traces(out: str | os.PathLike) -> pd.DataFrame:
 
 def load_config(out: str | os.PathLike) -> dict:
     return read_json(Path(out) / CONFIG_FILE)
-
-
-# --------------------------------------------------------------------------------------------
-# Summaries
-
-
-def wilson_interval(k, n, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
-    """Wilson score interval of a proportion k/n (arrays broadcast; NaN where n = 0).
-
-    Unlike the t interval it stays inside [0, 1] and has width when k = 0 or k = n (30 of 30
-    trials reaching the goal: [0.886, 1], not [1, 1])."""
-    k, n = np.asarray(k, float), np.asarray(n, float)
-    z = stats.norm.ppf(0.5 + confidence / 2)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ph = k / n
-        den = 1 + z**2 / n
-        mid = (ph + z**2 / (2 * n)) / den
-        half = z * np.sqrt(ph * (1 - ph) / n + z**2 / (4 * n**2)) / den
-    lo, hi = np.clip(mid - half, 0, 1), np.clip(mid + half, 0, 1)
-    return np.where(n > 0, lo, np.nan), np.where(n > 0, hi, np.nan)
-
-
-def summary(
-    df: pd.DataFrame,
-    by: str | Iterable[str] = "preset",
-    metrics: Iterable[str] | None = None,
-    confidence: float = 0.95,
-    proportions: Iterable[str] | None = None,
-) -> pd.DataFrame:
-    """Mean, σ (sample, ddof=1), n and a confidence interval of the mean per group.
-
-    The interval is the t-distribution's (n − 1 degrees of freedom), except for the metrics in
-    ``proportions`` (0/1 per trial, e.g. reached the goal; default: the boolean columns), which get
-    the Wilson score interval of the proportion (``wilson_interval``). Returns one row per group;
-    columns are a MultiIndex (metric, stat) with stat in mean, std, n, ci_lo, ci_hi. NaN samples
-    (e.g. a trial with no valid tick) are left out.
-    """
-    by = [by] if isinstance(by, str) else list(by)
-    if metrics is None:
-        metrics = [c for c in df.columns if c not in by and pd.api.types.is_numeric_dtype(df[c])]
-    metrics = list(metrics)
-    if proportions is None:
-        proportions = [m for m in metrics if pd.api.types.is_bool_dtype(df[m])]
-    props = [m for m in metrics if m in set(proportions)]
-    bad = [m for m in props if not df[m].dropna().isin([0, 1]).all()]
-    if bad:
-        raise ValueError(f"proportions: {bad} must hold 0/1 (or booleans) per trial")
-    g = df.astype({m: float for m in props}).groupby(by, sort=False)[metrics]
-    mean, std, n = g.mean(), g.std(ddof=1), g.count()
-    tq = stats.t.ppf(0.5 + confidence / 2, np.maximum(n.to_numpy() - 1, 1))
-    half = pd.DataFrame(tq * std.to_numpy() / np.sqrt(np.maximum(n.to_numpy(), 1)), index=mean.index, columns=metrics)
-    half = half.where(n > 1)
-    lo, hi = mean - half, mean + half
-    for m in props:
-        lo[m], hi[m] = wilson_interval(mean[m] * n[m], n[m], confidence)
-    parts = {"mean": mean, "std": std, "n": n, "ci_lo": lo, "ci_hi": hi}
-    out = pd.concat(parts, axis=1)  # (stat, metric)
-    out = out.swaplevel(0, 1, axis=1)
-    order = [(m, s) for m in metrics for s in parts]
-    return out[order]
-
-
-COMPARE_COLUMNS = ("baseline", "candidate", "change", "change_pct", "ci_lo", "ci_hi", "p_value", "n_baseline",
-                   "n_candidate", "paired")  # fmt: skip
-
-
-def compare(
-    df: pd.DataFrame,
-    baseline: str,
-    candidate: str,
-    metrics: Iterable[str],
-    by: str = "preset",
-    on: Iterable[str] = ("seed", "start_phase"),
-    confidence: float = 0.95,
-    proportions: Iterable[str] = (),
-) -> pd.DataFrame:
-    """The change of each metric from the trials with ``by == baseline`` to those with ``by ==
-    candidate`` (e.g. MPC → SMPC), one row per metric.
-
-    Trials are paired on ``on`` (a sweep gives trial i of every setting the same seed, so the same
-    noise and start phase: common random numbers) when every trial of each side has exactly one
-    partner; then the change is the mean of the per-trial differences with its paired-t interval,
-    and the p-value is the paired t-test's, or for ``proportions`` (0/1 metrics) the exact McNemar
-    test's (a binomial test on the discordant pairs). Otherwise the two groups are compared
-    unpaired: difference of the means with Welch's interval and test (Fisher's exact test for
-    proportions). Columns: metric, baseline, candidate (the two means), change (candidate −
-    baseline), change_pct (in % of the baseline's mean's magnitude), ci_lo, ci_hi (of the change), p_value,
-    n_baseline, n_candidate, paired. NaN samples are left out (pairwise when paired).
-    """
-    metrics, on, proportions = list(metrics), list(on), set(proportions)
-    a, b = df[df[by] == baseline], df[df[by] == candidate]
-    if a.empty or b.empty:
-        raise KeyError(f"compare: {by} has no trials for {baseline if a.empty else candidate!r}")
-    paired = (
-        all(c in df for c in on)
-        and len(a) == len(b)
-        and not a.duplicated(on).any()
-        and not b.duplicated(on).any()
-        and len(a.merge(b[on], on=on)) == len(a)
-    )
-    m = a.merge(b, on=on, suffixes=("_a", "_b")) if paired else None
-    rows = []
-    for c in metrics:
-        if paired:
-            xa, xb = m[f"{c}_a"].to_numpy(float), m[f"{c}_b"].to_numpy(float)
-            ok = np.isfinite(xa) & np.isfinite(xb)
-            xa, xb = xa[ok], xb[ok]
-            d = xb - xa
-            n = len(d)
-            se, dof = (d.std(ddof=1) / np.sqrt(n) if n > 1 else np.nan), n - 1
-            if c in proportions:  # exact McNemar: the discordant pairs' split under H0 is Bin(·, 1/2)
-                up, down = int(np.sum(d > 0)), int(np.sum(d < 0))
-                p = stats.binomtest(up, up + down, 0.5).pvalue if up + down else (1.0 if n else np.nan)
-        else:
-            xa, xb = a[c].dropna().to_numpy(float), b[c].dropna().to_numpy(float)
-            na, nb = len(xa), len(xb)
-            va = xa.var(ddof=1) / na if na > 1 else np.nan
-            vb = xb.var(ddof=1) / nb if nb > 1 else np.nan
-            se = np.sqrt(va + vb)  # Welch-Satterthwaite degrees of freedom
-            dof = (va + vb) ** 2 / (va**2 / (na - 1) + vb**2 / (nb - 1)) if se > 0 else na + nb - 2
-            if c in proportions:
-                ka, kb = int(xa.sum()), int(xb.sum())
-                p = stats.fisher_exact([[ka, na - ka], [kb, nb - kb]]).pvalue if na and nb else np.nan
-        mean_a = xa.mean() if len(xa) else np.nan
-        mean_b = xb.mean() if len(xb) else np.nan
-        change = mean_b - mean_a
-        if c not in proportions:
-            p = _t_test_p(change, se, dof)
-        half = stats.t.ppf(0.5 + confidence / 2, max(dof, 1)) * se
-        rows.append(dict(
-            metric=c, baseline=mean_a, candidate=mean_b, change=change,
-            change_pct=100 * change / abs(mean_a) if mean_a else np.nan, ci_lo=change - half, ci_hi=change + half,
-            p_value=p, n_baseline=len(xa), n_candidate=len(xb), paired=paired,
-        ))  # fmt: skip
-    return pd.DataFrame(rows)
-
-
-def _t_test_p(change: float, se: float, dof: float) -> float:
-    """Two-sided p-value of a t statistic change/se (1 for no change and no spread, 0 for a
-    change without spread, NaN where se is undefined)."""
-    if not np.isfinite(se) or not np.isfinite(change):
-        return np.nan
-    if se == 0:
-        return 1.0 if change == 0 else 0.0
-    return float(2 * stats.t.sf(abs(change) / se, max(dof, 1)))

@@ -197,6 +197,9 @@ def run_study(
     devices = list(jax.local_devices()) if devices is None else list(devices)
     say = progress or (lambda s: print(s, file=sys.stderr, flush=True))
     chunks = plan_chunks(study)
+    if not (isinstance(shard, tuple) and len(shard) == 2 and all(isinstance(x, int) for x in shard)
+            and 0 <= shard[0] < shard[1]):
+        raise StudyError(f"shard = {shard!r}: expected (i, N) with integers 0 <= i < N (0-based)")
     i, n = shard
     mine = [c for c in chunks if c.index % n == i]
 
@@ -222,6 +225,18 @@ def run_study(
                     f"{out}: its chunks were computed by other code ({_code_text(old_cfg.get('code'))}; now "
                     f"{_code_text(code)}); rows of two codes would mix. Choose another --out, or pass "
                     "--allow-code-change to resume anyway (recorded in config.json)")
+    names = {c.name for c in chunks}
+    foreign = sorted(p.name for kind in (results.TRIALS_DIR, results.TRACES_DIR)
+                     for p in (out / kind).glob(results.PART_GLOB) if p.stem not in names)
+    if foreign:
+        raise StudyError(f"{out}: holds parts that are not chunks of this study ({', '.join(foreign[:5])}"
+                         f"{' …' if len(foreign) > 5 else ''}); move them away or choose another --out")
+    for part, why in results.corrupt_parts(out).items():  # the chunk is computed again below
+        pair = [part, results.chunk_path(out, part.stem, results.TRIALS_DIR)]
+        for q in dict.fromkeys(pair):
+            if q.exists():
+                q.replace(q.with_name(q.name + ".corrupt"))
+        say(f"  {part}: {why}; moved aside (*.corrupt), its chunk runs again")
     done = results.completed_chunks(out)
     present = [c.name for c in mine if c.name in done]
     if present and not resume:
