@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import importlib.metadata
+import os
 import platform
 import subprocess
 from pathlib import Path
@@ -27,13 +28,13 @@ def git_state() -> dict[str, Any]:
     try:
         run = lambda *a: subprocess.run(["git", "-C", str(_ROOT), *a], capture_output=True, text=True, timeout=10)  # noqa: E731
         head = run("rev-parse", "HEAD")
-        if head.returncode != 0:
-            return {"commit": None, "dirty": None}
+        if head.returncode != 0:  # not a checkout (a copied tree, a wheel): the commit it was made from, if given
+            return {"commit": os.environ.get("JAXSMPC_GIT_COMMIT"), "dirty": None}
         diff = run("diff", "HEAD", "--", "jaxsmpc", "sims", "pyproject.toml").stdout
         dirty = hashlib.sha256(diff.encode()).hexdigest()[:12] if diff.strip() else False
         return {"commit": head.stdout.strip(), "dirty": dirty}
     except (OSError, subprocess.SubprocessError):
-        return {"commit": None, "dirty": None}
+        return {"commit": os.environ.get("JAXSMPC_GIT_COMMIT"), "dirty": None}
 
 
 def code_identity() -> dict[str, Any]:

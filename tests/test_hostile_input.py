@@ -162,3 +162,31 @@ def test_report_on_a_mixed_folder_is_a_clear_error(tmp_path, capsys):
     part.with_name("part-00007-copy.parquet").write_bytes(part.read_bytes())  # rows of "another" study
     assert cli.main(["report", str(out)]) == 2
     assert "duplicated" in capsys.readouterr().err
+
+
+def test_qp_solve_rejects_complex_and_scalar_input_with_clear_errors():
+    import numpy as np
+
+    from jaxsmpc import qp
+
+    P, A = np.eye(2), np.eye(2)
+    q, l, u = np.zeros(2), -np.ones(2), np.ones(2)
+    with pytest.raises(TypeError, match="complex"):
+        qp.solve(P.astype(complex), q, A, l, u)
+    with pytest.raises(ValueError, match="q has shape"):
+        qp.solve(P, np.float64(0.0), A, l, u)
+
+
+def test_a_row_bounded_at_minus_infinity_on_both_sides_is_primal_infeasible():
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxsmpc import qp
+
+    P, A = np.eye(2), np.eye(2)
+    q = np.zeros(2)
+    l = np.array([[-np.inf, -1.0], [-1.0, -1.0], [-1.0, np.inf]])
+    u = np.array([[-np.inf, 1.0], [1.0, 1.0], [1.0, np.inf]])
+    sol = qp.solve(jnp.asarray(P), jnp.asarray(q), jnp.asarray(A), jnp.asarray(l), jnp.asarray(u))
+    assert [qp.Status(int(s)) for s in np.asarray(sol.status)] == [
+        qp.Status.PRIMAL_INFEASIBLE, qp.Status.SOLVED, qp.Status.PRIMAL_INFEASIBLE]

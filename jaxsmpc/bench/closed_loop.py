@@ -24,6 +24,7 @@ import time
 import numpy as np
 
 from jaxsmpc.bench import median_time
+from jaxsmpc.provenance import provenance
 from jaxsmpc.presets import PRESETS
 
 
@@ -359,5 +360,5 @@ def _replay_split(rec, loop_iters: int, trial, replay_solve, replay_build, t_phy
 def _write_json(path: str, info: dict, rows: list) -> None:
     tmp = f"{path}.tmp"
     with open(tmp, "w") as fh:
-        json.dump(dict(info=info, rows=rows), fh, indent=2)
+        json.dump(dict(info=info, provenance=provenance(), rows=rows), fh, indent=2, default=str)
     os.replace(tmp, path)

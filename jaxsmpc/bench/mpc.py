@@ -148,7 +148,9 @@ def main(args: argparse.Namespace) -> int:
                   f"over {ref['count']} QPs of the last batch")  # fmt: skip
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump(dict(info=info, rows=rows, reference=ref), fh, indent=2)
+            from jaxsmpc.provenance import provenance
+
+            json.dump(dict(info=info, provenance=provenance(), rows=rows, reference=ref), fh, indent=2, default=str)
         print(f"wrote {args.json}")
     return 0
 

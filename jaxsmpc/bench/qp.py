@@ -400,7 +400,9 @@ def main(args: argparse.Namespace) -> int:
     except (OSError, StopIteration):
         pass
     print(f"jaxsmpc bench qp — {backend} ({info['device']}), {info['cpu']} × {info['cpu_count']}, jax {info['jax']}")
-    out = dict(info=info)
+    from jaxsmpc.provenance import provenance
+
+    out = dict(info=info, provenance=provenance())
 
     def save():
         if args.json:

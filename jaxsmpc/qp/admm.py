@@ -229,8 +229,12 @@ def solve(P, q, A, l, u, *, settings: Settings | None = None, warm_start: Any = 
         Ad = jnp.asarray(A)
         mats = (Ad,)
     dt = jnp.result_type(P, q, *mats, l, u)
+    if jnp.issubdtype(dt, jnp.complexfloating):
+        raise TypeError(f"qp.solve: complex data (dtype {dt}) is not supported; P, q, A, l, u must be real")
     if not jnp.issubdtype(dt, jnp.floating):
         dt = jnp.result_type(dt, jnp.float32)
+    if q.ndim < 1:
+        raise ValueError(f"q has shape {q.shape}; expected (..., n), a vector per problem")
     n = q.shape[-1]
     if P.ndim < 2 or P.shape[-2:] != (n, n):
         raise ValueError(f"P has shape {P.shape}; expected (..., {n}, {n}) to match q {q.shape}")

@@ -34,7 +34,7 @@ def setup_problem(P, q, Ab, Ad, l, u, s: Settings):
     inf = jnp.asarray(jnp.inf, dt)
     l = jnp.where(finite, jnp.where(l <= -s.infinity, -inf, l), 0.0)
     u = jnp.where(finite, jnp.where(u >= s.infinity, inf, u), 0.0)
-    bounds_ok = jnp.all(l <= u)
+    bounds_ok = jnp.all((l <= u) & (u > -inf) & (l < inf))  # no x meets Ax <= -inf or Ax >= inf
 
     g, r, k = Ab.shape
     m = l.shape[0]

@@ -1,0 +1,120 @@
+"""`jaxsmpc bench all`: the measurements that matter, in one call, into one JSON.
+
+One call runs, each as its own process with a time limit (so one part that runs long or fails
+does not cost the others), the closed loop by batch size with its split (physics, MPC QP, plan,
+legs, trunk/shin check; `jaxsmpc bench closed-loop`), the same with the trunk controller's stance
+torques (eq 59) beside the Jacobian transpose, the QP solver alone against the plain dense ADMM
+baseline (`jaxsmpc bench qp`), and the wall time of whole studies with their compile time shown
+apart (`jaxsmpc sweep`). ``--profile gpu`` sizes it for one GPU and about nine minutes;
+``--profile cpu`` for a 2-core CPU. The JSON (rewritten after every part, so a run cut short
+keeps what finished) holds the provenance (`jaxsmpc.provenance`) and every part's own JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+# part name -> (command after `python -m jaxsmpc`, time limit [s]); {json} is the part's JSON file
+PROFILES: dict[str, list[tuple[str, list[str], int]]] = {
+    "gpu": [
+        ("loop", ["bench", "closed-loop", "--course", "pallets", "--duration", "1.0", "--batch", "1024", "4096",
+                  "16384", "--qp", "fast", "--json", "{json}"], 240),
+        ("loop-wbc", ["bench", "closed-loop", "--course", "pallets", "--duration", "0.4", "--batch", "4096",
+                      "--no-split", "--qp", "fast", "--stance-mapping", "jt", "wbc", "--json", "{json}"], 90),
+        ("qp", ["bench", "qp", "--parts", "gpu", "profile", "--batches", "1", "1024", "4096", "16384",
+                "--json", "{json}"], 100),
+        ("sweep-thesis", ["sweep", "sweeps/thesis.toml", "--out", "{tmp}/thesis"], 120),
+    ],
+    "cpu": [
+        ("loop", ["bench", "closed-loop", "--course", "pallets", "--duration", "0.4", "--batch", "8", "32",
+                  "--qp", "fast", "--json", "{json}"], 600),
+        ("loop-wbc", ["bench", "closed-loop", "--course", "pallets", "--duration", "0.4", "--batch", "32",
+                      "--no-split", "--qp", "fast", "--stance-mapping", "jt", "wbc", "--json", "{json}"], 600),
+        ("qp", ["bench", "qp", "--parts", "cpu", "--json", "{json}"], 300),
+    ],
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--profile", choices=sorted(PROFILES), default=None,
+                        help="sizes for one GPU (about 9 minutes) or a 2-core CPU (default: by the JAX backend)")
+    parser.add_argument("--parts", nargs="+", default=None, metavar="PART",
+                        help="run only these parts (names as listed by the profile: loop, loop-wbc, qp, sweep-thesis)")
+    parser.add_argument("--deadline", type=float, default=540.0,
+                        help="stop starting parts, and cut the running one, after this many seconds (default 540)")
+    parser.add_argument("--json", metavar="FILE", required=True, help="where to write the combined JSON")
+
+
+def _sweep_summary(folder: Path) -> dict:
+    """Wall and compile time of a finished sweep folder, from its rows."""
+    from jaxsmpc.evaluator import results
+
+    df = results.load(folder)
+    chunks = df.drop_duplicates("chunk")
+    return {
+        "trials": int(len(df)),
+        "chunks": int(len(chunks)),
+        "run_wall_s": float(chunks["batch_wall_s"].sum()),
+        "compile_s": float(chunks["batch_compile_s"].sum()),
+        "goals": {str(k): int(v) for k, v in df[df["outcome_name"] == "GOAL"].groupby("preset").size().items()},
+    }
+
+
+def main(args: argparse.Namespace) -> int:
+    from jaxsmpc import provenance
+
+    profile = args.profile
+    if profile is None:
+        import jax
+
+        profile = "cpu" if jax.default_backend() == "cpu" else "gpu"
+    parts = PROFILES[profile]
+    names = [p[0] for p in parts]
+    if args.parts:
+        unknown = set(args.parts) - set(names)
+        if unknown:
+            raise SystemExit(f"--parts: unknown {sorted(unknown)}; the {profile} profile has {', '.join(names)}")
+        parts = [p for p in parts if p[0] in args.parts]
+    if not 10.0 <= args.deadline <= 36000.0:
+        raise SystemExit(f"--deadline = {args.deadline}: must be in [10, 36000] s")
+    out = {"profile": profile, "provenance": provenance.provenance(), "deadline_s": args.deadline, "parts": {}}
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="jaxsmpc-bench-") as tmp:
+        for name, cmd, limit in parts:
+            left = args.deadline - (time.perf_counter() - t0)
+            if left < 5:
+                out["parts"][name] = {"skipped": "deadline reached"}
+                continue
+            part_json = Path(tmp) / f"{name}.json"
+            argv = [a.format(json=part_json, tmp=tmp) for a in cmd]
+            timeout = min(limit, left)
+            print(f"== {name} (limit {timeout:.0f} s): jaxsmpc {' '.join(argv)}", file=sys.stderr, flush=True)
+            t1 = time.perf_counter()
+            try:
+                proc = subprocess.run([sys.executable, "-m", "jaxsmpc", *argv], capture_output=True, text=True,
+                                      timeout=timeout, env=dict(os.environ, PYTHONUNBUFFERED="1"))  # fmt: skip
+                rc, stdout, timed_out = proc.returncode, proc.stdout, False
+            except subprocess.TimeoutExpired as e:
+                rc, timed_out = None, True
+                stdout = e.stdout.decode() if isinstance(e.stdout, bytes) else (e.stdout or "")
+            entry = {"command": ["jaxsmpc", *argv], "rc": rc, "timed_out": timed_out,
+                     "wall_s": time.perf_counter() - t1, "stdout_tail": stdout[-4000:]}  # fmt: skip
+            if part_json.exists():
+                entry["result"] = json.loads(part_json.read_text())
+            if name.startswith("sweep-") and rc == 0:
+                entry["result"] = _sweep_summary(Path(tmp) / name.removeprefix("sweep-"))
+            out["parts"][name] = entry
+            print(stdout[-3000:], flush=True)
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.json).write_text(json.dumps(out, indent=1, default=str) + "\n")
+    done = [k for k, v in out["parts"].items() if v.get("rc") == 0]
+    print(f"bench all ({profile}): {len(done)} of {len(parts)} parts finished in {time.perf_counter() - t0:.0f} s "
+          f"-> {args.json}")  # fmt: skip
+    return 0 if len(done) == len(parts) else 1
