@@ -190,3 +190,25 @@ def test_a_row_bounded_at_minus_infinity_on_both_sides_is_primal_infeasible():
     sol = qp.solve(jnp.asarray(P), jnp.asarray(q), jnp.asarray(A), jnp.asarray(l), jnp.asarray(u))
     assert [qp.Status(int(s)) for s in np.asarray(sol.status)] == [
         qp.Status.PRIMAL_INFEASIBLE, qp.Status.SOLVED, qp.Status.PRIMAL_INFEASIBLE]
+
+
+def test_report_writes_numeric_tables_latex_and_pdf_figures(tmp_path):
+    import io
+
+    import pandas as pd
+
+    from jaxsmpc.evaluator import report
+
+    out = tmp_path / "o"
+    sweep.run_study(study_from(STUDY), out, runner=FakeRunner(), progress=quiet)
+    rep = report.write_report(out, stream=io.StringIO())
+    num = pd.read_csv(rep / "table2_numeric.csv", header=[0, 1], index_col=[0, 1])
+    assert {"mean", "std", "n", "ci_lo", "ci_hi"} <= set(num.columns.get_level_values(1))
+    assert all(pd.api.types.is_numeric_dtype(num[c]) for c in num.columns)
+    tex = (rep / "tables.tex").read_text()
+    assert tex.count(r"\begin{tabular}") >= 5 and r"\_" in tex
+    for fig in ("violations_cost", "comparisons", "omega_trace"):
+        assert (rep / f"{fig}.png").stat().st_size > 1000
+        assert (rep / f"{fig}.pdf").read_bytes()[:4] == b"%PDF"
+    cmp = pd.read_csv(rep / "comparisons.csv")
+    assert (cmp["p_adjusted"].dropna() >= cmp.loc[cmp["p_adjusted"].notna(), "p_value"] - 1e-12).all()

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from jaxsmpc.evaluator import results, stats
+from jaxsmpc.evaluator import plots, results, stats
 from jaxsmpc.presets import PRESETS
 
 MAX_TABLE_COLUMNS = 12  # more groups than this: thesis tables go to CSV only
@@ -88,11 +88,11 @@ def group_keys(df: pd.DataFrame, swept: list[str]) -> list[str]:
     return keys or ["preset"]
 
 
-def _label(row_key) -> str:
+def row_label(row_key) -> str:
     return " ".join(str(x) for x in row_key) if isinstance(row_key, tuple) else str(row_key)
 
 
-def _order(df: pd.DataFrame, by: list[str]) -> pd.DataFrame:
+def ordered(df: pd.DataFrame, by: list[str]) -> pd.DataFrame:
     if "preset" in by:
         df = df.assign(_p=df["preset"].map({p: i for i, p in enumerate(PRESETS)}).fillna(99))
         return df.sort_values(["_p"] + [b for b in by if b != "preset"]).drop(columns="_p")
@@ -114,7 +114,7 @@ def fmt(x: float) -> str:
 def thesis_table(df: pd.DataFrame, by: list[str], rows: list[tuple[str, str, float]]) -> pd.DataFrame:
     """Rows = (mean, σ, 95 % CI) of each metric, columns = groups (controllers), strings."""
     cols = [c for c, _, _ in rows if c in df.columns]
-    s = stats.summary(_order(df, by), by=by, metrics=cols, proportions=PROPORTIONS)
+    s = stats.summary(ordered(df, by), by=by, metrics=cols, proportions=PROPORTIONS)
     out = {}
     for c, label, scale in rows:
         if c not in cols:
@@ -124,7 +124,7 @@ def thesis_table(df: pd.DataFrame, by: list[str], rows: list[tuple[str, str, flo
         out[f"{label} 95% CI"] = [
             f"[{fmt(lo * scale)}, {fmt(hi * scale)}]" for lo, hi in zip(s[(c, "ci_lo")], s[(c, "ci_hi")], strict=True)
         ]
-    t = pd.DataFrame(out, index=[_label(k) for k in s.index]).T
+    t = pd.DataFrame(out, index=[row_label(k) for k in s.index]).T
     t.index.name = "parameter"
     return t
 
@@ -159,10 +159,10 @@ def comparisons(df: pd.DataFrame, by: list[str]) -> pd.DataFrame:
     return out
 
 
-def _comparison_labels(c: pd.DataFrame) -> list[str]:
+def comparison_labels(c: pd.DataFrame) -> list[str]:
     """Each row's comparison with the other grouping keys before it ("1.0 0.05 SMPC → SMPC-L")."""
     keys = [k for k in c.columns if k not in stats.COMPARE_COLUMNS and k not in ("metric", "p_adjusted")]
-    return [_label(tuple(r)) for r in c[keys].itertuples(index=False)]
+    return [row_label(tuple(r)) for r in c[keys].itertuples(index=False)]
 
 
 def comparisons_text(c: pd.DataFrame) -> pd.DataFrame:
@@ -179,7 +179,29 @@ def comparisons_text(c: pd.DataFrame) -> pd.DataFrame:
         "p (BH)": [_p_text(p) for p in c["p_adjusted"]],
         "n": [str(a) if pr else f"{a} / {b}" for a, b, pr in zip(c["n_baseline"], c["n_candidate"], c["paired"],
                                                                  strict=True)],
-    }, index=pd.Index(_comparison_labels(c), name="comparison"))  # fmt: skip
+    }, index=pd.Index(comparison_labels(c), name="comparison"))  # fmt: skip
+
+
+_TEX = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_", "{": r"\{",
+        "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}"}  # fmt: skip
+
+
+def _tex(s) -> str:
+    return "".join(_TEX.get(ch, ch) for ch in str(s))
+
+
+def latex(df: pd.DataFrame, caption: str) -> str:
+    """A table as a LaTeX ``table``/``tabular`` (booktabs rules; UTF-8 text, e.g. for LuaLaTeX or
+    inputenc), special characters escaped."""
+    cols = [str(df.index.name or "")] + [str(c) for c in df.columns]
+    lines = [r"\begin{table}[t]", r"\centering", rf"\caption{{{_tex(caption)}}}",
+             r"\begin{tabular}{l" + "r" * len(df.columns) + "}", r"\toprule", " & ".join(map(_tex, cols)) + r" \\",
+             r"\midrule"]  # fmt: skip
+    for idx, row in df.iterrows():
+        cells = [idx] + [v if isinstance(v, str) else fmt(v) for v in row]
+        lines.append(" & ".join(map(_tex, cells)) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
+    return "\n".join(lines)
 
 
 def _p_text(p: float) -> str:
@@ -218,155 +240,6 @@ def pivots(df: pd.DataFrame, keys: list[str], metrics: list[str]) -> dict[str, p
 
 # --------------------------------------------------------------------------------------------
 # Plots
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, path: Path) -> None:
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    _plt().close(fig)
-    results.write_bytes(path, buf.getvalue())
-
-
-def plot_against(df: pd.DataFrame, keys: list[str], metric: str, path: Path) -> bool:
-    """metric (mean ± 95 % CI) against each numeric swept key; one line per value of the other."""
-    num = numeric_swept(df, keys)
-    if not num:
-        return False
-    cat = [k for k in keys if k not in num]
-    plt = _plt()
-    panels = list(df.groupby(cat, sort=False)) if cat else [("all", df)]
-    fig, axes = plt.subplots(len(num), len(panels), figsize=(4.5 * len(panels), 3.4 * len(num)), squeeze=False)
-    for i, x in enumerate(num):
-        hue = [k for k in num if k != x][:1]
-        for j, (pk, g) in enumerate(panels):
-            ax = axes[i, j]
-            lines = g.groupby(hue, sort=True) if hue else [(None, g)]
-            for hk, h in lines:
-                s = stats.summary(h, by=x, metrics=[metric]).sort_index()
-                mean, lo, hi = s[(metric, "mean")], s[(metric, "ci_lo")], s[(metric, "ci_hi")]
-                yerr = np.vstack([(mean - lo).fillna(0), (hi - mean).fillna(0)])
-                lab = f"{hue[0]}={hk[0] if isinstance(hk, tuple) else hk}" if hue else None
-                ax.errorbar(s.index, mean, yerr=yerr, marker="o", capsize=3, label=lab)
-            xs = np.sort(g[x].unique())
-            if x in ("p", "sigma_w_scale") and xs.min() > 0:
-                ax.set_xscale("log")
-                ax.minorticks_off()
-            ax.set_xticks(xs, [fmt(v) for v in xs], rotation=45, fontsize=7)
-            ax.set_xlabel(x)
-            ax.set_ylabel(metric)
-            ax.set_title(_label(pk))
-            ax.grid(alpha=0.3)
-            if hue:
-                ax.legend(fontsize=7)
-    fig.tight_layout()
-    _save(fig, path)
-    return True
-
-
-def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path) -> list[Path]:
-    plt = _plt()
-    paths = []
-    for name, pv in pvs.items():
-        fig, ax = plt.subplots(figsize=(5.5, 4.2))
-        im = ax.imshow(pv.to_numpy(dtype=float), origin="lower", aspect="auto", cmap="viridis")
-        ax.set_xticks(range(pv.shape[1]), [fmt(v) for v in pv.columns], rotation=45)
-        ax.set_yticks(range(pv.shape[0]), [fmt(v) for v in pv.index])
-        ax.set_xlabel(str(pv.columns.name))
-        ax.set_ylabel(str(pv.index.name))
-        for (r, c), v in np.ndenumerate(pv.to_numpy(dtype=float)):
-            ax.text(c, r, fmt(v), ha="center", va="center", fontsize=6, color="w")
-        fig.colorbar(im, ax=ax)
-        ax.set_title(name.replace("__", " — "), fontsize=9)
-        fig.tight_layout()
-        p = folder / f"heatmap_{name}.png"
-        _save(fig, p)
-        paths.append(p)
-    return paths
-
-
-def plot_bars(df: pd.DataFrame, by: list[str], metrics: list[str], path: Path) -> None:
-    plt = _plt()
-    s = stats.summary(_order(df, by), by=by, metrics=metrics)
-    fig, axes = plt.subplots(1, len(metrics), figsize=(3.2 * len(metrics), 3.2), squeeze=False)
-    labels = [_label(k) for k in s.index]
-    for ax, m in zip(axes[0], metrics, strict=True):
-        mean = s[(m, "mean")].to_numpy()
-        err = (s[(m, "ci_hi")] - s[(m, "mean")]).fillna(0).to_numpy()
-        ax.errorbar(range(len(labels)), mean, yerr=err, fmt="o", capsize=4)
-        ax.margins(x=0.15)
-        ax.grid(alpha=0.3)
-        ax.set_xticks(range(len(labels)), labels, rotation=45, ha="right", fontsize=7)
-        ax.set_title(m, fontsize=9)
-    fig.tight_layout()
-    _save(fig, path)
-
-
-def plot_comparisons(c: pd.DataFrame, path: Path) -> None:
-    """A forest plot of ``comparisons``: per metric, each pair's change in % of its baseline's mean
-    (the goal and fall rates: in percentage points) with the 95 % interval, a zero line; black
-    where p < 0.05."""
-    plt = _plt()
-    metrics = list(dict.fromkeys(c["metric"]))
-    labels = list(dict.fromkeys(_comparison_labels(c)))
-    rates = {label for k, label in COMPARE_METRICS if k in PROPORTIONS}
-    fig, axes = plt.subplots(1, len(metrics), figsize=(2.6 * len(metrics), 0.45 * len(labels) + 1.4),
-                             sharey=True, squeeze=False)  # fmt: skip
-    for ax, m in zip(axes[0], metrics, strict=True):
-        r = c[c["metric"] == m]
-        rate = m in rates
-        scale = 100.0 if rate else 100 / r["baseline"].abs().replace(0, np.nan)
-        mid, lo, hi = r["change"] * scale, r["ci_lo"] * scale, r["ci_hi"] * scale
-        y = np.arange(len(r))[::-1]
-        sig = (r["p_value"] < 0.05).to_numpy()
-        for colour, sel in (("k", sig), ("0.6", ~sig)):
-            ax.errorbar(mid[sel], y[sel], xerr=np.vstack([(mid - lo)[sel], (hi - mid)[sel]]), fmt="o",
-                        color=colour, capsize=3)  # fmt: skip
-        ax.axvline(0, color="r", lw=0.8)
-        ax.set_yticks(y, _comparison_labels(r), fontsize=7)
-        ax.set_title(m, fontsize=8)
-        ax.set_xlabel("change [percentage points]" if rate else "change [% of baseline]", fontsize=7)
-        ax.grid(alpha=0.3)
-    fig.tight_layout()
-    _save(fig, path)
-
-
-def plot_omega_trace(traces: pd.DataFrame, df: pd.DataFrame, path: Path, t0: float | None = None,
-                     span: float = 12.0) -> bool:
-    """ω_x and ω_y of the first trial of one setting per controller, with the bounds (Figure 15)."""
-    if traces.empty:
-        return False
-    plt = _plt()
-    first = df[df["trial"] == 0].drop_duplicates("preset")
-    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
-    for _, row in first.iterrows():
-        tr = traces[traces["setting_id"] == row["setting_id"]]
-        if t0 is not None:
-            tr = tr[(tr["time"] >= t0) & (tr["time"] <= t0 + span)]
-        for ax, a in zip(axes, "xy", strict=True):
-            ax.plot(tr["time"], tr[f"omega_{a}"], lw=0.9, label=row["preset"])
-    for ax, a in zip(axes, "xy", strict=True):
-        tr = traces
-        ax.axhline(float(tr[f"omega_hi_{a}"].iloc[0]), color="k", ls="--", lw=0.8)
-        ax.axhline(float(tr[f"omega_lo_{a}"].iloc[0]), color="k", ls="--", lw=0.8)
-        ax.set_ylabel(f"ω_{a} [rad/s]")
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8, ncol=3)
-    axes[1].set_xlabel("time [s]")
-    axes[0].set_title("angular velocity against its bounds (first trial of each controller; cf. Figure 15)")
-    fig.tight_layout()
-    _save(fig, path)
-    return True
 
 
 # --------------------------------------------------------------------------------------------
@@ -419,11 +292,16 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
                 "see the pivot tables below.")
         md += [note, ""]
         print(note, file=stream)
+    tex = []
     for name, title, rows in TABLES:
         t = thesis_table(df, by, rows)
         if t.empty:
             continue
         results.write_csv(rep / f"{name}.csv", t)
+        cols = [c for c, _, _ in rows if c in df.columns]
+        results.write_csv(rep / f"{name}_numeric.csv", stats.summary(ordered(df, by), by=by, metrics=cols,
+                                                                      proportions=PROPORTIONS))  # fmt: skip
+        tex.append(latex(t, title))
         if not wide:
             md += [f"## {title}", "", markdown(t), ""]
             print(f"\n{title}\n{t.to_string()}", file=stream)
@@ -443,12 +321,12 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
                 print(note, file=stream)
             md += [f"## {title}", "", markdown(t), "", "![comparisons](comparisons.png)", ""]
             print(f"\n{title}\n{t.to_string()}", file=stream)
-            plot_comparisons(cmp, rep / "comparisons.png")
+            plots.plot_comparisons(cmp, rep / "comparisons.png", {lab for k, lab in COMPARE_METRICS if k in PROPORTIONS})
         else:
             print(f"\n{len(cmp)} comparison rows -> {rep}/comparisons.csv", file=stream)
 
     metrics = [c for _, _, rows in TABLES for c, _, _ in rows if c in df.columns] + ["n_viol_total"]
-    results.write_csv(rep / "summary.csv", stats.summary(_order(df, by), by=by, metrics=metrics,
+    results.write_csv(rep / "summary.csv", stats.summary(ordered(df, by), by=by, metrics=metrics,
                                                           proportions=PROPORTIONS))
 
     pvs = pivots(df, by, ["n_viol_total", "n_viol_wx_max", "cost_mean", "qp_not_solved", "fall"])
@@ -458,12 +336,13 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
             f"{pv.index.name} \\ {pv.columns.name}")), ""]
     if pvs:
         print(f"\n{len(pvs)} pivot tables -> {rep}/pivot_*.csv", file=stream)
-        heatmaps({k: v for k, v in pvs.items() if k.startswith(("n_viol_total", "cost_mean"))}, rep)
+        plots.heatmaps({k: v for k, v in pvs.items() if k.startswith(("n_viol_total", "cost_mean"))}, rep)
     for m in ("n_viol_total", "cost_mean"):
-        plot_against(df, by, m, rep / f"{m}_vs_settings.png")
-    plot_bars(df, by, ["n_viol_wx_max", "n_viol_wx_min", "n_viol_wy_max", "n_viol_wy_min", "cost_mean"],
+        plots.plot_against(df, by, m, rep / f"{m}_vs_settings.png")
+    plots.plot_bars(df, by, ["n_viol_wx_max", "n_viol_wx_min", "n_viol_wy_max", "n_viol_wy_min", "cost_mean"],
               rep / "violations_cost.png")
-    plot_omega_trace(results.load_traces(out), df, rep / "omega_trace.png", trace_start, trace_span)
+    plots.plot_omega_trace(results.load_traces(out), df, rep / "omega_trace.png", trace_start, trace_span)
     results.write_text(rep / "tables.md", "\n".join(md) + "\n")
+    results.write_text(rep / "tables.tex", "\n\n".join(tex) + "\n")
     print(f"\nreport written to {rep}/", file=stream)
     return rep

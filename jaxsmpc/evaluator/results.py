@@ -22,7 +22,7 @@ import os
 import socket
 import tomllib
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 import pandas as pd

@@ -1,0 +1,223 @@
+"""The report's figures, sized for a paper (one column 3.5 in, two columns 7.1 in, text ≥ 8 pt),
+with labelled axes and units, a caption line saying what the bars are, and each written as PNG
+(200 dpi) and PDF. Every interval drawn is a 95 % confidence interval of a mean (t) or of a rate
+(Wilson), from `jaxsmpc.evaluator.stats`."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from jaxsmpc.evaluator import results, stats
+
+COLUMN_IN, PAGE_IN = 3.5, 7.1
+FONT = {"font.size": 8, "axes.titlesize": 8, "axes.labelsize": 8, "xtick.labelsize": 7.5, "ytick.labelsize": 7.5,
+        "legend.fontsize": 7.5, "axes.formatter.useoffset": False}  # fmt: skip
+
+# axis label (with its unit) of each metric a figure draws
+METRIC_LABELS = {
+    "n_viol_total": "ω violations per trial [ticks]", "n_viol_wx_max": "ω_x > ω_x,max [ticks]",
+    "n_viol_wx_min": "ω_x < ω_x,min [ticks]", "n_viol_wy_max": "ω_y > ω_y,max [ticks]",
+    "n_viol_wy_min": "ω_y < ω_y,min [ticks]", "cost_mean": "J_c, mean QP objective [–]",
+    "rms_ldot_x": "RMS L̇_φ [N·m]", "rms_ldot_y": "RMS L̇_θ [N·m]", "rms_ldot_z": "RMS L̇_ψ [N·m]",
+    "goal": "reached the goal [fraction]", "fall": "fell [fraction]", "qp_not_solved": "ticks with QP not solved",
+}  # fmt: skip
+
+
+def metric_label(m: str) -> str:
+    return METRIC_LABELS.get(m, m)
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save(fig, path: Path) -> None:
+    """Write the figure as ``path`` (PNG, 200 dpi) and the same name with .pdf, atomically."""
+    for fmt_, kw in (("png", {"dpi": 200}), ("pdf", {})):
+        buf = io.BytesIO()
+        fig.savefig(buf, format=fmt_, bbox_inches="tight", **kw)
+        results.write_bytes(path.with_suffix(f".{fmt_}"), buf.getvalue())
+    _plt().close(fig)
+
+
+def _xticks(ax, x: str, xs) -> None:
+    from jaxsmpc.evaluator.report import fmt
+    from jaxsmpc.evaluator.schema import label
+
+    if x in ("p", "sigma_w_scale") and xs.min() > 0:
+        ax.set_xscale("log")
+        ax.minorticks_off()
+    ax.set_xticks(xs, [fmt(v) for v in xs], rotation=45)
+    ax.set_xlabel(label(x))
+
+
+def plot_against(df: pd.DataFrame, keys: list[str], metric: str, path: Path) -> bool:
+    """metric (mean and 95 % CI) against each numeric swept key; one line per value of the other."""
+    from jaxsmpc.evaluator.report import numeric_swept, row_label
+
+    num = numeric_swept(df, keys)
+    if not num:
+        return False
+    cat = [k for k in keys if k not in num]
+    plt = _plt()
+    panels = list(df.groupby(cat, sort=False)) if cat else [("all", df)]
+    with plt.rc_context(FONT):
+        w = min(PAGE_IN, COLUMN_IN * len(panels))
+        fig, axes = plt.subplots(len(num), len(panels), figsize=(w, 2.6 * len(num)), squeeze=False)
+        for i, x in enumerate(num):
+            hue = [k for k in num if k != x][:1]
+            for j, (pk, g) in enumerate(panels):
+                ax = axes[i, j]
+                for hk, h in (g.groupby(hue, sort=True) if hue else [(None, g)]):
+                    s = stats.summary(h, by=x, metrics=[metric]).sort_index()
+                    mean, lo, hi = s[(metric, "mean")], s[(metric, "ci_lo")], s[(metric, "ci_hi")]
+                    yerr = np.vstack([(mean - lo).fillna(0), (hi - mean).fillna(0)])
+                    lab = f"{hue[0]} = {hk[0] if isinstance(hk, tuple) else hk}" if hue else None
+                    ax.errorbar(s.index, mean, yerr=yerr, marker="o", ms=3, capsize=2, lw=1, label=lab)
+                _xticks(ax, x, np.sort(g[x].unique()))
+                ax.set_ylabel(metric_label(metric))
+                ax.set_title(row_label(pk))
+                ax.grid(alpha=0.3)
+                if hue:
+                    ax.legend()
+        fig.suptitle("mean per trial with its 95 % confidence interval", fontsize=8)
+        fig.tight_layout()
+        save(fig, path)
+    return True
+
+
+def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path) -> list[Path]:
+    """One heatmap per pivot table (mean of a metric over two swept settings), values printed."""
+    from jaxsmpc.evaluator.report import fmt
+    from jaxsmpc.evaluator.schema import label
+
+    plt = _plt()
+    paths = []
+    for name, pv in pvs.items():
+        metric = name.split("__")[0]
+        with plt.rc_context(FONT):
+            fig, ax = plt.subplots(figsize=(COLUMN_IN, 2.9))
+            im = ax.imshow(pv.to_numpy(dtype=float), origin="lower", aspect="auto", cmap="viridis")
+            ax.set_xticks(range(pv.shape[1]), [fmt(v) for v in pv.columns], rotation=45)
+            ax.set_yticks(range(pv.shape[0]), [fmt(v) for v in pv.index])
+            ax.set_xlabel(label(str(pv.columns.name)))
+            ax.set_ylabel(label(str(pv.index.name)))
+            for (r, c), v in np.ndenumerate(pv.to_numpy(dtype=float)):
+                ax.text(c, r, fmt(v), ha="center", va="center", fontsize=6, color="w")
+            fig.colorbar(im, ax=ax, label=f"mean {metric_label(metric)}")
+            ax.set_title(name.replace("__", " — "))
+            fig.tight_layout()
+            p = folder / f"heatmap_{name}.png"
+            save(fig, p)
+            paths.append(p)
+    return paths
+
+
+def plot_bars(df: pd.DataFrame, by: list[str], metrics: list[str], path: Path) -> None:
+    """Per group, the mean of each metric with its 95 % confidence interval."""
+    from jaxsmpc.evaluator.report import ordered, row_label
+
+    plt = _plt()
+    s = stats.summary(ordered(df, by), by=by, metrics=metrics)
+    labels = [row_label(k) for k in s.index]
+    n = int(s[(metrics[0], "n")].min())
+    with plt.rc_context(FONT):
+        cols = min(len(metrics), 3)
+        rows = -(-len(metrics) // cols)
+        fig, axes = plt.subplots(rows, cols, figsize=(PAGE_IN, 2.3 * rows), squeeze=False)
+        for ax, m in zip(axes.ravel(), metrics):
+            mean = s[(m, "mean")].to_numpy()
+            err = np.vstack([(s[(m, "mean")] - s[(m, "ci_lo")]).fillna(0), (s[(m, "ci_hi")] - s[(m, "mean")]).fillna(0)])
+            ax.errorbar(range(len(labels)), mean, yerr=err, fmt="o", ms=3, capsize=3)
+            ax.margins(x=0.15)
+            ax.grid(alpha=0.3)
+            ax.set_xticks(range(len(labels)), labels, rotation=45, ha="right")
+            ax.set_ylabel(metric_label(m))
+        for ax in axes.ravel()[len(metrics):]:
+            ax.axis("off")
+        fig.suptitle(f"mean per trial and its 95 % confidence interval (t; at least {n} trials per group)", fontsize=8)
+        fig.tight_layout()
+        save(fig, path)
+
+
+def plot_comparisons(c: pd.DataFrame, path: Path, rate_metrics: set[str]) -> None:
+    """A forest plot of the report's comparisons: per metric, each pair's change in % of its
+    baseline's mean (the rates in ``rate_metrics``: in percentage points) with its 95 % interval."""
+    from matplotlib.lines import Line2D
+
+    from jaxsmpc.evaluator.report import comparison_labels
+
+    plt = _plt()
+    metrics = list(dict.fromkeys(c["metric"]))
+    labels = list(dict.fromkeys(comparison_labels(c)))
+    with plt.rc_context(FONT):
+        cols = min(len(metrics), 4)
+        rows = -(-len(metrics) // cols)
+        fig, axes = plt.subplots(rows, cols, figsize=(PAGE_IN, (0.22 * len(labels) + 0.9) * rows),
+                                 sharey=True, squeeze=False)  # fmt: skip
+        for ax, m in zip(axes.ravel(), metrics):
+            r = c[c["metric"] == m]
+            rate = m in rate_metrics
+            scale = 100.0 if rate else 100 / r["baseline"].abs().replace(0, np.nan)
+            mid, lo, hi = r["change"] * scale, r["ci_lo"] * scale, r["ci_hi"] * scale
+            y = np.arange(len(r))[::-1]
+            sig = (r["p_adjusted"] < 0.05).to_numpy()
+            for colour, sel in (("k", sig), ("0.6", ~sig)):
+                ax.errorbar(mid[sel], y[sel], xerr=np.vstack([(mid - lo)[sel], (hi - mid)[sel]]), fmt="o", ms=3,
+                            color=colour, capsize=2)  # fmt: skip
+            ax.axvline(0, color="r", lw=0.8)
+            ax.set_yticks(y, comparison_labels(r))
+            ax.set_title(m)
+            ax.set_xlabel("change [% points]" if rate else "change [% of baseline]")
+            ax.grid(alpha=0.3)
+        for ax in axes.ravel()[len(metrics):]:
+            ax.axis("off")
+        handles = [Line2D([], [], color="k", marker="o", ls="", label="BH-adjusted p < 0.05"),
+                   Line2D([], [], color="0.6", marker="o", ls="", label="not significant")]  # fmt: skip
+        fig.legend(handles=handles, loc="lower center", ncol=2, frameon=False, bbox_to_anchor=(0.5, -0.02))
+        fig.suptitle("change from baseline to candidate, with its 95 % confidence interval (trials paired on seed)",
+                     fontsize=8)  # fmt: skip
+        fig.tight_layout(rect=(0, 0.04, 1, 1))
+        save(fig, path)
+
+
+def plot_omega_trace(traces: pd.DataFrame, df: pd.DataFrame, path: Path, t0: float | None = None,
+                     span: float = 12.0) -> bool:
+    """ω_x and ω_y of the first trial of each controller against the bounds (cf. Figure 15), one
+    row of panels per controller so that no trace hides another."""
+    if traces.empty:
+        return False
+    plt = _plt()
+    first = df[df["trial"] == 0].drop_duplicates("preset")
+    with plt.rc_context(FONT):
+        fig, axes = plt.subplots(len(first), 2, figsize=(PAGE_IN, 1.2 * len(first) + 0.6), sharex=True,
+                                 sharey="col", squeeze=False)  # fmt: skip
+        for i, (_, row) in enumerate(first.iterrows()):
+            tr = traces[traces["setting_id"] == row["setting_id"]]
+            if t0 is not None:
+                tr = tr[(tr["time"] >= t0) & (tr["time"] <= t0 + span)]
+            for j, a in enumerate("xy"):
+                ax = axes[i, j]
+                ax.plot(tr["time"], tr[f"omega_{a}"], lw=0.7, color="C0")
+                for b in ("hi", "lo"):
+                    ax.axhline(float(tr[f"omega_{b}_{a}"].iloc[0]) if len(tr) else np.nan, color="k", ls="--", lw=0.7)
+                ax.grid(alpha=0.3)
+                if j == 0:
+                    ax.set_ylabel(f"{row['preset']}\nω_x [rad/s]")
+                else:
+                    ax.set_ylabel("ω_y [rad/s]")
+        for ax in axes[-1]:
+            ax.set_xlabel("time [s]")
+        fig.suptitle("measured angular velocity and its bounds (dashed), first trial of each controller", fontsize=8)
+        fig.tight_layout()
+        save(fig, path)
+    return True
