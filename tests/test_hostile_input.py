@@ -212,3 +212,26 @@ def test_report_writes_numeric_tables_latex_and_pdf_figures(tmp_path):
         assert (rep / f"{fig}.pdf").read_bytes()[:4] == b"%PDF"
     cmp = pd.read_csv(rep / "comparisons.csv")
     assert (cmp["p_adjusted"].dropna() >= cmp.loc[cmp["p_adjusted"].notna(), "p_value"] - 1e-12).all()
+
+
+def test_progress_lines_say_how_far_a_batch_is(capsys):
+    from typing import NamedTuple
+
+    import jax
+    import jax.numpy as jnp
+
+    from jaxsmpc.control.loop import rollout
+
+    class Carry(NamedTuple):  # a stand-in for the loop's state: a tick counter; both trials end at tick 6
+        n: jax.Array
+        done: jax.Array
+
+    def tick(c, trial):
+        n = c.n + 1
+        return Carry(n, n >= 6), {"valid": ~c.done, "omega_pred": jnp.zeros((2, 3))}
+
+    start = Carry(jnp.zeros(2, jnp.int32), jnp.zeros(2, bool))
+    jax.block_until_ready(jax.jit(lambda c: rollout(tick, c, None, 10, progress_every=4))(start))
+    jax.effects_barrier()
+    err = capsys.readouterr().err
+    assert "tick 4/10 (40 %), 0 of 2 trials ended" in err and "tick 8/10 (80 %), 2 of 2 trials ended" in err

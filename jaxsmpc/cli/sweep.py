@@ -16,6 +16,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shard", default="0/1", help="run slice i of N of the study's chunks (0-based), e.g. 2/8")
     parser.add_argument("--batch-size", type=int, help="trials per batch (overrides study.batch_size)")
     parser.add_argument("--check", action="store_true", help="validate the file, print the plan, run nothing")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines inside a batch (stderr)")
     parser.add_argument("--allow-code-change", action="store_true",
                         help="resume a folder whose chunks other code computed (recorded in config.json)")
 
@@ -36,7 +37,7 @@ def main(args: argparse.Namespace) -> int:
             print(f"{study.name}: {len(study.settings)} setting(s) x {study.trials} trial(s) = {study.n_trials} trials, "
                   f"{len(chunks)} chunk(s); swept: {', '.join(study.swept) or 'nothing'}")
             return 0
-        runner = default_runner(study.loop)
+        runner = default_runner(study.loop, progress_every=0 if args.quiet else 25)  # a line per simulated second
         t0 = time.perf_counter()
         ran = run_study(study, out, runner=runner, resume=args.resume, shard=shard,
                         allow_code_change=args.allow_code_change)

@@ -82,6 +82,8 @@ class LoopConfig:
     [rad/s], noise_vel [m/s], noise_theta [rad], noise_pos [m].
     Fall: trunk height above the terrain below ``fall_height`` [m], |roll| or |pitch| above
     ``fall_angle`` [rad], or a trunk/shin contact.
+    progress_every: ticks between progress lines on stderr while a batch runs (0: none; the
+    sweep command sets it); only reporting, the arithmetic is the same.
     """
 
     course: str = "pallets"
@@ -111,6 +113,7 @@ class LoopConfig:
     noise_pos: float = 0.0
     fall_height: float = 0.30
     fall_angle: float = 0.7
+    progress_every: int = 0
 
     def __post_init__(self):
         need = field_checker(self)
@@ -134,6 +137,8 @@ class LoopConfig:
             need(0.0 <= getattr(self, f) <= 1.0, f, "in [0, 1]")
         need(0.0 < self.fall_height < 0.6, "fall_height", "in (0, 0.6) m")
         need(0.0 < self.fall_angle <= math.pi / 2, "fall_angle", "in (0, π/2] rad")
+        need(isinstance(self.progress_every, int) and not isinstance(self.progress_every, bool) and self.progress_every >= 0,
+             "progress_every", "an integer >= 0 (ticks; 0: no progress lines)")
 
     @property
     def ticks(self) -> int:

@@ -174,7 +174,7 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
     def run(trial: Trial, data0: mjx.Data):
         b, dt = trial.speed.shape[0], data0.qpos.dtype
         carry = initial_carry(cfg, m, trial, data0)
-        final, rows = rollout(tick, carry, trial, cfg.ticks)
+        final, rows = rollout(tick, carry, trial, cfg.ticks, cfg.progress_every)
         rows = {k: jnp.swapaxes(v, 0, 1) for k, v in rows.items()}
         diag = {k[5:]: rows.pop(k) for k in list(rows) if k.startswith("diag_")}
         rec = {k[4:]: rows.pop(k) for k in list(rows) if k.startswith("rec_")}
@@ -225,9 +225,11 @@ def initial_carry(cfg: LoopConfig, m, trial: Trial, data0: mjx.Data) -> Carry:
     )
 
 
-def rollout(tick, carry, trial, ticks):
+def rollout(tick, carry, trial, ticks, progress_every: int = 0):
     """Scan ``tick`` over the ticks; once every trial of the batch has ended, the remaining ticks
-    skip the controller and the physics (a batch-level `lax.cond`) and log invalid rows."""
+    skip the controller and the physics (a batch-level `lax.cond`) and log invalid rows.
+    ``progress_every`` > 0: every that many ticks, a line on stderr (`progress_line`) says how far
+    the batch is (a host callback; the arithmetic is unchanged)."""
     _, row_shape = jax.eval_shape(tick, carry, trial)
 
     def skip(c):
@@ -239,7 +241,43 @@ def rollout(tick, carry, trial, ticks):
     def body(c, _):
         return jax.lax.cond(jnp.all(c.done), skip, lambda cc: tick(cc, trial), c)
 
-    return jax.lax.scan(body, carry, None, length=ticks)
+    if progress_every <= 0:
+        return jax.lax.scan(body, carry, None, length=ticks)
+    say = ProgressLine(ticks)
+
+    def counted(c, k):
+        c, row = body(c, None)
+        shown = jnp.where(k == 0, 0, k + 1)  # tick 0: the clock starts; then every progress_every ticks
+        jax.lax.cond((k == 0) | ((k + 1) % progress_every == 0),
+                     lambda: jax.debug.callback(say, shown, jnp.sum(c.done), c.done.shape[0]), lambda: None)
+        return c, row
+
+    return jax.lax.scan(counted, carry, jnp.arange(ticks))
+
+
+class ProgressLine:
+    """Host side of the loop's progress: "tick k/T, n of B trials ended, elapsed, ETA" on stderr,
+    one line updated in place on a terminal, plain lines in a log."""
+
+    def __init__(self, ticks: int):
+        self.ticks, self.t0 = ticks, None
+
+    def __call__(self, k, ended, batch):
+        import sys
+        import time
+
+        k, ended, batch = int(k), int(ended), int(batch)
+        now = time.perf_counter()
+        if self.t0 is None or k <= 0:
+            self.t0, self.k0 = now, k
+            return
+        rate = (now - self.t0) / max(k - self.k0, 1)
+        left = rate * (self.ticks - k) if k > self.k0 else float("nan")
+        line = (f"    tick {k}/{self.ticks} ({100 * k / self.ticks:.0f} %), {ended} of {batch} trials ended, "
+                f"{now - self.t0:.0f} s, ~{left:.0f} s left")  # fmt: skip
+        tty = sys.stderr.isatty()
+        sys.stderr.write(("\r" + line + ("\n" if k >= self.ticks else "")) if tty else line + "\n")
+        sys.stderr.flush()
 
 
 def _last_valid(valid):

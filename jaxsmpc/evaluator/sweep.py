@@ -49,8 +49,9 @@ TRACE_FIELDS = ("omega", "omega_pred", "omega_ref", "theta", "theta_ref", "ldot"
 TS = 0.04  # MPC sampling time, s (thesis: 25 Hz), unless the study's [loop.mpc] sets ts
 
 
-def default_runner(loop: Mapping[str, Any]) -> Runner:
-    """`jaxsmpc.evaluator.run_trials` with a `LoopConfig` from the study's [loop] table.
+def default_runner(loop: Mapping[str, Any], progress_every: int = 0) -> Runner:
+    """`jaxsmpc.evaluator.run_trials` with a `LoopConfig` from the study's [loop] table
+    (``progress_every`` > 0: a progress line on stderr every that many ticks of a batch).
 
     One config per course (the course is static in the closed loop). When the settings arrive
     sharded over several devices (see `run_study`), the loop's inputs are placed with the same
@@ -62,7 +63,7 @@ def default_runner(loop: Mapping[str, Any]) -> Runner:
     def run(settings: dict[str, Any]) -> TickLog:
         course = str(np.asarray(settings["course"])[0])
         if course not in configs:
-            configs[course] = loop_config(loop, course)
+            configs[course] = dataclasses.replace(loop_config(loop, course), progress_every=progress_every)
         cfg = configs[course]
         sharding = getattr(settings.get("p"), "sharding", None)
         mesh = sharding.mesh if sharding is not None and len(sharding.device_set) > 1 else None
