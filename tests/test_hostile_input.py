@@ -235,3 +235,21 @@ def test_progress_lines_say_how_far_a_batch_is(capsys):
     jax.effects_barrier()
     err = capsys.readouterr().err
     assert "tick 4/10 (40 %), 0 of 2 trials ended" in err and "tick 8/10 (80 %), 2 of 2 trials ended" in err
+
+
+def test_render_replays_a_sweep_row_with_its_settings(tmp_path):
+    import numpy as np
+
+    from jaxsmpc.cli.render import study_trial
+
+    out = tmp_path / "o"
+    study = study_from(STUDY + "\n[loop]\nduration = 3.0\n")
+    sweep.run_study(study, out, runner=FakeRunner(), progress=quiet)
+    df = results.load(out)
+    row = df[(df["setting_id"] == 3) & (df["trial"] == 2)].iloc[0]
+    cfg, cols = study_trial(str(out), 3, 2, None)
+    assert cfg.duration == 3.0 and cfg.course == row["course"]
+    assert cols["preset"][0] == row["preset"] and cols["seed"][0] == row["seed"]
+    assert np.isclose(cols["p"][0], row["p"]) and np.isclose(cols["start_phase"][0], row["start_phase"])
+    with pytest.raises(SystemExit, match="--trial"):
+        study_trial(str(out), 3, 3, None)

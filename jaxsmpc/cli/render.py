@@ -11,7 +11,12 @@ def add_arguments(parser) -> None:
     parser.add_argument("--preset", default="MPC", choices=list(PRESETS), help="controller preset")
     parser.add_argument("--start-phase", type=float, default=0.0, help="gait phase at the start, [0, 1)")
     parser.add_argument("--seed", type=int, default=0, help="trial seed")
-    parser.add_argument("--duration", type=float, default=45.0, help="time limit [s]")
+    parser.add_argument("--duration", type=float, default=None, help="time limit [s] (default 45, or the study's)")
+    parser.add_argument("--from", dest="study", metavar="DIR", default=None,
+                        help="replay a trial of a sweep's results folder: its settings, seed, start phase and [loop] "
+                             "(with --setting and --trial; --course/--preset/--start-phase/--seed are then ignored)")
+    parser.add_argument("--setting", type=int, default=0, help="with --from: the trial row's setting_id")
+    parser.add_argument("--trial", type=int, default=0, help="with --from: the trial row's trial")
     parser.add_argument("--out", default="results/trial.gif", help="output file (.gif, or .mp4 with imageio-ffmpeg)")
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=360)
@@ -38,9 +43,14 @@ def main(args) -> int:
     if not 1.0 <= args.fps <= 25.0:
         raise SystemExit(f"--fps = {args.fps}: must be in [1, 25] (frames are recorded at 25 Hz)")
     os.environ.setdefault("MUJOCO_GL", "egl")
-    cfg = control.LoopConfig(course=args.course, duration=args.duration)
-    cols = {"preset": np.array([args.preset]), "start_phase": np.array([args.start_phase]),
-            "seed": np.array([args.seed]), "course": np.array([args.course])}  # fmt: skip
+    if args.study:
+        cfg, cols = study_trial(args.study, args.setting, args.trial, args.duration)
+        what = f"{args.study} setting {args.setting} trial {args.trial}"
+    else:
+        cfg = control.LoopConfig(course=args.course, duration=args.duration or 45.0)
+        cols = {"preset": np.array([args.preset]), "start_phase": np.array([args.start_phase]),
+                "seed": np.array([args.seed]), "course": np.array([args.course])}  # fmt: skip
+        what = f"trial {args.preset} start phase {args.start_phase:g} seed {args.seed}"
     log, diag = run_trials(cfg, cols, diagnostics=True)
     jax.block_until_ready(log)
     n = int(np.asarray(log.valid)[0].sum())
@@ -51,6 +61,30 @@ def main(args) -> int:
     pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     path = write_video(frames, args.out, fps=25.0 / every)
     out = Outcome(int(np.asarray(log.outcome)[0])).name
-    print(f"{path}: {len(frames)} frames, trial {args.preset} start phase {args.start_phase:g} seed {args.seed}: "
+    print(f"{path}: {len(frames)} frames, {what} ({cols['preset'][0]}): "
           f"{out} at {float(np.asarray(log.outcome_time)[0]):.2f} s, distance {float(np.asarray(log.distance)[0]):.2f} m")
     return 0
+
+
+def study_trial(folder: str, setting: int, trial: int, duration: float | None):
+    """(LoopConfig, columns) of one trial row of a sweep's results folder, as the sweep ran it."""
+    import dataclasses
+    from pathlib import Path
+
+    from jaxsmpc.evaluator import results
+    from jaxsmpc.evaluator.study import columns_of, loop_config, trial_of
+
+    cfg_path = Path(folder) / results.CONFIG_FILE
+    if not cfg_path.is_file():
+        raise SystemExit(f"--from {folder}: no {results.CONFIG_FILE} (not a folder written by jaxsmpc sweep)")
+    study = results.read_json(cfg_path)
+    n_set, n_trial = len(study["settings"]), int(study["trials"])
+    if not 0 <= setting < n_set:
+        raise SystemExit(f"--setting = {setting}: the study has setting_id 0..{n_set - 1}")
+    if not 0 <= trial < n_trial:
+        raise SystemExit(f"--trial = {trial}: the study has trials 0..{n_trial - 1}")
+    row = trial_of(study["settings"][setting], trial, n_trial)
+    cfg = loop_config(study.get("loop", {}), row["course"])
+    if duration is not None:
+        cfg = dataclasses.replace(cfg, duration=duration)
+    return cfg, columns_of([row])

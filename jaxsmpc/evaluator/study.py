@@ -206,10 +206,16 @@ class Chunk:
 
 def trial_settings(study: Study, setting_id: int, trial: int) -> dict[str, Any]:
     """Settings of one trial: the setting's values, seed = base seed + trial, spread start phase."""
-    s = dict(study.settings[setting_id])
+    return trial_of(study.settings[setting_id], trial, study.trials)
+
+
+def trial_of(setting: Mapping[str, Any], trial: int, trials: int) -> dict[str, Any]:
+    """Trial ``trial`` of ``trials`` of one setting row (as in a study's config.json): seed = base
+    seed + trial, and a "spread" start phase = trial / trials."""
+    s = {k: tuple(v) if isinstance(v, list) else v for k, v in setting.items()}
     s["seed"] = int(s["seed"]) + trial
     if s["start_phase"] == "spread":
-        s["start_phase"] = trial / study.trials
+        s["start_phase"] = trial / trials
     return s
 
 
@@ -240,7 +246,11 @@ def plan_chunks(study: Study, batch_size: int | None = None) -> list[Chunk]:
 def settings_batch(study: Study, chunk: Chunk, pad_to: int) -> dict[str, np.ndarray]:
     """Settings arrays of a chunk (leading axis = pad_to); padding repeats the chunk's last trial."""
     rows = [trial_settings(study, i, t) for i, t in chunk.trials]
-    rows += [rows[-1]] * (pad_to - len(rows))
+    return columns_of(rows + [rows[-1]] * (pad_to - len(rows)))
+
+
+def columns_of(rows: list[Mapping[str, Any]]) -> dict[str, np.ndarray]:
+    """Trial rows → the named columns a batch runs with (`jaxsmpc.evaluator.run_trials`)."""
     out = {}
     for k in TRIAL_SETTINGS:
         vals = [r[k] for r in rows]
