@@ -56,12 +56,16 @@ class Setting:
         """The allowed values, as an error message and the docs say them."""
         if self.kind == "choice":
             return "one of " + ", ".join(self.choices)
-        hi = horizon if self.name == "truncation" and horizon else self.hi
         what = {"number": "a number", "integer": "an integer", "vector": f"a list of {self.size} numbers, each"}[self.kind]
-        lo_b, hi_b = ("(" if self.lo_open else "["), (")" if self.hi_open or hi is None else "]")
-        rng = f" in {lo_b}{'-inf' if self.lo is None else _g(self.lo)}, {'inf' if hi is None else _g(hi)}{hi_b}"
+        _, rng = self._range(horizon)
         extra = "".join(f" or {s!r}" for s in self.special)
         return what + rng + (f" {self.unit}" if self.unit else "") + extra
+
+    def _range(self, horizon: int | None) -> tuple[float | None, str]:
+        """The upper bound (the study's horizon for ``truncation``) and the range as text."""
+        hi = horizon if self.name == "truncation" and horizon else self.hi
+        lo_b, hi_b = ("(" if self.lo_open else "["), (")" if self.hi_open or hi is None else "]")
+        return hi, f" in {lo_b}{'-inf' if self.lo is None else _g(self.lo)}, {'inf' if hi is None else _g(hi)}{hi_b}"
 
     def check(self, where: str, v: Any, horizon: int | None = None) -> Any:
         """``v`` normalised (float / int / tuple / str), or StudyError naming ``where`` and the rule."""
@@ -78,10 +82,8 @@ class Setting:
         return self._scalar(where, v, horizon)
 
     def _scalar(self, where: str, v: Any, horizon: int | None):
-        hi = horizon if self.name == "truncation" and horizon else self.hi
+        hi, rng = self._range(horizon)
         kind = "an integer" if self.kind == "integer" else "a number"
-        lo_b, hi_b = ("(" if self.lo_open else "["), (")" if self.hi_open or hi is None else "]")
-        rng = f" in {lo_b}{'-inf' if self.lo is None else _g(self.lo)}, {'inf' if hi is None else _g(hi)}{hi_b}"
         alt = "".join(f" or {s!r}" for s in self.special)
         if not is_finite_number(v) or (self.kind == "integer" and not isinstance(v, int)):
             raise StudyError(f"{where}: expected {kind}{rng}{alt}, got {v!r}")
@@ -103,7 +105,7 @@ class Setting:
             np.issubdtype(a.dtype, np.number) and not np.issubdtype(a.dtype, np.complexfloating))
         if ok:
             x = a.astype(np.float64)
-            hi = horizon if self.name == "truncation" and horizon else self.hi
+            hi, _ = self._range(horizon)
             ok = bool(np.all(np.isfinite(x)))
             ok &= self.lo is None or bool(np.all(x > self.lo if self.lo_open else x >= self.lo))
             ok &= hi is None or bool(np.all(x < hi if self.hi_open else x <= hi))
