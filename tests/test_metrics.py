@@ -168,3 +168,32 @@ def test_jit_matches_eager():
     jitted = jax.jit(metrics.trial_metrics)(log)
     for k in eager:
         np.testing.assert_allclose(np.asarray(eager[k]), np.asarray(jitted[k]))
+
+
+def test_shin_strikes_count_onsets_on_valid_ticks():
+    B, T = 2, 8
+    shin = np.zeros((B, T, 4), bool)
+    shin[0, 1:3, 0] = True  # one strike of LF over two ticks
+    shin[0, 5, 0] = True  # a second strike of LF
+    shin[0, 2:4, 3] = True  # RH, overlapping LF's first
+    shin[1, 6:, 1] = True  # after trial 1 ended: not counted
+    valid = np.ones((B, T), bool)
+    valid[1, 5:] = False
+    out = run(make_log(B, T, shin_contact=shin, valid=valid))
+    np.testing.assert_array_equal(out["n_shin_strikes"], [3, 0])
+    np.testing.assert_array_equal(out["shin_contact_ticks"], [4, 0])
+    none = run(make_log(B, T))
+    np.testing.assert_array_equal(none["n_shin_strikes"], [0, 0])
+
+
+def test_tracking_against_the_reference_in_use():
+    # Tables 4-5 as the thesis tracks: error against the held reference at the tick's own time
+    B, T = 1, 6
+    pos = np.zeros((B, T, 3))
+    pos[0, :, 0] = 0.006 * np.arange(T)  # walking 0.15 m/s, 40 ms ticks
+    now = np.zeros((B, T, 12))
+    now[0, :, 3] = 0.006 * np.array([0, 0, 0, 3, 3, 3])  # rebuilt at tick 3
+    out = run(make_log(B, T, pos=pos, ref_now=now))
+    err = pos[0, :, 0] - now[0, :, 3]
+    np.testing.assert_allclose(out["rms_pos_now_x"], np.sqrt(np.mean(err**2)), rtol=1e-12)
+    assert np.isnan(run(make_log(B, T, pos=pos))["rms_pos_now_x"]).all()

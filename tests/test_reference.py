@@ -66,3 +66,24 @@ def test_plane_filter_lags_a_step_and_averages_a_flicker():
     q = ref.filter_plane(p, flat, ts, tau)
     swing = float(jnp.max(jnp.abs(p - q)[:, 2]))
     np.testing.assert_allclose(swing, 0.4 * a / (2 - a), rtol=1e-3)  # 0.4 -> 0.036
+
+
+def test_held_times_hold_the_reference_between_stance_changes():
+    # §3.4.5: the reference is built at the stance changes and held (ZOH) until the next one
+    from jaxsmpc.control import gait as gt
+
+    g = gt.GaitParams()
+    changes, _ = gt.stance_changes(g, 0.0, 0.0)
+    # trot, D_f 0.65, 1.4 Hz, from phase 0: changes at phases 0.15, 0.5, 0.65, 1.0 of each cycle, in pairs
+    first = np.unique(np.round(np.asarray(changes), 9))[:4]
+    np.testing.assert_allclose(first, np.array([0.15, 0.5, 0.65, 1.0]) / 1.4, atol=1e-9)
+    dt = np.asarray(ref.held_times(changes, 12, 0.04))
+    tk = 0.04 * np.arange(1, 13)
+    expect = np.array([max([c for c in first if c <= t + 1e-9], default=0.0) for t in tk])
+    np.testing.assert_allclose(dt, expect, atol=1e-12)
+    assert dt[0] == 0.0 and dt[1] == 0.0 and np.isclose(dt[2], 0.15 / 1.4)  # 0.107 s: before step 3 (0.12 s)
+    # 0.1 s after the build, step k sits at 0.1 + k Ts; step 0 (now) still before the first change
+    later = np.asarray(ref.held_times(changes, 3, 0.04, offset=0.1, first=0))
+    np.testing.assert_allclose(later, [0.0, 0.15 / 1.4, 0.15 / 1.4], atol=1e-12)
+    # a held reference lags a ramp: positions from held times never run ahead of k Ts
+    assert np.all(dt <= tk + 1e-12)

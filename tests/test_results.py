@@ -171,3 +171,25 @@ def test_estimate_noise_cli(tmp_path, monkeypatch, capsys):
     assert s.settings[0]["sigma_w"] == tuple(est["sigma_w"])
     assert cli.main(["estimate-noise", "--set", "preset='SMPC'"]) == 2
     assert cli.main(["estimate-noise", "--set", "p=3"]) == 2
+
+
+def test_noise_estimate_leaves_out_trials_that_fell():
+    # eq 87-88 on walking trials: a trial that topples (large errors) is reported but not pooled
+    rng = np.random.default_rng(5)
+    B, T = 3, 400
+    sw = np.array([30e-3, 3e-3, 1e-3])
+    om = np.zeros((B, T, 3))
+    pred = om - rng.normal(size=(B, T, 3)) * np.sqrt(sw)
+    pred[2] = om[2] - rng.normal(size=(T, 3)) * 1.0  # the fall: variance 1 rad²/s²
+    pred[:, 0] = np.nan
+    outcome = np.array([1, 0, 2], np.int32)  # GOAL, TIMEOUT, FALL
+    log = make_log(B, T, omega=om, omega_pred=pred, outcome=outcome)
+    est = noise.estimate(log)
+    assert est["trials"] == 3 and est["trials_pooled"] == 2
+    assert est["outcome_trial"] == ["GOAL", "TIMEOUT", "FALL"]
+    np.testing.assert_allclose(est["sigma_w"], sw, rtol=0.15)
+    assert est["sigma_w_trial"][2][0] > 0.5  # the fallen trial's own variance is still reported
+    pooled = noise.estimate(log, include_falls=True)
+    assert pooled["trials_pooled"] == 3 and pooled["sigma_w"][0] > 10 * sw[0]
+    with pytest.raises(ValueError, match="every trial fell"):
+        noise.estimate(make_log(B, T, omega=om, omega_pred=pred, outcome=np.full(B, 2, np.int32)))

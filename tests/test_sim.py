@@ -60,10 +60,10 @@ def test_load_applies_config_and_keeps_contacts_few(pallets):
     assert raw.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL and raw.opt.impratio == default.impratio
     np.testing.assert_allclose(raw.geom_solref, np.broadcast_to(default.contact_solref, raw.geom_solref.shape))
     np.testing.assert_allclose(raw.geom_solimp, np.broadcast_to(default.contact_solimp, raw.geom_solimp.shape))
-    # every candidate contact pairs one foot with one terrain geom: the trunk and shin capsules do
-    # not collide (sim.non_foot_clearance checks them), the robot never collides with itself
+    # every candidate contact pairs one foot or shin with one terrain geom: the trunk capsule does
+    # not collide (sim.non_foot_clearance checks it), the robot never collides with itself
     mj, m, _ = pallets
-    robot = {mj.geom(n).id for n in C.FOOT_GEOMS}
+    robot = {mj.geom(n).id for n in (*C.FOOT_GEOMS, *C.SHIN_GEOMS)}
     terrain = {mj.geom("ground").id} | {mj.geom(f"pallet{i}").id for i in range(3)}
     from mujoco.mjx._src import collision_driver
 
@@ -71,7 +71,11 @@ def test_load_applies_config_and_keeps_contacts_few(pallets):
     assert len(pairs) == len(robot) * len(terrain)
     for g1, g2, _ in pairs:
         assert len({g1, g2} & robot) == 1 and len({g1, g2} & terrain) == 1
-    assert mjx_ncon(m) == 16  # one contact per foot and terrain geom
+    assert mjx_ncon(m) == 16 + 32  # one contact per foot and terrain geom, two per shin and terrain geom
+    # without shin collisions (the earlier model) only the feet collide
+    mj0, m0 = sim.load("pallets", sim.SimConfig(shin_collisions=False))
+    assert len(list(collision_driver.geom_pairs(mj0))) == len(C.FOOT_GEOMS) * len(terrain)
+    assert mjx_ncon(m0) == 16
 
 
 def mjx_ncon(m):

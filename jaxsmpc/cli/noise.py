@@ -14,6 +14,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="other trial setting, TOML value (e.g. speed=0.2); repeatable")
     parser.add_argument("--loop", action="append", default=[], metavar="KEY=VALUE",
                         help="closed-loop option of LoopConfig, TOML value (e.g. duration=20.0); repeatable")
+    parser.add_argument("--include-falls", action="store_true",
+                        help="pool the trials that fell too (default: only those that walked: goal or time limit)")
     parser.add_argument("--out", default="results/noise/sigma_w.toml", help="where to write the estimate")
 
 
@@ -51,10 +53,19 @@ def main(args: argparse.Namespace) -> int:
         return 2
     (chunk,) = st.plan_chunks(study)
     log = runner(st.settings_batch(study, chunk, pad_to=len(chunk.trials)))
-    est = estimate(log)
+    try:
+        est = estimate(log, include_falls=args.include_falls)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
     est["course"] = args.course
+    est["loop"] = " ".join(args.loop)
+    est["settings"] = " ".join(args.set)
     results.write_noise_estimate(args.out, est)
     sw = ", ".join(f"{x:.4g}" for x in est["sigma_w"])
-    print(f"Σw = [{sw}] rad²/s² from {est['n_samples']} ticks of {est['trials']} trial(s) -> {args.out}")
+    fell = est["trials"] - est["trials_pooled"]
+    left = f" ({fell} that fell left out)" if fell and not args.include_falls else ""
+    print(f"Σw = [{sw}] rad²/s² from {est['n_samples']} ticks of {est['trials_pooled']} of {est['trials']} "
+          f"trial(s){left} -> {args.out}")
     print(f'use it in a sweep file:  sigma_w = "file:{args.out}"')
     return 0

@@ -3,8 +3,9 @@
 Yaw ψ_d = ψ + Δt ψ̇_d (eq 29), velocity ṙ_d = [V_f,x, V_f,y, 0] (eq 30), position
 r_d = r + R_z(Δψ) Δt ṙ_d (eq 31); roll, pitch and height from a plane fitted by least squares to the
 terrain under the feet, so the trunk stays parallel to it at a constant height (eq 32); ω_d = 0
-(eq 33). The reference is sampled (ZOH) at the MPC steps k = 1..N, whose times from now are
-Δt = k Ts.
+(eq 33). The reference of MPC step k = 1..N is built either at the latest stance change before
+the step and held (ZOH) until the next, as §3.4.5 builds it (`held_times`), or at the step's own
+time Δt = k Ts.
 """
 
 from __future__ import annotations
@@ -59,8 +60,23 @@ def filter_plane(previous, fit, ts: float, tau: float):
     return prev + ts / (tau + ts) * (fit - prev)
 
 
+def held_times(change_dt, horizon: int, ts: float, offset=0.0, first: int = 1):
+    """Reference times of a reference built at a stance change and held between the changes (§3.4.5).
+
+    The thesis builds the CoM reference at the stance changes (16 references, one per change of the
+    next two gait cycles, eq 28-31 at each change's Δt[n]) and resamples it to the MPC's steps by a
+    zero-order hold. change_dt: (S,) times of the coming stance changes from the instant the
+    reference was built (`jaxsmpc.control.gait.stance_changes` there); offset: time since then [s].
+    Returns (horizon,) Δt: for MPC step k = first, first+1, ... (at offset + k·Ts after the build),
+    the time of the latest stance change at or before it, or 0 (the build instant) before the first.
+    """
+    tk = offset + ts * jnp.arange(first, first + horizon)
+    past = change_dt[None, :] <= tk[:, None] + 1e-9
+    return jnp.max(jnp.where(past, change_dt[None, :], 0.0), axis=1)
+
+
 def com_reference(pos, yaw, vel_cmd, yaw_rate_cmd, feet_horizon, com_height, horizon: int, ts: float,
-                  lateral_anchor=None, plane=None):
+                  lateral_anchor=None, plane=None, dt=None):
     """CoM reference x_d[k], k = 1..N (eq 29-33).
 
     pos: (3,) CoM position r; yaw: ψ; vel_cmd: (2,) V_f in the world frame (eq 30); yaw_rate_cmd:
@@ -70,9 +86,11 @@ def com_reference(pos, yaw, vel_cmd, yaw_rate_cmd, feet_horizon, com_height, hor
     straight course; why: docs/design.md#lateral_anchor-straight-course).
     ``plane`` (optional (N, 3)): the plane coefficients of each step, used instead of fitting
     ``feet_horizon`` (e.g. a fit filtered over the ticks).
+    ``dt`` (optional (N,)): the time from now at which each step's reference is built (`held_times`:
+    at the stance changes, held between them); default k·Ts, each step at its own time.
     Returns (x_ref (N, 12) as [Θ, r, ω, ṙ], theta_ref (N, 3)).
     """
-    dt = ts * jnp.arange(1, horizon + 1)
+    dt = ts * jnp.arange(1, horizon + 1) if dt is None else dt
     psi = yaw + dt * yaw_rate_cmd  # eq 29
     dpsi = psi - yaw
     v = jnp.stack([vel_cmd[0], vel_cmd[1], jnp.zeros_like(vel_cmd[0])])  # eq 30

@@ -78,6 +78,8 @@ class LoopConfig:
     plane_tau: time constant [s] of a first-order low-pass filter, over the ticks, on the terrain
     plane of each horizon step (eq 32; `com_reference.filter_plane`; 0: each tick's own fit, as in
     the thesis) (why: docs/design.md#plane_tau-terrain-plane-filter).
+    reference_hold: build the CoM reference at the stance changes and hold it between them (ZOH,
+    §3.4.5, `com_reference.held_times`); False: eq 29-31 at each MPC step's own time.
     Noise on the state the controller sees (std per component; 0 = ground truth): noise_omega
     [rad/s], noise_vel [m/s], noise_theta [rad], noise_pos [m].
     Fall: trunk height above the terrain below ``fall_height`` [m], |roll| or |pitch| above
@@ -107,6 +109,7 @@ class LoopConfig:
     start_hold: bool = True
     foothold_rigid_velocity: bool = True
     plane_tau: float = 0.2
+    reference_hold: bool = False
     noise_omega: float = 0.0
     noise_vel: float = 0.0
     noise_theta: float = 0.0
@@ -155,3 +158,39 @@ class LoopConfig:
         """Physics steps per leg-control step."""
         return int(round(1.0 / (self.leg_rate * self.sim.timestep)))
 
+
+
+# Eq 86's state weights, Q = diag(200, 200, 50, 1, 1, 50, 1, 1, 1, 1, 1, 50), x = [Θ, r, ω, ṙ].
+Q_EQ86 = (200.0, 200.0, 50.0, 1.0, 1.0, 50.0, 1.0, 1.0, 1.0, 1.0, 1.0, 50.0)
+
+
+def _thesis(cfg: LoopConfig) -> dict:
+    """The thesis's controller (§3.4, Table 1, eq 86): eq 86's Q, μ = 0.7 and Table 1's force bounds
+    in the MPC, the legs' wrench added to the MPC wrench (eq 55-56), the CoM reference built at the
+    stance changes and held between them, fitted anew at every tick (eq 29-33), and physical shins.
+    Trials take the trunk controller (eq 59) with the trial setting ``stance_mapping = "wbc"``."""
+    return dict(mpc=dataclasses.replace(cfg.mpc, Q=Q_EQ86, mu=0.7, f_min=10.0, f_max=1000.0),
+                sim=dataclasses.replace(cfg.sim, shin_collisions=True), leg_inertia=True, reference_hold=True,
+                lateral_anchor=False, plane_tau=0.0)
+
+
+def _tuned(cfg: LoopConfig) -> dict:
+    """The project's earlier configuration (its results up to the thesis configuration): `Q_WALK`,
+    μ = `MU_WALK`, no leg-inertia compensation, the reference sampled at every MPC step with its y
+    anchored and its plane filtered (0.2 s), shins that do not collide (a shin touch is a fall).
+    Trials used ``stance_mapping = "jt"``."""
+    return dict(mpc=dataclasses.replace(cfg.mpc, Q=Q_WALK, mu=MU_WALK),
+                sim=dataclasses.replace(cfg.sim, shin_collisions=False), leg_inertia=False, reference_hold=False,
+                lateral_anchor=True, plane_tau=0.2)
+
+
+# Named loop configurations (a study's ``[loop] preset = "..."``; its other [loop] keys override the preset's).
+LOOP_PRESETS = {"thesis": _thesis, "tuned": _tuned}
+
+
+def loop_preset(name: str, **kw) -> LoopConfig:
+    """The `LoopConfig` of a named preset (`LOOP_PRESETS`), with ``kw`` (course, duration, ...) set first."""
+    if name not in LOOP_PRESETS:
+        raise ValueError(f"loop preset {name!r}: unknown; allowed: {', '.join(LOOP_PRESETS)}")
+    base = LoopConfig(**kw)
+    return dataclasses.replace(base, **LOOP_PRESETS[name](base))

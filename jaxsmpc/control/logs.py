@@ -15,7 +15,7 @@ class Outcome(enum.IntEnum):
 
     TIMEOUT = 0  # ran to its time limit without reaching the goal line
     GOAL = 1  # CoM crossed the goal line
-    FALL = 2  # trunk height / attitude out of range, or a non-foot contact
+    FALL = 2  # trunk contact, trunk height / attitude out of range (or a shin touch without shin collisions)
     NON_FINITE = 3  # NaN or inf in the state
 
 
@@ -48,4 +48,10 @@ class TickLog(NamedTuple):
     # (B, T) int: leg-control steps of the tick whose trunk-controller QP (eq 59) failed, so the
     # stance legs fell back to the Jacobian-transpose torques; 0 for 'jt' trials; None = all 0
     tc_fallback: jax.Array | None = None
+    # (B, T, 4) bool: the shin of leg LF, RF, LH, RH touched the terrain in the tick; None = never
+    shin_contact: jax.Array | None = None
+    # (B, T, 12) the reference in use at the tick, at the tick's own time: with
+    # LoopConfig.reference_hold, the reference built at the latest stance change (the quantity the
+    # thesis's Tables 4-5 track); without it, eq 29-31 at Δt = 0 (the measured r itself); None = absent
+    ref_now: jax.Array | None = None
 

@@ -117,7 +117,7 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
         keep = solved & jnp.all(jnp.isfinite(u_plan), axis=(1, 2, 3))
         new_plan = jnp.where(keep[:, None, None, None], u_plan, shifted)
         warm = jax.tree.map(_finite_or_zero, out.warm_start)
-        c = carry._replace(target=plan.target, plane=plan.plane, apex=plan.apex, grf=grf, plan=new_plan, warm=warm, key=plan.key)
+        c = carry._replace(target=plan.target, plane=plan.plane, ref_base=plan.ref_base, ref_t=plan.ref_t, apex=plan.apex, grf=grf, plan=new_plan, warm=warm, key=plan.key)
 
         def leg(state, _):
             cc, n_fail, hit = state
@@ -138,8 +138,7 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
         # a trunk/shin touch at any substep of the tick, or at its end pose (the tick's start pose
         # was the previous tick's end, and a trial's first pose is checked by its first substep)
         nonfoot_geoms = nonfoot_geoms | jax.vmap(lambda dd: sim.non_foot_contacts(m, sim.refresh(m, dd)))(c.data)
-        nonfoot = jnp.any(nonfoot_geoms, axis=1)
-        fin, oc = jax.vmap(lambda cc, nf: trial_outcome(cfg, terrain, goal_x, cc, nf))(c, nonfoot)
+        fin, oc = jax.vmap(lambda cc, nf: trial_outcome(cfg, terrain, goal_x, cc, nf))(c, nonfoot_geoms)
         c = c._replace(omega_pred=out.omega_pred, ref_pred=plan.x_ref[:, 0])
         newly = fin & ~carry.done
         c = c._replace(done=carry.done | fin, outcome=jnp.where(newly, oc, carry.outcome),
@@ -153,7 +152,8 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
             valid=~carry.done, omega=plan.omega, omega_pred=carry.omega_pred, omega_ref=jnp.zeros_like(plan.omega),
             theta=plan.theta, theta_ref=carry.ref_pred[:, 0:3], pos=plan.pos, pos_ref=carry.ref_pred[:, 3:6],
             vel=plan.vel, vel_ref=carry.ref_pred[:, 9:12], ldot=ldot, cost=out.cost, qp_status=out.status,
-            qp_iters=out.iterations, qp_path=out.path, tc_fallback=tc_fail,
+            qp_iters=out.iterations, qp_path=out.path, tc_fallback=tc_fail, shin_contact=nonfoot_geoms[:, 1:],
+            ref_now=plan.ref_now,
         )
         if diagnostics:
             obs = jax.vmap(lambda dd: sim.observe(m, dd))(carry.data)
@@ -216,6 +216,8 @@ def initial_carry(cfg: LoopConfig, m, trial: Trial, data0: mjx.Data) -> Carry:
         warm=mpc.cold_start(cfg.mpc, (b,), dt),
         omega_pred=jnp.full((b, 3), jnp.nan, dt),
         ref_pred=jnp.full((b, 12), jnp.nan, dt),
+        ref_base=jnp.zeros((b, 3), dt),
+        ref_t=jnp.zeros(b, dt),
         done=jnp.zeros(b, bool),
         outcome=jnp.full(b, int(Outcome.TIMEOUT), jnp.int32),
         outcome_time=jnp.full(b, cfg.ticks * cfg.mpc.ts, dt),

@@ -56,6 +56,8 @@ class Carry(NamedTuple):
     warm: mpc.WarmStart
     omega_pred: jax.Array  # (3,) ω_{k|k-1}
     ref_pred: jax.Array  # (12,) x_d[k|k-1], the reference for this tick set at the previous one
+    ref_base: jax.Array  # (3,) x, y, yaw the held reference was built from (reference_hold)
+    ref_t: jax.Array  # () time the held reference was built (the tick at or after a stance change)
     done: jax.Array  # () bool
     outcome: jax.Array  # () int Outcome
     outcome_time: jax.Array  # ()
@@ -204,7 +206,7 @@ def physics_step(cfg: LoopConfig, m, carry: Carry, tau, ctl: LegCommand) -> tupl
     """The physics substeps of one leg-control step of one trial under torques ``tau`` (12,); the
     step's per-leg state (lift-off points, touchdown latch) comes from ``ctl``. Also returns (5,)
     bool: the trunk / each shin penetrated the terrain at the start of some substep
-    (`sim.non_foot_contacts`; the capsules do not collide, so a touch is caught where it happens)."""
+    (`sim.non_foot_contacts`, the exact distance to the terrain, so a touch is caught where it happens)."""
 
     def physics(state, _):
         dd, hit = state
@@ -231,6 +233,9 @@ class Plan(NamedTuple):
     vel: jax.Array
     key: jax.Array
     plane: jax.Array
+    ref_now: jax.Array  # (12,) the reference in use, at the tick's own time (Tables 4-5 as the thesis)
+    ref_base: jax.Array
+    ref_t: jax.Array
 
 
 def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry, speed, start_phase):
@@ -294,14 +299,27 @@ def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry,
 
     lat = carry.y_start if cfg.lateral_anchor else None
     plane = rf.filter_plane(carry.plane, rf.fit_plane(plane_pts), ts, cfg.plane_tau)  # (N, 3)
-    x_ref, _ = rf.com_reference(pos, yaw, v_cmd, jnp.zeros_like(speed), plane_pts, cfg.com_height, n, ts,
-                                lateral_anchor=lat, plane=plane)
+    yaw_rate = jnp.zeros_like(speed)
+    if cfg.reference_hold:  # §3.4.5: built at the stance changes (from the state then), held between
+        changed = (carry.t < 0.5 * ts) | (gt.stance_changes(g, carry.t - ts, start_phase)[0][0] <= ts + 1e-9)
+        ref_base = jnp.where(changed, jnp.stack([pos[0], pos[1], yaw]), carry.ref_base)
+        ref_t = jnp.where(changed, carry.t, carry.ref_t)
+        changes = gt.stance_changes(g, ref_t, start_phase)[0]
+        ref_dt = rf.held_times(changes, n, ts, offset=carry.t - ref_t)
+        now_dt = rf.held_times(changes, 1, ts, offset=carry.t - ref_t, first=0)
+        ref_pos, ref_yaw = pos.at[:2].set(ref_base[:2]), ref_base[2]
+    else:
+        ref_base, ref_t, ref_dt, now_dt = carry.ref_base, carry.ref_t, None, jnp.zeros(1, pos.dtype)
+        ref_pos, ref_yaw = pos, yaw
+    x_ref, _ = rf.com_reference(ref_pos, ref_yaw, v_cmd, yaw_rate, plane_pts, cfg.com_height, n, ts,
+                                lateral_anchor=lat, plane=plane, dt=ref_dt)
+    ref_now, _ = rf.com_reference(ref_pos, ref_yaw, v_cmd, yaw_rate, plane_pts[:1], cfg.com_height, 1, ts,
+                                  lateral_anchor=lat, plane=plane[:1], dt=now_dt)
     theta_ref = jnp.concatenate([theta[None], x_ref[:-1, 0:3]], axis=0)  # linearisation at steps 0..N-1
-    if cfg.arms_on_anchor or not cfg.lateral_anchor:
+    if cfg.arms_on_anchor or not (cfg.lateral_anchor or cfg.reference_hold):
         x_arm = x_ref
     else:
-        x_arm, _ = rf.com_reference(pos, yaw, v_cmd, jnp.zeros_like(speed), plane_pts, cfg.com_height, n, ts,
-                                    plane=plane)
+        x_arm, _ = rf.com_reference(pos, yaw, v_cmd, yaw_rate, plane_pts, cfg.com_height, n, ts, plane=plane)
     com_k = jnp.concatenate([pos[None], x_arm[:-1, 3:6]], axis=0)
     feet_rel = feet_world - com_k[:, None, :]
 
@@ -309,18 +327,23 @@ def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry,
     apex = _apex(cfg, height, p0, target.at[:, 2].add(hyq.FOOT_RADIUS))
     apex = jnp.where(keep, carry.apex, apex)
     return Plan(x0, x_ref, theta_ref, contact, feet_rel, target, apex, obs.theta, obs.omega, obs.com_pos,
-                 obs.com_vel, key, plane)
+                 obs.com_vel, key, plane, ref_now[0], ref_base, ref_t)
 
 
 def trial_outcome(cfg: LoopConfig, terrain, goal_x, carry: Carry, nonfoot):
-    """(finished, outcome) of one trial after a tick, from the ground-truth state."""
+    """(finished, outcome) of one trial after a tick, from the ground-truth state.
+
+    nonfoot: (5,) bool, the trunk / each shin touched the terrain in the tick. A fall is what would
+    be one on the robot: a trunk contact, the trunk's height above the terrain below
+    ``fall_height`` or |roll| or |pitch| above ``fall_angle``. A shin strike is a fall only where the
+    shins do not collide (`SimConfig.shin_collisions` off, the earlier model)."""
     d = carry.data
     finite = sim.is_finite(d)
     base = d.qpos[0:3]
     theta = sim.base_euler(d)
     h, _ = scenes.terrain_height_normal(terrain, base[:2])
     fell = (base[2] - h < cfg.fall_height) | (jnp.abs(theta[0]) > cfg.fall_angle) | (jnp.abs(theta[1]) > cfg.fall_angle)
-    fell = fell | nonfoot
+    fell = fell | (jnp.any(nonfoot) if not cfg.sim.shin_collisions else nonfoot[0])
     goal = base[0] >= goal_x
     out = jnp.where(~finite, Outcome.NON_FINITE, jnp.where(fell, Outcome.FALL, jnp.where(goal, Outcome.GOAL, Outcome.TIMEOUT)))
     return (~finite) | fell | goal, out.astype(jnp.int32)

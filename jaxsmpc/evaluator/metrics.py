@@ -34,6 +34,10 @@ Definitions (index k runs over the valid MPC ticks of one trial, n = their numbe
   valid ticks that took each MPC path (nominal, tightened, softened, fallback);
   ``trunk_qp_fallbacks`` the number of 250 Hz leg-control steps whose trunk-controller QP (eq 59,
   stance_mapping 'wbc') failed, so the stance legs used the Jacobian-transpose torques.
+- Shin strikes: ``n_shin_strikes`` the number of times a shin (knee to foot) starts touching the
+  terrain (a leg's shin in contact in a tick and not in the tick before, summed over the legs);
+  ``shin_contact_ticks`` the ticks in which any shin touches. The shins collide
+  (`jaxsmpc.physics.sim.SimConfig.shin_collisions`), so a strike is a disturbance, not a fall.
 - ``n_ticks`` valid ticks, ``outcome`` (`jaxsmpc.control.logs.Outcome`), ``outcome_time`` [s],
   ``distance`` forward CoM distance [m].
 
@@ -92,6 +96,10 @@ def _one_trial(log: TickLog) -> dict[str, jax.Array]:
         "vel": log.vel - log.vel_ref,
         "pos": log.pos - log.pos_ref,
     }
+    # against the reference in use at the tick, at its own time (the thesis's tracking); NaN if absent
+    now = jnp.full((log.pos.shape[0], 12), jnp.nan, log.pos.dtype) if log.ref_now is None else log.ref_now
+    errors.update(theta_now=_wrap_angle(log.theta - now[:, 0:3]), vel_now=log.vel - now[:, 9:12],
+                  pos_now=log.pos - now[:, 3:6])
     for q, err in errors.items():
         rms = _masked_rms(err, valid)
         for i, ax in enumerate(AXES):
@@ -117,6 +125,12 @@ def _one_trial(log: TickLog) -> dict[str, jax.Array]:
 
     tc_fail = jnp.zeros_like(log.qp_iters) if log.tc_fallback is None else log.tc_fallback
     out["trunk_qp_fallbacks"] = jnp.sum(jnp.where(valid, tc_fail, 0))
+    # shin strikes: a shin touching the terrain in a tick where it did not in the tick before
+    shin = jnp.zeros((*valid.shape, 4), bool) if log.shin_contact is None else log.shin_contact
+    shin = shin & valid[:, None]
+    onset = shin & ~jnp.concatenate([jnp.zeros_like(shin[:1]), shin[:-1]], axis=0)
+    out["n_shin_strikes"] = jnp.sum(onset)
+    out["shin_contact_ticks"] = jnp.sum(jnp.any(shin, axis=1))
     out["n_ticks"] = n
     out["outcome"] = log.outcome
     out["outcome_time"] = log.outcome_time
@@ -138,10 +152,11 @@ trial_metrics_jit = jax.jit(trial_metrics)
 def metric_columns() -> tuple[str, ...]:
     """Names of the columns `trial_metrics` returns, in order (without running it)."""
     cols = list(VIOLATION_COLUMNS)
-    for q in ("ldot", "omega", "theta", "vel", "pos"):
+    for q in ("ldot", "omega", "theta", "vel", "pos", "theta_now", "vel_now", "pos_now"):
         cols += [f"rms_{q}_{ax}" for ax in AXES]
     cols += ["cost_mean", "cost_sum", "n_cost_nonfinite", "qp_iters_mean", "qp_iters_max"]
     cols += [f"qp_status_{s.name}" for s in QP_STATUS]
     cols += [f"qp_path_{p}" for p in QP_PATHS]
-    cols += ["trunk_qp_fallbacks", "n_ticks", "outcome", "outcome_time", "distance"]
+    cols += ["trunk_qp_fallbacks", "n_shin_strikes", "shin_contact_ticks", "n_ticks", "outcome", "outcome_time",
+             "distance"]
     return tuple(cols)

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from jaxsmpc.control import LoopConfig
+from jaxsmpc.control import LOOP_PRESETS, LoopConfig, loop_preset
 from jaxsmpc.evaluator import results
 from jaxsmpc.evaluator.schema import SEED_MAX, TRIAL_SETTINGS, StudyError, defaults, validate_setting
 
@@ -34,7 +34,7 @@ STUDY_KEYS = {
 }
 SECTIONS = {
     "study": "study options: " + ", ".join(STUDY_KEYS),
-    "loop": "static closed-loop options (fields of jaxsmpc.control.LoopConfig)",
+    "loop": "static closed-loop options (fields of jaxsmpc.control.LoopConfig; preset = \"thesis\" or \"tuned\" first)",
     "fixed": "trial settings held fixed for the whole study",
     "grid": "trial settings swept as a cartesian product: key = [values]",
     "cases": "array of tables [[cases]], each a set of trial settings; combined with the grid",
@@ -316,4 +316,12 @@ def loop_config(loop: Mapping[str, Any], course: str) -> Any:
 
     if "course" in loop:
         raise StudyError("loop.course: the course is a trial setting; set it in [fixed] or [grid]")
-    return _with_overrides(LoopConfig(course=course), "loop", loop)
+    loop = dict(loop)
+    name = loop.pop("preset", None)
+    if name is None:
+        base = LoopConfig(course=course)
+    elif not isinstance(name, str) or name not in LOOP_PRESETS:
+        raise StudyError(f"loop.preset = {name!r}: allowed {', '.join(repr(k) for k in LOOP_PRESETS)}")
+    else:
+        base = loop_preset(name, course=course)
+    return _with_overrides(base, "loop", loop)

@@ -18,9 +18,10 @@ state at the start of that step. The accessors that read ``qpos``/``qvel`` (base
 joints) are always current; `foot_positions`, `com_position`, `com_velocity` read the derived
 fields as they are (one physics step old after `step`); `observe` recomputes kinematics at the
 current state first (cheap: no collision, no solver) and returns everything current, except the
-foot contact flags, which come from the collision pass of the last step. The trunk and shin
-capsules only detect falls: they are checked against the terrain geometry (`non_foot_clearance`),
-not collided.
+foot contact flags, which come from the collision pass of the last step. The shin capsules collide
+with the terrain (`SimConfig.shin_collisions`); the trunk capsule only detects falls. Both are
+also checked against the exact terrain geometry (`non_foot_clearance`), which is how a shin strike
+or a trunk contact is seen.
 
 Physics settings (`SimConfig`) were chosen by measurement (sims/hyq/README.md); why these
 defaults: docs/design.md#simconfig-contact-impedance-and-physics-step.
@@ -59,6 +60,9 @@ class SimConfig:
     dmax, width [m], midpoint, power) of every contact (set on all geoms); integrator: 'euler' or
     'implicitfast'. The default impedance rises from 0.9 to 0.99 over 10 mm of penetration
     (why: docs/design.md#simconfig-contact-impedance-and-physics-step).
+    shin_collisions: the shin capsules (knee to foot) collide with the terrain, as the legs do in
+    the thesis's Gazebo, so a shin strike is a physical disturbance; False: only the feet collide
+    and a shin touch is a fall (the earlier model; why: docs/design.md#physical-shin-contacts).
     """
 
     timestep: float = 0.002
@@ -70,6 +74,7 @@ class SimConfig:
     contact_solref: tuple[float, float] = (0.01, 1.0)
     contact_solimp: tuple[float, float, float, float, float] = (0.9, 0.99, 0.01, 0.5, 2.0)
     integrator: str = "euler"
+    shin_collisions: bool = True
 
     def __post_init__(self):
         def bad(field, allowed):
@@ -96,6 +101,8 @@ class SimConfig:
             bad("contact_solimp", "(dmin, dmax, width, midpoint, power), 0 < dmin <= dmax < 1, width > 0")
         if self.integrator not in _INTEGRATORS:
             bad("integrator", " or ".join(_INTEGRATORS))
+        if not isinstance(self.shin_collisions, bool):
+            bad("shin_collisions", "True or False")
 
 
 SCENES = tuple(COURSES)  # the courses of sims.scenes
@@ -122,6 +129,11 @@ def load(scene: str, config: SimConfig = SimConfig()) -> tuple[mujoco.MjModel, m
     opt.integrator = _INTEGRATORS[config.integrator]
     mj_model.geom_solref[:] = config.contact_solref
     mj_model.geom_solimp[:] = config.contact_solimp
+    if config.shin_collisions:  # the shins collide with the terrain only (as the feet: no self-collision)
+        shins = _ids(mj_model, mujoco.mjtObj.mjOBJ_GEOM, C.SHIN_GEOMS)
+        mj_model.geom_contype[shins] = 1
+        mj_model.geom_conaffinity[shins] = 0
+        mj_model.geom_condim[shins] = 3
     return mj_model, mjx.put_model(mj_model, impl="jax")
 
 

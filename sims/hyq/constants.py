@@ -35,8 +35,8 @@ LEG_BODIES: dict[str, tuple[str, str, str]] = {
 }
 FOOT_SITES: tuple[str, ...] = tuple(f"{leg.lower()}_foot" for leg in LEGS)  # sphere centres
 FOOT_GEOMS: tuple[str, ...] = tuple(f"{leg.lower()}_foot" for leg in LEGS)  # collision spheres
-SHIN_GEOMS: tuple[str, ...] = tuple(f"{leg.lower()}_shin" for leg in LEGS)  # fall detectors
-TRUNK_GEOM = "trunk"  # capsule, fall detector
+SHIN_GEOMS: tuple[str, ...] = tuple(f"{leg.lower()}_shin" for leg in LEGS)  # collide (SimConfig.shin_collisions); strikes counted
+TRUNK_GEOM = "trunk"  # capsule, fall detector (never collides)
 NON_FOOT_GEOMS: tuple[str, ...] = (TRUNK_GEOM, *SHIN_GEOMS)
 IMU_SITE = "imu"
 TRUNK_SITE = "trunk"  # trunk (base) frame origin

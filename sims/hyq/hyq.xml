@@ -4,11 +4,12 @@
      Frames are the URDF's: every body sits in its joint's URDF origin (euler = URDF rpy, which is
      MuJoCo's extrinsic "XYZ" sequence), every joint turns about its local z axis, and the inertials
      are the URDF's link inertials (fullinertia = ixx iyy izz ixy ixz iyz).
-     Collision: foot spheres (condim 3) only. Feet have contype 1 / conaffinity 0 and terrain
+     Collision: foot spheres (condim 3). Feet have contype 1 / conaffinity 0 and terrain
      geoms contype 0 / conaffinity 1, so the robot never collides with itself. The trunk capsule
-     and one capsule per shin (class "bumper") detect falls: they do not collide, and
-     jaxsmpc.sim.non_foot_clearance measures their distance to the terrain. All other geoms are
-     visual only. -->
+     and one capsule per shin (class "bumper") do not collide in this file;
+     jaxsmpc.physics.sim.load makes the shins collide like the feet (SimConfig.shin_collisions),
+     and jaxsmpc.physics.sim.non_foot_clearance measures the trunk's and shins' distance to the
+     terrain. All other geoms are visual only. -->
 <mujoco model="hyq">
   <compiler angle="radian" eulerseq="XYZ" autolimits="true"/>
 
