@@ -116,3 +116,14 @@ def test_group_keys_for_vector_settings():
                        "sigma_w_scale": [1.0, 2.0, 1.0, 2.0], "sigma_w_eff_x": [0.01, 0.02, 0.05, 0.1]})
     assert report.group_keys(df, ["sigma_w", "sigma_w_scale"]) == ["sigma_w_scale", "sigma_w_x"]
     assert report.group_keys(df, []) == ["preset"]
+
+
+def test_fallen_trials_are_reported_apart():
+    df = pd.DataFrame({"preset": ["MPC"] * 3, "outcome_name": ["GOAL", "FALL", "TIMEOUT"],
+                       "n_viol_wx_max": [2.0, 40.0, 4.0], "rms_pos_now_x": [0.02, 0.5, 0.02],
+                       "distance": [5.5, 2.0, 4.0], "seed": [0, 1, 2], "start_phase": [0.0, 0.3, 0.6]})
+    df = report.add_derived(df)
+    walk = report.without_falls(df)
+    assert walk["n_viol_wx_max"].mean() == pytest.approx(3.0)  # the fall's 40 is not in the mean
+    assert np.isnan(walk.loc[1, "rms_pos_now_x"]) and walk.loc[1, "distance"] == 2.0  # outcomes kept
+    assert walk["fall"].tolist() == [0.0, 1.0, 0.0] and walk["goal"].tolist() == [1.0, 0.0, 0.0]

@@ -181,3 +181,18 @@ def test_params_validated():
     with pytest.raises(ValueError, match="stance_mapping"):
         trunk.stance_mapping_code(["jt", "qp"])
     np.testing.assert_array_equal(trunk.stance_mapping_code(["jt", "wbc"]), [False, True])
+
+
+def test_warm_start_from_the_solution_converges_at_once(case):
+    # TrunkParams.warm_start: the next leg step starts from the last [v̇; F] and multipliers; started
+    # at the solution itself, the ADMM stops at its first check with the same torques
+    warm_params = trunk.TrunkParams(warm_start=True)
+    out = case["out"]
+    u = np.concatenate([out.vdot, out.force.reshape(B, 12)], axis=1)
+    run = jax.jit(lambda dd, g, s, a, w: trunk.solve_batch(warm_params, case["m"], dd, g, s, a, warm=w))
+    again = jax.tree.map(np.asarray, run(case["d"], jnp.asarray(case["grf"]), jnp.asarray(case["stance"]),
+                                         jnp.asarray(case["ddq"]), (jnp.asarray(u), jnp.asarray(out.dual))))
+    assert np.all(again.status[GOOD] == qpsolve.Status.SOLVED)
+    assert np.all(again.iterations[GOOD] <= PARAMS.qp.check_every) and out.iterations[GOOD].sum() > 3 * again.iterations[GOOD].sum()
+    np.testing.assert_allclose(again.tau[GOOD], out.tau[GOOD], atol=0.5)  # N·m, within the ADMM's tolerance
+    assert again.fallback[5] and np.all(np.isfinite(again.tau))  # a NaN warm start or input stays contained

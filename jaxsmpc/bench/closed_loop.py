@@ -42,6 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(control.FAST_QP), comma-separated jaxsmpc.qp.Settings overrides of LOOP_QP, e.g. "
                              "kkt_solver=inverse,scaling=1,rho=0.01,max_iter=300, or overrides of one of the two "
                              "named first, e.g. fast,refactor_fraction=1")
+    parser.add_argument("--loop-preset", default=None, choices=["thesis", "tuned"],
+                        help="the loop configuration (control.LOOP_PRESETS; default: LoopConfig's defaults)")
     parser.add_argument("--json", metavar="FILE", default=None, help="also write the figures as JSON")
 
 
@@ -245,7 +247,8 @@ def main(args: argparse.Namespace) -> int:
     qps = [(spec, parse_qp_spec(spec)) for spec in args.qp]  # validated before any compile
     mappings = list(dict.fromkeys(args.stance_mapping))
     variants = [(sm, spec, q) for sm in mappings for spec, q in qps]  # (stance mapping, QP spec, settings)
-    base = cl.LoopConfig(course=args.course, duration=args.duration)
+    base = (cl.LoopConfig(course=args.course, duration=args.duration) if args.loop_preset is None
+            else cl.loop_preset(args.loop_preset, course=args.course, duration=args.duration))
     cfgs = [dataclasses.replace(base, trunk_controller=sm == "wbc", mpc=dataclasses.replace(base.mpc, qp_settings=q))
             for sm, _, q in variants]  # fmt: skip
     m, terrain = cl.program(base).model, cl.program(base).terrain
@@ -255,7 +258,7 @@ def main(args: argparse.Namespace) -> int:
     info = dict(backend=jax.default_backend(), device=str(dev.device_kind), dtype=str(jnp.zeros(()).dtype),
                 jax=jax.__version__, cpu_count=os.cpu_count(), course=args.course, duration=args.duration,
                 ticks=ticks, physics_steps_per_trial=phys_steps, timestep=float(m.opt.timestep),
-                stance_mapping=mappings, qp={spec: dataclasses.asdict(q) for spec, q in qps},
+                stance_mapping=mappings, loop_preset=args.loop_preset, qp={spec: dataclasses.asdict(q) for spec, q in qps},
                 matmul_precision=str(jax.config.jax_default_matmul_precision))  # fmt: skip
     print(f"jaxsmpc bench closed-loop — {info['backend']} ({info['device']}), {info['dtype']}, "
           f"{args.course}, {args.duration:g} s per trial = {ticks} MPC ticks, {phys_steps} physics steps, "

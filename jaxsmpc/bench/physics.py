@@ -48,6 +48,9 @@ CANDIDATES: dict[str, sim.SimConfig] = {
         )
         for w in (0.005, 0.01, 0.02)
     },
+    # the default model (shins collide) against feet-only collisions: the cost of the shin contacts
+    "default": sim.SimConfig(),
+    "default feet only": sim.SimConfig(shin_collisions=False),
 }
 
 

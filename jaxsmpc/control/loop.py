@@ -124,8 +124,11 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
             ctl = jax.vmap(lambda x, ph: leg_control(cfg, geom, m, x, ph))(cc, trial.start_phase)
             tau, failed = ctl.tau, jnp.zeros_like(trial.wbc)
             if cfg.trunk_controller:  # the QP runs only in leg steps where some trial uses it
-                tau, failed = jax.lax.cond(jnp.any(trial.wbc), lambda: stance_wbc(cfg, m, cc.data, cc.grf, ctl, trial.wbc),
-                                           lambda: (tau, failed))  # fmt: skip
+                warm = (cc.trunk_u, cc.trunk_y)
+                tau, failed, warm = jax.lax.cond(
+                    jnp.any(trial.wbc), lambda: stance_wbc(cfg, m, cc.data, cc.grf, ctl, trial.wbc, warm),
+                    lambda: (tau, failed, warm))  # fmt: skip
+                cc = cc._replace(trunk_u=warm[0], trunk_y=warm[1])
             cc, touched = linalg.chunked_vmap(lambda x, t, k: physics_step(cfg, m, x, t, k), cc, tau, ctl)
             trace = None
             if diagnostics:
@@ -218,6 +221,8 @@ def initial_carry(cfg: LoopConfig, m, trial: Trial, data0: mjx.Data) -> Carry:
         ref_pred=jnp.full((b, 12), jnp.nan, dt),
         ref_base=jnp.zeros((b, 3), dt),
         ref_t=jnp.zeros(b, dt),
+        trunk_u=jnp.zeros((b, 30), dt),
+        trunk_y=jnp.zeros((b, 62), dt),
         done=jnp.zeros(b, bool),
         outcome=jnp.full(b, int(Outcome.TIMEOUT), jnp.int32),
         outcome_time=jnp.full(b, cfg.ticks * cfg.mpc.ts, dt),

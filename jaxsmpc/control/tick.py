@@ -58,6 +58,8 @@ class Carry(NamedTuple):
     ref_pred: jax.Array  # (12,) x_d[k|k-1], the reference for this tick set at the previous one
     ref_base: jax.Array  # (3,) x, y, yaw the held reference was built from (reference_hold)
     ref_t: jax.Array  # () time the held reference was built (the tick at or after a stance change)
+    trunk_u: jax.Array  # (30,) the trunk controller's last [v̇; F] (its warm start)
+    trunk_y: jax.Array  # (62,) and its multipliers
     done: jax.Array  # () bool
     outcome: jax.Array  # () int Outcome
     outcome_time: jax.Array  # ()
@@ -190,16 +192,19 @@ def leg_control(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_ph
     return LegCommand(tau, loaded, ddq_d.reshape(-1), liftoff, touched, air.astype(jnp.int32))
 
 
-def stance_wbc(cfg: LoopConfig, m, data, grf, ctl: LegCommand, wbc):
+def stance_wbc(cfg: LoopConfig, m, data, grf, ctl: LegCommand, wbc, warm):
     """Stance-leg torques from the trunk controller (eq 59) for the trials with ``wbc`` (batch).
 
-    Returns (τ (B, 12), failed (B,) bool): swing legs keep the swing controller's torques; a trial
-    whose trunk QP failed keeps the Jacobian-transpose torques (`jaxsmpc.control.trunk.solve`'s fallback)
-    and is flagged. Trials without ``wbc`` are returned unchanged (flag False).
+    Returns (τ (B, 12), failed (B,) bool, warm): swing legs keep the swing controller's torques; a
+    trial whose trunk QP failed keeps the Jacobian-transpose torques (`jaxsmpc.control.trunk.solve`'s
+    fallback) and is flagged. Trials without ``wbc`` are returned unchanged (flag False). ``warm`` =
+    (U (B, 30), y (B, 62)), the last solutions (`TrunkParams.warm_start`), returned updated.
     """
-    out = tc.solve_batch(cfg.trunk, m, data, grf, ctl.stance, ctl.ddq_d, leg_wrench=cfg.leg_inertia)
+    out = tc.solve_batch(cfg.trunk, m, data, grf, ctl.stance, ctl.ddq_d, leg_wrench=cfg.leg_inertia, warm=warm)
     use = wbc[:, None] & jnp.repeat(ctl.stance, 3, axis=1)
-    return jnp.where(use, out.tau, ctl.tau), wbc & out.fallback
+    u_new = jnp.concatenate([out.vdot, out.force.reshape(-1, 12)], axis=1)
+    new_warm = (jnp.where(wbc[:, None], u_new, warm[0]), jnp.where(wbc[:, None], out.dual, warm[1]))
+    return jnp.where(use, out.tau, ctl.tau), wbc & out.fallback, new_warm
 
 
 def physics_step(cfg: LoopConfig, m, carry: Carry, tau, ctl: LegCommand) -> tuple[Carry, jax.Array]:

@@ -85,7 +85,9 @@ class TrunkParams:
     force bounds of eq 50 (SPEC: 0.7, 10 N, 1000 N, as in the MPC); torque_limit [N·m];
     ddq_max: joint-acceleration bound [rad/s²]; refresh: recompute kinematics, M and h at the
     current qpos/qvel (True) or use the fields as the last physics step left them (one step old,
-    as the Jacobian-transpose path reads them); qp: `jaxsmpc.qp.Settings` of the ADMM.
+    as the Jacobian-transpose path reads them); warm_start: start each leg step's ADMM from the
+    previous step's solution (v̇, F and the multipliers; the closed loop carries them) instead of
+    v̇ = 0, F = F_MPC (why: docs/design.md#trunk-controller-warm-start); qp: `jaxsmpc.qp.Settings`.
     The thesis gives no numbers for Q_tc, R_tc or q̈_max; these are ours.
     """
 
@@ -99,6 +101,7 @@ class TrunkParams:
     torque_limit: float = hyq.TORQUE_LIMIT
     ddq_max: float = 1000.0
     refresh: bool = True
+    warm_start: bool = False
     qp: qpsolve.Settings = dataclasses.field(default_factory=_default_qp_settings)
 
     def __post_init__(self):
@@ -156,6 +159,7 @@ class TrunkOutput(NamedTuple):
     status: jax.Array  # () int jaxsmpc.qp.Status
     iterations: jax.Array  # () int ADMM iterations
     fallback: jax.Array  # () bool: the QP failed and τ is the Jacobian-transpose mapping
+    dual: jax.Array | None = None  # (62,) the QP's multipliers y (a warm start for the next step)
 
 
 def _skew(p):
@@ -269,18 +273,27 @@ def joint_torques(dyn: Dynamics, vdot, force) -> jax.Array:
     return dyn.M[6:18] @ vdot + dyn.h[6:18] - dyn.Jc[:, 6:18].T @ force.reshape(12)
 
 
-def solve(params: TrunkParams, m: mjx.Model, d: mjx.Data, grf, stance, ddq_d, leg_wrench: bool = True) -> TrunkOutput:
+def solve(params: TrunkParams, m: mjx.Model, d: mjx.Data, grf, stance, ddq_d, leg_wrench: bool = True,
+          warm=None) -> TrunkOutput:
     """Trunk controller for one robot (vmap for a batch; `solve_batch` does). Never raises on data.
 
-    The ADMM starts at x = 0 of the shifted QP, i.e. at v̇ = 0 and F = F_MPC, which already
-    satisfies the friction rows and nearly the wrench tracking (no state carried between calls).
+    Without ``warm`` the ADMM starts at x = 0 of the shifted QP, i.e. at v̇ = 0 and F = F_MPC,
+    which already satisfies the friction rows and nearly the wrench tracking. ``warm`` = (U, y):
+    the previous step's [v̇; F] (30,) and multipliers (62,), used when ``params.warm_start``.
     """
     dyn = dynamics(m, d, params.refresh)
     prob = build_qp(params, dyn, grf, stance, ddq_d, leg_wrench)
     dt = prob.q.dtype
     st = jnp.asarray(stance, bool)
     grf = jnp.asarray(grf, dt).reshape(4, 3) * st[:, None]
-    sol = qpsolve.solve(prob.P, prob.q, prob.A, prob.l, prob.u, settings=params.qp)
+    start = None
+    if params.warm_start and warm is not None:
+        u_prev, y_prev = warm
+        x0 = u_prev - prob.shift
+        x0 = x0.at[N_VDOT:].set(jnp.where(jnp.repeat(st, 3) > 0, x0[N_VDOT:], 0.0))  # swing feet: F = 0
+        ok0 = jnp.all(jnp.isfinite(x0)) & jnp.all(jnp.isfinite(y_prev))
+        start = (jnp.where(ok0, x0, 0.0), jnp.where(ok0, y_prev, 0.0))
+    sol = qpsolve.solve(prob.P, prob.q, prob.A, prob.l, prob.u, settings=params.qp, warm_start=start)
     ok = ((sol.status == qpsolve.Status.SOLVED) | (sol.status == qpsolve.Status.MAX_ITER)) & jnp.all(jnp.isfinite(sol.x))
     x = jnp.where(ok, sol.x + prob.shift, prob.shift)
     vdot, force = x[:N_VDOT], x[N_VDOT:]
@@ -290,12 +303,17 @@ def solve(params: TrunkParams, m: mjx.Model, d: mjx.Data, grf, stance, ddq_d, le
     # a MAX_ITER iterate (or the fallback) may exceed the limits the QP would hold: clip
     tau = jnp.clip(jnp.where(jnp.isfinite(tau), tau, 0.0), -params.torque_limit, params.torque_limit)
     return TrunkOutput(tau=tau, vdot=vdot, force=force.reshape(4, 3), wrench=prob.G @ force, wrench_d=prob.w_d,
-                       status=sol.status, iterations=sol.iterations, fallback=~ok)
+                       status=sol.status, iterations=sol.iterations, fallback=~ok,
+                       dual=jnp.where(ok, sol.y, 0.0))
 
 
-def solve_batch(params: TrunkParams, m: mjx.Model, d: mjx.Data, grf, stance, ddq_d, leg_wrench: bool = True) -> TrunkOutput:
-    """`solve` over a leading batch axis of d, grf (B, 4, 3), stance (B, 4), ddq_d (B, 12)."""
-    return jax.vmap(lambda dd, g, s, a: solve(params, m, dd, g, s, a, leg_wrench))(d, grf, stance, ddq_d)
+def solve_batch(params: TrunkParams, m: mjx.Model, d: mjx.Data, grf, stance, ddq_d, leg_wrench: bool = True,
+                warm=None) -> TrunkOutput:
+    """`solve` over a leading batch axis of d, grf (B, 4, 3), stance (B, 4), ddq_d (B, 12)
+    (and ``warm`` = (U (B, 30), y (B, 62)))."""
+    if warm is None:
+        return jax.vmap(lambda dd, g, s, a: solve(params, m, dd, g, s, a, leg_wrench))(d, grf, stance, ddq_d)
+    return jax.vmap(lambda dd, g, s, a, w: solve(params, m, dd, g, s, a, leg_wrench, w))(d, grf, stance, ddq_d, warm)
 
 
 def stance_torque_wbc(params: TrunkParams, m: mjx.Model, d: mjx.Data, grf, stance, ddq_d, leg_wrench: bool = True):

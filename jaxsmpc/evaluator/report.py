@@ -35,13 +35,18 @@ TABLES: list[tuple[str, str, list[tuple[str, str, float]]]] = [
     ("table3", "Table 3 – RMS of the angular momentum rate L̇ [N·m]", [
         ("rms_ldot_x", "RMS L̇_φ", 1.0), ("rms_ldot_y", "RMS L̇_θ", 1.0), ("rms_ldot_z", "RMS L̇_ψ", 1.0),
     ]),
-    ("table4", "Table 4 – RMS error of the angular trajectory (×10⁻³; rad/s, rad)", [
+    ("table4", "Table 4 – RMS error of the angular trajectory (×10⁻³; rad/s, rad); Θ against the reference "
+               "in use at the tick (the thesis's), and (1-step) against the one set a tick before", [
         ("rms_omega_x", "RMS ω_x", 1e3), ("rms_omega_y", "RMS ω_y", 1e3), ("rms_omega_z", "RMS ω_z", 1e3),
-        ("rms_theta_x", "RMS φ", 1e3), ("rms_theta_y", "RMS θ", 1e3), ("rms_theta_z", "RMS ψ", 1e3),
+        ("rms_theta_now_x", "RMS φ", 1e3), ("rms_theta_now_y", "RMS θ", 1e3), ("rms_theta_now_z", "RMS ψ", 1e3),
+        ("rms_theta_x", "RMS φ (1-step)", 1e3), ("rms_theta_y", "RMS θ (1-step)", 1e3),
+        ("rms_theta_z", "RMS ψ (1-step)", 1e3),
     ]),
-    ("table5", "Table 5 – RMS error of the linear trajectory (×10⁻³; m/s, m)", [
-        ("rms_vel_x", "RMS ẋ", 1e3), ("rms_vel_y", "RMS ẏ", 1e3), ("rms_vel_z", "RMS ż", 1e3),
-        ("rms_pos_x", "RMS x", 1e3), ("rms_pos_y", "RMS y", 1e3), ("rms_pos_z", "RMS z", 1e3),
+    ("table5", "Table 5 – RMS error of the linear trajectory (×10⁻³; m/s, m), against the reference in use at "
+               "the tick (the thesis's), and (1-step) against the one set a tick before", [
+        ("rms_vel_now_x", "RMS ẋ", 1e3), ("rms_vel_now_y", "RMS ẏ", 1e3), ("rms_vel_now_z", "RMS ż", 1e3),
+        ("rms_pos_now_x", "RMS x", 1e3), ("rms_pos_now_y", "RMS y", 1e3), ("rms_pos_now_z", "RMS z", 1e3),
+        ("rms_pos_x", "RMS x (1-step)", 1e3), ("rms_pos_y", "RMS y (1-step)", 1e3), ("rms_pos_z", "RMS z (1-step)", 1e3),
     ]),
     ("table6", "Table 6 – cost J_c (mean QP objective per tick) and time per MPC tick t_c [ms]", [
         ("cost_mean", "J_c", 1.0), ("tc_ms", "t_c batch [ms]", 1.0), ("tc_trial_ms", "t_c per trial [ms]", 1.0),
@@ -50,7 +55,7 @@ TABLES: list[tuple[str, str, list[tuple[str, str, float]]]] = [
         ("goal", "reached goal (fraction)", 1.0), ("fall", "fell (fraction)", 1.0),
         ("distance", "distance [m]", 1.0), ("outcome_time", "outcome time [s]", 1.0),
         ("qp_iters_mean", "QP iterations, mean", 1.0), ("qp_iters_max", "QP iterations, max", 1.0),
-        ("qp_not_solved", "ticks with QP not SOLVED", 1.0),
+        ("qp_not_solved", "ticks with QP not SOLVED", 1.0), ("n_shin_strikes", "shin strikes", 1.0),
     ]),
 ]  # fmt: skip
 
@@ -79,6 +84,18 @@ def add_derived(df: pd.DataFrame) -> pd.DataFrame:
     if status and "qp_status_SOLVED" in df:
         df["qp_not_solved"] = df[status].sum(axis=1) - df["qp_status_SOLVED"]
     return df
+
+
+def without_falls(df: pd.DataFrame) -> pd.DataFrame:
+    """``df`` with the walking metrics of Tables 2-6 (and the comparisons' non-rate metrics) set to NaN
+    for the trials that fell or went non-finite: those are reported apart (outcomes table, fall
+    rate), not mixed into the means of a walking robot's violations, tracking and cost."""
+    fell = df["outcome_name"].isin(["FALL", "NON_FINITE"])
+    cols = {c for name, _, rows in TABLES if name != "outcomes" for c, _, _ in rows if c in df.columns}
+    cols |= {c for c, _ in COMPARE_METRICS if c in df.columns and c not in PROPORTIONS}
+    out = df.copy()
+    out.loc[fell, sorted(cols)] = np.nan
+    return out
 
 
 def group_keys(df: pd.DataFrame, swept: list[str]) -> list[str]:
@@ -292,21 +309,29 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
                 "see the pivot tables below.")
         md += [note, ""]
         print(note, file=stream)
+    walk = without_falls(df)
+    n_fell = int(df["outcome_name"].isin(["FALL", "NON_FINITE"]).sum())
+    if n_fell:
+        note = (f"Tables 2-6 and the comparisons' non-rate metrics count the {len(df) - n_fell} trials that did not "
+                f"fall; the {n_fell} that fell are in the outcomes table and the fall rates.")
+        md += [note, ""]
+        print(note, file=stream)
     tex = []
     for name, title, rows in TABLES:
-        t = thesis_table(df, by, rows)
+        data = df if name == "outcomes" else walk
+        t = thesis_table(data, by, rows)
         if t.empty:
             continue
         results.write_csv(rep / f"{name}.csv", t)
         cols = [c for c, _, _ in rows if c in df.columns]
-        results.write_csv(rep / f"{name}_numeric.csv", stats.summary(ordered(df, by), by=by, metrics=cols,
+        results.write_csv(rep / f"{name}_numeric.csv", stats.summary(ordered(data, by), by=by, metrics=cols,
                                                                       proportions=PROPORTIONS))  # fmt: skip
         tex.append(latex(t, title))
         if not wide:
             md += [f"## {title}", "", markdown(t), ""]
             print(f"\n{title}\n{t.to_string()}", file=stream)
 
-    cmp = comparisons(df, by)
+    cmp = comparisons(walk, by)
     if not cmp.empty:
         results.write_csv(rep / "comparisons.csv", cmp.set_index([c for c in cmp if c not in stats.COMPARE_COLUMNS and c != "p_adjusted"]))
         if len(cmp) <= MAX_COMPARISON_ROWS:
@@ -329,7 +354,8 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
     results.write_csv(rep / "summary.csv", stats.summary(ordered(df, by), by=by, metrics=metrics,
                                                           proportions=PROPORTIONS))
 
-    pvs = pivots(df, by, ["n_viol_total", "n_viol_wx_max", "cost_mean", "qp_not_solved", "fall"])
+    pvs = {**pivots(walk, by, ["n_viol_total", "n_viol_wx_max", "cost_mean"]),
+           **pivots(df, by, ["qp_not_solved", "fall"])}
     for name, pv in pvs.items():
         results.write_csv(rep / f"pivot_{name}.csv", pv)
         md += [f"## Pivot: mean {name.replace('__', ' — ')}", "", markdown(pv.map(fmt).rename_axis(
@@ -338,8 +364,8 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
         print(f"\n{len(pvs)} pivot tables -> {rep}/pivot_*.csv", file=stream)
         plots.heatmaps({k: v for k, v in pvs.items() if k.startswith(("n_viol_total", "cost_mean"))}, rep)
     for m in ("n_viol_total", "cost_mean"):
-        plots.plot_against(df, by, m, rep / f"{m}_vs_settings.png")
-    plots.plot_bars(df, by, ["n_viol_wx_max", "n_viol_wx_min", "n_viol_wy_max", "n_viol_wy_min", "cost_mean"],
+        plots.plot_against(walk, by, m, rep / f"{m}_vs_settings.png")
+    plots.plot_bars(walk, by, ["n_viol_wx_max", "n_viol_wx_min", "n_viol_wy_max", "n_viol_wy_min", "cost_mean"],
               rep / "violations_cost.png")
     plots.plot_omega_trace(results.load_traces(out), df, rep / "omega_trace.png", trace_start, trace_span)
     results.write_text(rep / "tables.md", "\n".join(md) + "\n")
