@@ -21,6 +21,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=360)
     parser.add_argument("--fps", type=float, default=12.5, help="frames per second of the video")
+    parser.add_argument("--capsules", action="store_true",
+                        help="draw the simulation model (capsules and box) instead of HyQ's visual meshes")
 
 
 def main(args) -> int:
@@ -34,7 +36,9 @@ def main(args) -> int:
     from jaxsmpc import control
     from jaxsmpc.control.logs import Outcome
     from jaxsmpc.evaluator import run_trials
-    from jaxsmpc.physics.render import render_frames, write_video
+    import sys
+
+    from jaxsmpc.physics.render import render_frames, render_model, write_video
 
     if not 0.0 <= args.start_phase < 1.0:
         raise SystemExit(f"--start-phase = {args.start_phase}: must be in [0, 1)")
@@ -55,7 +59,14 @@ def main(args) -> int:
     jax.block_until_ready(log)
     n = int(np.asarray(log.valid)[0].sum())
     qpos = np.asarray(diag.qpos)[0, :n]
-    mj_model = control.program(control.with_trunk_controller(cfg, [False]), True).mj_model
+    mj_model = None
+    if not args.capsules:
+        try:
+            mj_model = render_model(cfg.course)
+        except FileNotFoundError as e:
+            print(f"{e}; drawing the simulation model's capsules instead", file=sys.stderr)
+    if mj_model is None:
+        mj_model = control.program(control.with_trunk_controller(cfg, [False]), True).mj_model
     every = max(1, int(round(25.0 / args.fps)))
     frames = render_frames(mj_model, qpos, args.width, args.height, every=every)
     pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)

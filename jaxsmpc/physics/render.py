@@ -2,7 +2,10 @@
 
 The frames are drawn by MuJoCo's offscreen renderer (on a headless machine set ``MUJOCO_GL=egl``,
 or ``osmesa`` with libosmesa6 installed) from the scene's tracking camera; a GIF is written with
-Pillow, an MP4 with imageio-ffmpeg where it is installed.
+Pillow, an MP4 with imageio-ffmpeg where it is installed. `render_model` is the scene with HyQ's
+visual meshes (`sims.hyq.visual`) in place of the simulation model's capsules: a model for drawing
+only, with the simulation model's bodies, joints and qpos layout, so a simulated qpos replays on it
+unchanged; the MJX model that simulates never carries the meshes.
 """
 
 from __future__ import annotations
@@ -12,6 +15,40 @@ import pathlib
 
 import numpy as np
 
+from sims.hyq import constants as C
+from sims.hyq import visual
+
+MESH_RGBA = (0.72, 0.72, 0.74, 1.0)  # HyQ's aluminium-grey links
+
+
+def render_model(course: str):
+    """The MuJoCo model of scene ``course`` for rendering: every link of HyQ draws its visual mesh
+    (the URDF's <visual>, in the link frame) instead of the capsules and box of the simulation
+    model's "visual" class; bodies, joints, inertials, sites, feet and terrain are the scene's own.
+    Raises FileNotFoundError naming the file when a mesh is missing (an install without the
+    package data)."""
+    import mujoco
+
+    from jaxsmpc.physics import sim
+
+    if course not in sim.SCENES:
+        raise ValueError(f"course {course!r}: unknown; allowed: {', '.join(sim.SCENES)}")
+    for name in visual.MESHES:
+        if not visual.mesh_path(name).is_file():
+            raise FileNotFoundError(f"HyQ visual mesh {visual.mesh_path(name)} is missing (reinstall jaxsmpc)")
+    spec = mujoco.MjSpec.from_file(str(C.model_path(course)))
+    stand_ins = [g for g in spec.geoms if g.classname.name == "visual"]
+    for name in visual.MESHES:
+        mesh = spec.add_mesh(name=f"hyq_{name}", file=str(visual.mesh_path(name)))
+        mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL  # massless, and open surfaces compile
+    for body, (name, roll) in visual.VISUALS.items():
+        quat = np.zeros(4)
+        mujoco.mju_euler2Quat(quat, np.array([roll, 0.0, 0.0]), "XYZ")
+        spec.body(body).add_geom(name=f"{body}_mesh", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"hyq_{name}",
+                                 quat=quat, contype=0, conaffinity=0, group=1, density=0.0, rgba=MESH_RGBA)
+    for g in stand_ins:
+        spec.delete(g)
+    return spec.compile()
 
 
 def render_frames(mj_model, qpos: np.ndarray, width: int = 640, height: int = 360, camera: str = "track",
