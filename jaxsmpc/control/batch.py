@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsmpc import mpc
+from jaxsmpc.control import exported
 from jaxsmpc.control.config import LoopConfig
 from jaxsmpc.control.loop import program
 from jaxsmpc.control.tick import Trial
@@ -53,13 +54,15 @@ def _on_mesh(tree, mesh: jax.sharding.Mesh, batch: int):
 
 
 def run_batch(config: LoopConfig, trial: Trial, keys: jax.Array, *, start_xy=None, diagnostics: bool = False,
-              mesh: jax.sharding.Mesh | None = None):
+              mesh: jax.sharding.Mesh | None = None, saved_programs: str | None = None):
     """Run B trials of ``config`` from `make_trial`'s (trial, keys); returns a `TickLog` (B, T), or
     ``(TickLog, Diagnostics)`` with ``diagnostics``.
 
     start_xy: (B, 2) trunk start positions [m] (default: the course start, the origin).
     mesh: a `jax.sharding.Mesh` with a 'batch' axis: the trials and their start states are placed
     along it so the one jitted program runs spread over its devices (B a multiple of its size).
+    saved_programs: a folder of programs saved after their first trace (`jaxsmpc.control.exported`;
+    None: trace as usual); used only without a mesh and without diagnostics.
     Compiles once per config, batch size and placement."""
     b = int(np.shape(keys)[0])
     xy = np.zeros((b, 2)) if start_xy is None else np.asarray(start_xy, float)
@@ -83,4 +86,6 @@ def run_batch(config: LoopConfig, trial: Trial, keys: jax.Array, *, start_xy=Non
         data0 = jax.tree.map(lambda *a: jnp.concatenate(a)[order], *parts)
     if mesh is not None:
         data0 = _on_mesh(data0, mesh, b)
+    if saved_programs is not None and mesh is None:
+        return exported.run(prog.run, config, (trial, data0), saved_programs, diagnostics=bool(diagnostics))
     return prog.run(trial, data0)

@@ -286,12 +286,13 @@ def trial_inputs(config: LoopConfig, columns: Mapping[str, Any]):
 
 
 def run_trials(config: LoopConfig, columns: Mapping[str, Any], *, diagnostics: bool = False, start_xy=None,
-               mesh=None):
+               mesh=None, saved_programs=None):
     """Run a batch of closed-loop trials on ``config.course``, one entry of each column per trial.
 
     columns: named as in `TRIAL_SETTINGS` (leading batch axis B; missing ones take their defaults;
     'preset' is required). Returns a `TickLog` (B, T), or ``(TickLog, Diagnostics)`` with
-    ``diagnostics``; ``start_xy`` and ``mesh`` as `jaxsmpc.control.batch.run_batch`."""
+    ``diagnostics``; ``start_xy``, ``mesh`` and ``saved_programs`` as `jaxsmpc.control.batch.run_batch`."""
     config, trial, keys = trial_inputs(config, columns)
-    return run_batch(config, trial, keys, start_xy=start_xy, diagnostics=diagnostics, mesh=mesh)
+    return run_batch(config, trial, keys, start_xy=start_xy, diagnostics=diagnostics, mesh=mesh,
+                     saved_programs=saved_programs)
 

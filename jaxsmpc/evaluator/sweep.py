@@ -38,6 +38,7 @@ import numpy as np
 import pandas as pd
 
 from jaxsmpc import provenance
+from jaxsmpc.control import exported
 from jaxsmpc.control.logs import Outcome, TickLog
 from jaxsmpc.evaluator import metrics, results, schema
 from jaxsmpc.evaluator.schema import StudyError
@@ -53,12 +54,15 @@ def default_runner(loop: Mapping[str, Any], progress_every: int = 0) -> Runner:
     """`jaxsmpc.evaluator.run_trials` with a `LoopConfig` from the study's [loop] table
     (``progress_every`` > 0: a progress line on stderr every that many ticks of a batch).
 
-    One config per course (the course is static in the closed loop). When the settings arrive
+    One config per course (the course is static in the closed loop). While JAX's persistent
+    compilation cache is on, the loop's traced program is kept beside it (`jaxsmpc.control.exported`)
+    so that a later process skips tracing it. When the settings arrive
     sharded over several devices (see `run_study`), the loop's inputs are placed with the same
     batch-axis sharding so that one jitted program runs spread over all the devices.
     """
     loop_config(loop, "flat")  # validate before any compute
     configs: dict[str, Any] = {}
+    saved = exported.folder_for(jax.config.jax_compilation_cache_dir)  # beside the compilation cache, if on
 
     def run(settings: dict[str, Any]) -> TickLog:
         course = str(np.asarray(settings["course"])[0])
@@ -67,7 +71,7 @@ def default_runner(loop: Mapping[str, Any], progress_every: int = 0) -> Runner:
         cfg = configs[course]
         sharding = getattr(settings.get("p"), "sharding", None)
         mesh = sharding.mesh if sharding is not None and len(sharding.device_set) > 1 else None
-        return schema.run_trials(cfg, settings, mesh=mesh)
+        return schema.run_trials(cfg, settings, mesh=mesh, saved_programs=saved)
 
     return run
 
