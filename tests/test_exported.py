@@ -36,6 +36,7 @@ def args(b=3):
 @pytest.fixture(autouse=True)
 def fresh_process():
     exported._callers.clear()  # as a new process starts
+    exported._warned.clear()
     yield
     exported._callers.clear()
 
@@ -86,3 +87,16 @@ def test_progress_lines_no_folder_or_diagnostics_use_the_normal_path(tmp_path):
 def test_the_folder_sits_beside_the_compilation_cache(tmp_path):
     assert exported.folder_for(tmp_path / "jax") == tmp_path / "jax-exported"
     assert exported.folder_for(None) is None
+
+
+def test_a_saved_program_that_fails_falls_back(tmp_path, monkeypatch, capsys):
+    run, _ = make_run()
+
+    def broken(*_):
+        raise RuntimeError("does not compile here")
+
+    monkeypatch.setattr(exported, "_load_or_save", lambda *a: broken)
+    got = exported.run(run, CFG, args(), tmp_path)
+    for w, g in zip(run(*args()), got, strict=True):
+        np.testing.assert_array_equal(np.asarray(g), np.asarray(w))
+    assert "does not compile here" in capsys.readouterr().err and not exported._callers

@@ -130,8 +130,14 @@ def run(prog_run, config: LoopConfig, args: tuple, folder: str | os.PathLike | N
     except Exception as e:  # noqa: BLE001 - any failure: the normal path
         _say_once("not used", e)
         return prog_run(*args)
+    try:
+        out = call(*leaves)
+    except Exception as e:  # noqa: BLE001 - e.g. the loaded program does not compile here
+        _callers.pop(k, None)
+        _say_once("failed", e)
+        return prog_run(*args)
     _callers[k] = call
-    return jax.tree.unflatten(out_tree, call(*leaves))
+    return jax.tree.unflatten(out_tree, out)
 
 
 def _load_or_save(prog_run, folder: Path, k: str, leaves, in_tree, n_out: int):
@@ -153,14 +159,18 @@ def _load_or_save(prog_run, folder: Path, k: str, leaves, in_tree, n_out: int):
         blob = exp.serialize()
         folder.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{k}.", suffix=".tmp")
-        with os.fdopen(fd, "wb") as f:
-            f.write(blob)
-            f.flush()
-            os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # as a plain open() would have made it
-        os.replace(tmp, path)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(blob)
+                f.flush()
+                os.fsync(f.fileno())
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)  # as a plain open() would have made it
+            os.replace(tmp, path)  # whole or not at all: two processes may save the same key
+        finally:
+            if os.path.exists(tmp):
+                os.remove(tmp)
     return jax.jit(exp.call)
 
 
