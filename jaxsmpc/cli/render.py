@@ -30,14 +30,13 @@ def main(args) -> int:
 
     import os
     import pathlib
+    import sys
 
     import numpy as np
 
     from jaxsmpc import control
     from jaxsmpc.control.logs import Outcome
     from jaxsmpc.evaluator import run_trials
-    import sys
-
     from jaxsmpc.physics.render import render_frames, render_model, write_video
 
     if not 0.0 <= args.start_phase < 1.0:
