@@ -201,7 +201,7 @@ def test_collision_geoms(model):
 
 
 def test_model_path_resolves_all_files():
-    for name in ("hyq", "flat", "pallets"):
-        assert C.model_path(name).is_file()
-    with pytest.raises(ValueError, match="model name"):
-        C.model_path("nope")
+    assert C.model_path("hyq").is_file()
+    for name in ("nope", "pallets"):  # scenes are generated from their course data
+        with pytest.raises(ValueError, match="model name"):
+            C.model_path(name)

@@ -15,13 +15,20 @@ PALLETS = scenes.course("pallets")
 
 
 def _hn(name, xy):
-    h, n = scenes.terrain_height_normal(scenes.terrain(name), jnp.asarray(xy, jnp.float64))
+    c = name if isinstance(name, scenes.Course) else scenes.course(name)
+    h, n = scenes.terrain_height_normal(scenes.terrain(c), jnp.asarray(xy, jnp.float64))
     return np.asarray(h), np.asarray(n)
 
 
-def test_stored_xml_is_generated_from_course_data():
-    for name, c in scenes.COURSES.items():
-        assert C.model_path(name).read_text() == scenes.scene_xml(c), f"regenerate: python -m sims.scenes ({name})"
+def test_builtin_courses_are_the_course_files_of_the_pallet_and_flat_courses():
+    """The course files hold exactly the course data that the code held before they existed."""
+    deg = math.pi / 180.0
+    assert scenes.builtin_names() == ("flat", "pallets")
+    assert scenes.COURSES["flat"] == scenes.Course("flat", (), goal_x=5.5)
+    assert PALLETS == scenes.Course("pallets", (
+        scenes.Box(x=1.3, y=0.0, top=0.08, yaw=8 * deg),
+        scenes.Box(x=2.9, y=0.05, top=0.12, yaw=-12 * deg, roll=3.5 * deg),
+        scenes.Box(x=4.5, y=-0.05, top=0.16, yaw=5 * deg)), goal_x=5.5)  # fmt: skip
 
 
 def test_pallet_course_matches_spec():
@@ -150,27 +157,122 @@ def test_dilated_terrain_is_the_highest_terrain_within_the_radius():
     np.testing.assert_array_equal(scenes.dilate(scenes.terrain("flat"), r).offsets.shape, (0, 6))
 
 
-def test_mujoco_ray_casts_match_terrain_function():
-    m = mujoco.MjModel.from_xml_path(str(C.model_path("pallets")))
+EXAMPLE = """
+name = "tilted"
+goal_x = 6.0
+friction = 0.8
+[ground]
+friction = 0.9
+[[boxes]]
+x = 1.2
+y = 0.1
+top = 0.1
+size = [0.8, 1.2]
+yaw = 15
+[[boxes]]
+spacing = 1.5
+top = 0.14
+yaw = -10
+roll = 5
+friction = 0.6
+[[boxes]]
+spacing = 1.5
+y = -0.1
+top = 0.12
+size = [1.0, 1.0]
+yaw = 30
+pitch = -6
+roll = 3
+depth = 0.2
+"""
+
+
+def _ray_heights(m, pts):
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
-    rng = np.random.default_rng(0)
-    # random points over the course plus dense lines across each pallet's edges
-    pts = [rng.uniform([0.0, -1.0], [6.0, 1.0], (300, 2))]
-    for b in PALLETS.boxes:
-        x = np.linspace(b.x - 0.7, b.x + 0.7, 141)
-        pts += [np.stack([x, np.full_like(x, b.y + 0.2)], -1), np.stack([np.full_like(x, b.x + 0.1), x - b.x + b.y], -1)]
-    pts = np.concatenate(pts)
     group = np.array([1, 0, 0, 0, 0, 0], np.uint8)  # terrain geoms only (robot geoms: groups 1, 3)
     geomid = np.zeros(1, np.int32)
-    ray_h = np.empty(len(pts))
+    out = np.empty(len(pts))
     for i, (x, y) in enumerate(pts):
-        dist = mujoco.mj_ray(m, d, np.array([x, y, 1.0]), np.array([0.0, 0.0, -1.0]), group, 1, -1, geomid)
-        ray_h[i] = 1.0 - dist
-    h, _ = _hn("pallets", pts)
-    np.testing.assert_allclose(ray_h, h, atol=1e-9)
-    assert (h > 0).sum() > 100 and (h == 0).sum() > 100
+        out[i] = 1.0 - mujoco.mj_ray(m, d, np.array([x, y, 1.0]), np.array([0.0, 0.0, -1.0]), group, 1, -1, geomid)
+    return out
 
+
+def _probe_points(course, n=300):
+    rng = np.random.default_rng(0)
+    # random points over the course plus dense lines across each box's edges
+    pts = [rng.uniform([0.0, -1.0], [6.0, 1.0], (n, 2))]
+    for b in course.boxes:
+        x = np.linspace(b.x - 0.7, b.x + 0.7, 141)
+        pts += [np.stack([x, np.full_like(x, b.y + 0.2)], -1), np.stack([np.full_like(x, b.x + 0.1), x - b.x + b.y], -1)]
+    return np.concatenate(pts)
+
+
+@pytest.mark.parametrize("source", ["file", "pallets"])
+def test_mujoco_ray_casts_on_the_generated_model_match_terrain_function(source, tmp_path):
+    """A course read from a file (yawed, rolled, pitched boxes; spacing; frictions) and the built-in
+    pallet course: MuJoCo ray casts on the model compiled from the generated MJCF give the terrain
+    function's heights."""
+    from jaxsmpc.physics import sim
+
+    if source == "file":
+        path = tmp_path / "tilted.toml"
+        path.write_text(EXAMPLE)
+        spec = scenes.load_spec(str(path))
+        c = scenes.course(str(path))
+        assert c == spec.nominal() and not spec.is_random and [b.x for b in c.boxes] == [1.2, 2.7, 4.2]
+        assert c.boxes[1].roll == 5 * (math.pi / 180) and c.boxes[2].pitch == -6 * (math.pi / 180)
+    else:
+        c = PALLETS
+    m = sim.scene_model(c)
+    pts = _probe_points(c)
+    h, _ = _hn(c, pts)
+    # the MJCF carries 10 significant digits: ~1e-9 m in a box's position, up to cot(6°) times
+    # that in height on the steep side face of the pitched box
+    np.testing.assert_allclose(_ray_heights(m, pts), h, atol=1e-9 if source == "pallets" else 2e-8)
+    assert (h > 0).sum() > 100 and (h == 0).sum() > 100
+    if source == "file":  # frictions: the ground's, the course's, a box's own
+        fr = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g): m.geom_friction[g, 0]
+              for g in range(m.ngeom) if m.geom_conaffinity[g]}  # fmt: skip
+        assert fr == {"ground": 0.9, "pallet0": 0.8, "pallet1": 0.6, "pallet2": 0.8}
+
+
+def test_course_file_errors_name_the_field_and_range(tmp_path):
+    def bad(text, match):
+        path = tmp_path / "c.toml"
+        path.write_text(text)
+        with pytest.raises(scenes.CourseError, match=match):
+            scenes.load_spec(str(path))
+
+    bad("goal_x = 5\n[[boxes]]\nx = 1\ntop = 1.5\n", r"boxes\[0\]\.top: 1\.5 out of range, allowed a number in \[0\.005, 1\] m")
+    bad("goal_x = 5\n[[boxes]]\nx = 1\ntop = 0.1\nyaw = {uniform = [0, 200]}\n", r"boxes\[0\]\.yaw\.uniform\[1\]: 200")
+    bad("goal_x = 5\n[[boxes]]\nx = 1\ntop = 0.1\ncolour = 1\n", r"boxes\[0\]\.colour: unknown key")
+    bad("goal_x = 5\n[[boxes]]\nspacing = 1\ntop = 0.1\n", r"boxes\[0\]: give exactly one of x and spacing")
+    bad("goal_x = 5\n[[boxes]]\nx = 1\n", r"boxes\[0\]\.top: missing")
+    bad("[[boxes]]\nx = 1\ntop = 0.1\n", r"exactly one of goal_x")
+    bad("goal_x = 5\nfriction = 0\n", r"course\.friction: 0 out of range")
+    bad("goal_x = 5\n[[boxes]]\nx = 1\ntop = 0.1\nsize = [2, 2]\npitch = 20\ndepth = 0.01\n", r"boxes\[0\]: .*lifts")
+    bad("goal_x = 5\n[[boxes]]\nx = 1\ntop = 0.1\ntop = 0.2\n", r"not valid TOML")
+    with pytest.raises(scenes.CourseError, match="course 'nope.toml'|not found"):
+        scenes.load_spec("nope.toml")
+
+
+def test_ranges_are_drawn_per_seed_within_their_bounds():
+    spec = scenes.parse_course({
+        "name": "random", "goal_after_last": 1.0,
+        "boxes": [{"x": {"uniform": [1.2, 1.4]}, "top": {"uniform": [0.05, 0.18]}, "yaw": {"uniform": [-15, 15]}},
+                  {"spacing": {"uniform": [1.4, 1.8]}, "top": 0.1, "roll": {"uniform": [-5, 5]}}]})  # fmt: skip
+    assert spec.is_random
+    c0, cols0 = spec.draw(7)
+    assert spec.draw(7) == (c0, cols0) and spec.draw(8)[0] != c0
+    for seed in range(50):
+        c, cols = spec.draw(seed)
+        assert 1.2 <= c.boxes[0].x <= 1.4 and 0.05 <= c.boxes[0].top <= 0.18
+        assert 1.4 <= c.boxes[1].x - c.boxes[0].x <= 1.8 and c.goal_x == c.boxes[1].x + 1.0
+        assert abs(cols["course_box0_yaw"]) <= 15 and abs(c.boxes[1].roll) <= 5 * math.pi / 180 + 1e-15
+        assert cols["course_top_max"] == max(c.boxes[0].top, 0.1) and cols["course_spacing_min"] >= 1.4
+    assert scenes.parse_course(scenes.spec_table(spec)) == spec  # the table form reads back
+    np.testing.assert_allclose(spec.nominal().boxes[0].top, 0.115)
 
 def test_unknown_course_is_a_clear_error():
     with pytest.raises(ValueError, match="course 'rocks': unknown"):

@@ -42,7 +42,7 @@ def test_config_and_load_validate_inputs():
         sim.SimConfig(solver="pgs")
     with pytest.raises(ValueError, match="SimConfig.contact_solref"):
         sim.SimConfig(timestep=0.004, contact_solref=(0.005, 1.0))
-    with pytest.raises(ValueError, match="scene 'moon'"):
+    with pytest.raises(ValueError, match="course 'moon': unknown"):
         sim.load("moon")
 
 
@@ -53,7 +53,7 @@ def test_load_applies_config_and_keeps_contacts_few(pallets):
     assert mj.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
     np.testing.assert_allclose(mj.geom_solref[:, 0], 0.03)
     # the MJCF as stored carries the default config (for MuJoCo C users of the XML files)
-    raw = mujoco.MjModel.from_xml_path(str(C.model_path("pallets")))
+    raw = sim.scene_model("pallets")
     default = sim.SimConfig()
     assert raw.opt.timestep == default.timestep and raw.opt.iterations == default.iterations
     assert raw.opt.ls_iterations == default.ls_iterations and raw.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
@@ -128,7 +128,8 @@ def test_non_foot_clearance_is_mujocos_capsule_distance(pallets):
     reports the distance of every nearby pair: random trunk poses and joint angles over the
     pallets, touching or not."""
     mj, m, _ = pallets
-    spec = mujoco.MjSpec.from_file(str(C.model_path("pallets")))  # compiled anew: the broad
+    spec = mujoco.MjSpec.from_string(scenes.scene_xml(scenes.course("pallets")),  # compiled anew: the broad
+                                     include={"hyq.xml": C.model_path("hyq").read_bytes()})
     for n in C.NON_FOOT_GEOMS:  # phase's bounding volumes only hold the geoms that collide
         spec.geom(n).contype, spec.geom(n).margin = 1, 0.3
     for n in C.FOOT_GEOMS:

@@ -8,7 +8,7 @@ import numpy as np
 
 from jaxsmpc.control.logs import Outcome, TickLog
 from jaxsmpc.mpc import PRESETS
-from sims.scenes import COURSES
+from sims.scenes import COURSES, CourseError, load_spec
 
 
 def course_settings(presets, trials: int, course: str, speed: float = 0.15) -> dict[str, np.ndarray]:
@@ -43,7 +43,8 @@ def goal_table(log: TickLog, presets, trials: int) -> list[dict[str, Any]]:
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--course", default="pallets", choices=list(COURSES), help="scene (default pallets)")
+    parser.add_argument("--course", default="pallets",
+                        help=f"a built-in course ({', '.join(COURSES)}) or a course file *.toml (default pallets)")
     parser.add_argument("--trials", type=int, default=10, help="trials per preset (start phases k/trials)")
     parser.add_argument("--presets", default=",".join(list(PRESETS)),
                         help="comma-separated controller presets (default: all six)")
@@ -63,6 +64,10 @@ def main(args) -> int:
     for p in presets:
         if p not in list(PRESETS):
             raise SystemExit(f"--presets: unknown preset {p!r}; allowed: {', '.join(list(PRESETS))}")
+    try:
+        load_spec(args.course)
+    except CourseError as e:
+        raise SystemExit(f"--course: {e}") from None
     if not 1 <= args.trials <= 10000:
         raise SystemExit(f"--trials = {args.trials}: must be in 1..10000")
     cfg = LoopConfig(course=args.course, duration=args.duration)
@@ -71,7 +76,7 @@ def main(args) -> int:
     log = run_trials(cfg, cols)
     jax.block_until_ready(log)
     wall = time.perf_counter() - t0
-    print(f"course {args.course}: {len(presets)} presets x {args.trials} trials, {args.duration:g} s limit, "
+    print(f"course {load_spec(args.course).name}: {len(presets)} presets x {args.trials} trials, {args.duration:g} s limit, "
           f"speed {args.speed:g} m/s; {wall:.1f} s wall (compile included) on {jax.default_backend()}")  # fmt: skip
     print(f"{'preset':8s} {'goal':>6s} {'fall':>5s} {'timeout':>8s} {'nan':>4s} {'t_goal[s]':>10s} {'dist[m]':>8s}  fall times")
     for r in goal_table(log, presets, args.trials):

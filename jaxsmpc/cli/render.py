@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from jaxsmpc.mpc import PRESETS
-from sims.scenes import COURSES
+from sims.scenes import COURSES, CourseError, load_spec
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--course", default="pallets", choices=list(COURSES), help="scene (default pallets)")
+    parser.add_argument("--course", default="pallets",
+                        help=f"a built-in course ({', '.join(COURSES)}) or a course file *.toml (default pallets)")
     parser.add_argument("--preset", default="MPC", choices=list(PRESETS), help="controller preset")
     parser.add_argument("--start-phase", type=float, default=0.0, help="gait phase at the start, [0, 1)")
     parser.add_argument("--seed", type=int, default=0, help="trial seed")
@@ -42,6 +43,11 @@ def main(args) -> int:
         raise SystemExit("--width/--height: must be within 16..1280 x 16..720 (the scene's offscreen buffer)")
     if not 1.0 <= args.fps <= 25.0:
         raise SystemExit(f"--fps = {args.fps}: must be in [1, 25] (frames are recorded at 25 Hz)")
+    if not args.study:
+        try:
+            load_spec(args.course)
+        except CourseError as e:
+            raise SystemExit(f"--course: {e}") from None
     os.environ.setdefault("MUJOCO_GL", "egl")
     if args.study:
         cfg, cols = study_trial(args.study, args.setting, args.trial, args.duration)

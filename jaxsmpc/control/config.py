@@ -12,6 +12,7 @@ from jaxsmpc.control import legs as lg
 from jaxsmpc.control import trunk as tc
 from jaxsmpc.physics import sim
 from jaxsmpc.validation import field_checker
+from sims import scenes
 
 # State weights of the closed loop's MPC, x = [Θ, r, ω, ṙ]: eq 86's, except the horizontal position
 # and velocity weights (r_x, r_y, ṙ_x, ṙ_y), 20 instead of 1: a deviation from the thesis
@@ -45,7 +46,9 @@ MU_WALK = 0.4
 class LoopConfig:
     """Static settings of the closed loop (one compiled program per distinct config).
 
-    course: 'pallets' or 'flat'; duration: time limit of a trial [s] (rounded up to whole ticks);
+    course: a built-in course ('pallets', 'flat'), a course file (*.toml), or a
+    `sims.scenes.CourseSpec` (a table is turned into one); a course with ranges is drawn per trial
+    (the trials then carry their own world data, `jaxsmpc.physics.world`); duration: time limit of a trial [s] (rounded up to whole ticks);
     leg_rate: leg-control rate [Hz] (250 in the thesis), such that Ts·leg_rate and
     1/(leg_rate·timestep) are integers; mpc: `jaxsmpc.mpc.MPCParams` (Ts, N, ...; default: eq 86
     with the `Q_WALK` state weights, the `LOOP_QP` solver settings and μ = `MU_WALK`);
@@ -118,7 +121,12 @@ class LoopConfig:
     def __post_init__(self):
         need = field_checker(self)
 
-        need(self.course in sim.SCENES, "course", f"one of {', '.join(sim.SCENES)}")
+        if isinstance(self.course, dict):
+            object.__setattr__(self, "course", scenes.parse_course(self.course))
+        try:
+            scenes.load_spec(self.course)
+        except scenes.CourseError as e:
+            raise ValueError(f"LoopConfig.course: {e}") from None
         need(0.0 < self.duration <= 600.0, "duration", "in (0, 600] s")
         ts = self.mpc.ts
         need(abs(ts * self.leg_rate - round(ts * self.leg_rate)) < 1e-9 and round(ts * self.leg_rate) >= 1,

@@ -93,11 +93,12 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
     ``record_mpc`` (benchmarks), ``(log, MPCRecord)`` (not combinable with ``diagnostics``)."""
     if diagnostics and record_mpc:
         raise ValueError("program: diagnostics and record_mpc are exclusive")
-    mj_model, m = sim.load(cfg.course, cfg.sim)
-    terrain = scenes.terrain(cfg.course)
+    course = scenes.load_spec(cfg.course).nominal()  # with ranges: the model's boxes at their midpoints
+    mj_model, m = sim.load(course, cfg.sim)
+    terrain = scenes.terrain(course)
     geom = lg.LegGeometry()
     static = standing_static(geom, mj_model)
-    goal_x = scenes.course(cfg.course).goal_x
+    goal_x = course.goal_x
 
     def tick(carry: Carry, trial: Trial):
         plan = jax.vmap(lambda c, sp, ph: make_plan(cfg, geom, static, m, terrain, c, sp, ph))(

@@ -6,11 +6,14 @@ the parquet columns of a trial row (`setting_columns`), the report's axis labels
 settings table of ``sweeps/README.md`` (`markdown_table`) and the check of named columns before a
 batch runs (`trial_inputs`). Every setting is array data with a leading batch axis, so one compiled
 program serves a whole grid; ``course`` selects the scene (static), so batches are grouped by it.
+A course is a built-in name, a course file or an inline table (`sims.scenes.course_file`); as a
+setting it is held as its name (built-in) or the JSON of its validated table (`course_key`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -54,6 +57,8 @@ class Setting:
 
     def rule(self, horizon: int | None = None) -> str:
         """The allowed values, as an error message and the docs say them."""
+        if self.kind == "course":
+            return f"{', '.join(self.choices)}, a course file (*.toml) or a table"
         if self.kind == "choice":
             return "one of " + ", ".join(self.choices)
         what = {"number": "a number", "integer": "an integer", "vector": f"a list of {self.size} numbers, each"}[self.kind]
@@ -71,6 +76,8 @@ class Setting:
         """``v`` normalised (float / int / tuple / str), or StudyError naming ``where`` and the rule."""
         if isinstance(v, str) and v in self.special:
             return v
+        if self.kind == "course":
+            return course_key(where, v)
         if self.kind == "choice":
             if not isinstance(v, str) or v not in self.choices:
                 raise StudyError(f"{where}: {v!r} is not one of {', '.join(self.choices)}")
@@ -94,6 +101,10 @@ class Setting:
 
     def check_column(self, a: np.ndarray, horizon: int | None = None) -> None:
         """Check a (B,) or (B, size) column of values: ValueError naming the setting and the rule."""
+        if self.kind == "course":
+            for v in dict.fromkeys(str(x) for x in np.asarray(a, dtype=object).ravel()):
+                course_key(self.name, v)
+            return
         if self.kind == "choice":
             names = {x.decode() if isinstance(x, bytes) else str(x) for x in np.asarray(a, dtype=object).ravel()}
             if not names <= set(self.choices):
@@ -142,11 +153,37 @@ TRIAL_SETTINGS: dict[str, Setting] = {s.name: s for s in (
     Setting("start_phase", "number", 0.0, "gait phase at the start command; \"spread\": trial i of N starts at i/N",
             lo=0.0, hi=1.0, hi_open=True, special=("spread",)),
     Setting("seed", "integer", 0, "base seed; trial i gets seed + i", lo=0, hi=SEED_MAX),
-    Setting("course", "choice", "pallets", "scene (static: trials are batched per course)",
+    Setting("course", "course", "pallets", "the course: a built-in one, a course file or an inline table "
+            "(format below; static: trials are batched per course, a course with ranges draws one per trial)",
             choices=tuple(scenes.COURSES)),
     Setting("stance_mapping", "choice", "jt", "stance torques: jt (Jacobian transpose of the MPC's GRFs, §3.4.8) "
             "or wbc (the trunk controller's whole-body QP, eq 59, §3.4.9)", choices=STANCE_MAPPINGS),
 )}  # fmt: skip
+
+
+def course_key(where: str, v: Any) -> str:
+    """A course setting normalised: a built-in name as it is, a course file or a table as the JSON of
+    its validated table (so a study's config.json holds the course itself); StudyError naming
+    ``where`` and the field."""
+    if isinstance(v, str) and v in scenes.COURSES:
+        return v
+    if isinstance(v, str) and v.startswith("{"):
+        v = json.loads(v)
+    try:
+        spec = scenes.load_spec(v)
+    except scenes.CourseError as e:
+        raise StudyError(f"{where}: {e}") from None
+    return json.dumps(scenes.spec_table(spec), sort_keys=True)
+
+
+def loop_course(key: str):
+    """The `LoopConfig.course` of a normalised course setting: the name, or a `sims.scenes.CourseSpec`."""
+    return key if key in scenes.COURSES else scenes.parse_course(json.loads(key))
+
+
+def course_name(key: str) -> str:
+    """The name of a normalised course setting (its parquet column)."""
+    return key if key in scenes.COURSES else json.loads(key)["name"]
 
 
 def validate_setting(key: str, value: Any, where: str | None = None, horizon: int | None = None) -> Any:
@@ -188,6 +225,8 @@ def setting_columns(s: Mapping[str, Any]) -> dict[str, Any]:
         if isinstance(v, tuple):
             for ax, x in zip("xyz", v):
                 cols[f"{k}_{ax}"] = x
+        elif k == "course":
+            cols[k] = course_name(v)
         else:
             cols[k] = v
     for ax, x in zip("xyz", s["sigma_w"]):
@@ -273,9 +312,10 @@ def trial_inputs(config: LoopConfig, columns: Mapping[str, Any]):
         return a.astype(dtype) if dtype is not None else a
 
     course = col("course", None)
-    if np.any(course != config.course):
-        raise ValueError(f"course: every trial of a batch must use the config's course {config.course!r}, "
-                         f"got {sorted(set(map(str, course)))}")  # fmt: skip
+    keys = {course_key("course", str(c)) for c in course}
+    if len(keys) != 1 or scenes.load_spec(loop_course(keys.pop())) != scenes.load_spec(config.course):
+        raise ValueError(f"course: every trial of a batch must use the config's course "
+                         f"{scenes.load_spec(config.course).name!r}, got {sorted(set(map(course_name, map(str, course))))}")
     speed, phase, seed = col("speed"), col("start_phase"), col("seed", None)
     wbc = np.asarray([str(x) == "wbc" for x in col("stance_mapping", None)], bool)
     config = with_trunk_controller(config, wbc)

@@ -23,7 +23,8 @@ import numpy as np
 
 from jaxsmpc.control import LoopConfig
 from jaxsmpc.evaluator import results
-from jaxsmpc.evaluator.schema import SEED_MAX, TRIAL_SETTINGS, StudyError, defaults, validate_setting
+from jaxsmpc.evaluator.schema import (SEED_MAX, TRIAL_SETTINGS, StudyError, course_name, defaults, loop_course,
+                                      validate_setting)
 
 STUDY_KEYS = {
     "name": "study name, also the default output folder results/<name>/ (letters, digits, _ . -)",
@@ -38,6 +39,7 @@ SECTIONS = {
     "fixed": "trial settings held fixed for the whole study",
     "grid": "trial settings swept as a cartesian product: key = [values]",
     "cases": "array of tables [[cases]], each a set of trial settings; combined with the grid",
+    "course": "an inline course table (the study's course, as fixed.course; format in sweeps/README.md)",
 }
 _NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")  # a folder name: no path, not "." or ".."
 
@@ -127,6 +129,10 @@ def parse_study(doc: Mapping[str, Any], *, default_name: str = "study", source: 
     fixed = doc.get("fixed", {})
     if not isinstance(fixed, dict):
         raise StudyError("[fixed] must be a table of settings")
+    if "course" in doc:  # [course]: the study's course inline, as fixed.course
+        if "course" in fixed or "course" in doc.get("grid", {}):
+            raise StudyError("[course]: the course is also set in [fixed] or [grid]; set it in one place")
+        fixed = {**fixed, "course": doc["course"]}
     for k, v in fixed.items():
         base[k] = validate_setting(k, v, f"fixed.{k}", horizon)
 
@@ -171,8 +177,22 @@ def parse_study(doc: Mapping[str, Any], *, default_name: str = "study", source: 
         if s["seed"] + trials - 1 > SEED_MAX:
             raise StudyError(f"seed: {s['seed']} + {trials - 1} (the last trial's offset) exceeds {SEED_MAX}; "
                              f"use a seed <= {SEED_MAX - trials + 1}")
+    check_draws(settings, trials)
     swept = tuple(k for k in TRIAL_SETTINGS if len({json.dumps(_jsonable(s[k])) for s in settings}) > 1)
     return Study(name, description, trials, batch_size, store_traces, dict(loop), tuple(settings), swept, source)
+
+
+def check_draws(settings, trials: int) -> None:
+    """Draw every trial's world once (cheap, on the host), so a range that gives an invalid course
+    (a tilted box lifting off the ground) is an error before any compute."""
+    from jaxsmpc.evaluator.draws import draws
+
+    for s in settings:
+        for t in range(trials):
+            try:
+                draws(trial_of(s, t, trials))
+            except ValueError as e:
+                raise StudyError(f"course {course_name(s['course'])!r}, trial {t} (seed {s['seed'] + t}): {e}") from None
 
 
 def load_study(path: str | Path) -> Study:
@@ -316,4 +336,4 @@ def loop_config(loop: Mapping[str, Any], course: str) -> Any:
 
     if "course" in loop:
         raise StudyError("loop.course: the course is a trial setting; set it in [fixed] or [grid]")
-    return _with_overrides(LoopConfig(course=course), "loop", loop)
+    return _with_overrides(LoopConfig(course=loop_course(course)), "loop", loop)

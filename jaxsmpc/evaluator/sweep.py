@@ -249,7 +249,7 @@ def run_study(
     courses = list(dict.fromkeys(c.course for c in chunks))
     cfg = {"fingerprint": fp, **study.resolved(), "chunks": [c.name for c in chunks], "code": code,
            "provenance": prov, "provenance_history": history,
-           "loop_config": {c: dataclasses.asdict(loop_config(study.loop, c)) for c in courses}}  # fmt: skip
+           "loop_config": {schema.course_name(c): dataclasses.asdict(loop_config(study.loop, c)) for c in courses}}  # fmt: skip
     results.write_json(cfg_path, cfg)
     if study.source:
         results.write_text(out / "study.toml", study.source)
@@ -267,7 +267,7 @@ def run_study(
     for j, c in enumerate(todo):
         first = j == 0 or c.group != todo[j - 1].group
         if first:
-            say(f"  chunk {j + 1}/{len(todo)} ({c.course}, {c.stance_mapping}): compiling the closed loop and running {len(c.trials)} trials ...")
+            say(f"  chunk {j + 1}/{len(todo)} ({schema.course_name(c.course)}, {c.stance_mapping}): compiling the closed loop and running {len(c.trials)} trials ...")
         rows, traces, wall = run_chunk(study, c, runner, pad_to, devices)
         rows["includes_compile"] = first
         if not traces.empty:

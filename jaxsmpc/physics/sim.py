@@ -38,6 +38,7 @@ import numpy as np
 from mujoco import mjx
 
 from sims.hyq import constants as C
+from sims import scenes
 from sims.scenes import COURSES, terrain_height_normal
 
 _SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
@@ -98,20 +99,28 @@ class SimConfig:
             bad("integrator", " or ".join(_INTEGRATORS))
 
 
-SCENES = tuple(COURSES)  # the courses of sims.scenes
+SCENES = tuple(COURSES)  # the built-in courses of sims.scenes
 
 
-def load(scene: str, config: SimConfig = SimConfig()) -> tuple[mujoco.MjModel, mjx.Model]:
-    """Load a scene ('flat', 'pallets', or 'hyq' for the robot alone) with the config's physics.
+def scene_model(course) -> mujoco.MjModel:
+    """The MuJoCo model of a course (a `sims.scenes.Course`, a built-in name, a course file, or
+    'hyq' for the robot alone), compiled from the MJCF that `sims.scenes.scene_xml` writes for it."""
+    if isinstance(course, str) and course == "hyq":
+        return mujoco.MjModel.from_xml_path(str(C.model_path("hyq")))
+    c = scenes.course(course)
+    return mujoco.MjModel.from_xml_string(scenes.scene_xml(c), {"hyq.xml": C.model_path("hyq").read_bytes()})
+
+
+def load(scene, config: SimConfig = SimConfig()) -> tuple[mujoco.MjModel, mjx.Model]:
+    """Load a scene (a course: built-in name, course file or `sims.scenes.Course`; or 'hyq' for
+    the robot alone) with the config's physics.
 
     Returns the MuJoCo C model (for rendering, ray casts, reference checks) and its MJX (JAX
     implementation) model on JAX's default device.
     """
-    if scene not in (*SCENES, "hyq"):
-        raise ValueError(f"scene {scene!r}: unknown; allowed: {', '.join(SCENES)} (or 'hyq')")
     if not isinstance(config, SimConfig):
         raise TypeError(f"config: expected SimConfig, got {type(config).__name__}")
-    mj_model = mujoco.MjModel.from_xml_path(str(C.model_path(scene)))
+    mj_model = scene_model(scene)
     opt = mj_model.opt
     opt.timestep = config.timestep
     opt.solver = _SOLVERS[config.solver]

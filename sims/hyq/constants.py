@@ -78,16 +78,14 @@ GRAVITY = 9.81
 
 
 def model_path(name: str = "hyq") -> pathlib.Path:
-    """Path of an MJCF file shipped with the package, e.g. ``model_path("hyq")`` or ``"pallets"``.
-
-    ``hyq`` is the robot alone (no ground); scene names resolve to ``sims/scenes/<name>.xml``.
-    Works from a source checkout and after a non-editable install (the XML files are package data).
+    """Path of the robot's MJCF file shipped with the package: ``model_path("hyq")``, the robot alone
+    (no ground). Scenes are generated from their course data (`sims.scenes.scene_xml`,
+    `jaxsmpc.physics.sim.load`). Works from a source checkout and after a non-editable install
+    (the XML files are package data).
     """
-    root = importlib.resources.files("sims")
-    path = root / "hyq" / "hyq.xml" if name == "hyq" else root / "scenes" / f"{name}.xml"
-    path = pathlib.Path(str(path))
-    if not path.is_file():
-        raise ValueError(f"model name {name!r}: no such MJCF file ({path}); use 'hyq' or a scene name")
+    if name != "hyq":
+        raise ValueError(f"model name {name!r}: no such MJCF file; only 'hyq' (scenes come from course data)")
+    path = pathlib.Path(str(importlib.resources.files("sims") / "hyq" / "hyq.xml"))
     return path
 
 

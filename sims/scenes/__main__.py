@@ -1,7 +1,11 @@
-"""``python -m sims.scenes``: regenerate sims/scenes/<course>.xml from the course data."""
+"""``python -m sims.scenes COURSE``: print the MJCF of a course (a built-in name or a course file;
+with ranges, at their midpoints)."""
 
-from sims.scenes.courses import write_scenes
+import sys
+
+from sims.scenes import load_spec, scene_xml
 
 if __name__ == "__main__":
-    for path in write_scenes():
-        print("wrote", path)
+    if len(sys.argv) != 2:
+        sys.exit("usage: python -m sims.scenes COURSE (a built-in name or a course file *.toml)")
+    print(scene_xml(load_spec(sys.argv[1]).nominal()), end="")
