@@ -116,3 +116,40 @@ def test_group_keys_for_vector_settings():
                        "sigma_w_scale": [1.0, 2.0, 1.0, 2.0], "sigma_w_eff_x": [0.01, 0.02, 0.05, 0.1]})
     assert report.group_keys(df, ["sigma_w", "sigma_w_scale"]) == ["sigma_w_scale", "sigma_w_x"]
     assert report.group_keys(df, []) == ["preset"]
+
+
+def test_drawn_courses_and_payloads_are_row_columns_and_binned_in_the_report(tmp_path):
+    """A study with an inline course of drawn boxes and a drawn payload: every row holds its
+    trial's drawn values, the same for trial i of every controller (common random numbers), and
+    the report bins goal and violation rates by them."""
+    s = study_from(
+        """
+        [study]
+        name = "w"
+        trials = 12
+        batch_size = 24
+        [fixed]
+        payload_mass = {uniform = [0.0, 10.0]}
+        [fixed.course]
+        name = "drawn"
+        goal_after_last = 1.0
+        [[fixed.course.boxes]]
+        x = {uniform = [1.2, 1.4]}
+        top = {uniform = [0.05, 0.18]}
+        yaw = {uniform = [-15, 15]}
+        [grid]
+        preset = ["MPC", "SMPC"]
+        """
+    )
+    sweep.run_study(s, tmp_path, runner=FakeRunner(), progress=quiet)
+    df = results.load(tmp_path)
+    assert (df["course"] == "drawn").all() and len(df) == 24
+    assert df["course_box0_top"].between(0.05, 0.18).all() and df["course_box0_yaw"].abs().max() <= 15
+    assert df["payload_mass"].between(0.0, 10.0).all() and df["payload_mass"].nunique() == 12
+    by_trial = df.groupby("trial")[["course_box0_top", "payload_mass", "course_goal_x"]].nunique()
+    assert (by_trial == 1).all().all()  # trial i of MPC and of SMPC: the same world
+    np.testing.assert_allclose(df["course_goal_x"], df["course_box0_x"] + 1.0)
+    rep = report.write_report(tmp_path, stream=io.StringIO())
+    assert (rep / "binned_drawn.png").is_file()
+    b = pd.read_csv(rep / "binned_drawn.csv")
+    assert set(b["drawn"]) >= {"course_top_max", "payload_mass"}

@@ -35,6 +35,9 @@ def main(args) -> int:
     from jaxsmpc import control
     from jaxsmpc.control.logs import Outcome
     from jaxsmpc.evaluator import run_trials
+    from jaxsmpc.evaluator.draws import course_of
+    from jaxsmpc.evaluator.schema import course_key
+    from jaxsmpc.physics import sim
     from jaxsmpc.physics.render import render_frames, write_video
 
     if not 0.0 <= args.start_phase < 1.0:
@@ -61,7 +64,9 @@ def main(args) -> int:
     jax.block_until_ready(log)
     n = int(np.asarray(log.valid)[0].sum())
     qpos = np.asarray(diag.qpos)[0, :n]
-    mj_model = control.program(control.with_trunk_controller(cfg, [False]), True).mj_model
+    # the model of the trial's own course (drawn from its seed where the course has ranges)
+    course, _ = course_of({"course": course_key("course", str(cols["course"][0])), "seed": int(cols["seed"][0])})
+    mj_model = sim.load(course, cfg.sim)[0]
     every = max(1, int(round(25.0 / args.fps)))
     frames = render_frames(mj_model, qpos, args.width, args.height, every=every)
     pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from jaxsmpc.evaluator.schema import StudyError
     from jaxsmpc.evaluator.study import count_option, load_study, plan_chunks
-    from jaxsmpc.evaluator.sweep import default_runner, parse_shard, run_study
+    from jaxsmpc.evaluator.sweep import default_runner, parse_shard, run_study, study_worlds
 
     try:
         study = load_study(args.file)
@@ -37,7 +37,7 @@ def main(args: argparse.Namespace) -> int:
             print(f"{study.name}: {len(study.settings)} setting(s) x {study.trials} trial(s) = {study.n_trials} trials, "
                   f"{len(chunks)} chunk(s); swept: {', '.join(study.swept) or 'nothing'}")
             return 0
-        runner = default_runner(study.loop, progress_every=0 if args.quiet else 25)  # a line per simulated second
+        runner = default_runner(study.loop, progress_every=0 if args.quiet else 25, world=study_worlds(study))  # a line per simulated second
         t0 = time.perf_counter()
         ran = run_study(study, out, runner=runner, resume=args.resume, shard=shard,
                         allow_code_change=args.allow_code_change)

@@ -21,15 +21,16 @@ from jaxsmpc.control.tick import Trial
 from jaxsmpc.physics import sim
 
 
-def make_trial(settings: mpc.ControllerSettings, speed, start_phase, seed, wbc) -> tuple[Trial, jax.Array]:
+def make_trial(settings: mpc.ControllerSettings, speed, start_phase, seed, wbc, world=None) -> tuple[Trial, jax.Array]:
     """The loop's inputs for B trials: controller settings (batched), forward speed [m/s] (B,),
     start phase in [0, 1) (B,), integer seeds (B,), and (B,) bool: stance torques from the trunk
     controller (eq 59) instead of the Jacobian transpose. Returns (Trial, reset keys (B, 2)): trial
-    i's start jitter comes from PRNGKey(seed_i), its measurement noise from a key folded from it."""
+    i's start jitter comes from PRNGKey(seed_i), its measurement noise from a key folded from it.
+    ``world``: a batched `jaxsmpc.physics.world.World` (each trial's course and robot), or None."""
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seed, jnp.uint32))
     noise_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
     trial = Trial(jax.tree.map(jnp.asarray, settings), jnp.asarray(speed), jnp.asarray(start_phase), noise_keys,
-                  jnp.asarray(wbc))  # fmt: skip
+                  jnp.asarray(wbc), world)  # fmt: skip
     return trial, keys
 
 
@@ -75,7 +76,12 @@ def run_batch(config: LoopConfig, trial: Trial, keys: jax.Array, *, start_xy=Non
         m = jax.device_put(m, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec()))
         trial = _on_mesh(trial, mesh, b)
     rows = [np.nonzero(np.all(xy == u, axis=1))[0] for u in np.unique(xy, axis=0)]
-    parts = [sim.reset(m, keys[r] if len(rows) > 1 else keys, terrain=prog.terrain, xy=xy[r[0]]) for r in rows]
+    if trial.world is None:
+        parts = [sim.reset(m, keys[r] if len(rows) > 1 else keys, terrain=prog.terrain, xy=xy[r[0]]) for r in rows]
+    else:  # each trial stands on its own course
+        terr = trial.world.terrain
+        parts = [sim.reset(m, keys[r] if len(rows) > 1 else keys, xy=xy[r[0]], per_trial_terrain=(
+            jax.tree.map(lambda a: a[r], terr) if len(rows) > 1 else terr)) for r in rows]  # fmt: skip
     if len(parts) == 1:
         data0 = parts[0]
     else:

@@ -35,7 +35,7 @@ from jaxsmpc.control.config import LoopConfig
 from jaxsmpc.control.logs import Outcome, TickLog
 from jaxsmpc.control.tick import (Carry, Trial, leg_control, make_plan, physics_step, standing_static, stance_wbc,
                                   trial_outcome)
-from jaxsmpc.physics import sim
+from jaxsmpc.physics import sim, world
 from sims import scenes
 from sims.hyq import constants as hyq
 
@@ -101,8 +101,15 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
     goal_x = course.goal_x
 
     def tick(carry: Carry, trial: Trial):
-        plan = jax.vmap(lambda c, sp, ph: make_plan(cfg, geom, static, m, terrain, c, sp, ph))(
-            carry, trial.speed, trial.start_phase)
+        # a batch of worlds (`jaxsmpc.physics.world`): each trial's terrain, goal and simulated model
+        # (its model fields under the vmap); without one, every trial walks the config's course
+        w = trial.world
+        if w is None:
+            plan = jax.vmap(lambda c, sp, ph: make_plan(cfg, geom, static, m, terrain, c, sp, ph))(
+                carry, trial.speed, trial.start_phase)
+        else:
+            plan = jax.vmap(lambda c, sp, ph, t, nz: make_plan(cfg, geom, static, m, t, c, sp, ph, noise=nz))(
+                carry, trial.speed, trial.start_phase, w.terrain, w.noise)
         out = mpc.solve_batch(cfg.mpc, trial.settings, plan.x0, plan.x_ref, plan.theta_ref, plan.contact,
                               plan.feet, carry.warm)
         # A QP that missed its iteration budget (MAX_ITER) applies the step of the latest converged
@@ -127,7 +134,11 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
             if cfg.trunk_controller:  # the QP runs only in leg steps where some trial uses it
                 tau, failed = jax.lax.cond(jnp.any(trial.wbc), lambda: stance_wbc(cfg, m, cc.data, cc.grf, ctl, trial.wbc),
                                            lambda: (tau, failed))  # fmt: skip
-            cc, touched = linalg.chunked_vmap(lambda x, t, k: physics_step(cfg, m, x, t, k), cc, tau, ctl)
+            if w is None:
+                cc, touched = linalg.chunked_vmap(lambda x, t, k: physics_step(cfg, m, x, t, k), cc, tau, ctl)
+            else:
+                cc, touched = linalg.chunked_vmap(lambda x, t, k, f: physics_step(cfg, world.model_of(m, f), x, t, k),
+                                                  cc, tau, ctl, w.fields)
             trace = None
             if diagnostics:
                 trace = dict(feet=jax.vmap(lambda dd: sim.observe(m, dd).feet)(cc.data),
@@ -138,9 +149,18 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
         (c, tc_fail, nonfoot_geoms), trace = jax.lax.scan(leg, start, None, length=cfg.leg_steps)
         # a trunk/shin touch at any substep of the tick, or at its end pose (the tick's start pose
         # was the previous tick's end, and a trial's first pose is checked by its first substep)
-        nonfoot_geoms = nonfoot_geoms | jax.vmap(lambda dd: sim.non_foot_contacts(m, sim.refresh(m, dd)))(c.data)
-        nonfoot = jnp.any(nonfoot_geoms, axis=1)
-        fin, oc = jax.vmap(lambda cc, nf: trial_outcome(cfg, terrain, goal_x, cc, nf))(c, nonfoot)
+        if w is None:
+            nonfoot_geoms = nonfoot_geoms | jax.vmap(lambda dd: sim.non_foot_contacts(m, sim.refresh(m, dd)))(c.data)
+            nonfoot = jnp.any(nonfoot_geoms, axis=1)
+            fin, oc = jax.vmap(lambda cc, nf: trial_outcome(cfg, terrain, goal_x, cc, nf))(c, nonfoot)
+        else:
+            def touch(dd, f):
+                mw = world.model_of(m, f)
+                return sim.non_foot_contacts(mw, sim.refresh(mw, dd))
+
+            nonfoot_geoms = nonfoot_geoms | jax.vmap(touch)(c.data, w.fields)
+            nonfoot = jnp.any(nonfoot_geoms, axis=1)
+            fin, oc = jax.vmap(lambda cc, nf, t, g: trial_outcome(cfg, t, g, cc, nf))(c, nonfoot, w.terrain, w.goal_x)
         c = c._replace(omega_pred=out.omega_pred, ref_pred=plan.x_ref[:, 0])
         newly = fin & ~carry.done
         c = c._replace(done=carry.done | fin, outcome=jnp.where(newly, oc, carry.outcome),

@@ -38,6 +38,7 @@ class Trial(NamedTuple):
     start_phase: jax.Array  # (B,)
     key: jax.Array  # (B, 2) PRNG keys
     wbc: jax.Array  # (B,) bool: stance torques from the trunk controller (eq 59), else Jacobian transpose
+    world: object = None  # a batched `jaxsmpc.physics.world.World` (per-trial course and robot), or None
 
 
 class Carry(NamedTuple):
@@ -233,8 +234,10 @@ class Plan(NamedTuple):
     plane: jax.Array
 
 
-def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry, speed, start_phase):
-    """State → gait → footholds → reference → MPC inputs, for one trial at an MPC tick."""
+def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry, speed, start_phase, noise=None):
+    """State → gait → footholds → reference → MPC inputs, for one trial at an MPC tick. ``noise``:
+    (4,) standard deviations of the measurement noise on Θ, ω, position, velocity (default: the
+    config's ``noise_*``)."""
     g, p = cfg.gait, cfg.mpc
     n, ts = p.horizon, p.ts
     height_normal = functools.partial(scenes.terrain_height_normal, terrain)
@@ -244,10 +247,11 @@ def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry,
     obs = sim.observe(m, carry.data)
     key, k1, k2, k3, k4 = jax.random.split(carry.key, 5)
     dt = obs.com_pos.dtype
-    theta = obs.theta + cfg.noise_theta * jax.random.normal(k1, (3,), dt)
-    omega = obs.omega + cfg.noise_omega * jax.random.normal(k2, (3,), dt)
-    pos = obs.com_pos + cfg.noise_pos * jax.random.normal(k3, (3,), dt)
-    vel = obs.com_vel + cfg.noise_vel * jax.random.normal(k4, (3,), dt)
+    sd = (cfg.noise_theta, cfg.noise_omega, cfg.noise_pos, cfg.noise_vel) if noise is None else noise
+    theta = obs.theta + sd[0] * jax.random.normal(k1, (3,), dt)
+    omega = obs.omega + sd[1] * jax.random.normal(k2, (3,), dt)
+    pos = obs.com_pos + sd[2] * jax.random.normal(k3, (3,), dt)
+    vel = obs.com_vel + sd[3] * jax.random.normal(k4, (3,), dt)
     yaw = theta[2]
     # footholds: velocity of the CoM as a point of the rigid trunk, without the swing legs' momentum
     # (measurement noise kept; why: docs/design.md#foothold_rigid_velocity)

@@ -221,3 +221,52 @@ def plot_omega_trace(traces: pd.DataFrame, df: pd.DataFrame, path: Path, t0: flo
         fig.tight_layout()
         save(fig, path)
     return True
+
+
+def binned_rates(df: pd.DataFrame, by: list[str], x: str, bins: int = 4) -> pd.DataFrame:
+    """Per group of ``by`` and per quantile bin of the drawn quantity ``x``: trials, goal rate and
+    mean ω violations with their 95 % intervals (Wilson; t); column ``x_mid``: the bin's centre."""
+    edges = np.unique(np.quantile(df[x].dropna(), np.linspace(0.0, 1.0, bins + 1)))
+    if len(edges) < 2:
+        return pd.DataFrame()
+    k = np.clip(np.searchsorted(edges, df[x].to_numpy(), side="right") - 1, 0, len(edges) - 2)
+    d = df.assign(_bin=k)
+    s = stats.summary(d, by=[*by, "_bin"], metrics=["goal", "n_viol_total"], proportions=("goal",))
+    mid = 0.5 * (edges[:-1] + edges[1:])
+    s[("x_mid", "")] = mid[s.index.get_level_values("_bin").to_numpy()]
+    return s.sort_index()
+
+
+def plot_binned(df: pd.DataFrame, by: list[str], xs: list[str], path: Path, bins: int = 4) -> bool:
+    """Goal rate and ω violations against each drawn quantity (quantile bins), one line per group:
+    where each controller stops coping."""
+    from jaxsmpc.evaluator.report import row_label
+    from jaxsmpc.evaluator.schema import label
+
+    xs = [x for x in xs if x in df and df[x].nunique() > 1]
+    if not xs:
+        return False
+    plt = _plt()
+    with plt.rc_context(FONT):
+        fig, axes = plt.subplots(2, len(xs), figsize=(min(PAGE_IN, 2.4 * len(xs)), 4.4), squeeze=False)
+        for j, x in enumerate(xs):
+            s = binned_rates(df, by, x, bins)
+            if s.empty:
+                continue
+            for gk, g in (s.groupby(level=list(range(len(by))), sort=False) if by else [("all", s)]):
+                mid = g[("x_mid", "")].to_numpy()
+                for i, m in enumerate(("goal", "n_viol_total")):
+                    mean, lo, hi = (g[(m, k)].to_numpy(float) for k in ("mean", "ci_lo", "ci_hi"))
+                    axes[i, j].errorbar(mid, mean, yerr=np.vstack([np.nan_to_num(mean - lo), np.nan_to_num(hi - mean)]),
+                                        marker="o", ms=3, capsize=2, lw=1, label=row_label(gk))  # fmt: skip
+            for i, m in enumerate(("goal", "n_viol_total")):
+                axes[i, j].set_ylabel(metric_label(m))
+                axes[i, j].set_xlabel(label(x))
+                axes[i, j].grid(alpha=0.3)
+            axes[0, j].set_ylim(-0.05, 1.05)
+        axes[0, 0].legend()
+        fig.suptitle(f"per quantile bin of each drawn quantity ({bins} bins): rate / mean with its 95 % "
+                     "confidence interval", fontsize=8)  # fmt: skip
+        fig.tight_layout()
+        save(fig, path)
+    return True

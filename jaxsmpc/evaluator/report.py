@@ -245,6 +245,22 @@ def pivots(df: pd.DataFrame, keys: list[str], metrics: list[str]) -> dict[str, p
 # --------------------------------------------------------------------------------------------
 
 
+# drawn quantities a report bins its trials by (when they vary within a group)
+DRAWN = ("course_top_max", "course_yaw_absmax", "course_tilt_absmax", "course_spacing_min", "payload_mass",
+         "foot_friction", "torque_limit", "noise_theta", "noise_omega", "noise_pos", "noise_vel")
+
+
+def drawn_columns(df: pd.DataFrame, by: list[str]) -> list[str]:
+    """The drawn quantities (`DRAWN`) that differ between the trials of a group."""
+    out = []
+    for c in DRAWN:
+        if c in df and c not in by and pd.api.types.is_numeric_dtype(df[c]):
+            spread = df.groupby(by, sort=False)[c].nunique() if by else pd.Series([df[c].nunique()])
+            if (spread > 1).any():
+                out.append(c)
+    return out
+
+
 def missing_trials(df: pd.DataFrame, cfg: dict) -> list[tuple[str, int]]:
     """(setting, trials missing) for each setting of the study's config.json with fewer rows than
     its ``trials``; empty for a complete study (or without a config)."""
@@ -342,6 +358,14 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
     plots.plot_bars(df, by, ["n_viol_wx_max", "n_viol_wx_min", "n_viol_wy_max", "n_viol_wy_min", "cost_mean"],
               rep / "violations_cost.png")
     plots.plot_omega_trace(results.load_traces(out), df, rep / "omega_trace.png", trace_start, trace_span)
+    drawn = drawn_columns(df, by)
+    if drawn and "goal" in df and plots.plot_binned(df, by, drawn, rep / "binned_drawn.png"):
+        parts = [plots.binned_rates(df, by, x).assign(drawn=x) for x in drawn]
+        results.write_csv(rep / "binned_drawn.csv", pd.concat([p for p in parts if not p.empty]))
+        md += ["## Goal rate and ω violations against the drawn quantities", "",
+               "Trials binned by quartiles of each drawn value (course and robot): "
+               "binned_drawn.csv, ![binned](binned_drawn.png)", ""]
+        print(f"\nbinned rates against {', '.join(drawn)} -> {rep}/binned_drawn.png", file=stream)
     results.write_text(rep / "tables.md", "\n".join(md) + "\n")
     results.write_text(rep / "tables.tex", "\n\n".join(tex) + "\n")
     print(f"\nreport written to {rep}/", file=stream)

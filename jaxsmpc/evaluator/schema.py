@@ -54,6 +54,7 @@ class Setting:
     hi_open: bool = False
     size: int = 0
     special: tuple[str, ...] = ()
+    drawable: bool = False  # a value may be a range {uniform = [lo, hi]}, drawn per trial
 
     def rule(self, horizon: int | None = None) -> str:
         """The allowed values, as an error message and the docs say them."""
@@ -63,7 +64,7 @@ class Setting:
             return "one of " + ", ".join(self.choices)
         what = {"number": "a number", "integer": "an integer", "vector": f"a list of {self.size} numbers, each"}[self.kind]
         _, rng = self._range(horizon)
-        extra = "".join(f" or {s!r}" for s in self.special)
+        extra = "".join(f" or {s!r}" for s in self.special) + (" or {uniform = [lo, hi]}" if self.drawable else "")
         return what + rng + (f" {self.unit}" if self.unit else "") + extra
 
     def _range(self, horizon: int | None) -> tuple[float | None, str]:
@@ -85,7 +86,24 @@ class Setting:
         if self.kind == "vector":
             if not isinstance(v, (list, tuple)) or len(v) != self.size:
                 raise StudyError(f"{where}: expected a list of {self.size} numbers, got {v!r}")
-            return tuple(self._scalar(f"{where}[{i}]", x, horizon) for i, x in enumerate(v))
+            return tuple(self._one(f"{where}[{i}]", x, horizon) for i, x in enumerate(v))
+        return self._one(where, v, horizon)
+
+    def _one(self, where: str, v: Any, horizon: int | None):
+        """A number, or with ``drawable`` a range {uniform = [lo, hi]} kept as "uniform(lo, hi)"."""
+        if self.drawable and (isinstance(v, Mapping) or (isinstance(v, str) and v.startswith("uniform("))):
+            if isinstance(v, str):
+                try:
+                    v = {"uniform": [float(x) for x in v[len("uniform("):-1].split(",")]}
+                except ValueError:
+                    raise StudyError(f"{where}: {v!r} is not a range uniform(lo, hi)") from None
+            r = v.get("uniform") if set(v) == {"uniform"} else None
+            if not isinstance(r, (list, tuple)) or len(r) != 2:
+                raise StudyError(f"{where}: a range is {{uniform = [lo, hi]}}, got {v!r}")
+            lo, hi = (self._scalar(f"{where}.uniform[{i}]", x, horizon) for i, x in enumerate(r))
+            if lo > hi:
+                raise StudyError(f"{where}.uniform: lo {lo:g} above hi {hi:g}")
+            return f"uniform({lo!r}, {hi!r})" if lo < hi else lo
         return self._scalar(where, v, horizon)
 
     def _scalar(self, where: str, v: Any, horizon: int | None):
@@ -156,6 +174,22 @@ TRIAL_SETTINGS: dict[str, Setting] = {s.name: s for s in (
     Setting("course", "course", "pallets", "the course: a built-in one, a course file or an inline table "
             "(format below; static: trials are batched per course, a course with ranges draws one per trial)",
             choices=tuple(scenes.COURSES)),
+    Setting("payload_mass", "number", 0.0, "a point mass fixed to the trunk (world model only; the MPC's stays "
+            "nominal)", "kg", lo=0.0, hi=50.0, drawable=True),
+    Setting("payload_com", "vector", (0.0, 0.0, 0.0), "where the payload sits: offset from the trunk's CoM, "
+            "trunk frame", "m", lo=-0.5, hi=0.5, size=3, drawable=True),
+    Setting("foot_friction", "number", "course", "foot-terrain sliding friction (set on the feet and the "
+            "terrain); 'course': the course's", lo=0.05, hi=5.0, special=("course",), drawable=True),
+    Setting("torque_limit", "number", 150.0, "the simulated motors' torque limit (the controller keeps its own "
+            "150)", "N·m", lo=10.0, hi=500.0, drawable=True),
+    Setting("noise_theta", "number", 0.0, "std of the noise on the measured Θ (thesis §3.2; replaces [loop]'s)",
+            "rad", lo=0.0, hi=1.0, drawable=True),
+    Setting("noise_omega", "number", 0.0, "std of the noise on the measured ω", "rad/s", lo=0.0, hi=1.0,
+            drawable=True),
+    Setting("noise_pos", "number", 0.0, "std of the noise on the measured CoM position", "m", lo=0.0, hi=1.0,
+            drawable=True),
+    Setting("noise_vel", "number", 0.0, "std of the noise on the measured CoM velocity", "m/s", lo=0.0, hi=1.0,
+            drawable=True),
     Setting("stance_mapping", "choice", "jt", "stance torques: jt (Jacobian transpose of the MPC's GRFs, §3.4.8) "
             "or wbc (the trunk controller's whole-body QP, eq 59, §3.4.9)", choices=STANCE_MAPPINGS),
 )}  # fmt: skip
@@ -227,6 +261,8 @@ def setting_columns(s: Mapping[str, Any]) -> dict[str, Any]:
                 cols[f"{k}_{ax}"] = x
         elif k == "course":
             cols[k] = course_name(v)
+        elif k == "foot_friction":  # a number in every row: NaN where the course's friction holds
+            cols[k] = float("nan") if v == "course" else float(v)
         else:
             cols[k] = v
     for ax, x in zip("xyz", s["sigma_w"]):
@@ -294,9 +330,13 @@ def settings_from_columns(columns: Mapping[str, Any], *, horizon: int = 12) -> m
     )  # fmt: skip
 
 
-def trial_inputs(config: LoopConfig, columns: Mapping[str, Any]):
+def trial_inputs(config: LoopConfig, columns: Mapping[str, Any], world: bool | None = None):
     """Check the named per-trial columns against `TRIAL_SETTINGS` and build the loop's inputs:
-    (``config`` with the trunk controller compiled in if a trial asks for it, Trial, reset keys)."""
+    (``config`` with the trunk controller compiled in if a trial asks for it, Trial, reset keys).
+    Trials on a course with ranges, or with a world setting off its default, carry per-trial
+    worlds (`jaxsmpc.evaluator.draws.world_of_columns`; ``world`` True/False decides instead)."""
+    from jaxsmpc.evaluator.draws import WORLD_SETTINGS, world_of_columns
+
     if "preset" not in columns:
         raise ValueError("settings: the 'preset' column is required (it sets the batch size)")
     unknown = set(columns) - set(TRIAL_SETTINGS)
@@ -312,26 +352,27 @@ def trial_inputs(config: LoopConfig, columns: Mapping[str, Any]):
         return a.astype(dtype) if dtype is not None else a
 
     course = col("course", None)
-    keys = {course_key("course", str(c)) for c in course}
+    keys = {course_key("course", c) for c in set(map(str, course))}
     if len(keys) != 1 or scenes.load_spec(loop_course(keys.pop())) != scenes.load_spec(config.course):
         raise ValueError(f"course: every trial of a batch must use the config's course "
                          f"{scenes.load_spec(config.course).name!r}, got {sorted(set(map(course_name, map(str, course))))}")
     speed, phase, seed = col("speed"), col("start_phase"), col("seed", None)
     wbc = np.asarray([str(x) == "wbc" for x in col("stance_mapping", None)], bool)
     config = with_trunk_controller(config, wbc)
-    mpc_cols = {k: v for k, v in columns.items() if k not in ("speed", "start_phase", "seed", "course", "stance_mapping")}
+    skip = ("speed", "start_phase", "seed", "course", "stance_mapping", *WORLD_SETTINGS)
+    mpc_cols = {k: v for k, v in columns.items() if k not in skip}
     ctrl = settings_from_columns(mpc_cols, horizon=config.mpc.horizon)
-    trial, keys = make_trial(ctrl, speed, phase, seed, wbc)
+    trial, keys = make_trial(ctrl, speed, phase, seed, wbc, world_of_columns(config, columns, world))
     return config, trial, keys
 
 
 def run_trials(config: LoopConfig, columns: Mapping[str, Any], *, diagnostics: bool = False, start_xy=None,
-               mesh=None):
+               mesh=None, world: bool | None = None):
     """Run a batch of closed-loop trials on ``config.course``, one entry of each column per trial.
 
     columns: named as in `TRIAL_SETTINGS` (leading batch axis B; missing ones take their defaults;
     'preset' is required). Returns a `TickLog` (B, T), or ``(TickLog, Diagnostics)`` with
     ``diagnostics``; ``start_xy`` and ``mesh`` as `jaxsmpc.control.batch.run_batch`."""
-    config, trial, keys = trial_inputs(config, columns)
+    config, trial, keys = trial_inputs(config, columns, world)
     return run_batch(config, trial, keys, start_xy=start_xy, diagnostics=diagnostics, mesh=mesh)
 

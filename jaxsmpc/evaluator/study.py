@@ -265,7 +265,9 @@ def plan_chunks(study: Study, batch_size: int | None = None) -> list[Chunk]:
 
 def settings_batch(study: Study, chunk: Chunk, pad_to: int) -> dict[str, np.ndarray]:
     """Settings arrays of a chunk (leading axis = pad_to); padding repeats the chunk's last trial."""
-    rows = [trial_settings(study, i, t) for i, t in chunk.trials]
+    from jaxsmpc.evaluator.draws import resolve
+
+    rows = [resolve(trial_settings(study, i, t)) for i, t in chunk.trials]
     return columns_of(rows + [rows[-1]] * (pad_to - len(rows)))
 
 
@@ -275,7 +277,9 @@ def columns_of(rows: list[Mapping[str, Any]]) -> dict[str, np.ndarray]:
     for k in TRIAL_SETTINGS:
         vals = [r[k] for r in rows]
         v0 = vals[0]
-        if isinstance(v0, str):
+        if any(isinstance(v, str) for v in vals) and not all(isinstance(v, str) for v in vals):
+            out[k] = np.array(vals, dtype=object)  # a number or a word ('course' for foot_friction)
+        elif isinstance(v0, str):
             out[k] = np.array(vals)
         elif isinstance(v0, bool):
             out[k] = np.array(vals, bool)

@@ -37,9 +37,11 @@ import jax
 import numpy as np
 import pandas as pd
 
+from sims import scenes
+
 from jaxsmpc import provenance
 from jaxsmpc.control.logs import Outcome, TickLog
-from jaxsmpc.evaluator import metrics, results, schema
+from jaxsmpc.evaluator import draws, metrics, results, schema
 from jaxsmpc.evaluator.schema import StudyError
 from jaxsmpc.evaluator.study import (Chunk, Study, count_option, loop_config, plan_chunks, settings_batch,
                                      trial_settings)
@@ -49,9 +51,20 @@ TRACE_FIELDS = ("omega", "omega_pred", "omega_ref", "theta", "theta_ref", "ldot"
 TS = 0.04  # MPC sampling time, s (thesis: 25 Hz), unless the study's [loop.mpc] sets ts
 
 
-def default_runner(loop: Mapping[str, Any], progress_every: int = 0) -> Runner:
+def study_worlds(study: Study) -> dict[str, bool]:
+    """Per course of the study: whether its trials run with per-trial worlds (`draws.uses_world`),
+    decided for the whole study so that all its batches of a course compile one program."""
+    from jaxsmpc.evaluator import draws
+
+    keys = dict.fromkeys(s["course"] for s in study.settings)
+    return {k: draws.uses_world(scenes.load_spec(schema.loop_course(k)), [s for s in study.settings if s["course"] == k])
+            for k in keys}  # fmt: skip
+
+
+def default_runner(loop: Mapping[str, Any], progress_every: int = 0, world: Mapping[str, bool] | None = None) -> Runner:
     """`jaxsmpc.evaluator.run_trials` with a `LoopConfig` from the study's [loop] table
-    (``progress_every`` > 0: a progress line on stderr every that many ticks of a batch).
+    (``progress_every`` > 0: a progress line on stderr every that many ticks of a batch; ``world``:
+    per course, whether its trials carry per-trial worlds, `study_worlds`; default: per batch).
 
     One config per course (the course is static in the closed loop). When the settings arrive
     sharded over several devices (see `run_study`), the loop's inputs are placed with the same
@@ -67,7 +80,7 @@ def default_runner(loop: Mapping[str, Any], progress_every: int = 0) -> Runner:
         cfg = configs[course]
         sharding = getattr(settings.get("p"), "sharding", None)
         mesh = sharding.mesh if sharding is not None and len(sharding.device_set) > 1 else None
-        return schema.run_trials(cfg, settings, mesh=mesh)
+        return schema.run_trials(cfg, settings, mesh=mesh, world=(world or {}).get(course))
 
     return run
 
@@ -142,7 +155,9 @@ def run_chunk(study: Study, chunk: Chunk, runner: Runner, pad_to: int, devices: 
     rows = []
     for b, (sid, t) in enumerate(chunk.trials):
         r: dict[str, Any] = {"study": study.name, "setting_id": sid, "trial": t, "chunk": chunk.index}
-        r.update(schema.setting_columns(trial_settings(study, sid, t)))
+        _, resolved, course_cols = draws.draws(trial_settings(study, sid, t))
+        r.update(schema.setting_columns(resolved))
+        r.update(course_cols)
         for k in metrics.metric_columns():
             r[k] = np.asarray(m[k])[b].item()
         r["outcome_name"] = Outcome(r["outcome"]).name if r["outcome"] in set(Outcome) else "UNKNOWN"
@@ -242,7 +257,7 @@ def run_study(
     present = [c.name for c in mine if c.name in done]
     if present and not resume:
         raise StudyError(f"{out}: {len(present)} chunk(s) of this study are already there; pass --resume to continue")
-    runner = runner or default_runner(study.loop)
+    runner = runner or default_runner(study.loop, world=study_worlds(study))
 
     prov = provenance.provenance()
     history.append(prov)

@@ -29,6 +29,7 @@ defaults: docs/design.md#simconfig-contact-impedance-and-physics-step.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -195,6 +196,7 @@ def reset(
     joint_jitter: float = 0.0,
     xy=(0.0, 0.0),
     yaw=0.0,
+    per_trial_terrain=None,
 ) -> mjx.Data:
     """Batched reset to the standing pose, one trial per key.
 
@@ -203,30 +205,36 @@ def reset(
     identical). The trunk is placed level at ``xy`` with heading ``yaw`` and lifted so the lowest
     foot touches ``terrain`` (None: flat ground). Velocities are zero; poses, CoM and bias forces
     are computed, so accessors and controllers work at once; contact flags read False until the
-    first `step` runs collision. Returns Data with a leading (B,) axis.
+    first `step` runs collision. Returns Data with a leading (B,) axis. ``per_trial_terrain``: a
+    `sims.scenes.Terrain` with a leading (B,) axis, trial i standing on its own terrain (instead of
+    ``terrain``).
     """
     if not 0.0 <= float(joint_jitter) <= 0.2:
         raise ValueError(f"joint_jitter = {joint_jitter!r}: allowed [0, 0.2] rad")
     keys = jnp.asarray(keys)
     if keys.ndim == 1 and not jax.dtypes.issubdtype(keys.dtype, jax.dtypes.prng_key):
         raise ValueError(f"keys: expected a batch of PRNG keys (B, 2), got shape {keys.shape}")
+    if per_trial_terrain is not None:
+        return _reset_batch(m, keys, per_trial_terrain, jnp.asarray(joint_jitter), jnp.asarray(xy), jnp.asarray(yaw), True)
     return _reset_batch(m, keys, terrain, jnp.asarray(joint_jitter), jnp.asarray(xy), jnp.asarray(yaw))
 
 
-@jax.jit
-def _reset_batch(m, keys, terrain, joint_jitter, xy, yaw):
+@functools.partial(jax.jit, static_argnums=6)
+def _reset_batch(m, keys, terrain, joint_jitter, xy, yaw, batched=False):
     # jitted so its outputs are committed arrays like those of a jitted step (a jitted consumer
     # would otherwise compile once for the reset's output and again for the step's)
     d0 = _with_time_dtype(mjx.make_data(m))
     dtype = d0.qpos.dtype
 
-    def one(key):
+    def one(key, t):
         noise = jax.random.uniform(key, (C.NUM_JOINTS,), dtype, -1.0, 1.0) * joint_jitter
         q = jnp.asarray(C.STAND_JOINT_POSE, dtype) + noise
-        qpos = standing_qpos(m, terrain, q, xy, yaw)
+        qpos = standing_qpos(m, t, q, xy, yaw)
         return _rest_fields(m, d0.replace(qpos=qpos))
 
-    return jax.vmap(one)(keys)
+    if batched:
+        return jax.vmap(one)(keys, terrain)
+    return jax.vmap(lambda key: one(key, terrain))(keys)
 
 
 def _rest_fields(m: mjx.Model, d: mjx.Data) -> mjx.Data:
