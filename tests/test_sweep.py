@@ -134,7 +134,7 @@ def quiet(_):
         ("[fixed]\ntruncation=13", "fixed.truncation: 13 out of range"),
         ("[fixed]\ntightening='student'", "fixed.tightening: 'student' is not one of gaussian, chebyshev"),
         ("[fixed]\ninfeasible='retry'", "is not one of truncate, soften, fallback"),
-        ("[fixed]\ncourse='stairs'", "fixed.course: 'stairs' is not one of flat, pallets"),
+        ("[fixed]\ncourse='stairs'", "fixed.course: course 'stairs': unknown; allowed: flat, pallets or a course file"),
         ("[fixed]\nstart_phase=1.0", "fixed.start_phase: 1.0 out of range"),
         ("[fixed]\nomega_max=[0.5, -0.4]", "fixed.omega_max[1]: -0.4 out of range"),
         ("[study]\ntrials=0", "study.trials: 0 out of range"),
