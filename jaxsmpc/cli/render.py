@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from jaxsmpc.mpc import PRESETS
-from sims.scenes import COURSES
+from sims.scenes import COURSES, CourseError, load_spec
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--course", default="pallets", choices=list(COURSES), help="scene (default pallets)")
+    parser.add_argument("--course", default="pallets",
+                        help=f"a built-in course ({', '.join(COURSES)}) or a course file *.toml (default pallets)")
     parser.add_argument("--preset", default="MPC", choices=list(PRESETS), help="controller preset")
     parser.add_argument("--start-phase", type=float, default=0.0, help="gait phase at the start, [0, 1)")
     parser.add_argument("--seed", type=int, default=0, help="trial seed")
@@ -37,6 +38,9 @@ def main(args) -> int:
     from jaxsmpc import control
     from jaxsmpc.control.logs import Outcome
     from jaxsmpc.evaluator import run_trials
+    from jaxsmpc.evaluator.draws import course_of
+    from jaxsmpc.evaluator.schema import course_key
+    from jaxsmpc.physics import sim
     from jaxsmpc.physics.render import render_frames, render_model, write_video
 
     if not 0.0 <= args.start_phase < 1.0:
@@ -45,6 +49,11 @@ def main(args) -> int:
         raise SystemExit("--width/--height: must be within 16..1280 x 16..720 (the scene's offscreen buffer)")
     if not 1.0 <= args.fps <= 25.0:
         raise SystemExit(f"--fps = {args.fps}: must be in [1, 25] (frames are recorded at 25 Hz)")
+    if not args.study:
+        try:
+            load_spec(args.course)
+        except CourseError as e:
+            raise SystemExit(f"--course: {e}") from None
     os.environ.setdefault("MUJOCO_GL", "egl")
     if args.study:
         cfg, cols = study_trial(args.study, args.setting, args.trial, args.duration)
@@ -58,14 +67,16 @@ def main(args) -> int:
     jax.block_until_ready(log)
     n = int(np.asarray(log.valid)[0].sum())
     qpos = np.asarray(diag.qpos)[0, :n]
+    # the model of the trial's own course (drawn from its seed where the course has ranges)
+    course, _ = course_of({"course": course_key("course", str(cols["course"][0])), "seed": int(cols["seed"][0])})
     mj_model = None
     if not args.capsules:
         try:
-            mj_model = render_model(cfg.course)
+            mj_model = render_model(course)
         except FileNotFoundError as e:
             print(f"{e}; drawing the simulation model's capsules instead", file=sys.stderr)
     if mj_model is None:
-        mj_model = control.program(control.with_trunk_controller(cfg, [False]), True).mj_model
+        mj_model = sim.load(course, cfg.sim)[0]
     every = max(1, int(round(25.0 / args.fps)))
     frames = render_frames(mj_model, qpos, args.width, args.height, every=every)
     pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)

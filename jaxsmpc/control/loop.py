@@ -35,7 +35,7 @@ from jaxsmpc.control.config import LoopConfig
 from jaxsmpc.control.logs import Outcome, TickLog
 from jaxsmpc.control.tick import (Carry, Trial, leg_control, make_plan, physics_step, standing_static, stance_wbc,
                                   trial_outcome)
-from jaxsmpc.physics import sim
+from jaxsmpc.physics import sim, world
 from sims import scenes
 from sims.hyq import constants as hyq
 
@@ -93,15 +93,23 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
     ``record_mpc`` (benchmarks), ``(log, MPCRecord)`` (not combinable with ``diagnostics``)."""
     if diagnostics and record_mpc:
         raise ValueError("program: diagnostics and record_mpc are exclusive")
-    mj_model, m = sim.load(cfg.course, cfg.sim)
-    terrain = scenes.terrain(cfg.course)
+    course = scenes.load_spec(cfg.course).nominal()  # with ranges: the model's boxes at their midpoints
+    mj_model, m = sim.load(course, cfg.sim)
+    terrain = scenes.terrain(course)
     geom = lg.LegGeometry()
     static = standing_static(geom, mj_model)
-    goal_x = scenes.course(cfg.course).goal_x
+    goal_x = course.goal_x
 
     def tick(carry: Carry, trial: Trial):
-        plan = jax.vmap(lambda c, sp, ph: make_plan(cfg, geom, static, m, terrain, c, sp, ph))(
-            carry, trial.speed, trial.start_phase)
+        # a batch of worlds (`jaxsmpc.physics.world`): each trial's terrain, goal and simulated model
+        # (its model fields under the vmap); without one, every trial walks the config's course
+        w = trial.world
+        if w is None:
+            plan = jax.vmap(lambda c, sp, ph: make_plan(cfg, geom, static, m, terrain, c, sp, ph))(
+                carry, trial.speed, trial.start_phase)
+        else:
+            plan = jax.vmap(lambda c, sp, ph, t, nz: make_plan(cfg, geom, static, m, t, c, sp, ph, noise=nz))(
+                carry, trial.speed, trial.start_phase, w.terrain, w.noise)
         out = mpc.solve_batch(cfg.mpc, trial.settings, plan.x0, plan.x_ref, plan.theta_ref, plan.contact,
                               plan.feet, carry.warm)
         # A QP that missed its iteration budget (MAX_ITER) applies the step of the latest converged
@@ -129,7 +137,11 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
                     jnp.any(trial.wbc), lambda: stance_wbc(cfg, m, cc.data, cc.grf, ctl, trial.wbc, warm),
                     lambda: (tau, failed, warm))  # fmt: skip
                 cc = cc._replace(trunk_u=warm[0], trunk_y=warm[1])
-            cc, touched = linalg.chunked_vmap(lambda x, t, k: physics_step(cfg, m, x, t, k), cc, tau, ctl)
+            if w is None:
+                cc, touched = linalg.chunked_vmap(lambda x, t, k: physics_step(cfg, m, x, t, k), cc, tau, ctl)
+            else:
+                cc, touched = linalg.chunked_vmap(lambda x, t, k, f: physics_step(cfg, world.model_of(m, f), x, t, k),
+                                                  cc, tau, ctl, w.fields)
             trace = None
             if diagnostics:
                 trace = dict(feet=jax.vmap(lambda dd: sim.observe(m, dd).feet)(cc.data),
@@ -140,8 +152,16 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
         (c, tc_fail, nonfoot_geoms), trace = jax.lax.scan(leg, start, None, length=cfg.leg_steps)
         # a trunk/shin touch at any substep of the tick, or at its end pose (the tick's start pose
         # was the previous tick's end, and a trial's first pose is checked by its first substep)
-        nonfoot_geoms = nonfoot_geoms | jax.vmap(lambda dd: sim.non_foot_contacts(m, sim.refresh(m, dd)))(c.data)
-        fin, oc = jax.vmap(lambda cc, nf: trial_outcome(cfg, terrain, goal_x, cc, nf))(c, nonfoot_geoms)
+        if w is None:
+            nonfoot_geoms = nonfoot_geoms | jax.vmap(lambda dd: sim.non_foot_contacts(m, sim.refresh(m, dd)))(c.data)
+            fin, oc = jax.vmap(lambda cc, nf: trial_outcome(cfg, terrain, goal_x, cc, nf))(c, nonfoot_geoms)
+        else:
+            def touch(dd, f):
+                mw = world.model_of(m, f)
+                return sim.non_foot_contacts(mw, sim.refresh(mw, dd))
+
+            nonfoot_geoms = nonfoot_geoms | jax.vmap(touch)(c.data, w.fields)
+            fin, oc = jax.vmap(lambda cc, nf, t, g: trial_outcome(cfg, t, g, cc, nf))(c, nonfoot_geoms, w.terrain, w.goal_x)
         c = c._replace(omega_pred=out.omega_pred, ref_pred=plan.x_ref[:, 0])
         newly = fin & ~carry.done
         c = c._replace(done=carry.done | fin, outcome=jnp.where(newly, oc, carry.outcome),

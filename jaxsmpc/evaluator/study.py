@@ -23,7 +23,8 @@ import numpy as np
 
 from jaxsmpc.control import LOOP_PRESETS, LoopConfig, loop_preset
 from jaxsmpc.evaluator import results
-from jaxsmpc.evaluator.schema import SEED_MAX, TRIAL_SETTINGS, StudyError, defaults, validate_setting
+from jaxsmpc.evaluator.schema import (SEED_MAX, TRIAL_SETTINGS, StudyError, course_name, defaults, loop_course,
+                                      validate_setting)
 
 STUDY_KEYS = {
     "name": "study name, also the default output folder results/<name>/ (letters, digits, _ . -)",
@@ -38,6 +39,7 @@ SECTIONS = {
     "fixed": "trial settings held fixed for the whole study",
     "grid": "trial settings swept as a cartesian product: key = [values]",
     "cases": "array of tables [[cases]], each a set of trial settings; combined with the grid",
+    "course": "an inline course table (the study's course, as fixed.course; format in sweeps/README.md)",
 }
 _NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")  # a folder name: no path, not "." or ".."
 
@@ -127,6 +129,10 @@ def parse_study(doc: Mapping[str, Any], *, default_name: str = "study", source: 
     fixed = doc.get("fixed", {})
     if not isinstance(fixed, dict):
         raise StudyError("[fixed] must be a table of settings")
+    if "course" in doc:  # [course]: the study's course inline, as fixed.course
+        if "course" in fixed or "course" in doc.get("grid", {}):
+            raise StudyError("[course]: the course is also set in [fixed] or [grid]; set it in one place")
+        fixed = {**fixed, "course": doc["course"]}
     for k, v in fixed.items():
         base[k] = validate_setting(k, v, f"fixed.{k}", horizon)
 
@@ -171,8 +177,22 @@ def parse_study(doc: Mapping[str, Any], *, default_name: str = "study", source: 
         if s["seed"] + trials - 1 > SEED_MAX:
             raise StudyError(f"seed: {s['seed']} + {trials - 1} (the last trial's offset) exceeds {SEED_MAX}; "
                              f"use a seed <= {SEED_MAX - trials + 1}")
+    check_draws(settings, trials)
     swept = tuple(k for k in TRIAL_SETTINGS if len({json.dumps(_jsonable(s[k])) for s in settings}) > 1)
     return Study(name, description, trials, batch_size, store_traces, dict(loop), tuple(settings), swept, source)
+
+
+def check_draws(settings, trials: int) -> None:
+    """Draw every trial's world once (cheap, on the host), so a range that gives an invalid course
+    (a tilted box lifting off the ground) is an error before any compute."""
+    from jaxsmpc.evaluator.draws import draws
+
+    for s in settings:
+        for t in range(trials):
+            try:
+                draws(trial_of(s, t, trials))
+            except ValueError as e:
+                raise StudyError(f"course {course_name(s['course'])!r}, trial {t} (seed {s['seed'] + t}): {e}") from None
 
 
 def load_study(path: str | Path) -> Study:
@@ -245,7 +265,9 @@ def plan_chunks(study: Study, batch_size: int | None = None) -> list[Chunk]:
 
 def settings_batch(study: Study, chunk: Chunk, pad_to: int) -> dict[str, np.ndarray]:
     """Settings arrays of a chunk (leading axis = pad_to); padding repeats the chunk's last trial."""
-    rows = [trial_settings(study, i, t) for i, t in chunk.trials]
+    from jaxsmpc.evaluator.draws import resolve
+
+    rows = [resolve(trial_settings(study, i, t)) for i, t in chunk.trials]
     return columns_of(rows + [rows[-1]] * (pad_to - len(rows)))
 
 
@@ -255,7 +277,9 @@ def columns_of(rows: list[Mapping[str, Any]]) -> dict[str, np.ndarray]:
     for k in TRIAL_SETTINGS:
         vals = [r[k] for r in rows]
         v0 = vals[0]
-        if isinstance(v0, str):
+        if any(isinstance(v, str) for v in vals) and not all(isinstance(v, str) for v in vals):
+            out[k] = np.array(vals, dtype=object)  # a number or a word ('course' for foot_friction)
+        elif isinstance(v0, str):
             out[k] = np.array(vals)
         elif isinstance(v0, bool):
             out[k] = np.array(vals, bool)
@@ -319,9 +343,9 @@ def loop_config(loop: Mapping[str, Any], course: str) -> Any:
     loop = dict(loop)
     name = loop.pop("preset", None)
     if name is None:
-        base = LoopConfig(course=course)
+        base = LoopConfig(course=loop_course(course))
     elif not isinstance(name, str) or name not in LOOP_PRESETS:
         raise StudyError(f"loop.preset = {name!r}: allowed {', '.join(repr(k) for k in LOOP_PRESETS)}")
     else:
-        base = loop_preset(name, course=course)
+        base = loop_preset(name, course=loop_course(course))
     return _with_overrides(base, "loop", loop)

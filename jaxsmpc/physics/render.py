@@ -31,12 +31,13 @@ def render_model(course: str):
 
     from jaxsmpc.physics import sim
 
-    if course not in sim.SCENES:
-        raise ValueError(f"course {course!r}: unknown; allowed: {', '.join(sim.SCENES)}")
+    from sims import scenes
+
+    c = scenes.course(course)  # a built-in name, a course file or a Course (raises on a bad one)
     for name in visual.MESHES:
         if not visual.mesh_path(name).is_file():
             raise FileNotFoundError(f"HyQ visual mesh {visual.mesh_path(name)} is missing (reinstall jaxsmpc)")
-    spec = mujoco.MjSpec.from_file(str(C.model_path(course)))
+    spec = mujoco.MjSpec.from_string(scenes.scene_xml(c), include={"hyq.xml": C.model_path("hyq").read_bytes()})
     stand_ins = [g for g in spec.geoms if g.classname.name == "visual"]
     for name in visual.MESHES:
         mesh = spec.add_mesh(name=f"hyq_{name}", file=str(visual.mesh_path(name)))

@@ -30,6 +30,7 @@ defaults: docs/design.md#simconfig-contact-impedance-and-physics-step.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -39,6 +40,7 @@ import numpy as np
 from mujoco import mjx
 
 from sims.hyq import constants as C
+from sims import scenes
 from sims.scenes import COURSES, terrain_height_normal
 
 _SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
@@ -105,20 +107,28 @@ class SimConfig:
             bad("shin_collisions", "True or False")
 
 
-SCENES = tuple(COURSES)  # the courses of sims.scenes
+SCENES = tuple(COURSES)  # the built-in courses of sims.scenes
 
 
-def load(scene: str, config: SimConfig = SimConfig()) -> tuple[mujoco.MjModel, mjx.Model]:
-    """Load a scene ('flat', 'pallets', or 'hyq' for the robot alone) with the config's physics.
+def scene_model(course) -> mujoco.MjModel:
+    """The MuJoCo model of a course (a `sims.scenes.Course`, a built-in name, a course file, or
+    'hyq' for the robot alone), compiled from the MJCF that `sims.scenes.scene_xml` writes for it."""
+    if isinstance(course, str) and course == "hyq":
+        return mujoco.MjModel.from_xml_path(str(C.model_path("hyq")))
+    c = scenes.course(course)
+    return mujoco.MjModel.from_xml_string(scenes.scene_xml(c), {"hyq.xml": C.model_path("hyq").read_bytes()})
+
+
+def load(scene, config: SimConfig = SimConfig()) -> tuple[mujoco.MjModel, mjx.Model]:
+    """Load a scene (a course: built-in name, course file or `sims.scenes.Course`; or 'hyq' for
+    the robot alone) with the config's physics.
 
     Returns the MuJoCo C model (for rendering, ray casts, reference checks) and its MJX (JAX
     implementation) model on JAX's default device.
     """
-    if scene not in (*SCENES, "hyq"):
-        raise ValueError(f"scene {scene!r}: unknown; allowed: {', '.join(SCENES)} (or 'hyq')")
     if not isinstance(config, SimConfig):
         raise TypeError(f"config: expected SimConfig, got {type(config).__name__}")
-    mj_model = mujoco.MjModel.from_xml_path(str(C.model_path(scene)))
+    mj_model = scene_model(scene)
     opt = mj_model.opt
     opt.timestep = config.timestep
     opt.solver = _SOLVERS[config.solver]
@@ -198,6 +208,7 @@ def reset(
     joint_jitter: float = 0.0,
     xy=(0.0, 0.0),
     yaw=0.0,
+    per_trial_terrain=None,
 ) -> mjx.Data:
     """Batched reset to the standing pose, one trial per key.
 
@@ -206,30 +217,36 @@ def reset(
     identical). The trunk is placed level at ``xy`` with heading ``yaw`` and lifted so the lowest
     foot touches ``terrain`` (None: flat ground). Velocities are zero; poses, CoM and bias forces
     are computed, so accessors and controllers work at once; contact flags read False until the
-    first `step` runs collision. Returns Data with a leading (B,) axis.
+    first `step` runs collision. Returns Data with a leading (B,) axis. ``per_trial_terrain``: a
+    `sims.scenes.Terrain` with a leading (B,) axis, trial i standing on its own terrain (instead of
+    ``terrain``).
     """
     if not 0.0 <= float(joint_jitter) <= 0.2:
         raise ValueError(f"joint_jitter = {joint_jitter!r}: allowed [0, 0.2] rad")
     keys = jnp.asarray(keys)
     if keys.ndim == 1 and not jax.dtypes.issubdtype(keys.dtype, jax.dtypes.prng_key):
         raise ValueError(f"keys: expected a batch of PRNG keys (B, 2), got shape {keys.shape}")
+    if per_trial_terrain is not None:
+        return _reset_batch(m, keys, per_trial_terrain, jnp.asarray(joint_jitter), jnp.asarray(xy), jnp.asarray(yaw), True)
     return _reset_batch(m, keys, terrain, jnp.asarray(joint_jitter), jnp.asarray(xy), jnp.asarray(yaw))
 
 
-@jax.jit
-def _reset_batch(m, keys, terrain, joint_jitter, xy, yaw):
+@functools.partial(jax.jit, static_argnums=6)
+def _reset_batch(m, keys, terrain, joint_jitter, xy, yaw, batched=False):
     # jitted so its outputs are committed arrays like those of a jitted step (a jitted consumer
     # would otherwise compile once for the reset's output and again for the step's)
     d0 = _with_time_dtype(mjx.make_data(m))
     dtype = d0.qpos.dtype
 
-    def one(key):
+    def one(key, t):
         noise = jax.random.uniform(key, (C.NUM_JOINTS,), dtype, -1.0, 1.0) * joint_jitter
         q = jnp.asarray(C.STAND_JOINT_POSE, dtype) + noise
-        qpos = standing_qpos(m, terrain, q, xy, yaw)
+        qpos = standing_qpos(m, t, q, xy, yaw)
         return _rest_fields(m, d0.replace(qpos=qpos))
 
-    return jax.vmap(one)(keys)
+    if batched:
+        return jax.vmap(one)(keys, terrain)
+    return jax.vmap(lambda key: one(key, terrain))(keys)
 
 
 def _rest_fields(m: mjx.Model, d: mjx.Data) -> mjx.Data:
