@@ -3,7 +3,7 @@
 One call runs, each as its own process with a time limit (so one part that runs long or fails
 does not cost the others), the closed loop by batch size with its split (physics, MPC QP, plan,
 legs, trunk/shin check; `jaxsmpc bench closed-loop`), the same with the trunk controller's stance
-torques (eq 59) beside the Jacobian transpose, the QP solver alone against the plain dense ADMM
+torques (eq 59) beside the Jacobian transpose (both with the thesis configuration, `[loop] preset = "thesis"`), the QP solver alone against the plain dense ADMM
 baseline (`jaxsmpc bench qp`), and the wall time of whole studies with their compile time shown
 apart (`jaxsmpc sweep`). ``--profile gpu`` sizes it for one GPU and about nine minutes;
 ``--profile cpu`` for a 2-core CPU. The JSON (rewritten after every part, so a run cut short
@@ -27,7 +27,8 @@ PROFILES: dict[str, list[tuple[str, list[str], int]]] = {
         ("loop", ["bench", "closed-loop", "--course", "pallets", "--duration", "1.0", "--batch", "1024", "4096",
                   "16384", "--qp", "fast", "--json", "{json}"], 240),
         ("loop-wbc", ["bench", "closed-loop", "--course", "pallets", "--duration", "0.4", "--batch", "4096",
-                      "--no-split", "--qp", "fast", "--stance-mapping", "jt", "wbc", "--json", "{json}"], 90),
+                      "--no-split", "--qp", "fast", "--stance-mapping", "jt", "wbc", "--loop-preset", "thesis",
+                      "--json", "{json}"], 90),
         ("qp", ["bench", "qp", "--parts", "gpu", "profile", "--batches", "1", "1024", "4096", "16384",
                 "--json", "{json}"], 100),
         ("sweep-thesis", ["sweep", "sweeps/thesis.toml", "--out", "{tmp}/thesis"], 120),
@@ -36,7 +37,8 @@ PROFILES: dict[str, list[tuple[str, list[str], int]]] = {
         ("loop", ["bench", "closed-loop", "--course", "pallets", "--duration", "0.4", "--batch", "8", "32",
                   "--qp", "fast", "--json", "{json}"], 600),
         ("loop-wbc", ["bench", "closed-loop", "--course", "pallets", "--duration", "0.4", "--batch", "32",
-                      "--no-split", "--qp", "fast", "--stance-mapping", "jt", "wbc", "--json", "{json}"], 600),
+                      "--no-split", "--qp", "fast", "--stance-mapping", "jt", "wbc", "--loop-preset", "thesis",
+                      "--json", "{json}"], 600),
         ("qp", ["bench", "qp", "--parts", "cpu", "--json", "{json}"], 300),
     ],
 }
