@@ -4,8 +4,8 @@ One call runs, each as its own process with a time limit (so one part that runs 
 does not cost the others), the closed loop by batch size with its split (physics, MPC QP, plan,
 legs, trunk/shin check; `jaxsmpc bench closed-loop`), the same with the trunk controller's stance
 torques (eq 59) beside the Jacobian transpose (both with the thesis configuration, loop preset
-"thesis"), the QP solver alone against the plain dense ADMM baseline (`jaxsmpc bench qp`), and the wall time of whole studies with their compile time shown
-apart (`jaxsmpc sweep`). ``--profile gpu`` sizes it for one GPU and about nine minutes;
+"thesis"), the QP solver alone against the plain dense ADMM baseline (`jaxsmpc bench qp`), and
+the wall time of whole studies with their compile time shown apart (`jaxsmpc sweep`). ``--profile gpu`` sizes it for one GPU and about nine minutes;
 ``--profile cpu`` for a 2-core CPU. The JSON (rewritten after every part, so a run cut short
 keeps what finished) holds the provenance (`jaxsmpc.provenance`) and every part's own JSON.
 """
