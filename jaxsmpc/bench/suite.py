@@ -6,8 +6,9 @@ legs, trunk/shin check; `jaxsmpc bench closed-loop`), the same with the trunk co
 torques (eq 59) beside the Jacobian transpose (both with the thesis configuration, loop preset
 "thesis"), the QP solver alone against the plain dense ADMM baseline (`jaxsmpc bench qp`), and
 the wall time of whole studies with their compile time shown apart (`jaxsmpc sweep`).
-``--profile gpu`` sizes it for one GPU and about nine minutes; ``--profile cpu`` for a 2-core CPU. The JSON (rewritten after every part, so a run cut short
-keeps what finished) holds the provenance (`jaxsmpc.provenance`) and every part's own JSON.
+``--profile gpu`` sizes it for one GPU and about nine minutes; ``--profile cpu`` for a 2-core CPU.
+The JSON (rewritten after every part, so a run cut short keeps what finished) holds the
+provenance (`jaxsmpc.provenance`) and every part's own JSON.
 """
 
 from __future__ import annotations
