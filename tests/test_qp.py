@@ -13,7 +13,8 @@ from jaxsmpc.qp import BlockRows, Settings, Solution, Status, solve
 from jaxsmpc.qp import reference
 from jaxsmpc.qp.problems import hyq_like_batch, random_qp
 
-TIGHT = Settings(eps_abs=1e-9, eps_rel=1e-9, max_iter=20000)
+# The plain ADMM test (no gap check, no polishing), which the NumPy reference follows step by step.
+TIGHT = Settings(eps_abs=1e-9, eps_rel=1e-9, max_iter=20000, check_gap=False, polish=False)
 
 
 def clarabel_solve(P, q, A, l, u):
@@ -547,3 +548,108 @@ def test_duality_gap_is_the_benchmark_sum(random_batch):
         lf, uf = np.where(np.isfinite(l[i]), l[i], 0.0), np.where(np.isfinite(u[i]), u[i], 0.0)
         gap = x @ P[i] @ x + q[i] @ x + uf @ np.maximum(y, 0.0) + lf @ np.minimum(y, 0.0)
         assert float(res["gap"]) == pytest.approx(abs(gap), rel=1e-9, abs=1e-12)
+
+
+def _padded_batch(forms):
+    """Problems (P, q, A, l, u) of one n stacked into a batch, rows padded with free zero rows."""
+    m = max(f[2].shape[0] for f in forms)
+    out = []
+    for P, q, A, l, u in forms:
+        k = m - A.shape[0]
+        out.append((P, q, np.vstack([A, np.zeros((k, q.size))]), np.concatenate([l, np.full(k, -np.inf)]),
+                    np.concatenate([u, np.full(k, np.inf)])))
+    return [np.stack(a) for a in zip(*out)]
+
+
+def _numpy_check(P, q, A, l, u, x, y):
+    """What a user checks: the bounds' violation, ‖Px + q + Aᵀy‖∞ and |xᵀPx + qᵀx + uᵀy₊ + lᵀy₋|
+    (a multiplier pushing against an absent bound makes the gap infinite)."""
+    ax = A @ x
+    prim = max(np.max(ax - u, initial=0.0), np.max(l - ax, initial=0.0))
+    dual = np.abs(P @ x + q + A.T @ y).max()
+    yp, ym = np.maximum(y, 0.0), np.minimum(y, 0.0)
+    with np.errstate(invalid="ignore"):  # inf·0 where no multiplier
+        supp = np.sum(np.where(yp > 0, u * yp, 0.0)) + np.sum(np.where(ym < 0, l * ym, 0.0))
+    return prim, dual, abs(x @ P @ x + q @ x + supp)
+
+
+@pytest.fixture(scope="module")
+def hard_batch():
+    """Two problems of every class of the development set (`jaxsmpc.qp.hard_problems`), n = 20."""
+    from jaxsmpc.qp.hard_problems import CLASSES, hard_problem, rows_form
+
+    return _padded_batch([rows_form(hard_problem(c, 20, 40, seed)) for c in CLASSES for seed in (1, 2)])
+
+
+def test_solved_means_within_tolerance_checked_with_numpy(hard_batch, tol=1e-6):
+    """Defaults with eps_rel = 0: every SOLVED element of a batch of hard problems (LP-like,
+    equality-heavy, badly scaled, ill-conditioned, degenerate, near-infeasible) has its primal
+    residual, dual residual and duality gap within tol when recomputed with NumPy, each element
+    on its own."""
+    P, q, A, l, u = hard_batch
+    sol = solve(P, q, A, l, u, settings=Settings(eps_abs=tol, eps_rel=0.0, max_iter=4000))
+    st = np.asarray(sol.status)
+    assert np.mean(st == Status.SOLVED) >= 0.75, st
+    for i in np.flatnonzero(st == Status.SOLVED):
+        prim, dual, gap = _numpy_check(P[i], q[i], A[i], l[i], u[i], np.asarray(sol.x[i]), np.asarray(sol.y[i]))
+        assert max(prim, dual, gap) <= tol, (i, prim, dual, gap)
+        # the reported residuals are these (‖Ax − z‖ bounds the violation), to rounding
+        assert float(sol.prim_res[i]) >= prim - 1e-3 * tol
+        assert float(sol.dual_res[i]) == pytest.approx(dual, rel=1e-2, abs=1e-2 * tol)
+
+
+def test_non_convex_p_is_its_own_outcome():
+    """A P with a negative eigenvalue gives Status.NON_CONVEX (x, y NaN) for that element only;
+    P = 0 (an LP) and a rank-deficient P stay convex, in float64 and float32."""
+    n = 4
+    A = np.vstack([np.eye(n), np.ones((1, n))])
+    l, u = np.full(n + 1, -1.0), np.full(n + 1, 1.0)
+    q = np.arange(1.0, n + 1)
+    M = np.random.default_rng(0).standard_normal((n, 2))
+    Ps = [np.diag([1.0, -1e-3, 2.0, 1.0]), np.eye(n), np.zeros((n, n)), M @ M.T, -np.eye(n)]
+    for dt in (np.float64, np.float32):
+        r = solve(*(np.asarray(a, dt) for a in (np.stack(Ps), q, A, l, u)), settings=Settings(eps_abs=1e-4, polish=False))
+        st = np.asarray(r.status).tolist()
+        assert st == [Status.NON_CONVEX, Status.SOLVED, Status.SOLVED, Status.SOLVED, Status.NON_CONVEX], st
+        assert np.all(np.isnan(np.asarray(r.x)[[0, 4]])) and np.all(np.isfinite(np.asarray(r.x)[1:4]))
+    # off, the non-convex element is not flagged as such
+    r = solve(np.stack(Ps), q, A, l, u, settings=Settings(eps_abs=1e-4, polish=False, check_convexity=False))
+    assert Status.NON_CONVEX not in np.asarray(r.status).tolist()
+
+
+# Every field of the closed loop's QP settings as they were before the gap check, polishing and the
+# convexity check existed (LOOP_QP; the others as differences from it): the loop's numbers depend on
+# them, so they must not move with the solver's general-purpose defaults.
+_LOOP_QP_FIELDS = dict(
+    max_iter=1000, check_every=10, eps_abs=1e-4, eps_rel=1e-4, eps_prim_inf=1e-5, eps_dual_inf=1e-5, rho=0.1,
+    sigma=1e-6, alpha=1.6, scaling=0, adaptive_rho=True, adaptive_rho_tolerance=5.0, adaptive_rho_interval=0,
+    rho_eq_scale=1e3, rho_min=1e-6, rho_max=1e6, infinity=1e20, kkt_solver="cholesky", residual_rhs=None,
+    eps_gap=None, refactor_fraction=1.0, warm_rho=False, compact_fraction=0.25, compact_levels=1, group_size=0,
+)
+_FAST = dict(_LOOP_QP_FIELDS, kkt_solver="inverse", warm_rho=True, compact_levels=2, refactor_fraction=0.125)
+_MPC = dict(_LOOP_QP_FIELDS, max_iter=4000, scaling=10, compact_fraction=1.0)
+_TRUNK = dict(_LOOP_QP_FIELDS, eps_abs=1e-5, eps_rel=1e-5, scaling=10, compact_fraction=1.0)
+
+
+def test_loop_presets_keep_the_plain_admm():
+    """The closed loop's QP settings (LOOP_QP, FAST_QP, MPCParams' and the trunk controller's
+    defaults, and every sweep's [loop.mpc.qp_settings] over them) are field by field what they were,
+    with the gap check, polishing and the convexity check off; the solver's own defaults have them on."""
+    import tomllib
+    from pathlib import Path
+
+    from jaxsmpc import control, mpc
+    from jaxsmpc.control import trunk
+    from jaxsmpc.evaluator.study import loop_config
+
+    assert Settings().check_gap and Settings().polish and Settings().check_convexity
+    loop = control.LoopConfig(course="flat")
+    cases = [(control.LOOP_QP, _LOOP_QP_FIELDS), (control.FAST_QP, _FAST), (loop.mpc.qp_settings, _LOOP_QP_FIELDS),
+             (mpc.MPCParams().qp_settings, _MPC), (trunk.TrunkParams().qp, _TRUNK), (loop.trunk.qp, _TRUNK)]
+    for path in sorted((Path(__file__).resolve().parents[1] / "sweeps").glob("*.toml")):
+        table = tomllib.loads(path.read_text()).get("loop", {})
+        cases.append((loop_config(table, "flat").mpc.qp_settings,
+                      dict(_LOOP_QP_FIELDS, **table.get("mpc", {}).get("qp_settings", {}))))
+    for got, want in cases:
+        assert not (got.check_gap or got.polish or got.check_convexity)
+        assert {k: getattr(got, k) for k in want} == want

@@ -33,8 +33,11 @@ from jaxsmpc.bench.qp_suite import TOLS, default_suite, run_accuracy  # noqa: F4
 
 # Settings for the HyQ MPC QP (its forces are already in O(1) units): one Ruiz pass and a smaller
 # initial ρ take the batch's slowest element from ~500 to ~40 iterations at 1e-3 (measured with
-# this benchmark); OSQP's defaults (``Settings()``) are kept for the general test set.
-MPC_TUNED = dict(scaling=1, rho=0.01)
+# this benchmark); OSQP's defaults (``Settings()``) are kept for the general test set. The speed
+# rows on the MPC QP run the plain ADMM test (``PLAIN``: no gap check, polishing or convexity
+# check), as the closed loop's presets do, so they time what the loop runs.
+PLAIN = dict(check_gap=False, polish=False, check_convexity=False)
+MPC_TUNED = dict(scaling=1, rho=0.01, **PLAIN)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -180,7 +183,7 @@ def run_cpu(args, info) -> dict:
     # ours: a jitted single-problem call per QP (no batch axis), default tolerances 1e-3
     ours = {}
     for kkt, tuned in (("cholesky", True), ("inverse", True), ("cholesky", False)):
-        s = qp.Settings(kkt_solver=kkt, **(MPC_TUNED if tuned else {}))
+        s = qp.Settings(kkt_solver=kkt, **(MPC_TUNED if tuned else PLAIN))
         kkt = f"{kkt}{', MPC-tuned' if tuned else ', defaults'}"
         f = jax.jit(lambda P, q, A, l, u: qp.solve(P, q, A, l, u, settings=s))
         one = [jax.tree.map(lambda a: a[i], (P, q, A, l, u)) for i in range(nq)]
@@ -310,7 +313,7 @@ def run_gpu(args, info, save_rows=lambda rows: None) -> dict:
     tuned_plain = qp.Settings(kkt_solver="inverse", residual_rhs=False, **MPC_TUNED)
     tuned_chol = qp.Settings(kkt_solver="cholesky", **MPC_TUNED)
     tuned_compact = qp.Settings(kkt_solver="inverse", compact_fraction=0.25, compact_levels=2, **MPC_TUNED)
-    default = qp.Settings(kkt_solver="inverse")
+    default = qp.Settings(kkt_solver="inverse", **PLAIN)
     solvers = {
         "jaxsmpc.qp BlockRows inverse MPC-tuned":
             lambda P, q, A, Ad, l, u: qp.solve(P, q, A, l, u, settings=tuned),

@@ -15,11 +15,12 @@ class Status(enum.IntEnum):
     """Per-problem outcome of :func:`jaxsmpc.qp.solve` (an int32 array in the solution)."""
 
     UNSOLVED = 0  #: never checked (only seen if ``max_iter`` < ``check_every``)
-    SOLVED = 1  #: unscaled residuals below eps_abs + eps_rel·(their norms), OSQP eq. 24
+    SOLVED = 1  #: unscaled primal, dual residual (OSQP eq. 24) and duality gap within tolerance
     MAX_ITER = 2  #: iteration cap reached before convergence
     PRIMAL_INFEASIBLE = 3  #: certificate y with Aᵀy ≈ 0, uᵀy₊ + lᵀy₋ < 0 (or some l > u)
     DUAL_INFEASIBLE = 4  #: certificate x with Px ≈ 0, qᵀx < 0, Ax in the recession cone
     NON_FINITE = 5  #: NaN/inf in P, q, A, NaN in l, u, or a non-finite iterate
+    NON_CONVEX = 6  #: P has a negative eigenvalue (below −``sigma``, relative to the scaled P)
 
 
 class BlockRows(NamedTuple):
@@ -68,8 +69,8 @@ class Settings:
 
     Termination (OSQP eq. 24): the unscaled residuals satisfy
     ``‖Ax − z‖∞ ≤ eps_abs + eps_rel·max(‖Ax‖∞, ‖z‖∞)`` and
-    ``‖Px + q + Aᵀy‖∞ ≤ eps_abs + eps_rel·max(‖Px‖∞, ‖Aᵀy‖∞, ‖q‖∞)``, checked every
-    ``check_every`` iterations.
+    ``‖Px + q + Aᵀy‖∞ ≤ eps_abs + eps_rel·max(‖Px‖∞, ‖Aᵀy‖∞, ‖q‖∞)``, and (``check_gap``) the
+    duality gap, checked every ``check_every`` iterations.
 
     ``kkt_solver``: "cholesky" keeps the Cholesky factor of P + σI + Aᵀdiag(ρ)A and does two
     triangular solves per iteration; "inverse" forms that matrix's inverse from the same factor
@@ -128,9 +129,22 @@ class Settings:
     work; on a GPU, where a batch's pass costs about the same whatever its size, keep 0
     (why: docs/design.md#group_size-0).
 
-    ``eps_gap``: when set, SOLVED also needs the duality gap
-    |xᵀPx + qᵀx + uᵀy₊ + lᵀy₋| <= eps_gap·(1 + max(|xᵀPx|, |qᵀx|, |uᵀy₊ + lᵀy₋|)·eps_rel/eps_gap)
-    i.e. eps_gap + eps_rel·max(...) (the third optimality condition that mpc_qpbenchmark checks).
+    ``check_gap`` (on by default, as OSQP 1.x's ``check_dualgap``): SOLVED also needs the duality gap
+    |xᵀPx + qᵀx + uᵀy₊ + lᵀy₋| <= eps_gap + eps_rel·max(|xᵀPx|, |qᵀx|, |uᵀy₊ + lᵀy₋|), the third
+    optimality condition that mpc_qpbenchmark checks; ``eps_gap`` None means eps_abs. Off, a
+    point with small residuals but a large gap (possible far from the solution on LP-like
+    problems) is reported SOLVED.
+
+    ``polish``: once the ADMM iterate is accurate enough to guess the active set, solve the
+    equality-constrained QP on that set (OSQP's solution polishing, Section 5.3): the reduced
+    KKT system with a small regularisation ``polish_delta`` and ``polish_refine_iter`` steps of
+    iterative refinement. The polished point replaces the iterate only if its residuals and gap
+    are no worse; it makes an element SOLVED as soon as it meets the tolerances, so 1e-6 and
+    1e-9 are reached from iterates of modest accuracy (``jaxsmpc.qp.polish``).
+
+    ``check_convexity``: factor the scaled P + τI once per problem (τ = max(σ, 10·n·ε)·‖P‖,
+    ε the working precision's rounding unit) and report Status.NON_CONVEX where that fails,
+    instead of letting the ADMM run on a non-convex problem.
     """
 
     max_iter: int = 4000
@@ -153,6 +167,11 @@ class Settings:
     kkt_solver: str = "cholesky"
     residual_rhs: bool | None = None
     eps_gap: float | None = None
+    check_gap: bool = True
+    polish: bool = True
+    polish_refine_iter: int = 3
+    polish_delta: float = 1e-6
+    check_convexity: bool = True
     refactor_fraction: float = 1.0
     warm_rho: bool = False
     compact_fraction: float = 1.0
@@ -180,6 +199,11 @@ class Settings:
         need(self.infinity >= 1.0, "infinity", ">= 1")
         need(self.residual_rhs in (None, True, False), "residual_rhs", "None, True or False")
         need(self.eps_gap is None or 0.0 < self.eps_gap < 1.0, "eps_gap", "None or in (0, 1)")
+        for f in ("check_gap", "polish", "check_convexity"):
+            need(isinstance(getattr(self, f), bool), f, "True or False")
+        need(isinstance(self.polish_refine_iter, int) and 0 <= self.polish_refine_iter <= 100,
+             "polish_refine_iter", "an integer in [0, 100]")
+        need(0.0 < self.polish_delta < 1.0, "polish_delta", "in (0, 1)")
         need(self.kkt_solver in _KKT_SOLVERS, "kkt_solver", f"one of {_KKT_SOLVERS}")
         need(0.0 < self.refactor_fraction <= 1.0, "refactor_fraction", "in (0, 1]")
         need(0.0 < self.compact_fraction <= 1.0, "compact_fraction", "in (0, 1]")

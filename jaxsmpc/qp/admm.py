@@ -24,8 +24,9 @@ from jax import lax
 
 from jaxsmpc.qp._types import BlockRows, Settings, Solution, Status
 from jaxsmpc.qp.operators import TINY, dot, mv, where_some
-from jaxsmpc.qp.iteration import exact_restart, factorize, iterate_chunk, rho_vector, setup_problem, uses_residual_rhs
-from jaxsmpc.qp.checks import batch_check, restart_from_check
+from jaxsmpc.qp.iteration import (exact_restart, factorize, is_convex, iterate_chunk, rho_vector, setup_problem,
+                                  uses_residual_rhs)
+from jaxsmpc.qp.checks import batch_check, meets_tolerance, restart_from_check
 
 
 # ----------------------------------------------------------------------------- batched driver
@@ -60,9 +61,10 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
         rho = jnp.where(ok0, jnp.clip(jnp.where(ok0, rho0, s.rho), s.rho_min, s.rho_max), rho).astype(dt)
     rho_vec, F = factorise(prob, rho)
 
-    status0 = jnp.where(
-        ~finite, Status.NON_FINITE, jnp.where(~bounds_ok, Status.PRIMAL_INFEASIBLE, Status.UNSOLVED)
-    ).astype(jnp.int32)
+    status0 = jnp.where(~bounds_ok, Status.PRIMAL_INFEASIBLE, Status.UNSOLVED)
+    if s.check_convexity:
+        status0 = jnp.where(vm(lambda pr: is_convex(pr, s))(prob), status0, Status.NON_CONVEX)
+    status0 = jnp.where(finite, status0, Status.NON_FINITE).astype(jnp.int32)
     zero = jnp.zeros((B,), dt)
     state = dict(
         x=x, z=z, y=y, rho=rho, rho_vec=rho_vec, F=F,
@@ -86,12 +88,13 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
             prob, st["F"], st["rho_vec"], st["x"], st["z"], st["y"], carried
         )
         it = st["it"] + s.check_every
+        if s.check_gap:
+            # No multiplier pushes against an absent bound (the ADMM leaves rounding there, of
+            # about ε·ρ·|z|, which the gap uᵀy₊ + lᵀy₋ would count as an infinite term).
+            y1 = jnp.where(jnp.isinf(prob["u"]), jnp.minimum(y1, 0.0), y1)
+            y1 = jnp.where(jnp.isinf(prob["l"]), jnp.maximum(y1, 0.0), y1)
         res, pinf, dinf, restart = batch_check(prob, x1, z1, y1, dx, dy, ~done, s)
-        converged = (res["prim"] <= s.eps_abs + s.eps_rel * res["prim_norm"]) & (
-            res["dual"] <= s.eps_abs + s.eps_rel * res["dual_norm"]
-        )
-        if s.eps_gap is not None:
-            converged = converged & (res["gap"] <= s.eps_gap + s.eps_rel * res["gap_norm"])
+        converged = meets_tolerance(res, s)
         fin = (
             jnp.all(jnp.isfinite(x1), axis=1)
             & jnp.all(jnp.isfinite(y1), axis=1)
@@ -169,7 +172,7 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
     obj = 0.5 * dot("bi,bi->b", xs, dot("bij,bj->bi", Psan, xs)) + dot("bi,bi->b", qsan, xs)
     obj = jnp.where(st["status"] == Status.SOLVED, obj, jnp.where(st["status"] == Status.MAX_ITER, obj, jnp.nan))
     nan = jnp.asarray(jnp.nan, dt)
-    bad = (st["status"] == Status.NON_FINITE)
+    bad = (st["status"] == Status.NON_FINITE) | (st["status"] == Status.NON_CONVEX)
     return Solution(
         x=jnp.where(bad[:, None], nan, xs),
         y=jnp.where(bad[:, None], nan, ys),

@@ -59,6 +59,19 @@ def residuals_of(prob, x, z, y, products=None):
     return out
 
 
+def meets_tolerance(res, s: Settings):
+    """SOLVED's test on ``residuals_of``'s (batched or not) figures: the unscaled primal and dual
+    residuals within eps_abs + eps_rel·(their norms) (eq. 24) and, with ``check_gap``, the
+    duality gap within eps_gap + eps_rel·(its terms' size) (eps_gap None: eps_abs)."""
+    ok = (res["prim"] <= s.eps_abs + s.eps_rel * res["prim_norm"]) & (
+        res["dual"] <= s.eps_abs + s.eps_rel * res["dual_norm"]
+    )
+    if s.check_gap:
+        eps_gap = s.eps_abs if s.eps_gap is None else s.eps_gap
+        ok = ok & (res["gap"] <= eps_gap + s.eps_rel * res["gap_norm"])
+    return ok
+
+
 def _primal_infeasible_cheap(prob, dy, s: Settings):
     """The vector conditions of the primal certificate (eq. 25), O(m): δy ≠ 0, its support
     uᵀδy₊ + lᵀδy₋ < -ε‖δy‖∞ and its signs on one-sided rows (unscaled)."""

@@ -69,6 +69,18 @@ def setup_problem(P, q, Ab, Ad, l, u, s: Settings):
     return prob, finite, bounds_ok
 
 
+def is_convex(prob, s: Settings):
+    """Whether the scaled P is positive semidefinite up to τ = max(σ, 10·n·ε)·‖P‖ (ε: the dtype's
+    rounding unit): its Cholesky factor of P + τI is finite. D P D (the scaling) has P's inertia,
+    so this is P's convexity; τ keeps rank-deficient P (LP-like problems) convex in float32 too."""
+    P = prob["P"]
+    n = P.shape[0]
+    eps = jnp.finfo(P.dtype).eps
+    tau = jnp.maximum(s.sigma, 10.0 * n * eps) * jnp.maximum(inf_norm(P), 1.0)
+    L = linalg.cholesky(P + tau * jnp.eye(n, dtype=P.dtype))
+    return jnp.all(jnp.isfinite(L))
+
+
 def rho_vector(prob, rho, s: Settings):
     return jnp.where(
         prob["free"], s.rho_min, jnp.where(prob["eq"], s.rho_eq_scale * rho, rho)
