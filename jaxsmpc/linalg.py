@@ -22,11 +22,13 @@ also what a GPU wants for a batch of tiny matrices.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from jax import lax
 
-__all__ = ["CPU_CHUNK", "SMALL_N", "cho_solve", "cholesky", "chunked_vmap", "spd_solve"]
+__all__ = ["CPU_CHUNK", "SMALL_N", "cho_solve", "cholesky", "chunked_vmap", "refined_solve", "spd_solve"]
 
 SMALL_N = 8  # `spd_solve` unrolls up to this size
 # Batch elements per `chunked_vmap` call on the CPU: MJX's step factorises the 18 × 18 mass matrix
@@ -82,6 +84,30 @@ def cho_solve(L: jax.Array, b: jax.Array) -> jax.Array:
     vec = b.ndim == L.ndim - 1
     x = _batched(_cho_solve, L, b[..., None] if vec else b)
     return x[..., 0] if vec else x
+
+
+def _refined_one(a_reg, a, b, x0, refine: int):
+    """(also called on a batch, off the CPU: every operation here batches)"""
+    lu = jax.scipy.linalg.lu_factor(a_reg)
+
+    def step(_, x):
+        r = b - jnp.einsum("...ij,...j->...i", a, x, precision=lax.Precision.HIGHEST)
+        return x + jax.scipy.linalg.lu_solve(lu, r[..., None])[..., 0]
+
+    return lax.fori_loop(0, refine + 1, step, x0)
+
+
+@functools.lru_cache(maxsize=None)
+def _refined(refine: int):
+    return _one_at_a_time(lambda a_reg, a, b, x0: _refined_one(a_reg, a, b, x0, refine))
+
+
+def refined_solve(a_reg: jax.Array, a: jax.Array, b: jax.Array, x0: jax.Array, refine: int) -> jax.Array:
+    """Solve a x = b, a (..., n, n) square (indefinite or singular allowed), b and x0 (..., n), by
+    ``refine`` + 1 steps of iterative refinement from x0, x ← x + a_reg⁻¹(b − a x), with the LU
+    factor (partial pivoting) of the nearby, regular ``a_reg``. Where a is singular the steps
+    leave x0's component in its null space as it is. On the CPU one matrix at a time, as `cholesky`."""
+    return _batched(_refined(refine), a_reg, a, b, x0)
 
 
 def chunked_vmap(fn, *args, chunk: int = CPU_CHUNK):

@@ -180,7 +180,7 @@ def test_compacted_tail_gives_the_same_iterates():
     batch (a second while loop); every output is bit-identical to the one-loop solve, also with
     refactor_fraction (whose share then applies to the smaller batch) and warm ρ."""
     P, q, A, l, u = hyq_like_batch(jax.random.key(2), 8)
-    s = Settings(eps_abs=1e-6, eps_rel=1e-6)
+    s = Settings(eps_abs=1e-6, eps_rel=1e-6, polish=False)
     full = solve(P, q, A, l, u, settings=s)
     assert len(set(np.asarray(full.iterations).tolist())) > 2  # a tail to compact
     sc = dataclasses.replace(s, compact_fraction=0.25)
@@ -204,7 +204,7 @@ def test_groups_give_the_same_iterates():
     the iteration it gets in the whole batch, with a warm start (x, y, z, ρ), warm ρ and a
     compacted tail inside each group."""
     P, q, A, l, u = hyq_like_batch(jax.random.key(3), 7)
-    s = Settings(eps_abs=1e-6, eps_rel=1e-6, warm_rho=True, compact_fraction=0.5)
+    s = Settings(eps_abs=1e-6, eps_rel=1e-6, warm_rho=True, compact_fraction=0.5, polish=False)
     first = solve(P, q, A, l, u, settings=s)
     q2 = q + 1e-3 * jax.random.normal(jax.random.key(4), q.shape, q.dtype)
     ws = (first.x, first.y, first.z, first.rho)
@@ -241,7 +241,7 @@ def test_jit_and_vmap_agree_with_the_batched_call(random_batch, random_solution)
 
 def test_warm_start_cuts_iterations(random_batch):
     P, q, A, l, u, _, _ = random_batch
-    s = Settings(eps_abs=1e-6, eps_rel=1e-6, check_every=5)
+    s = Settings(eps_abs=1e-6, eps_rel=1e-6, check_every=5, polish=False)  # the ADMM's own warm start
     cold = solve(P, q, A, l, u, settings=s)
     q2 = q + 1e-3 * np.random.default_rng(0).standard_normal(q.shape)
     cold2 = solve(P, q2, A, l, u, settings=s)
@@ -261,7 +261,7 @@ def test_refactor_fraction_moves_work_but_not_the_iterates():
     (gathered), one with more the whole batch; every change takes effect at its check, so every
     output is bit-identical to f = 1 (the default), for caps that some checks exceed and some not."""
     P, q, A, l, u = hyq_like_batch(jax.random.key(1), 8)
-    s = Settings(eps_abs=1e-6, eps_rel=1e-6)
+    s = Settings(eps_abs=1e-6, eps_rel=1e-6, polish=False)
     full = solve(P, q, A, l, u, settings=s)
     tight = solve(P, q, A, l, u, settings=TIGHT)
     assert np.all(np.asarray(full.status) == Status.SOLVED)
@@ -278,7 +278,7 @@ def test_refactor_fraction_moves_work_but_not_the_iterates():
                     solve(P, q, A, l, u, settings=sc)):
         np.testing.assert_array_equal(a, b)
     # adaptive_rho_interval: ρ changes only at multiples of it, so per element at most one a period
-    lazy = solve(P, q, A, l, u, settings=Settings(eps_abs=1e-6, eps_rel=1e-6, adaptive_rho_interval=100))
+    lazy = solve(P, q, A, l, u, settings=Settings(eps_abs=1e-6, eps_rel=1e-6, adaptive_rho_interval=100, polish=False))
     assert np.all(np.asarray(lazy.status) == Status.SOLVED)
     np.testing.assert_allclose(lazy.objective, tight.objective, rtol=1e-5)
     assert np.all(np.asarray(lazy.refactorizations) - 1 <= np.asarray(lazy.iterations) // 100)
@@ -289,7 +289,7 @@ def test_warm_rho_starts_from_the_given_rho():
     """Settings.warm_rho: a (x, y, z, ρ) warm start from a solve of a nearby problem starts at its
     ρ, so the re-solve changes ρ less often; without the option the 4th element is ignored."""
     P, q, A, l, u = hyq_like_batch(jax.random.key(1), 8)
-    s = Settings(eps_abs=1e-6, eps_rel=1e-6)
+    s = Settings(eps_abs=1e-6, eps_rel=1e-6, polish=False)
     first = solve(P, q, A, l, u, settings=s)
     assert np.all(np.asarray(first.rho) != s.rho)  # every element moved its ρ
     q2 = q * 1.05  # the next "tick": a nearby problem
@@ -298,12 +298,12 @@ def test_warm_rho_starts_from_the_given_rho():
     plain = solve(P, q2, A, l, u, settings=s, warm_start=ws3)
     ignored = solve(P, q2, A, l, u, settings=s, warm_start=ws4)
     np.testing.assert_array_equal(ignored.x, plain.x)
-    warm = solve(P, q2, A, l, u, settings=Settings(eps_abs=1e-6, eps_rel=1e-6, warm_rho=True), warm_start=ws4)
+    warm = solve(P, q2, A, l, u, settings=dataclasses.replace(s, warm_rho=True), warm_start=ws4)
     assert np.all(np.asarray(warm.status) == Status.SOLVED)
     np.testing.assert_allclose(warm.objective, plain.objective, rtol=1e-5)
     assert np.sum(warm.refactorizations) < np.sum(plain.refactorizations)
     # a bad ρ falls back to Settings.rho (the same start as without a ρ)
-    bad = solve(P, q2, A, l, u, settings=Settings(eps_abs=1e-6, eps_rel=1e-6, warm_rho=True),
+    bad = solve(P, q2, A, l, u, settings=dataclasses.replace(s, warm_rho=True),
                 warm_start=ws3 + (jnp.full(8, jnp.nan),))
     np.testing.assert_array_equal(bad.x, plain.x)
 
@@ -653,3 +653,16 @@ def test_loop_presets_keep_the_plain_admm():
     for got, want in cases:
         assert not (got.check_gap or got.polish or got.check_convexity)
         assert {k: getattr(got, k) for k in want} == want
+
+
+def test_polishing_reaches_tight_tolerances_from_a_modest_iterate(random_batch, random_solution):
+    """With polishing (the default) eps_abs = 1e-9, eps_rel = 0 is met, checked with NumPy, after a
+    fraction of the iterations the plain ADMM needs for 1e-9; the point is the exact solution."""
+    P, q, A, l, u, x_star, _ = random_batch
+    sol = solve(P, q, A, l, u, settings=Settings(eps_abs=1e-9, eps_rel=0.0, max_iter=20000))
+    assert np.all(np.asarray(sol.status) == Status.SOLVED)
+    for i in range(P.shape[0]):
+        assert max(_numpy_check(P[i], q[i], A[i], l[i], u[i], np.asarray(sol.x[i]), np.asarray(sol.y[i]))) <= 1e-9
+    np.testing.assert_allclose(sol.x, x_star, atol=1e-8)
+    assert 3 * np.sum(sol.iterations) <= np.sum(random_solution.iterations)
+

@@ -27,6 +27,7 @@ from jaxsmpc.qp.operators import TINY, dot, mv, where_some
 from jaxsmpc.qp.iteration import (exact_restart, factorize, is_convex, iterate_chunk, rho_vector, setup_problem,
                                   uses_residual_rhs)
 from jaxsmpc.qp.checks import batch_check, meets_tolerance, restart_from_check
+from jaxsmpc.qp.polish import batch_polish
 
 
 # ----------------------------------------------------------------------------- batched driver
@@ -95,6 +96,13 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
             y1 = jnp.where(jnp.isinf(prob["l"]), jnp.maximum(y1, 0.0), y1)
         res, pinf, dinf, restart = batch_check(prob, x1, z1, y1, dx, dy, ~done, s)
         converged = meets_tolerance(res, s)
+        if s.polish:
+            # Polish where the ADMM stops (solved, a certificate, the cap) and at checks 4, 8, 16, ...
+            # (a geometric schedule: an element that converges slowly is tried about log2(k) times).
+            k = it // s.check_every
+            scheduled = (k >= 4) & ((k & (k - 1)) == 0)
+            attempt = ~done & (converged | pinf | dinf | scheduled | (it >= s.max_iter))
+            x1, z1, y1, res, converged = batch_polish(prob, x1, z1, y1, res, converged, attempt, s)
         fin = (
             jnp.all(jnp.isfinite(x1), axis=1)
             & jnp.all(jnp.isfinite(y1), axis=1)
