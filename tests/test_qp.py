@@ -624,7 +624,7 @@ _LOOP_QP_FIELDS = dict(
     max_iter=1000, check_every=10, eps_abs=1e-4, eps_rel=1e-4, eps_prim_inf=1e-5, eps_dual_inf=1e-5, rho=0.1,
     sigma=1e-6, alpha=1.6, scaling=0, adaptive_rho=True, adaptive_rho_tolerance=5.0, adaptive_rho_interval=0,
     rho_eq_scale=1e3, rho_min=1e-6, rho_max=1e6, infinity=1e20, kkt_solver="cholesky", residual_rhs=None,
-    eps_gap=None, refactor_fraction=1.0, warm_rho=False, compact_fraction=0.25, compact_levels=1, group_size=0,
+    eps_gap=None, certificate_checks=1, refactor_fraction=1.0, warm_rho=False, compact_fraction=0.25, compact_levels=1, group_size=0,
 )
 _FAST = dict(_LOOP_QP_FIELDS, kkt_solver="inverse", warm_rho=True, compact_levels=2, refactor_fraction=0.125)
 _MPC = dict(_LOOP_QP_FIELDS, max_iter=4000, scaling=10, compact_fraction=1.0)
@@ -642,7 +642,7 @@ def test_loop_presets_keep_the_plain_admm():
     from jaxsmpc.control import trunk
     from jaxsmpc.evaluator.study import loop_config
 
-    assert Settings().check_gap and Settings().polish and Settings().check_convexity
+    assert Settings().check_gap and Settings().polish and Settings().check_convexity and Settings().merge_parallel_rows
     loop = control.LoopConfig(course="flat")
     cases = [(control.LOOP_QP, _LOOP_QP_FIELDS), (control.FAST_QP, _FAST), (loop.mpc.qp_settings, _LOOP_QP_FIELDS),
              (mpc.MPCParams().qp_settings, _MPC), (trunk.TrunkParams().qp, _TRUNK), (loop.trunk.qp, _TRUNK)]
@@ -651,7 +651,7 @@ def test_loop_presets_keep_the_plain_admm():
         cases.append((loop_config(table, "flat").mpc.qp_settings,
                       dict(_LOOP_QP_FIELDS, **table.get("mpc", {}).get("qp_settings", {}))))
     for got, want in cases:
-        assert not (got.check_gap or got.polish or got.check_convexity)
+        assert not (got.check_gap or got.polish or got.check_convexity or got.merge_parallel_rows)
         assert {k: getattr(got, k) for k in want} == want
 
 
@@ -666,3 +666,22 @@ def test_polishing_reaches_tight_tolerances_from_a_modest_iterate(random_batch, 
     np.testing.assert_allclose(sol.x, x_star, atol=1e-8)
     assert 3 * np.sum(sol.iterations) <= np.sum(random_solution.iterations)
 
+
+def test_parallel_rows_are_solved_as_one_and_their_multipliers_split_back():
+    """merge_parallel_rows: a thin slab written as two opposite rows, a duplicated equality (one copy
+    scaled by 3) and a pair of contradictory parallel rows: the first two solve to 1e-9 with the
+    multipliers on the rows given (NumPy check), the third is PRIMAL_INFEASIBLE."""
+    n = 3
+    P, q = np.diag([1.0, 2.0, 3.0]), np.array([-4.0, 1.0, 2.0])
+    a = np.array([1.0, 1.0, 0.0])
+    A = np.vstack([a, -a, [0.0, 1.0, 1.0], [0.0, 3.0, 3.0], np.eye(n)])
+    lo = np.array([-np.inf, -np.inf, 1.0, 3.0, -5.0, -5.0, -5.0])
+    up = np.array([1.0, -1.0 + 1e-6, 1.0, 3.0, 5.0, 5.0, 5.0])  # 1 - 1e-6 <= a x <= 1
+    bad_up = up.copy()
+    bad_up[1] = -1.5  # a x >= 1.5 and a x <= 1
+    sol = solve(P, q, A, np.stack([lo, lo]), np.stack([up, bad_up]), settings=Settings(eps_abs=1e-9, eps_rel=0.0))
+    assert np.asarray(sol.status).tolist() == [Status.SOLVED, Status.PRIMAL_INFEASIBLE]
+    x, y = np.asarray(sol.x[0]), np.asarray(sol.y[0])
+    assert max(_numpy_check(P, q, A, lo, up, x, y)) <= 1e-9
+    assert y[0] > 0 and y[1] == 0.0  # the slab's upper side is the active one, on its own row
+    assert (y[2] == 0.0) != (y[3] == 0.0)  # the equality's multiplier on one of its two copies

@@ -30,7 +30,8 @@ Q_WALK = (200.0, 200.0, 50.0, 20.0, 20.0, 50.0, 1.0, 1.0, 1.0, 20.0, 20.0, 50.0)
 # convex by construction and its results were measured with the residual test alone
 # (why: docs/design.md#the-loops-qp-settings-keep-the-plain-admm).
 LOOP_QP = qp.Settings(eps_abs=1e-4, eps_rel=1e-4, max_iter=1000, compact_fraction=0.25, scaling=0,
-                      check_gap=False, polish=False, check_convexity=False)
+                      check_gap=False, polish=False, check_convexity=False,
+                      merge_parallel_rows=False, certificate_checks=1)
 # LOOP_QP with the inverse KKT, a warm start of ρ (each tick starts from the previous tick's final
 # ρ), a two-level compacted tail and `refactor_fraction` 1/8 (a check where at most an eighth of the
 # batch changes ρ factorises only those elements; the same iterates): the fastest measured on a GPU.

@@ -71,7 +71,8 @@ N_ROWS = 62
 def _default_qp_settings() -> qpsolve.Settings:
     # the plain ADMM test, as the loop's presets (docs/design.md#the-loops-qp-settings-keep-the-plain-admm)
     return qpsolve.Settings(max_iter=1000, check_every=10, eps_abs=1e-5, eps_rel=1e-5, rho=0.1, check_gap=False,
-                            polish=False, check_convexity=False)
+                            polish=False, check_convexity=False, merge_parallel_rows=False,
+                            certificate_checks=1)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -33,7 +33,7 @@ R_L_EQ86 = 1e-4
 def _default_qp_settings() -> qp.Settings:
     # the plain ADMM test, as the loop's presets (docs/design.md#the-loops-qp-settings-keep-the-plain-admm)
     return qp.Settings(eps_abs=1e-4, eps_rel=1e-4, max_iter=4000, check_gap=False, polish=False,
-                       check_convexity=False)
+                       check_convexity=False, merge_parallel_rows=False, certificate_checks=1)
 
 
 @dataclasses.dataclass(frozen=True)

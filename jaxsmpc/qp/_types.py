@@ -145,6 +145,15 @@ class Settings:
     ``check_convexity``: factor the scaled P + τI once per problem (τ = max(σ, 10·n·ε)·‖P‖,
     ε the working precision's rounding unit) and report Status.NON_CONVEX where that fails,
     instead of letting the ADMM run on a non-convex problem.
+
+    ``merge_parallel_rows``: rows of the dense part of A that are multiples of each other
+    (duplicates, or pairs a x <= b, −a x <= −b + w enclosing a thin slab) are solved as one
+    two-sided row and their multipliers split back afterwards (`jaxsmpc.qp.presolve`), once per
+    problem at setup (an m × m product of the rows).
+
+    ``certificate_checks``: an infeasibility certificate (eq. 25-26) is reported once it has held
+    at this many consecutive checks (1: at the first, as OSQP), and only where polishing at that
+    check (which is tried first) did not find a point within tolerance.
     """
 
     max_iter: int = 4000
@@ -172,6 +181,8 @@ class Settings:
     polish_refine_iter: int = 3
     polish_delta: float = 1e-6
     check_convexity: bool = True
+    merge_parallel_rows: bool = True
+    certificate_checks: int = 2
     refactor_fraction: float = 1.0
     warm_rho: bool = False
     compact_fraction: float = 1.0
@@ -199,11 +210,13 @@ class Settings:
         need(self.infinity >= 1.0, "infinity", ">= 1")
         need(self.residual_rhs in (None, True, False), "residual_rhs", "None, True or False")
         need(self.eps_gap is None or 0.0 < self.eps_gap < 1.0, "eps_gap", "None or in (0, 1)")
-        for f in ("check_gap", "polish", "check_convexity"):
+        for f in ("check_gap", "polish", "check_convexity", "merge_parallel_rows"):
             need(isinstance(getattr(self, f), bool), f, "True or False")
         need(isinstance(self.polish_refine_iter, int) and 0 <= self.polish_refine_iter <= 100,
              "polish_refine_iter", "an integer in [0, 100]")
         need(0.0 < self.polish_delta < 1.0, "polish_delta", "in (0, 1)")
+        need(isinstance(self.certificate_checks, int) and self.certificate_checks >= 1, "certificate_checks",
+             "an integer >= 1")
         need(self.kkt_solver in _KKT_SOLVERS, "kkt_solver", f"one of {_KKT_SOLVERS}")
         need(0.0 < self.refactor_fraction <= 1.0, "refactor_fraction", "in (0, 1]")
         need(0.0 < self.compact_fraction <= 1.0, "compact_fraction", "in (0, 1]")

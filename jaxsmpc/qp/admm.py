@@ -28,6 +28,7 @@ from jaxsmpc.qp.iteration import (exact_restart, factorize, is_convex, iterate_c
                                   uses_residual_rhs)
 from jaxsmpc.qp.checks import batch_check, meets_tolerance, restart_from_check
 from jaxsmpc.qp.polish import batch_polish
+from jaxsmpc.qp.presolve import split_multipliers
 
 
 # ----------------------------------------------------------------------------- batched driver
@@ -50,7 +51,12 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
     # Warm start, mapped to the scaled variables (x̄ = D⁻¹x, ȳ = cE⁻¹y, z̄ = Ez).
     def start(pr, x0, y0, z0, has_z0):
         x0 = jnp.where(jnp.isfinite(x0), x0, 0.0) / pr["D"]
-        y0 = jnp.where(jnp.isfinite(y0), y0, 0.0) * pr["c"] / pr["E"]
+        y0 = jnp.where(jnp.isfinite(y0), y0, 0.0)
+        if "merge" in pr:  # a class's multipliers onto its representative (Aᵀy kept)
+            rep, alpha = pr["merge"][:2]
+            k = y0.shape[0] - rep.shape[0]
+            y0 = y0.at[k:].set(jnp.zeros_like(rep, y0.dtype).at[rep].add(alpha * y0[k:]))
+        y0 = y0 * pr["c"] / pr["E"]
         z_ax = jnp.clip(mv(pr["Ab"], pr["Ad"], x0), pr["l"], pr["u"])
         z0 = jnp.where(has_z0 & jnp.isfinite(z0), z0 * pr["E"], z_ax)
         return x0, jnp.clip(z0, pr["l"], pr["u"]), y0
@@ -71,6 +77,7 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
         x=x, z=z, y=y, rho=rho, rho_vec=rho_vec, F=F,
         status=status0, done=status0 != Status.UNSOLVED,
         iters=jnp.zeros((B,), jnp.int32), nfact=jnp.ones((B,), jnp.int32),
+        pcount=jnp.zeros((B,), jnp.int32), dcount=jnp.zeros((B,), jnp.int32),
         prim=zero, dual=zero, it=jnp.zeros((), jnp.int32),
     )  # fmt: skip
     residual = uses_residual_rhs(s, dt)
@@ -103,6 +110,10 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
             scheduled = (k >= 4) & ((k & (k - 1)) == 0)
             attempt = ~done & (converged | pinf | dinf | scheduled | (it >= s.max_iter))
             x1, z1, y1, res, converged = batch_polish(prob, x1, z1, y1, res, converged, attempt, s)
+        # A certificate counts once it has held at certificate_checks consecutive checks.
+        pcount = jnp.where(pinf, st["pcount"] + 1, 0)
+        dcount = jnp.where(dinf, st["dcount"] + 1, 0)
+        pinf, dinf = pcount >= s.certificate_checks, dcount >= s.certificate_checks
         fin = (
             jnp.all(jnp.isfinite(x1), axis=1)
             & jnp.all(jnp.isfinite(y1), axis=1)
@@ -149,7 +160,8 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
         if residual:
             # every element, done or not, carries (Ax, r) at its x1: a done element's chunks are discarded
             upd["ax"], upd["r"] = vm(restart_from_check)(prob, restart, rho_vec)
-        return dict(upd, done=done_new, rho=rho, rho_vec=rho_vec, F=F, nfact=nfact, it=it)
+        return dict(upd, done=done_new, rho=rho, rho_vec=rho_vec, F=F, nfact=nfact, it=it, pcount=pcount,
+                    dcount=dcount)
 
     # Batch sizes of the loops: the whole batch, then (compact_fraction < 1) each tail.
     sizes = [B]
@@ -175,6 +187,11 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
     xs = D * st["x"]
     ys = E * st["y"] / c[:, None]
     zs = st["z"] / E
+    if s.merge_parallel_rows:
+        # the merged rows' multipliers back on the rows given; a freed row's z (its Ax) on its bounds
+        k = ys.shape[1] - Ad.shape[1]
+        ys = ys.at[:, k:].set(vm(split_multipliers)(ys[:, k:], prob["merge"]))
+        zs = jnp.clip(zs, jnp.where(l <= -s.infinity, -jnp.inf, l), jnp.where(u >= s.infinity, jnp.inf, u))
     Psan = jnp.where(finite[:, None, None], P, 0.0)
     qsan = jnp.where(finite[:, None], q, 0.0)
     obj = 0.5 * dot("bi,bi->b", xs, dot("bij,bj->bi", Psan, xs)) + dot("bi,bi->b", qsan, xs)

@@ -9,6 +9,7 @@ from jax import lax
 
 from jaxsmpc import linalg
 from jaxsmpc.qp._types import Settings
+from jaxsmpc.qp.presolve import merge_parallel_rows
 from jaxsmpc.qp.operators import RHO_EQ_TOL, dot, gram, inf_norm, limit, mv, rmv, scale_rows_cols
 
 
@@ -34,10 +35,13 @@ def setup_problem(P, q, Ab, Ad, l, u, s: Settings):
     inf = jnp.asarray(jnp.inf, dt)
     l = jnp.where(finite, jnp.where(l <= -s.infinity, -inf, l), 0.0)
     u = jnp.where(finite, jnp.where(u >= s.infinity, inf, u), 0.0)
-    bounds_ok = jnp.all((l <= u) & (u > -inf) & (l < inf))  # no x meets Ax <= -inf or Ax >= inf
-
     g, r, k = Ab.shape
     m = l.shape[0]
+    merge = None
+    if s.merge_parallel_rows:
+        ld, ud, merge = merge_parallel_rows(Ad, l[g * r:], u[g * r:])
+        l, u = jnp.concatenate([l[: g * r], ld]), jnp.concatenate([u[: g * r], ud])
+    bounds_ok = jnp.all((l <= u) & (u > -inf) & (l < inf))  # no x meets Ax <= -inf or Ax >= inf
 
     def ruiz(_, carry):
         # A Ruiz pass on the scaled data c·DPD, c·Dq, EAD (Section 5.1), carried as D, E, c and the
@@ -66,6 +70,8 @@ def setup_problem(P, q, Ab, Ad, l, u, s: Settings):
     is_free = jnp.isinf(ls) & jnp.isinf(us)
     is_eq = (us - ls) < RHO_EQ_TOL
     prob = dict(P=Ps, q=qs, Ab=Abs, Ad=Ads, l=ls, u=us, D=D, E=E, c=c, free=is_free, eq=is_eq)
+    if merge is not None:
+        prob["merge"] = merge
     return prob, finite, bounds_ok
 
 
