@@ -668,20 +668,26 @@ def test_polishing_reaches_tight_tolerances_from_a_modest_iterate(random_batch, 
 
 
 def test_parallel_rows_are_solved_as_one_and_their_multipliers_split_back():
-    """merge_parallel_rows: a thin slab written as two opposite rows, a duplicated equality (one copy
-    scaled by 3) and a pair of contradictory parallel rows: the first two solve to 1e-9 with the
-    multipliers on the rows given (NumPy check), the third is PRIMAL_INFEASIBLE."""
+    """merge_parallel_rows: a thin slab written as two opposite rows (either of them the active one),
+    a duplicated equality (one copy scaled by 3) and a pair of contradictory parallel rows: the first
+    ones solve to 1e-9 with the multipliers on the rows given (NumPy check), the last is
+    PRIMAL_INFEASIBLE."""
     n = 3
-    P, q = np.diag([1.0, 2.0, 3.0]), np.array([-4.0, 1.0, 2.0])
+    P = np.diag([1.0, 2.0, 3.0])
     a = np.array([1.0, 1.0, 0.0])
     A = np.vstack([a, -a, [0.0, 1.0, 1.0], [0.0, 3.0, 3.0], np.eye(n)])
     lo = np.array([-np.inf, -np.inf, 1.0, 3.0, -5.0, -5.0, -5.0])
     up = np.array([1.0, -1.0 + 1e-6, 1.0, 3.0, 5.0, 5.0, 5.0])  # 1 - 1e-6 <= a x <= 1
     bad_up = up.copy()
     bad_up[1] = -1.5  # a x >= 1.5 and a x <= 1
-    sol = solve(P, q, A, np.stack([lo, lo]), np.stack([up, bad_up]), settings=Settings(eps_abs=1e-9, eps_rel=0.0))
-    assert np.asarray(sol.status).tolist() == [Status.SOLVED, Status.PRIMAL_INFEASIBLE]
-    x, y = np.asarray(sol.x[0]), np.asarray(sol.y[0])
-    assert max(_numpy_check(P, q, A, lo, up, x, y)) <= 1e-9
-    assert y[0] > 0 and y[1] == 0.0  # the slab's upper side is the active one, on its own row
-    assert (y[2] == 0.0) != (y[3] == 0.0)  # the equality's multiplier on one of its two copies
+    qs = np.array([[-4.0, 1.0, 2.0], [4.0, 1.0, 2.0], [-4.0, 1.0, 2.0]])  # a x pushed up, down, up
+    L, U = np.stack([lo, lo, lo]), np.stack([up, up, bad_up])
+    sol = solve(P, qs, A, L, U, settings=Settings(eps_abs=1e-9, eps_rel=0.0))
+    assert np.asarray(sol.status).tolist() == [Status.SOLVED, Status.SOLVED, Status.PRIMAL_INFEASIBLE]
+    for i in (0, 1):
+        x, y = np.asarray(sol.x[i]), np.asarray(sol.y[i])
+        assert max(_numpy_check(P, qs[i], A, lo, up, x, y)) <= 1e-9
+        assert (y[2] == 0.0) != (y[3] == 0.0)  # the equality's multiplier on one of its two copies
+    # the active side of the slab holds the multiplier, on its own row
+    y0, y1 = np.asarray(sol.y[0]), np.asarray(sol.y[1])
+    assert y0[0] > 0 and y0[1] == 0.0 and y1[0] == 0.0 and y1[1] > 0

@@ -60,7 +60,7 @@ def split_multipliers(y, info):
     L = jnp.full(m, -jnp.inf, y.dtype).at[rep].max(lo)
     U = jnp.full(m, jnp.inf, y.dtype).at[rep].min(hi)
     yr = y[rep]
-    cand = ((yr > 0) & (hi >= U[rep])) | ((yr < 0) & (lo <= L[rep]))
+    cand = ((yr > 0) & (hi <= U[rep])) | ((yr < 0) & (lo >= L[rep]))  # the rows that set the bound
     first = jnp.full(m, m).at[rep].min(jnp.where(cand, idx, m))
     chosen = cand & (first[rep] == idx)
     return jnp.where(chosen, yr / alpha, 0.0)
