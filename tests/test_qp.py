@@ -132,7 +132,10 @@ def _infeasible_and_unbounded(n=4, m=3):
 def test_infeasible_and_unbounded_are_flagged():
     pinf, dinf, empty = _infeasible_and_unbounded()
     s = Settings(eps_abs=1e-6, eps_rel=1e-6)
-    r = solve(*pinf, settings=s)
+    # merged (the default), x0 >= 1 and x0 <= 0 are one row with l > u; kept apart, the ADMM finds
+    # the certificate
+    assert int(solve(*pinf, settings=s).status) == Status.PRIMAL_INFEASIBLE
+    r = solve(*pinf, settings=dataclasses.replace(s, merge_parallel_rows=False))
     assert int(r.status) == Status.PRIMAL_INFEASIBLE
     # the certificate: Aᵀy ≈ 0 and uᵀy₊ + lᵀy₋ < 0
     A, lo, up = pinf[2], pinf[3], pinf[4]
@@ -371,7 +374,7 @@ def test_batch_check_gives_every_certificate_the_full_test_gives(n_cert):
     from jaxsmpc.qp import checks, iteration
 
     B, inf = 16, np.inf
-    s = Settings(scaling=0)
+    s = Settings(scaling=0, merge_parallel_rows=False)  # the parallel rows x1 >= 1, x1 <= 0 kept as given
     # element i < n_cert: x1 >= 1 and x1 <= 0 with the certificate δy = (-1, 1) (eq. 25), and
     # min -x1 over 0 <= x2 <= 1 with δx = (1, 0) (eq. 26); the others: feasible, bounded problems
     # and random differences
