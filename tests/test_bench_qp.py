@@ -43,3 +43,37 @@ def test_profile_rows_hold_every_part_and_the_bandwidth_they_imply():
     assert row["bandwidth_plain"] == pytest.approx(2 * row["iteration_bytes_per_qp"] / plain_s)
     assert row["check_bytes_per_qp"] == bq.check_bytes(144, 48, 5, 3, 48, 4)
     assert row["bandwidth_check"] == pytest.approx(2 * row["check_bytes_per_qp"] / (row["check_ms"] / 1e3))
+
+
+def test_dev_suite_and_the_reference_solvers_are_scored_as_qpbenchmark_scores():
+    """`--suite dev`: 48 deterministic problems of six classes; OSQP's and Clarabel's multipliers,
+    mapped to the rows [G; A; box], satisfy qpbenchmark's three conditions on a problem with all
+    three kinds of rows, and a perturbed multiplier does not."""
+    import numpy as np
+
+    from jaxsmpc.bench import qp_suite
+
+    names, problems = qp_suite.suite_problems("dev")
+    again, _ = qp_suite.suite_problems("dev")
+    assert len(names) == 48 == len(set(names)) and names == again
+    assert max(form[2].shape for _, form in problems) == (600 + 300, 300)
+    i = names.index("EQ_20_0")
+    parts, form = problems[i]
+    assert parts["G"] is not None and parts["A"] is not None and parts["lb"] is not None
+    x, y, status, _ = qp_suite.clarabel_solve(parts, 1e-9)
+    assert status == "Solved" and max(qp_suite.qpbenchmark_metrics(parts, x, y)) <= 1e-7
+    xo, yo, st = qp_suite.osqp_solve(*form, 1e-6, 10000)
+    assert max(qp_suite.qpbenchmark_metrics(parts, xo, yo)) <= 1e-5
+    y2 = y.copy()
+    y2[parts["h"].size] += 1e-3  # an equality's multiplier
+    assert qp_suite.qpbenchmark_metrics(parts, x, y2)[1] > 1e-4
+
+
+def test_qp_settings_overrides_are_checked_before_anything_runs():
+    from jaxsmpc.bench import qp_suite
+
+    assert qp_suite.parse_settings("polish=false,max_iter=20,eps_gap=none") == dict(polish=False, max_iter=20,
+                                                                                    eps_gap=None)
+    for bad in ("polsh=false", "polish=maybe", "max_iter=0"):
+        with pytest.raises(SystemExit, match="--qp-settings"):
+            qp_suite.parse_settings(bad)

@@ -3,7 +3,10 @@
 Parts (``--parts``), each side by side with its baselines in the same process:
   accuracy  success rates at 1e-3, 1e-6, 1e-9 on ``--suite`` (mpc_qpbenchmark's problem form and
             its success definition: primal residual, dual residual and duality gap all <= tol),
-            float64 and float32, next to the reference solvers' rates from the suite's CSV;
+            float64 and float32, next to the reference solvers' rates from the suite's CSV (when
+            it has one); then, on any suite (a folder, or 'dev': `jaxsmpc.qp.hard_problems`),
+            jaxsmpc.qp at its defaults (eps_abs = tol, eps_rel = 0), OSQP and Clarabel side by
+            side in the same run at 1e-3 and 1e-6 (`jaxsmpc.bench.qp_suite.run_compare`);
   cpu       single-QP latency against quadprog and OSQP, and batched throughput, on the HyQ MPC QP;
   gpu       throughput at ``--batches`` against vmapped jaxopt BoxOSQP and a plain dense ADMM
             (fixed iterations, explicit inverse), float32 to 1e-3, each solver's output re-checked
@@ -29,23 +32,30 @@ import numpy as np
 
 from jaxsmpc.bench import median_time
 from jaxsmpc.bench.qp_profile import check_bytes, iteration_bytes, peak_bandwidth, run_profile  # noqa: F401
-from jaxsmpc.bench.qp_suite import TOLS, default_suite, run_accuracy  # noqa: F401
+from jaxsmpc.bench.qp_suite import TOLS, default_suite, parse_settings, run_accuracy, run_compare  # noqa: F401
 
 # Settings for the HyQ MPC QP (its forces are already in O(1) units): one Ruiz pass and a smaller
 # initial ρ take the batch's slowest element from ~500 to ~40 iterations at 1e-3 (measured with
 # this benchmark); OSQP's defaults (``Settings()``) are kept for the general test set. The speed
 # rows on the MPC QP run the plain ADMM test (``PLAIN``: no gap check, polishing or convexity
 # check), as the closed loop's presets do, so they time what the loop runs.
-PLAIN = dict(check_gap=False, polish=False, check_convexity=False)
+PLAIN = dict(check_gap=False, polish=False, check_convexity=False, merge_parallel_rows=False,
+             certificate_checks=1)
 MPC_TUNED = dict(scaling=1, rho=0.01, **PLAIN)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--parts", nargs="+", choices=["accuracy", "cpu", "gpu", "profile"], default=None,
                         help="what to run (default: accuracy and cpu on a CPU backend, gpu otherwise)")
-    parser.add_argument("--suite", default=None,
-                        help="folder of .npz QPs in mpc_qpbenchmark form with reference_results.csv "
-                             "(default: ../shared/qpbench relative to the repository root)")
+    parser.add_argument("--suite", default=None, metavar="DIR|dev",
+                        help="accuracy part: a folder of .npz QPs in mpc_qpbenchmark form (with its "
+                             "reference_results.csv, if any, also scored as before), or 'dev' for the generated "
+                             "development set (jaxsmpc.qp.hard_problems); each is also solved side by side with "
+                             "OSQP and Clarabel at 1e-3 and 1e-6 (default: ../shared/qpbench relative to the "
+                             "repository root)")
+    parser.add_argument("--qp-settings", default=None, metavar="FIELD=VALUE,...",
+                        help="accuracy part, side-by-side table: jaxsmpc.qp.Settings fields over its defaults, "
+                             "e.g. polish=false,merge_parallel_rows=false")
     parser.add_argument("--problem", choices=["mpc", "synthetic"], default="mpc",
                         help="headline QP: jaxsmpc.mpc.build_qp, or the synthetic stand-in")
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 256, 4096, 16384],
@@ -385,12 +395,13 @@ def main(args: argparse.Namespace) -> int:
     backend = jax.default_backend()
     parts = args.parts or (["accuracy", "cpu"] if backend == "cpu" else ["gpu"])
     suite = None
+    parse_settings(args.qp_settings)  # a bad field fails before anything runs
     if "accuracy" in parts:
-        suite = Path(args.suite) if args.suite else default_suite()
+        suite = args.suite if args.suite == "dev" else Path(args.suite) if args.suite else default_suite()
         if suite is None:
             raise SystemExit("no QP test set found at ../shared/qpbench; pass --suite DIR "
-                             "(a folder of mpc_qpbenchmark .npz problems)")  # fmt: skip
-        if not suite.is_dir():
+                             "(a folder of mpc_qpbenchmark .npz problems) or --suite dev")  # fmt: skip
+        if suite != "dev" and not suite.is_dir():
             raise SystemExit(f"--suite {suite}: not a folder")
     if any(b < 1 for b in args.batches) or args.repeat < 1 or args.latency_qps < 1:
         raise SystemExit("--batches, --repeat and --latency-qps must be >= 1")
@@ -413,7 +424,10 @@ def main(args: argparse.Namespace) -> int:
                 json.dump(out, fh, indent=2, default=float)
 
     if "accuracy" in parts:
-        out["accuracy"] = run_accuracy(suite, info)
+        if suite != "dev" and (suite / "reference_results.csv").exists():
+            out["accuracy"] = run_accuracy(suite, info)
+            save()
+        out["compare"] = run_compare(suite, overrides=parse_settings(args.qp_settings))
         save()
     if "cpu" in parts:
         out["cpu"] = run_cpu(args, info)

@@ -154,3 +154,162 @@ def run_accuracy(suite: Path, repeat_info: dict) -> dict:
         if r["failed"]:
             print(f"  {key} fails: {', '.join(r['failed'][:12])}{' …' if len(r['failed']) > 12 else ''}")
     return dict(suite=str(suite), problems=len(files), ours=results, reference=ref)
+
+
+# ------------------------------------------------------------------ side by side with OSQP, Clarabel
+
+COMPARE_TOLS = (1e-3, 1e-6)
+
+
+def suite_problems(suite: str | Path):
+    """(names, problems) of ``suite``: 'dev' (the generated development set,
+    `jaxsmpc.qp.hard_problems`) or a folder of mpc_qpbenchmark .npz files; each problem is
+    (parts, (P, q, A, l, u)) as `load_suite_problem` gives it."""
+    if str(suite) == "dev":
+        from jaxsmpc.qp.hard_problems import dev_set, rows_form
+
+        named = dev_set()
+        return [n for n, _ in named], [(p, rows_form(p)) for _, p in named]
+    files = sorted(glob.glob(str(Path(suite) / "*.npz")))
+    if not files:
+        raise SystemExit(f"--suite {suite}: no .npz problems there")
+    return [Path(f).stem for f in files], [load_suite_problem(f) for f in files]
+
+
+def osqp_solve(P, q, A, l, u, tol: float, max_iter: int):
+    """OSQP 1.x at eps_abs = tol, eps_rel = 0, its other defaults (the duality-gap check on)."""
+    import osqp
+    import scipy.sparse as sp
+
+    s = osqp.OSQP()
+    s.setup(sp.csc_matrix(np.triu(P)), q, sp.csc_matrix(A), np.maximum(l, -1e30), np.minimum(u, 1e30),
+            eps_abs=tol, eps_rel=0.0, max_iter=max_iter, verbose=False)
+    r = s.solve()
+    return np.asarray(r.x, float), np.asarray(r.y, float), str(r.info.status)
+
+
+def clarabel_solve(parts, tol: float):
+    """Clarabel at tol_feas = tol_gap_abs = tol, tol_gap_rel = 0; (x, y) in the rows' order [G; A; box]."""
+    import clarabel
+    import scipy.sparse as sp
+
+    P, q, G, h, A, b, lb, ub = (parts[k] for k in ("P", "q", "G", "h", "A", "b", "lb", "ub"))
+    n = q.size
+    eye = np.eye(n)
+    fu = np.isfinite(ub) if ub is not None else np.zeros(n, bool)
+    fl = np.isfinite(lb) if lb is not None else np.zeros(n, bool)
+    Ms = [m for m in (A, G, eye[fu], -eye[fl]) if m is not None]
+    bs = [v for v in (b, h, ub[fu] if ub is not None else None, -lb[fl] if lb is not None else None) if v is not None]
+    me = 0 if A is None else b.size
+    cones = ([clarabel.ZeroConeT(me)] if me else []) + [clarabel.NonnegativeConeT(sum(v.size for v in bs) - me)]
+    st = clarabel.DefaultSettings()
+    st.verbose = False
+    st.tol_feas = st.tol_gap_abs = tol
+    st.tol_gap_rel = 0.0
+    r = clarabel.DefaultSolver(sp.csc_matrix(np.triu(P)), q, sp.csc_matrix(np.vstack(Ms)), np.concatenate(bs),
+                               cones, st).solve()
+    x, zc = np.asarray(r.x, float), np.asarray(r.z, float)
+    ya, i = zc[:me], me
+    yg = zc[i:i + (0 if G is None else h.size)]
+    i += yg.size
+    zb = np.zeros(n)
+    zb[fu] += zc[i:i + fu.sum()]
+    zb[fl] -= zc[i + fu.sum():]
+    y = np.concatenate([yg, ya] + ([zb] if lb is not None or ub is not None else []))
+    return x, y, str(r.status), float(r.obj_val)
+
+
+def parse_settings(spec: str | None) -> dict:
+    """``field=value,...`` over `jaxsmpc.qp.Settings` (bool, int, float, None, str by the field's
+    default), for ``--qp-settings``; a bad field or value raises SystemExit naming it."""
+    import dataclasses
+
+    from jaxsmpc import qp
+
+    if not spec:
+        return {}
+    defaults = qp.Settings()
+    out = {}
+    for item in spec.split(","):
+        key, eq, val = (t.strip() for t in item.partition("="))
+        if not eq or not hasattr(defaults, key):
+            raise SystemExit(f"--qp-settings: {item!r} is not field=value with a field of jaxsmpc.qp.Settings")
+        cur = getattr(defaults, key)
+        try:
+            if val.lower() == "none":
+                out[key] = None
+            elif isinstance(cur, bool):
+                out[key] = {"true": True, "false": False}[val.lower()]
+            elif isinstance(cur, int):
+                out[key] = int(val)
+            elif isinstance(cur, float) or cur is None:
+                out[key] = float(val)
+            else:
+                out[key] = val
+        except (KeyError, ValueError):
+            raise SystemExit(f"--qp-settings: {item!r}: bad value for {key} (default {cur!r})") from None
+    try:
+        dataclasses.replace(defaults, **out)
+    except ValueError as e:
+        raise SystemExit(f"--qp-settings: {e}") from None
+    return out
+
+
+def run_compare(suite, max_iter: int = 10000, overrides: dict | None = None) -> dict:
+    """Success rates (qpbenchmark's: primal residual, dual residual, duality gap all <= tol) of
+    jaxsmpc.qp at its defaults (eps_abs = tol, eps_rel = 0, ``max_iter``; ``overrides``: other
+    `Settings` fields), float64, OSQP and
+    Clarabel on ``suite``, in this process, at ``COMPARE_TOLS``; and, for jaxsmpc.qp, every SOLVED
+    element whose residuals fail the tolerance it was given (there should be none)."""
+    import jax.numpy as jnp
+
+    from jaxsmpc import qp
+
+    names, problems = suite_problems(suite)
+    groups: dict[tuple, list[int]] = {}
+    for i, (_, (P, q, A, l, u)) in enumerate(problems):
+        groups.setdefault((q.size, A.shape[0]), []).append(i)
+    ref_obj = [clarabel_solve(p, 1e-10)[3] for p, _ in problems]
+    out: dict = dict(suite=str(suite), problems=len(names), rates={}, failed={}, wall_s={}, dishonest={})
+    print(f"\n(b) {suite}: {len(names)} problems, side by side in this run, float64, eps_rel = 0, "
+          f"max_iter = {max_iter}{', ' + str(overrides) if overrides else ''}")  # fmt: skip
+    for tol in COMPARE_TOLS:
+        ok = {k: np.zeros(len(names), bool) for k in ("jaxsmpc.qp", "OSQP", "Clarabel")}
+        status = np.zeros(len(names), int)
+        t0 = time.perf_counter()
+        s = qp.Settings(**{**dict(eps_abs=tol, eps_rel=0.0, max_iter=max_iter), **(overrides or {})})
+        for idx in groups.values():
+            stack = [np.stack([problems[i][1][j] for i in idx]) for j in range(5)]
+            sol = qp.solve(*[jnp.asarray(a, jnp.float64) for a in stack], settings=s)
+            x, y = np.asarray(sol.x, float), np.asarray(sol.y, float)
+            for k, i in enumerate(idx):
+                ok["jaxsmpc.qp"][i] = max(qpbenchmark_metrics(problems[i][0], x[k], y[k])) <= tol
+                status[i] = int(sol.status[k])
+        out["wall_s"][f"jaxsmpc.qp@{tol:g}"] = time.perf_counter() - t0
+        solved = status == int(qp.Status.SOLVED)
+        out["dishonest"][f"{tol:g}"] = [names[i] for i in np.flatnonzero(solved & ~ok["jaxsmpc.qp"])]
+        t0 = time.perf_counter()
+        for i, (parts, form) in enumerate(problems):
+            x, y, _ = osqp_solve(*form, tol, max_iter)
+            ok["OSQP"][i] = np.all(np.isfinite(x)) and max(qpbenchmark_metrics(parts, x, y)) <= tol
+        out["wall_s"][f"OSQP@{tol:g}"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for i, (parts, _) in enumerate(problems):
+            x, y, _, _ = clarabel_solve(parts, tol)
+            ok["Clarabel"][i] = np.all(np.isfinite(x)) and max(qpbenchmark_metrics(parts, x, y)) <= tol
+        out["wall_s"][f"Clarabel@{tol:g}"] = time.perf_counter() - t0
+        for k, v in ok.items():
+            out["rates"].setdefault(k, {})[f"{tol:g}"] = float(100 * v.mean())
+            out["failed"][f"{k}@{tol:g}"] = [names[i] for i in np.flatnonzero(~v)]
+        out.setdefault("status", {})[f"{tol:g}"] = {names[i]: qp.Status(int(status[i])).name for i in range(len(names))}
+    out["reference_objective"] = dict(zip(names, ref_obj))
+    print(f"{'solver':<14} " + " ".join(f"{t:>7g}" for t in COMPARE_TOLS) + "   wall [s]")
+    for k, rates in out["rates"].items():
+        walls = "/".join(f"{out['wall_s'][f'{k}@{t:g}']:.1f}" for t in COMPARE_TOLS)
+        print(f"{k:<14} " + " ".join(f"{rates[f'{t:g}']:>6.1f}%" for t in COMPARE_TOLS) + f"   {walls}")
+    for key, f in out["failed"].items():
+        if f:
+            print(f"  {key} fails: {', '.join(f[:16])}{' …' if len(f) > 16 else ''}")
+    for tol, d in out["dishonest"].items():
+        print(f"  jaxsmpc.qp SOLVED but outside tolerance {tol}: {len(d)}{': ' + ', '.join(d) if d else ''}")
+    return out
