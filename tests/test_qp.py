@@ -13,7 +13,8 @@ from jaxsmpc.qp import BlockRows, Settings, Solution, Status, solve
 from jaxsmpc.qp import reference
 from jaxsmpc.qp.problems import hyq_like_batch, random_qp
 
-TIGHT = Settings(eps_abs=1e-9, eps_rel=1e-9, max_iter=20000)
+# The plain ADMM test (no gap check, no polishing), which the NumPy reference follows step by step.
+TIGHT = Settings(eps_abs=1e-9, eps_rel=1e-9, max_iter=20000, check_gap=False, polish=False)
 
 
 def clarabel_solve(P, q, A, l, u):
@@ -131,7 +132,10 @@ def _infeasible_and_unbounded(n=4, m=3):
 def test_infeasible_and_unbounded_are_flagged():
     pinf, dinf, empty = _infeasible_and_unbounded()
     s = Settings(eps_abs=1e-6, eps_rel=1e-6)
-    r = solve(*pinf, settings=s)
+    # merged (the default), x0 >= 1 and x0 <= 0 are one row with l > u; kept apart, the ADMM finds
+    # the certificate
+    assert int(solve(*pinf, settings=s).status) == Status.PRIMAL_INFEASIBLE
+    r = solve(*pinf, settings=dataclasses.replace(s, merge_parallel_rows=False))
     assert int(r.status) == Status.PRIMAL_INFEASIBLE
     # the certificate: Aᵀy ≈ 0 and uᵀy₊ + lᵀy₋ < 0
     A, lo, up = pinf[2], pinf[3], pinf[4]
@@ -179,7 +183,7 @@ def test_compacted_tail_gives_the_same_iterates():
     batch (a second while loop); every output is bit-identical to the one-loop solve, also with
     refactor_fraction (whose share then applies to the smaller batch) and warm ρ."""
     P, q, A, l, u = hyq_like_batch(jax.random.key(2), 8)
-    s = Settings(eps_abs=1e-6, eps_rel=1e-6)
+    s = Settings(eps_abs=1e-6, eps_rel=1e-6, polish=False)
     full = solve(P, q, A, l, u, settings=s)
     assert len(set(np.asarray(full.iterations).tolist())) > 2  # a tail to compact
     sc = dataclasses.replace(s, compact_fraction=0.25)
@@ -203,7 +207,7 @@ def test_groups_give_the_same_iterates():
     the iteration it gets in the whole batch, with a warm start (x, y, z, ρ), warm ρ and a
     compacted tail inside each group."""
     P, q, A, l, u = hyq_like_batch(jax.random.key(3), 7)
-    s = Settings(eps_abs=1e-6, eps_rel=1e-6, warm_rho=True, compact_fraction=0.5)
+    s = Settings(eps_abs=1e-6, eps_rel=1e-6, warm_rho=True, compact_fraction=0.5, polish=False)
     first = solve(P, q, A, l, u, settings=s)
     q2 = q + 1e-3 * jax.random.normal(jax.random.key(4), q.shape, q.dtype)
     ws = (first.x, first.y, first.z, first.rho)
@@ -240,7 +244,7 @@ def test_jit_and_vmap_agree_with_the_batched_call(random_batch, random_solution)
 
 def test_warm_start_cuts_iterations(random_batch):
     P, q, A, l, u, _, _ = random_batch
-    s = Settings(eps_abs=1e-6, eps_rel=1e-6, check_every=5)
+    s = Settings(eps_abs=1e-6, eps_rel=1e-6, check_every=5, polish=False)  # the ADMM's own warm start
     cold = solve(P, q, A, l, u, settings=s)
     q2 = q + 1e-3 * np.random.default_rng(0).standard_normal(q.shape)
     cold2 = solve(P, q2, A, l, u, settings=s)
@@ -260,7 +264,7 @@ def test_refactor_fraction_moves_work_but_not_the_iterates():
     (gathered), one with more the whole batch; every change takes effect at its check, so every
     output is bit-identical to f = 1 (the default), for caps that some checks exceed and some not."""
     P, q, A, l, u = hyq_like_batch(jax.random.key(1), 8)
-    s = Settings(eps_abs=1e-6, eps_rel=1e-6)
+    s = Settings(eps_abs=1e-6, eps_rel=1e-6, polish=False)
     full = solve(P, q, A, l, u, settings=s)
     tight = solve(P, q, A, l, u, settings=TIGHT)
     assert np.all(np.asarray(full.status) == Status.SOLVED)
@@ -277,7 +281,7 @@ def test_refactor_fraction_moves_work_but_not_the_iterates():
                     solve(P, q, A, l, u, settings=sc)):
         np.testing.assert_array_equal(a, b)
     # adaptive_rho_interval: ρ changes only at multiples of it, so per element at most one a period
-    lazy = solve(P, q, A, l, u, settings=Settings(eps_abs=1e-6, eps_rel=1e-6, adaptive_rho_interval=100))
+    lazy = solve(P, q, A, l, u, settings=Settings(eps_abs=1e-6, eps_rel=1e-6, adaptive_rho_interval=100, polish=False))
     assert np.all(np.asarray(lazy.status) == Status.SOLVED)
     np.testing.assert_allclose(lazy.objective, tight.objective, rtol=1e-5)
     assert np.all(np.asarray(lazy.refactorizations) - 1 <= np.asarray(lazy.iterations) // 100)
@@ -288,7 +292,7 @@ def test_warm_rho_starts_from_the_given_rho():
     """Settings.warm_rho: a (x, y, z, ρ) warm start from a solve of a nearby problem starts at its
     ρ, so the re-solve changes ρ less often; without the option the 4th element is ignored."""
     P, q, A, l, u = hyq_like_batch(jax.random.key(1), 8)
-    s = Settings(eps_abs=1e-6, eps_rel=1e-6)
+    s = Settings(eps_abs=1e-6, eps_rel=1e-6, polish=False)
     first = solve(P, q, A, l, u, settings=s)
     assert np.all(np.asarray(first.rho) != s.rho)  # every element moved its ρ
     q2 = q * 1.05  # the next "tick": a nearby problem
@@ -297,12 +301,12 @@ def test_warm_rho_starts_from_the_given_rho():
     plain = solve(P, q2, A, l, u, settings=s, warm_start=ws3)
     ignored = solve(P, q2, A, l, u, settings=s, warm_start=ws4)
     np.testing.assert_array_equal(ignored.x, plain.x)
-    warm = solve(P, q2, A, l, u, settings=Settings(eps_abs=1e-6, eps_rel=1e-6, warm_rho=True), warm_start=ws4)
+    warm = solve(P, q2, A, l, u, settings=dataclasses.replace(s, warm_rho=True), warm_start=ws4)
     assert np.all(np.asarray(warm.status) == Status.SOLVED)
     np.testing.assert_allclose(warm.objective, plain.objective, rtol=1e-5)
     assert np.sum(warm.refactorizations) < np.sum(plain.refactorizations)
     # a bad ρ falls back to Settings.rho (the same start as without a ρ)
-    bad = solve(P, q2, A, l, u, settings=Settings(eps_abs=1e-6, eps_rel=1e-6, warm_rho=True),
+    bad = solve(P, q2, A, l, u, settings=dataclasses.replace(s, warm_rho=True),
                 warm_start=ws3 + (jnp.full(8, jnp.nan),))
     np.testing.assert_array_equal(bad.x, plain.x)
 
@@ -370,7 +374,7 @@ def test_batch_check_gives_every_certificate_the_full_test_gives(n_cert):
     from jaxsmpc.qp import checks, iteration
 
     B, inf = 16, np.inf
-    s = Settings(scaling=0)
+    s = Settings(scaling=0, merge_parallel_rows=False)  # the parallel rows x1 >= 1, x1 <= 0 kept as given
     # element i < n_cert: x1 >= 1 and x1 <= 0 with the certificate δy = (-1, 1) (eq. 25), and
     # min -x1 over 0 <= x2 <= 1 with δx = (1, 0) (eq. 26); the others: feasible, bounded problems
     # and random differences
@@ -547,3 +551,146 @@ def test_duality_gap_is_the_benchmark_sum(random_batch):
         lf, uf = np.where(np.isfinite(l[i]), l[i], 0.0), np.where(np.isfinite(u[i]), u[i], 0.0)
         gap = x @ P[i] @ x + q[i] @ x + uf @ np.maximum(y, 0.0) + lf @ np.minimum(y, 0.0)
         assert float(res["gap"]) == pytest.approx(abs(gap), rel=1e-9, abs=1e-12)
+
+
+def _padded_batch(forms):
+    """Problems (P, q, A, l, u) of one n stacked into a batch, rows padded with free zero rows."""
+    m = max(f[2].shape[0] for f in forms)
+    out = []
+    for P, q, A, l, u in forms:
+        k = m - A.shape[0]
+        out.append((P, q, np.vstack([A, np.zeros((k, q.size))]), np.concatenate([l, np.full(k, -np.inf)]),
+                    np.concatenate([u, np.full(k, np.inf)])))
+    return [np.stack(a) for a in zip(*out)]
+
+
+def _numpy_check(P, q, A, l, u, x, y):
+    """What a user checks: the bounds' violation, ‖Px + q + Aᵀy‖∞ and |xᵀPx + qᵀx + uᵀy₊ + lᵀy₋|
+    (a multiplier pushing against an absent bound makes the gap infinite)."""
+    ax = A @ x
+    prim = max(np.max(ax - u, initial=0.0), np.max(l - ax, initial=0.0))
+    dual = np.abs(P @ x + q + A.T @ y).max()
+    yp, ym = np.maximum(y, 0.0), np.minimum(y, 0.0)
+    with np.errstate(invalid="ignore"):  # inf·0 where no multiplier
+        supp = np.sum(np.where(yp > 0, u * yp, 0.0)) + np.sum(np.where(ym < 0, l * ym, 0.0))
+    return prim, dual, abs(x @ P @ x + q @ x + supp)
+
+
+@pytest.fixture(scope="module")
+def hard_batch():
+    """Two problems of every class of the development set (`jaxsmpc.qp.hard_problems`), n = 20."""
+    from jaxsmpc.qp.hard_problems import CLASSES, hard_problem, rows_form
+
+    return _padded_batch([rows_form(hard_problem(c, 20, 40, seed)) for c in CLASSES for seed in (1, 2)])
+
+
+def test_solved_means_within_tolerance_checked_with_numpy(hard_batch, tol=1e-6):
+    """Defaults with eps_rel = 0: every SOLVED element of a batch of hard problems (LP-like,
+    equality-heavy, badly scaled, ill-conditioned, degenerate, near-infeasible) has its primal
+    residual, dual residual and duality gap within tol when recomputed with NumPy, each element
+    on its own."""
+    P, q, A, l, u = hard_batch
+    sol = solve(P, q, A, l, u, settings=Settings(eps_abs=tol, eps_rel=0.0, max_iter=4000))
+    st = np.asarray(sol.status)
+    assert np.mean(st == Status.SOLVED) >= 0.75, st
+    for i in np.flatnonzero(st == Status.SOLVED):
+        prim, dual, gap = _numpy_check(P[i], q[i], A[i], l[i], u[i], np.asarray(sol.x[i]), np.asarray(sol.y[i]))
+        assert max(prim, dual, gap) <= tol, (i, prim, dual, gap)
+        # the reported residuals are these (‖Ax − z‖ bounds the violation), to rounding
+        assert float(sol.prim_res[i]) >= prim - 1e-3 * tol
+        assert float(sol.dual_res[i]) == pytest.approx(dual, rel=1e-2, abs=1e-2 * tol)
+
+
+def test_non_convex_p_is_its_own_outcome():
+    """A P with a negative eigenvalue gives Status.NON_CONVEX (x, y NaN) for that element only;
+    P = 0 (an LP) and a rank-deficient P stay convex, in float64 and float32."""
+    n = 4
+    A = np.vstack([np.eye(n), np.ones((1, n))])
+    l, u = np.full(n + 1, -1.0), np.full(n + 1, 1.0)
+    q = np.arange(1.0, n + 1)
+    M = np.random.default_rng(0).standard_normal((n, 2))
+    Ps = [np.diag([1.0, -1e-3, 2.0, 1.0]), np.eye(n), np.zeros((n, n)), M @ M.T, -np.eye(n)]
+    for dt in (np.float64, np.float32):
+        r = solve(*(np.asarray(a, dt) for a in (np.stack(Ps), q, A, l, u)), settings=Settings(eps_abs=1e-4, polish=False))
+        st = np.asarray(r.status).tolist()
+        assert st == [Status.NON_CONVEX, Status.SOLVED, Status.SOLVED, Status.SOLVED, Status.NON_CONVEX], st
+        assert np.all(np.isnan(np.asarray(r.x)[[0, 4]])) and np.all(np.isfinite(np.asarray(r.x)[1:4]))
+    # off, the non-convex element is not flagged as such
+    r = solve(np.stack(Ps), q, A, l, u, settings=Settings(eps_abs=1e-4, polish=False, check_convexity=False))
+    assert Status.NON_CONVEX not in np.asarray(r.status).tolist()
+
+
+# Every field of the closed loop's QP settings as they were before the gap check, polishing and the
+# convexity check existed (LOOP_QP; the others as differences from it): the loop's numbers depend on
+# them, so they must not move with the solver's general-purpose defaults.
+_LOOP_QP_FIELDS = dict(
+    max_iter=1000, check_every=10, eps_abs=1e-4, eps_rel=1e-4, eps_prim_inf=1e-5, eps_dual_inf=1e-5, rho=0.1,
+    sigma=1e-6, alpha=1.6, scaling=0, adaptive_rho=True, adaptive_rho_tolerance=5.0, adaptive_rho_interval=0,
+    rho_eq_scale=1e3, rho_min=1e-6, rho_max=1e6, infinity=1e20, kkt_solver="cholesky", residual_rhs=None,
+    eps_gap=None, certificate_checks=1, refactor_fraction=1.0, warm_rho=False, compact_fraction=0.25, compact_levels=1, group_size=0,
+)
+_FAST = dict(_LOOP_QP_FIELDS, kkt_solver="inverse", warm_rho=True, compact_levels=2, refactor_fraction=0.125)
+_MPC = dict(_LOOP_QP_FIELDS, max_iter=4000, scaling=10, compact_fraction=1.0)
+_TRUNK = dict(_LOOP_QP_FIELDS, eps_abs=1e-5, eps_rel=1e-5, scaling=10, compact_fraction=1.0)
+
+
+def test_loop_presets_keep_the_plain_admm():
+    """The closed loop's QP settings (LOOP_QP, FAST_QP, MPCParams' and the trunk controller's
+    defaults, and every sweep's [loop.mpc.qp_settings] over them) are field by field what they were,
+    with the gap check, polishing and the convexity check off; the solver's own defaults have them on."""
+    import tomllib
+    from pathlib import Path
+
+    from jaxsmpc import control, mpc
+    from jaxsmpc.control import trunk
+    from jaxsmpc.evaluator.study import loop_config
+
+    assert Settings().check_gap and Settings().polish and Settings().check_convexity and Settings().merge_parallel_rows
+    loop = control.LoopConfig(course="flat")
+    cases = [(control.LOOP_QP, _LOOP_QP_FIELDS), (control.FAST_QP, _FAST), (loop.mpc.qp_settings, _LOOP_QP_FIELDS),
+             (mpc.MPCParams().qp_settings, _MPC), (trunk.TrunkParams().qp, _TRUNK), (loop.trunk.qp, _TRUNK)]
+    for path in sorted((Path(__file__).resolve().parents[1] / "sweeps").glob("*.toml")):
+        table = tomllib.loads(path.read_text()).get("loop", {})
+        cases.append((loop_config(table, "flat").mpc.qp_settings,
+                      dict(_LOOP_QP_FIELDS, **table.get("mpc", {}).get("qp_settings", {}))))
+    for got, want in cases:
+        assert not (got.check_gap or got.polish or got.check_convexity or got.merge_parallel_rows)
+        assert {k: getattr(got, k) for k in want} == want
+
+
+def test_polishing_reaches_tight_tolerances_from_a_modest_iterate(random_batch, random_solution):
+    """With polishing (the default) eps_abs = 1e-9, eps_rel = 0 is met, checked with NumPy, after a
+    fraction of the iterations the plain ADMM needs for 1e-9; the point is the exact solution."""
+    P, q, A, l, u, x_star, _ = random_batch
+    sol = solve(P, q, A, l, u, settings=Settings(eps_abs=1e-9, eps_rel=0.0, max_iter=20000))
+    assert np.all(np.asarray(sol.status) == Status.SOLVED)
+    for i in range(P.shape[0]):
+        assert max(_numpy_check(P[i], q[i], A[i], l[i], u[i], np.asarray(sol.x[i]), np.asarray(sol.y[i]))) <= 1e-9
+    np.testing.assert_allclose(sol.x, x_star, atol=1e-8)
+    assert 3 * np.sum(sol.iterations) <= np.sum(random_solution.iterations)
+
+
+def test_parallel_rows_are_solved_as_one_and_their_multipliers_split_back():
+    """merge_parallel_rows: a thin slab written as two opposite rows (either of them the active one),
+    a duplicated equality (one copy scaled by 3) and a pair of contradictory parallel rows: the first
+    ones solve to 1e-9 with the multipliers on the rows given (NumPy check), the last is
+    PRIMAL_INFEASIBLE."""
+    n = 3
+    P = np.diag([1.0, 2.0, 3.0])
+    a = np.array([1.0, 1.0, 0.0])
+    A = np.vstack([a, -a, [0.0, 1.0, 1.0], [0.0, 3.0, 3.0], np.eye(n)])
+    lo = np.array([-np.inf, -np.inf, 1.0, 3.0, -5.0, -5.0, -5.0])
+    up = np.array([1.0, -1.0 + 1e-6, 1.0, 3.0, 5.0, 5.0, 5.0])  # 1 - 1e-6 <= a x <= 1
+    bad_up = up.copy()
+    bad_up[1] = -1.5  # a x >= 1.5 and a x <= 1
+    qs = np.array([[-4.0, 1.0, 2.0], [4.0, 1.0, 2.0], [-4.0, 1.0, 2.0]])  # a x pushed up, down, up
+    L, U = np.stack([lo, lo, lo]), np.stack([up, up, bad_up])
+    sol = solve(P, qs, A, L, U, settings=Settings(eps_abs=1e-9, eps_rel=0.0))
+    assert np.asarray(sol.status).tolist() == [Status.SOLVED, Status.SOLVED, Status.PRIMAL_INFEASIBLE]
+    for i in (0, 1):
+        x, y = np.asarray(sol.x[i]), np.asarray(sol.y[i])
+        assert max(_numpy_check(P, qs[i], A, lo, up, x, y)) <= 1e-9
+        assert (y[2] == 0.0) != (y[3] == 0.0)  # the equality's multiplier on one of its two copies
+    # the active side of the slab holds the multiplier, on its own row
+    y0, y1 = np.asarray(sol.y[0]), np.asarray(sol.y[1])
+    assert y0[0] > 0 and y0[1] == 0.0 and y1[0] == 0.0 and y1[1] > 0
