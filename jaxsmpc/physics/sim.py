@@ -110,13 +110,22 @@ class SimConfig:
 SCENES = tuple(COURSES)  # the built-in courses of sims.scenes
 
 
-def scene_model(course) -> mujoco.MjModel:
+def scene_model(course, shin_collisions: bool = False) -> mujoco.MjModel:
     """The MuJoCo model of a course (a `sims.scenes.Course`, a built-in name, a course file, or
-    'hyq' for the robot alone), compiled from the MJCF that `sims.scenes.scene_xml` writes for it."""
+    'hyq' for the robot alone), compiled from the MJCF that `sims.scenes.scene_xml` writes for it;
+    with ``shin_collisions`` the shin capsules are compiled to collide with the terrain like the
+    feet (contype 1, conaffinity 0, condim 3)."""
     if isinstance(course, str) and course == "hyq":
         return mujoco.MjModel.from_xml_path(str(C.model_path("hyq")))
     c = scenes.course(course)
-    return mujoco.MjModel.from_xml_string(scenes.scene_xml(c), {"hyq.xml": C.model_path("hyq").read_bytes()})
+    robot = {"hyq.xml": C.model_path("hyq").read_bytes()}
+    if not shin_collisions:
+        return mujoco.MjModel.from_xml_string(scenes.scene_xml(c), robot)
+    spec = mujoco.MjSpec.from_string(scenes.scene_xml(c), include=robot)
+    for name in C.SHIN_GEOMS:
+        g = spec.geom(name)
+        g.contype, g.conaffinity, g.condim = 1, 0, 3
+    return spec.compile()
 
 
 def load(scene, config: SimConfig = SimConfig()) -> tuple[mujoco.MjModel, mjx.Model]:
@@ -128,7 +137,7 @@ def load(scene, config: SimConfig = SimConfig()) -> tuple[mujoco.MjModel, mjx.Mo
     """
     if not isinstance(config, SimConfig):
         raise TypeError(f"config: expected SimConfig, got {type(config).__name__}")
-    mj_model = scene_model(scene)
+    mj_model = scene_model(scene, config.shin_collisions)
     opt = mj_model.opt
     opt.timestep = config.timestep
     opt.solver = _SOLVERS[config.solver]
@@ -139,11 +148,6 @@ def load(scene, config: SimConfig = SimConfig()) -> tuple[mujoco.MjModel, mjx.Mo
     opt.integrator = _INTEGRATORS[config.integrator]
     mj_model.geom_solref[:] = config.contact_solref
     mj_model.geom_solimp[:] = config.contact_solimp
-    if config.shin_collisions:  # the shins collide with the terrain only (as the feet: no self-collision)
-        shins = _ids(mj_model, mujoco.mjtObj.mjOBJ_GEOM, C.SHIN_GEOMS)
-        mj_model.geom_contype[shins] = 1
-        mj_model.geom_conaffinity[shins] = 0
-        mj_model.geom_condim[shins] = 3
     return mj_model, mjx.put_model(mj_model, impl="jax")
 
 
