@@ -122,9 +122,12 @@ def test_a_batch_on_different_courses_and_robots_compiles_once():
         worlds.append(draws.world_of_columns(cfg, c))
         n0 = len(compiles)
         log = jax.block_until_ready(run_trials(cfg, c))
-        logs.append((log, len(compiles) - n0))
-    (log0, n_first), (log1, n_second) = logs
-    assert n_first >= 1 and n_second == 0, (n_first, n_second)
+        logs.append((log, compiles[n0:]))
+    (log0, first), (log1, second) = logs
+    # the closed loop compiled in the first batch only: its jitted program holds one executable, and
+    # the second batch compiled nothing that takes a second (eager dispatch of a PRNG op may compile
+    # a tiny kernel the first time it is used: 0.1-0.3 s)
+    assert max(first) > 10.0 and all(t < 1.0 for t in second), (first, second)
     assert not np.array_equal(np.asarray(worlds[0].fields["geom_pos"]), np.asarray(worlds[1].fields["geom_pos"]))
     for log in (log0, log1):
         assert np.all(np.asarray(log.outcome) == Outcome.TIMEOUT)  # 0.12 s: nobody falls or arrives
