@@ -39,3 +39,18 @@ def test_overrides_of_a_named_base():
 def test_bad_specs_name_the_field(spec, needle):
     with pytest.raises(SystemExit, match=needle):
         parse_qp_spec(spec)
+
+
+def test_trunk_specs_override_the_params_and_their_qp():
+    from jaxsmpc.bench.closed_loop import parse_trunk_spec
+    from jaxsmpc.control import trunk
+
+    base = trunk.TrunkParams()
+    assert parse_trunk_spec("default", base) == base
+    t = parse_trunk_spec("warm_start=true,qp.max_iter=200,qp.eps_abs=1e-4,r_force=0.1", base)
+    assert (t.warm_start, t.qp.max_iter, t.qp.eps_abs, t.r_force) == (True, 200, 1e-4, 0.1)
+    assert (t.mu, t.qp.check_every, t.qp.eps_rel) == (base.mu, base.qp.check_every, base.qp.eps_rel)
+    for spec, needle in [("warm=true", "warm"), ("qp.max_iters=3", "max_iters"), ("warm_start=yes", "warm_start"),
+                         ("mu=3", "mu"), ("q_wrench=1", "q_wrench")]:
+        with pytest.raises(SystemExit, match=needle):
+            parse_trunk_spec(spec, base)

@@ -76,9 +76,8 @@ def test_other_shapes_configs_or_a_damaged_file_trace_again(tmp_path):
     assert sum(p.read_bytes() != b"not a program" for p in files) == 1
 
 
-def test_progress_lines_no_folder_or_diagnostics_use_the_normal_path(tmp_path):
+def test_no_folder_or_diagnostics_use_the_normal_path(tmp_path):
     run, traces = make_run()
-    exported.run(run, dataclasses.replace(CFG, progress_every=5), args(), tmp_path)
     exported.run(run, CFG, args(), None)
     exported.run(run, CFG, args(), tmp_path, diagnostics=True)
     assert not list(tmp_path.iterdir())
@@ -100,3 +99,37 @@ def test_a_saved_program_that_fails_falls_back(tmp_path, monkeypatch, capsys):
     for w, g in zip(run(*args()), got, strict=True):
         np.testing.assert_array_equal(np.asarray(g), np.asarray(w))
     assert "does not compile here" in capsys.readouterr().err and not exported._callers
+
+
+def test_a_piece_of_the_loop_with_its_own_output_tree(tmp_path):
+    """A segment-like program: (carry with a custom node, trial, k0) -> (carry, rows dict)."""
+    traces = []
+
+    def seg(carry, trial, k0):
+        traces.append(1)
+        c = carry._replace(x=carry.x + k0)
+        return c, {"valid": c.x > 0, "omega": jnp.sin(c.x) * trial["a"][:, :1]}
+
+    from typing import NamedTuple
+
+    class Carry(NamedTuple):
+        x: jax.Array
+        done: jax.Array
+
+    fn = jax.jit(seg)
+    carry = Carry(jnp.arange(3.0), jnp.zeros(3, bool))
+    trial = args()[0]
+    tree = jax.tree.structure((carry, {"valid": 0, "omega": 0}))
+    want = fn(carry, trial, jnp.int32(2))
+    got = exported.run(fn, CFG, (carry, trial, jnp.int32(2)), tmp_path, tag="segment", out_tree=tree)
+    exported._callers.clear()
+    n = len(traces)
+    got2 = exported.run(jax.jit(seg), CFG, (carry, trial, jnp.int32(5)), tmp_path, tag="segment", out_tree=tree)
+    assert len(traces) == n  # loaded: k0 is an argument, not part of the program
+    assert isinstance(got2[0], Carry) and set(got2[1]) == {"valid", "omega"}
+    np.testing.assert_array_equal(np.asarray(got2[0].x), np.arange(3.0) + 5)
+    for w, g in zip(jax.tree.leaves(want), jax.tree.leaves(got), strict=True):
+        np.testing.assert_array_equal(np.asarray(g), np.asarray(w))
+    # another tag is another program, even with the same arguments
+    exported.run(fn, CFG, (carry, trial, jnp.int32(2)), tmp_path, tag="other", out_tree=tree)
+    assert len(list(tmp_path.glob(f"*{exported.SUFFIX}"))) == 2

@@ -215,12 +215,14 @@ def test_report_writes_numeric_tables_latex_and_pdf_figures(tmp_path):
 
 
 def test_progress_lines_say_how_far_a_batch_is(capsys):
+    from types import SimpleNamespace
     from typing import NamedTuple
 
     import jax
     import jax.numpy as jnp
+    import numpy as np
 
-    from jaxsmpc.control.loop import rollout
+    from jaxsmpc.control.loop import Program, rollout, run_in_segments, segment_program
 
     class Carry(NamedTuple):  # a stand-in for the loop's state: a tick counter; both trials end at tick 6
         n: jax.Array
@@ -228,13 +230,25 @@ def test_progress_lines_say_how_far_a_batch_is(capsys):
 
     def tick(c, trial):
         n = c.n + 1
-        return Carry(n, n >= 6), {"valid": ~c.done, "omega_pred": jnp.zeros((2, 3))}
+        return Carry(n, n >= 6), {"valid": ~c.done, "omega_pred": jnp.zeros((2, 3)) + n[:, None]}
 
     start = Carry(jnp.zeros(2, jnp.int32), jnp.zeros(2, bool))
-    jax.block_until_ready(jax.jit(lambda c: rollout(tick, c, None, 10, progress_every=4))(start))
-    jax.effects_barrier()
+    prog = Program(None, None, None, None, tick, start=lambda trial, d0: start, segment=segment_program(tick, 10, 4),
+                   finish=lambda trial, final, rows: (final, rows))
+    class Trial(NamedTuple):
+        speed: jax.Array
+
+    trial = Trial(jnp.zeros(2))
+    final, rows = run_in_segments(prog, SimpleNamespace(ticks=10, progress_every=4), trial, None)
     err = capsys.readouterr().err
     assert "tick 4/10 (40 %), 0 of 2 trials ended" in err and "tick 8/10 (80 %), 2 of 2 trials ended" in err
+    assert "tick 10/10 (100 %)" in err and "s left" in err
+    # the rows of one scan over all the ticks, the partial last segment included
+    want_final, want = jax.jit(lambda c: rollout(tick, c, None, 10))(start)
+    assert rows["valid"].shape == (10, 2) and int(final.n[0]) == 6
+    for k in want:
+        np.testing.assert_array_equal(np.asarray(rows[k]), np.asarray(want[k]))
+    np.testing.assert_array_equal(np.asarray(final.n), np.asarray(want_final.n))
 
 
 def test_render_replays_a_sweep_row_with_its_settings(tmp_path):

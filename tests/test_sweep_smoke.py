@@ -3,6 +3,8 @@
 The time of this module is dominated by the compile of the closed loop (once per process).
 """
 
+import contextlib
+import io
 import os
 import subprocess
 import sys
@@ -30,10 +32,16 @@ pytestmark = pytest.mark.skipif(not HAVE_LOOP, reason=WHY)
 SMOKE = Path(__file__).resolve().parents[1] / "sweeps" / "smoke.toml"
 
 
+SAID = {}
+
+
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("smoke")
-    assert cli.main(["sweep", str(SMOKE), "--out", str(out)]) == 0
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert cli.main(["sweep", str(SMOKE), "--out", str(out)]) == 0  # progress lines on: in segments
+    SAID["err"] = err.getvalue()
     return out
 
 
@@ -59,8 +67,12 @@ def test_smoke_sweep_rows(smoke_run):
     assert set(tr["setting_id"]) == set(range(len(study.settings)))
 
 
-def test_smoke_same_seeds_same_rows(smoke_run, tmp_path):
-    assert cli.main(["sweep", str(SMOKE), "--out", str(tmp_path)]) == 0
+def test_smoke_same_seeds_same_rows(smoke_run, tmp_path, capsys):
+    """Run again with --quiet: the loop as one compiled scan instead of host-driven segments with
+    progress lines between them (`control.loop.run_in_segments`); the rows are the same, bit for bit."""
+    assert "tick 25/50 (50 %), 0 of 4 trials ended" in SAID["err"] and "tick 50/50 (100 %)" in SAID["err"]
+    assert cli.main(["sweep", str(SMOKE), "--out", str(tmp_path), "--quiet"]) == 0
+    assert "tick " not in capsys.readouterr().err
     a, b = results.load(smoke_run), results.load(tmp_path)
     drop = ["batch_wall_s", "batch_compile_s", "tc_ms", "tc_trial_ms", "includes_compile"]
     pd.testing.assert_frame_equal(a.drop(columns=drop), b.drop(columns=drop))

@@ -42,6 +42,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(control.FAST_QP), comma-separated jaxsmpc.qp.Settings overrides of LOOP_QP, e.g. "
                              "kkt_solver=inverse,scaling=1,rho=0.01,max_iter=300, or overrides of one of the two "
                              "named first, e.g. fast,refactor_fraction=1")
+    parser.add_argument("--trunk", nargs="+", default=["default"], metavar="SPEC",
+                        help="trunk-controller variants for the wbc mapping, side by side: 'default' (the loop "
+                             "configuration's TrunkParams) or comma-separated TrunkParams overrides, 'qp.' for its QP's "
+                             "jaxsmpc.qp.Settings, e.g. warm_start=true,qp.max_iter=200")
     parser.add_argument("--loop-preset", default=None, choices=["thesis", "tuned"],
                         help="the loop configuration (control.LOOP_PRESETS; default: LoopConfig's defaults)")
     parser.add_argument("--json", metavar="FILE", default=None, help="also write the figures as JSON")
@@ -54,25 +58,42 @@ def parse_qp_spec(spec: str):
 
     Values are read by the type of the field's default (int, float, bool, str, or None); a bad
     field or value raises SystemExit naming it, before anything is compiled."""
-    import dataclasses
-
     from jaxsmpc import control as cl
-    from jaxsmpc import qp
 
     head, _, rest = spec.strip().partition(",")
     bases = {"loop": cl.LOOP_QP, "fast": cl.FAST_QP}
     base = bases.get(head.strip(), cl.LOOP_QP)
-    overrides = rest if head.strip() in bases else spec
+    return _with_overrides("--qp", spec, base, rest if head.strip() in bases else spec)
+
+
+def parse_trunk_spec(spec: str, base):
+    """The trunk controller's `TrunkParams` ``base`` with the overrides of a ``--trunk`` spec:
+    'default', or 'field=value,...' of TrunkParams, with 'qp.field=value' for its QP's
+    `jaxsmpc.qp.Settings` (e.g. warm_start=true,qp.max_iter=200)."""
+    import dataclasses
+
+    items = [] if spec.strip() in ("", "default") else spec.split(",")
+    mine = ",".join(i for i in items if not i.strip().startswith("qp."))
+    qp_items = ",".join(i.strip()[3:] for i in items if i.strip().startswith("qp."))
+    base = dataclasses.replace(base, qp=_with_overrides("--trunk", spec, base.qp, qp_items))
+    return _with_overrides("--trunk", spec, base, mine)
+
+
+def _with_overrides(flag: str, spec: str, base, overrides: str):
+    """``base`` (a dataclass) with 'field=value,...' applied, each value read by the type of the
+    field's current value; a bad field or value raises SystemExit naming it."""
+    import dataclasses
+
     if overrides.strip() == "":
         return base
-    fields = {f.name for f in dataclasses.fields(qp.Settings)}
+    fields = {f.name for f in dataclasses.fields(base) if not dataclasses.is_dataclass(getattr(base, f.name))}
     kw = {}
     for item in overrides.split(","):
         key, eq, val = item.partition("=")
         key, val = key.strip(), val.strip()
         if not eq or key not in fields:
-            raise SystemExit(f"--qp {spec!r}: {item!r} is not field=value with a field of jaxsmpc.qp.Settings "
-                             f"({', '.join(sorted(fields))})")
+            raise SystemExit(f"{flag} {spec!r}: {item!r} is not field=value with a field of "
+                             f"{type(base).__name__} ({', '.join(sorted(fields))})")
         cur = getattr(base, key)
         try:
             if val.lower() == "none":
@@ -85,15 +106,17 @@ def parse_qp_spec(spec: str):
                 v = int(val)
             elif isinstance(cur, float) or cur is None:
                 v = float(val)
+            elif isinstance(cur, tuple):
+                raise ValueError(val)
             else:
                 v = val
         except ValueError:
-            raise SystemExit(f"--qp {spec!r}: {key} = {val!r} is not a valid {type(cur).__name__}") from None
+            raise SystemExit(f"{flag} {spec!r}: {key} = {val!r} is not a valid {type(cur).__name__}") from None
         kw[key] = v
     try:
         return dataclasses.replace(base, **kw)
     except ValueError as e:
-        raise SystemExit(f"--qp {spec!r}: {e}") from None
+        raise SystemExit(f"{flag} {spec!r}: {e}") from None
 
 
 def _timed_compile(fn, *args):
@@ -246,11 +269,15 @@ def main(args: argparse.Namespace) -> int:
         raise SystemExit("--batch sizes must be >= 1 and --duration > 0")
     qps = [(spec, parse_qp_spec(spec)) for spec in args.qp]  # validated before any compile
     mappings = list(dict.fromkeys(args.stance_mapping))
-    variants = [(sm, spec, q) for sm in mappings for spec, q in qps]  # (stance mapping, QP spec, settings)
     base = (cl.LoopConfig(course=args.course, duration=args.duration) if args.loop_preset is None
             else cl.loop_preset(args.loop_preset, course=args.course, duration=args.duration))
-    cfgs = [dataclasses.replace(base, trunk_controller=sm == "wbc", mpc=dataclasses.replace(base.mpc, qp_settings=q))
-            for sm, _, q in variants]  # fmt: skip
+    trunks = [(spec, parse_trunk_spec(spec, base.trunk)) for spec in dict.fromkeys(args.trunk)]
+    # (stance mapping, QP spec, QP settings, trunk spec, TrunkParams); the trunk only matters for wbc
+    variants = [(sm, spec, q, ts, tp) for sm in mappings for spec, q in qps
+                for ts, tp in (trunks if sm == "wbc" else [("default", base.trunk)])]
+    cfgs = [dataclasses.replace(base, trunk_controller=sm == "wbc", trunk=tp,
+                                mpc=dataclasses.replace(base.mpc, qp_settings=q))
+            for sm, _, q, _, tp in variants]  # fmt: skip
     m, terrain = cl.program(base).model, cl.program(base).terrain
     ticks = base.ticks
     phys_steps = ticks * base.leg_steps * base.physics_substeps
@@ -259,12 +286,13 @@ def main(args: argparse.Namespace) -> int:
                 jax=jax.__version__, cpu_count=os.cpu_count(), course=args.course, duration=args.duration,
                 ticks=ticks, physics_steps_per_trial=phys_steps, timestep=float(m.opt.timestep),
                 stance_mapping=mappings, loop_preset=args.loop_preset, qp={spec: dataclasses.asdict(q) for spec, q in qps},
+                trunk={spec: dataclasses.asdict(t) for spec, t in trunks},
                 matmul_precision=str(jax.config.jax_default_matmul_precision))  # fmt: skip
     print(f"jaxsmpc bench closed-loop — {info['backend']} ({info['device']}), {info['dtype']}, "
           f"{args.course}, {args.duration:g} s per trial = {ticks} MPC ticks, {phys_steps} physics steps, "
           f"matmul precision {info['matmul_precision']}")
-    for k, (sm, spec, q) in enumerate(variants):
-        print(f"  variant {k}: stance mapping {sm}, QP {spec} -> kkt_solver={q.kkt_solver}, scaling={q.scaling}, rho={q.rho:g}, "
+    for k, (sm, spec, q, ts, _) in enumerate(variants):
+        print(f"  variant {k}: stance mapping {sm}{', trunk ' + ts if sm == 'wbc' else ''}, QP {spec} -> kkt_solver={q.kkt_solver}, scaling={q.scaling}, rho={q.rho:g}, "
               f"max_iter={q.max_iter}, eps_abs={q.eps_abs:g}, eps_rel={q.eps_rel:g}, "
               f"refactor_fraction={q.refactor_fraction:g}, adaptive_rho_interval={q.adaptive_rho_interval}, "
               f"warm_rho={q.warm_rho}, compact_fraction={q.compact_fraction:g}")
@@ -276,11 +304,11 @@ def main(args: argparse.Namespace) -> int:
         cols = course_settings(list(PRESETS), max(1, -(-b // len(PRESETS))), args.course)
         cols = {k: np.asarray(v)[:b] for k, v in cols.items()}
         t_phys = None
-        for k, ((sm, spec, _), cfg, (run, run_rec, replay_solve, replay_build)) in enumerate(zip(variants, cfgs, programs)):
+        for k, ((sm, spec, _, ts, _), cfg, (run, run_rec, replay_solve, replay_build)) in enumerate(zip(variants, cfgs, programs)):
             _, trial, keys = trial_inputs(cfg, dict(cols, stance_mapping=np.full(b, sm)))
             data0 = sim.reset(m, keys, terrain=terrain)
             row = _loop_row(cfg, run if args.no_split else run_rec, trial, data0, b, split=not args.no_split)
-            row.update(stance_mapping=sm, qp=spec, variant=k)
+            row.update(stance_mapping=sm, qp=spec, trunk=ts, variant=k)
             if not args.no_split:
                 if t_phys is None:  # the same for every variant
                     pc, _ = _timed_compile(_physics_program(cfg, m, phys_steps), data0)

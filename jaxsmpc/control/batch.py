@@ -17,7 +17,7 @@ import numpy as np
 from jaxsmpc import mpc
 from jaxsmpc.control import exported
 from jaxsmpc.control.config import LoopConfig
-from jaxsmpc.control.loop import program
+from jaxsmpc.control.loop import ROW_FIELDS, program, run_in_segments
 from jaxsmpc.control.tick import Trial
 from jaxsmpc.physics import sim
 
@@ -63,7 +63,9 @@ def run_batch(config: LoopConfig, trial: Trial, keys: jax.Array, *, start_xy=Non
     mesh: a `jax.sharding.Mesh` with a 'batch' axis: the trials and their start states are placed
     along it so the one jitted program runs spread over its devices (B a multiple of its size).
     saved_programs: a folder of programs saved after their first trace (`jaxsmpc.control.exported`;
-    None: trace as usual); used only without a mesh and without diagnostics.
+    None: trace as usual); used only without a mesh and without diagnostics. With
+    ``config.progress_every`` > 0 (and no diagnostics) the loop runs in host-driven segments with a
+    progress line after each (`jaxsmpc.control.loop.run_in_segments`).
     Compiles once per config, batch size and placement."""
     b = int(np.shape(keys)[0])
     xy = np.zeros((b, 2)) if start_xy is None else np.asarray(start_xy, float)
@@ -92,6 +94,15 @@ def run_batch(config: LoopConfig, trial: Trial, keys: jax.Array, *, start_xy=Non
         data0 = jax.tree.map(lambda *a: jnp.concatenate(a)[order], *parts)
     if mesh is not None:
         data0 = _on_mesh(data0, mesh, b)
+    if config.progress_every > 0 and not diagnostics:  # progress lines between host-driven segments
+        folder = saved_programs if mesh is None else None
+        rows = {k: 0 for k in ROW_FIELDS}
+
+        def call(carry, trl, k0):
+            tree = jax.tree.structure((carry, rows))
+            return exported.run(prog.segment, config, (carry, trl, k0), folder, tag="segment", out_tree=tree)
+
+        return run_in_segments(prog, config, trial, data0, call=call)
     if saved_programs is not None and mesh is None:
         return exported.run(prog.run, config, (trial, data0), saved_programs, diagnostics=bool(diagnostics))
     return prog.run(trial, data0)

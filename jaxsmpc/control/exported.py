@@ -7,8 +7,8 @@ A saved program is found by a key over everything that decides what the trace pr
 shape, dtype and weak type, JAX's settings (float precision, matmul precision, PRNG, ...), the
 backend and device kind, the jax / jaxlib / mujoco / mujoco-mjx versions, and a hash of the source files of
 `jaxsmpc` and `sims` (so any code change, committed or not, misses). On any mismatch or error
-(no saved program, unreadable file, other argument types, a program with host callbacks such as
-the progress lines, which `jax.export` cannot serialize) `run` traces and runs the program as
+(no saved program, unreadable file, other argument types, a program with host callbacks, which
+`jax.export` cannot serialize) `run` traces and runs the program as
 usual, so a saved program never changes a result; the rows are the normal run's, bit for bit
 (measured: docs/design.md#the-closed-loop-kept-after-its-first-trace).
 """
@@ -30,7 +30,7 @@ import numpy as np
 from jaxsmpc.control.config import LoopConfig
 from jaxsmpc.control.logs import TickLog
 
-FORMAT = 1  # bump when the key or the file layout changes
+FORMAT = 2  # bump when the key or the file layout changes
 SUFFIX = ".jaxexport"
 _ROOT = Path(__file__).resolve().parents[2]
 # JAX settings left out of the key (where compiled code is kept, what is logged); every other one
@@ -68,11 +68,12 @@ def _version(dist: str) -> str | None:
         return None
 
 
-def key(config: LoopConfig, diagnostics: bool, leaves, in_tree) -> str:
-    """The saved program's name for this config, these arguments, this code and this machine."""
+def key(config: LoopConfig, diagnostics: bool, leaves, in_tree, tag: str = "run") -> str:
+    """The saved program's name for this config, this piece of the loop (``tag``), these
+    arguments, this code and this machine."""
     dev = jax.devices()[0]
     parts = [
-        f"format {FORMAT}", repr(config), f"diagnostics {bool(diagnostics)}", tree_text(in_tree),
+        f"format {FORMAT}", f"program {tag}", repr(config), f"diagnostics {bool(diagnostics)}", tree_text(in_tree),
         *(f"{a.shape} {a.dtype} {getattr(a, 'weak_type', False)}" for a in map(jax.typeof, leaves)),
         *(f"{k} {v!r}" for k, v in sorted(jax.config.values.items()) if not any(w in k for w in _UNKEYED)),
         f"{jax.default_backend()} {dev.platform} {dev.device_kind}",
@@ -113,20 +114,23 @@ def _say_once(what: str, e: Exception) -> None:
               file=sys.stderr, flush=True)
 
 
-def run(prog_run, config: LoopConfig, args: tuple, folder: str | os.PathLike | None, *, diagnostics: bool = False):
-    """``prog_run(*args)`` (a `Program.run` of ``config``), through the saved program in ``folder``
-    where one matches, saving it first where none does. Falls back to ``prog_run(*args)`` when
-    ``folder`` is None, with diagnostics (only the `TickLog` output is handled), with progress
-    lines (host callbacks), on a device mesh, and on any error."""
-    if folder is None or diagnostics or config.progress_every > 0:
+def run(prog_run, config: LoopConfig, args: tuple, folder: str | os.PathLike | None, *, diagnostics: bool = False,
+        tag: str = "run", out_tree=None):
+    """``prog_run(*args)`` (a `Program.run` of ``config``, or the piece of it named ``tag`` whose
+    output has the pytree structure ``out_tree``), through the saved program in ``folder`` where
+    one matches, saving it first where none does. Falls back to ``prog_run(*args)`` when ``folder``
+    is None, with diagnostics (only the `TickLog` output is handled), on a device mesh, and on any
+    error."""
+    if folder is None or diagnostics:
         return prog_run(*args)
     leaves, in_tree = jax.tree.flatten(args)
     if any(len(getattr(a, "sharding", None).device_set) > 1 for a in leaves if hasattr(a, "sharding")):
         return prog_run(*args)
-    out_tree = jax.tree.structure(TickLog(*range(len(inspect.signature(TickLog).parameters))))
+    if out_tree is None:
+        out_tree = jax.tree.structure(TickLog(*range(len(inspect.signature(TickLog).parameters))))
     try:
-        k = key(config, diagnostics, leaves, in_tree)
-        call = _callers.get(k) or _load_or_save(prog_run, Path(folder), k, leaves, in_tree, out_tree.num_leaves)
+        k = key(config, diagnostics, leaves, in_tree, tag)
+        call = _callers.get(k) or _load_or_save(prog_run, Path(folder), k, leaves, in_tree, out_tree)
     except Exception as e:  # noqa: BLE001 - any failure: the normal path
         _say_once("not used", e)
         return prog_run(*args)
@@ -140,7 +144,7 @@ def run(prog_run, config: LoopConfig, args: tuple, folder: str | os.PathLike | N
     return jax.tree.unflatten(out_tree, out)
 
 
-def _load_or_save(prog_run, folder: Path, k: str, leaves, in_tree, n_out: int):
+def _load_or_save(prog_run, folder: Path, k: str, leaves, in_tree, out_tree):
     from jax import export
 
     path = folder / f"{k}{SUFFIX}"
@@ -148,14 +152,22 @@ def _load_or_save(prog_run, folder: Path, k: str, leaves, in_tree, n_out: int):
     if path.is_file():
         try:
             exp = export.deserialize(bytearray(path.read_bytes()))
-            _check(exp, leaves, n_out)
+            _check(exp, leaves, out_tree.num_leaves)
         except Exception as e:  # noqa: BLE001 - unreadable or foreign: saved again below
             _say_once(f"{path.name} unreadable", e)
             exp = None
     if exp is None:
-        flat = jax.jit(lambda *xs: jax.tree.leaves(prog_run(*jax.tree.unflatten(in_tree, xs))))
-        exp = export.export(flat)(*leaves)
-        _check(exp, leaves, n_out)
+        traced = []
+
+        def flat(*xs):
+            out = prog_run(*jax.tree.unflatten(in_tree, xs))
+            traced.append(jax.tree.structure(out))
+            return jax.tree.leaves(out)
+
+        exp = export.export(jax.jit(flat))(*leaves)
+        if traced[-1] != out_tree:  # the leaves are given back in this structure
+            raise ValueError(f"the program's output is {traced[-1]}, not {out_tree}")
+        _check(exp, leaves, out_tree.num_leaves)
         blob = exp.serialize()
         folder.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{k}.", suffix=".tmp")

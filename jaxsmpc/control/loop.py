@@ -43,13 +43,26 @@ from sims.hyq import constants as hyq
 class Program(NamedTuple):
     """The compiled closed loop of one config: ``run(trial, data0)`` → `TickLog` (or with extras),
     the MuJoCo and MJX models it simulates, the course's terrain data and the per-tick function
-    ``tick(carry, trial)`` → (carry, row) that ``run`` scans (`rollout`)."""
+    ``tick(carry, trial)`` → (carry, row) that ``run`` scans (`rollout`).
+
+    The same loop in host-driven pieces (`run_in_segments`: progress lines between them, and no
+    host callback inside a compiled program, so that each piece can be cached and saved):
+    ``start(trial, data0)`` → carry, ``segment(carry, trial, k0)`` → (carry, rows) for the
+    ``cfg.progress_every`` ticks from tick k0 (ticks-first rows), ``finish(trial, final, rows)`` →
+    `TickLog`."""
 
     run: object
     mj_model: object
     model: object
     terrain: object
     tick: object
+    start: object = None
+    segment: object = None
+    finish: object = None
+
+
+# a tick's row (`program`'s tick): the TickLog fields but those set once per trial at the end
+ROW_FIELDS = tuple(f for f in TickLog._fields if f not in ("omega_lo", "omega_hi", "outcome", "outcome_time", "distance"))
 
 
 class Diagnostics(NamedTuple):
@@ -194,10 +207,11 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
                        rec_warm_rho=carry.warm.rho)
         return c, row
 
-    def run(trial: Trial, data0: mjx.Data):
-        b, dt = trial.speed.shape[0], data0.qpos.dtype
-        carry = initial_carry(cfg, m, trial, data0)
-        final, rows = rollout(tick, carry, trial, cfg.ticks, cfg.progress_every)
+    def start(trial: Trial, data0: mjx.Data) -> Carry:
+        return initial_carry(cfg, m, trial, data0)
+
+    def finish(trial: Trial, final: Carry, rows: dict):
+        b, dt = trial.speed.shape[0], final.data.qpos.dtype
         rows = {k: jnp.swapaxes(v, 0, 1) for k, v in rows.items()}
         diag = {k[5:]: rows.pop(k) for k in list(rows) if k.startswith("diag_")}
         rec = {k[4:]: rows.pop(k) for k in list(rows) if k.startswith("rec_")}
@@ -216,7 +230,13 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
             return log, MPCRecord(warm=warm, **rec)
         return (log, Diagnostics(**diag)) if diagnostics else log
 
-    return Program(jax.jit(run), mj_model, m, terrain, tick)
+    def run(trial: Trial, data0: mjx.Data):
+        final, rows = rollout(tick, start(trial, data0), trial, cfg.ticks)
+        return finish(trial, final, rows)
+
+    every = cfg.progress_every if cfg.progress_every > 0 else cfg.ticks
+    return Program(jax.jit(run), mj_model, m, terrain, tick, jax.jit(start), segment_program(tick, cfg.ticks, every),
+                   jax.jit(finish))
 
 
 def initial_carry(cfg: LoopConfig, m, trial: Trial, data0: mjx.Data) -> Carry:
@@ -252,42 +272,68 @@ def initial_carry(cfg: LoopConfig, m, trial: Trial, data0: mjx.Data) -> Carry:
     )
 
 
-def rollout(tick, carry, trial, ticks, progress_every: int = 0):
+def _skip_row(row_shape):
+    """The row of a tick that does not run (every trial ended, or past the last tick): invalid."""
+    row = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), row_shape)
+    row["valid"] = jnp.zeros_like(row["valid"])
+    row["omega_pred"] = jnp.full_like(row["omega_pred"], jnp.nan)
+    return row
+
+
+def rollout(tick, carry, trial, ticks):
     """Scan ``tick`` over the ticks; once every trial of the batch has ended, the remaining ticks
-    skip the controller and the physics (a batch-level `lax.cond`) and log invalid rows.
-    ``progress_every`` > 0: every that many ticks, a line on stderr (`progress_line`) says how far
-    the batch is (a host callback; the arithmetic is unchanged)."""
+    skip the controller and the physics (a batch-level `lax.cond`) and log invalid rows."""
     _, row_shape = jax.eval_shape(tick, carry, trial)
 
-    def skip(c):
-        row = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), row_shape)
-        row["valid"] = jnp.zeros_like(row["valid"])
-        row["omega_pred"] = jnp.full_like(row["omega_pred"], jnp.nan)
-        return c, row
-
     def body(c, _):
-        return jax.lax.cond(jnp.all(c.done), skip, lambda cc: tick(cc, trial), c)
+        return jax.lax.cond(jnp.all(c.done), lambda cc: (cc, _skip_row(row_shape)), lambda cc: tick(cc, trial), c)
 
-    if progress_every <= 0:
-        return jax.lax.scan(body, carry, None, length=ticks)
-    say = ProgressLine(ticks)
+    return jax.lax.scan(body, carry, None, length=ticks)
 
-    def counted(c, k):
-        c, row = body(c, None)
-        shown = jnp.where(k == 0, 0, k + 1)  # tick 0: the clock starts; then every progress_every ticks
-        jax.lax.cond((k == 0) | ((k + 1) % progress_every == 0),
-                     lambda: jax.debug.callback(say, shown, jnp.sum(c.done), c.done.shape[0]), lambda: None)
-        return c, row
 
-    return jax.lax.scan(counted, carry, jnp.arange(ticks))
+def segment_program(tick, ticks: int, every: int):
+    """``jit(segment(carry, trial, k0))`` → (carry, rows): `rollout`'s scan over the ``every`` ticks
+    k0, k0 + 1, …; a tick at or past ``ticks`` is skipped like a tick after every trial ended, so
+    one compiled program serves every segment, the last (partial) one included."""
+
+    def segment(carry, trial, k0):
+        _, row_shape = jax.eval_shape(tick, carry, trial)
+
+        def body(c, k):
+            return jax.lax.cond(jnp.all(c.done) | (k >= ticks), lambda cc: (cc, _skip_row(row_shape)),
+                                lambda cc: tick(cc, trial), c)  # fmt: skip
+
+        return jax.lax.scan(body, carry, k0 + jnp.arange(every, dtype=jnp.int32))
+
+    return jax.jit(segment)
+
+
+def run_in_segments(prog: Program, cfg: LoopConfig, trial: Trial, data0: mjx.Data, say=None, call=None):
+    """``prog.run(trial, data0)`` driven from the host in segments of ``cfg.progress_every`` ticks,
+    with ``say(k, ended, batch)`` (default: a `ProgressLine` on stderr) after each segment. ``call(carry, trial, k0)`` runs one segment (default ``prog.segment``; the sweep passes
+    the saved program's). The rows are those of ``prog.run``: the same tick, scanned in pieces."""
+    ticks, every = cfg.ticks, cfg.progress_every if cfg.progress_every > 0 else cfg.ticks
+    say = ProgressLine(ticks) if say is None else say
+    call = prog.segment if call is None else call
+    carry = prog.start(trial, data0)
+    batch = int(trial.speed.shape[0])
+    parts = []
+    for k0 in range(0, ticks, every):
+        carry, rows = call(carry, trial, jnp.asarray(k0, jnp.int32))
+        parts.append(rows)
+        say(min(k0 + every, ticks), int(jnp.sum(carry.done)), batch)  # waits for the segment
+    rows = jax.tree.map(lambda *a: jnp.concatenate(a, axis=0)[:ticks], *parts)
+    return prog.finish(trial, carry, rows)
 
 
 class ProgressLine:
     """Host side of the loop's progress: "tick k/T, n of B trials ended, elapsed, ETA" on stderr,
-    one line updated in place on a terminal, plain lines in a log."""
+    one line updated in place on a terminal, plain lines in a log. The clock starts at the first
+    line (the first segment, which also paid for compiling, gives no rate); the ETA is the rate of
+    the segments since then."""
 
     def __init__(self, ticks: int):
-        self.ticks, self.t0 = ticks, None
+        self.ticks, self.t0, self.k0 = ticks, None, 0
 
     def __call__(self, k, ended, batch):
         import sys
@@ -295,13 +341,13 @@ class ProgressLine:
 
         k, ended, batch = int(k), int(ended), int(batch)
         now = time.perf_counter()
-        if self.t0 is None or k <= 0:
+        if self.t0 is None:
             self.t0, self.k0 = now, k
+        if k <= 0:
             return
-        rate = (now - self.t0) / max(k - self.k0, 1)
-        left = rate * (self.ticks - k) if k > self.k0 else float("nan")
+        left = (now - self.t0) / (k - self.k0) * (self.ticks - k) if k > self.k0 else None
         line = (f"    tick {k}/{self.ticks} ({100 * k / self.ticks:.0f} %), {ended} of {batch} trials ended, "
-                f"{now - self.t0:.0f} s, ~{left:.0f} s left")  # fmt: skip
+                f"{now - self.t0:.0f} s" + ("" if left is None else f", ~{left:.0f} s left"))  # fmt: skip
         tty = sys.stderr.isatty()
         sys.stderr.write(("\r" + line + ("\n" if k >= self.ticks else "")) if tty else line + "\n")
         sys.stderr.flush()
