@@ -48,6 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "jaxsmpc.qp.Settings, e.g. warm_start=true,qp.max_iter=200")
     parser.add_argument("--loop-preset", default=None, choices=["thesis", "tuned"],
                         help="the loop configuration (control.LOOP_PRESETS; default: LoopConfig's defaults)")
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="timed runs of each compiled loop (the median is reported; on a shared machine "
+                             "use 3 or more)")
     parser.add_argument("--json", metavar="FILE", default=None, help="also write the figures as JSON")
 
 
@@ -267,6 +270,8 @@ def main(args: argparse.Namespace) -> int:
 
     if any(b < 1 for b in args.batch) or args.duration <= 0:
         raise SystemExit("--batch sizes must be >= 1 and --duration > 0")
+    if not 1 <= args.repeats <= 100:
+        raise SystemExit(f"--repeats = {args.repeats}: must be in 1..100")
     qps = [(spec, parse_qp_spec(spec)) for spec in args.qp]  # validated before any compile
     mappings = list(dict.fromkeys(args.stance_mapping))
     base = (cl.LoopConfig(course=args.course, duration=args.duration) if args.loop_preset is None
@@ -304,10 +309,21 @@ def main(args: argparse.Namespace) -> int:
         cols = course_settings(list(PRESETS), max(1, -(-b // len(PRESETS))), args.course)
         cols = {k: np.asarray(v)[:b] for k, v in cols.items()}
         t_phys = None
-        for k, ((sm, spec, _, ts, _), cfg, (run, run_rec, replay_solve, replay_build)) in enumerate(zip(variants, cfgs, programs)):
+        # every variant compiled first, then timed in interleaved rounds, so that a load that comes
+        # and goes on a shared machine falls on all of them alike
+        prepared = []
+        for sm, cfg, (run, run_rec, _, _) in zip((v[0] for v in variants), cfgs, programs):
             _, trial, keys = trial_inputs(cfg, dict(cols, stance_mapping=np.full(b, sm)))
             data0 = sim.reset(m, keys, terrain=terrain)
-            row = _loop_row(cfg, run if args.no_split else run_rec, trial, data0, b, split=not args.no_split)
+            compiled, t_compile = _timed_compile(run if args.no_split else run_rec, trial, data0)
+            prepared.append(dict(trial=trial, data0=data0, compiled=compiled, t_compile=t_compile, times=[], out=None))
+        for _ in range(args.repeats):
+            for p in prepared:
+                p["out"], t = _run(p["compiled"], p["trial"], p["data0"])
+                p["times"].append(t)
+        for k, ((sm, spec, _, ts, _), cfg, (_, _, replay_solve, replay_build), p) in enumerate(zip(variants, cfgs, programs, prepared)):
+            trial, data0 = p["trial"], p["data0"]
+            row = _loop_row(cfg, p["compiled"], p["t_compile"], p["times"], p["out"], b, split=not args.no_split)
             row.update(stance_mapping=sm, qp=spec, trunk=ts, variant=k)
             if not args.no_split:
                 if t_phys is None:  # the same for every variant
@@ -349,20 +365,20 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-def _loop_row(cfg, program, trial, data0, b: int, split: bool) -> dict:
-    """Compile and run the loop once; its throughput figures (and, with ``split``, its MPC record)."""
+def _loop_row(cfg, compiled, t_compile: float, times: list, out, b: int, split: bool) -> dict:
+    """The throughput figures of a compiled loop from its timed runs (at their median) and its
+    output (with ``split``, also its MPC record)."""
     import jax
 
     from jaxsmpc import qp
 
-    compiled, t_compile = _timed_compile(program, trial, data0)
-    out, t_run = _run(compiled, trial, data0)
+    t_run = float(np.median(times))
     log, rec = out if split else (out, None)
     rec_bytes = 0 if rec is None else sum(a.size * a.dtype.itemsize for a in jax.tree.leaves(rec))
     valid = np.asarray(log.valid)
     iters = np.asarray(log.qp_iters)
     sim_s = float(valid.sum()) * cfg.mpc.ts  # ticks actually simulated (fallen trials stop)
-    row = dict(batch=b, compile_s=t_compile, run_s=t_run, robot_s_per_s=sim_s / t_run,
+    row = dict(batch=b, compile_s=t_compile, run_s=t_run, run_s_all=times, robot_s_per_s=sim_s / t_run,
                physics_steps_per_s=sim_s / cfg.mpc.ts * cfg.leg_steps * cfg.physics_substeps / t_run,
                qp_per_s=float(valid.sum()) / t_run, mem_mib_per_trial=(_memory_bytes(compiled) - rec_bytes) / b / 2**20,
                simulated_fraction=float(valid.mean()),

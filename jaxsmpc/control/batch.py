@@ -17,7 +17,8 @@ import numpy as np
 from jaxsmpc import mpc
 from jaxsmpc.control import exported
 from jaxsmpc.control.config import LoopConfig
-from jaxsmpc.control.loop import ROW_FIELDS, program, run_in_segments
+from jaxsmpc.control.logs import ROW_FIELDS
+from jaxsmpc.control.loop import program, run_in_segments
 from jaxsmpc.control.tick import Trial
 from jaxsmpc.physics import sim
 

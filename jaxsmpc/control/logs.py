@@ -55,3 +55,8 @@ class TickLog(NamedTuple):
     # thesis's Tables 4-5 track); without it, eq 29-31 at Δt = 0 (the measured r itself); None = absent
     ref_now: jax.Array | None = None
 
+
+
+# the fields of a tick's row (the loop's tick returns them as a dict); the others are set once per
+# trial when the batch ends
+ROW_FIELDS = tuple(f for f in TickLog._fields if f not in ("omega_lo", "omega_hi", "outcome", "outcome_time", "distance"))

@@ -61,10 +61,6 @@ class Program(NamedTuple):
     finish: object = None
 
 
-# a tick's row (`program`'s tick): the TickLog fields but those set once per trial at the end
-ROW_FIELDS = tuple(f for f in TickLog._fields if f not in ("omega_lo", "omega_hi", "outcome", "outcome_time", "distance"))
-
-
 class Diagnostics(NamedTuple):
     """Extra per-tick signals for tests and tuning (B, T, ...), sampled at the start of each tick."""
 
