@@ -46,8 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="trunk-controller variants for the wbc mapping, side by side: 'default' (the loop "
                              "configuration's TrunkParams) or comma-separated TrunkParams overrides, 'qp.' for its QP's "
                              "jaxsmpc.qp.Settings, e.g. warm_start=true,qp.max_iter=200")
-    parser.add_argument("--loop-preset", default=None, choices=["thesis", "tuned"],
-                        help="the loop configuration (control.LOOP_PRESETS; default: LoopConfig's defaults)")
+    parser.add_argument("--loop-preset", nargs="+", default=["default"], choices=["default", "thesis", "tuned"],
+                        help="loop configurations, side by side (control.LOOP_PRESETS; 'default': LoopConfig's defaults)")
     parser.add_argument("--repeats", type=int, default=1,
                         help="timed runs of each compiled loop (the median is reported; on a shared machine "
                              "use 3 or more)")
@@ -274,15 +274,17 @@ def main(args: argparse.Namespace) -> int:
         raise SystemExit(f"--repeats = {args.repeats}: must be in 1..100")
     qps = [(spec, parse_qp_spec(spec)) for spec in args.qp]  # validated before any compile
     mappings = list(dict.fromkeys(args.stance_mapping))
-    base = (cl.LoopConfig(course=args.course, duration=args.duration) if args.loop_preset is None
-            else cl.loop_preset(args.loop_preset, course=args.course, duration=args.duration))
-    trunks = [(spec, parse_trunk_spec(spec, base.trunk)) for spec in dict.fromkeys(args.trunk)]
-    # (stance mapping, QP spec, QP settings, trunk spec, TrunkParams); the trunk only matters for wbc
-    variants = [(sm, spec, q, ts, tp) for sm in mappings for spec, q in qps
-                for ts, tp in (trunks if sm == "wbc" else [("default", base.trunk)])]
-    cfgs = [dataclasses.replace(base, trunk_controller=sm == "wbc", trunk=tp,
-                                mpc=dataclasses.replace(base.mpc, qp_settings=q))
-            for sm, _, q, _, tp in variants]  # fmt: skip
+    presets = list(dict.fromkeys(args.loop_preset))
+    bases = {p: (cl.LoopConfig(course=args.course, duration=args.duration) if p == "default"
+                 else cl.loop_preset(p, course=args.course, duration=args.duration)) for p in presets}  # fmt: skip
+    base = bases[presets[0]]
+    trunks = {p: [(spec, parse_trunk_spec(spec, b.trunk)) for spec in dict.fromkeys(args.trunk)] for p, b in bases.items()}
+    # (loop preset, stance mapping, QP spec, QP settings, trunk spec, TrunkParams); the trunk only matters for wbc
+    variants = [(p, sm, spec, q, ts, tp) for p in presets for sm in mappings for spec, q in qps
+                for ts, tp in (trunks[p] if sm == "wbc" else [("default", bases[p].trunk)])]
+    cfgs = [dataclasses.replace(bases[p], trunk_controller=sm == "wbc", trunk=tp,
+                                mpc=dataclasses.replace(bases[p].mpc, qp_settings=q))
+            for p, sm, _, q, _, tp in variants]  # fmt: skip
     m, terrain = cl.program(base).model, cl.program(base).terrain
     ticks = base.ticks
     phys_steps = ticks * base.leg_steps * base.physics_substeps
@@ -290,14 +292,14 @@ def main(args: argparse.Namespace) -> int:
     info = dict(backend=jax.default_backend(), device=str(dev.device_kind), dtype=str(jnp.zeros(()).dtype),
                 jax=jax.__version__, cpu_count=os.cpu_count(), course=args.course, duration=args.duration,
                 ticks=ticks, physics_steps_per_trial=phys_steps, timestep=float(m.opt.timestep),
-                stance_mapping=mappings, loop_preset=args.loop_preset, qp={spec: dataclasses.asdict(q) for spec, q in qps},
-                trunk={spec: dataclasses.asdict(t) for spec, t in trunks},
+                stance_mapping=mappings, loop_preset=presets, qp={spec: dataclasses.asdict(q) for spec, q in qps},
+                trunk={spec: dataclasses.asdict(t) for spec, t in trunks[presets[0]]},
                 matmul_precision=str(jax.config.jax_default_matmul_precision))  # fmt: skip
     print(f"jaxsmpc bench closed-loop — {info['backend']} ({info['device']}), {info['dtype']}, "
           f"{args.course}, {args.duration:g} s per trial = {ticks} MPC ticks, {phys_steps} physics steps, "
           f"matmul precision {info['matmul_precision']}")
-    for k, (sm, spec, q, ts, _) in enumerate(variants):
-        print(f"  variant {k}: stance mapping {sm}{', trunk ' + ts if sm == 'wbc' else ''}, QP {spec} -> kkt_solver={q.kkt_solver}, scaling={q.scaling}, rho={q.rho:g}, "
+    for k, (lp, sm, spec, q, ts, _) in enumerate(variants):
+        print(f"  variant {k}: loop preset {lp}, stance mapping {sm}{', trunk ' + ts if sm == 'wbc' else ''}, QP {spec} -> kkt_solver={q.kkt_solver}, scaling={q.scaling}, rho={q.rho:g}, "
               f"max_iter={q.max_iter}, eps_abs={q.eps_abs:g}, eps_rel={q.eps_rel:g}, "
               f"refactor_fraction={q.refactor_fraction:g}, adaptive_rho_interval={q.adaptive_rho_interval}, "
               f"warm_rho={q.warm_rho}, compact_fraction={q.compact_fraction:g}")
@@ -308,27 +310,28 @@ def main(args: argparse.Namespace) -> int:
     for b in args.batch:
         cols = course_settings(list(PRESETS), max(1, -(-b // len(PRESETS))), args.course)
         cols = {k: np.asarray(v)[:b] for k, v in cols.items()}
-        t_phys = None
+        t_phys_of = {}
         # every variant compiled first, then timed in interleaved rounds, so that a load that comes
         # and goes on a shared machine falls on all of them alike
         prepared = []
-        for sm, cfg, (run, run_rec, _, _) in zip((v[0] for v in variants), cfgs, programs):
+        for sm, cfg, (run, run_rec, _, _) in zip((v[1] for v in variants), cfgs, programs):
             _, trial, keys = trial_inputs(cfg, dict(cols, stance_mapping=np.full(b, sm)))
-            data0 = sim.reset(m, keys, terrain=terrain)
+            data0 = sim.reset(cl.program(cfg).model, keys, terrain=terrain)
             compiled, t_compile = _timed_compile(run if args.no_split else run_rec, trial, data0)
             prepared.append(dict(trial=trial, data0=data0, compiled=compiled, t_compile=t_compile, times=[], out=None))
         for _ in range(args.repeats):
             for p in prepared:
                 p["out"], t = _run(p["compiled"], p["trial"], p["data0"])
                 p["times"].append(t)
-        for k, ((sm, spec, _, ts, _), cfg, (_, _, replay_solve, replay_build), p) in enumerate(zip(variants, cfgs, programs, prepared)):
+        for k, ((lp, sm, spec, _, ts, _), cfg, (_, _, replay_solve, replay_build), p) in enumerate(zip(variants, cfgs, programs, prepared)):
             trial, data0 = p["trial"], p["data0"]
             row = _loop_row(cfg, p["compiled"], p["t_compile"], p["times"], p["out"], b, split=not args.no_split)
-            row.update(stance_mapping=sm, qp=spec, trunk=ts, variant=k)
+            row.update(loop_preset=lp, stance_mapping=sm, qp=spec, trunk=ts, variant=k)
             if not args.no_split:
-                if t_phys is None:  # the same for every variant
-                    pc, _ = _timed_compile(_physics_program(cfg, m, phys_steps), data0)
-                    _, t_phys = _run(pc, data0)
+                if cfg.sim not in t_phys_of:  # the same for every variant of one physics configuration
+                    pc, _ = _timed_compile(_physics_program(cfg, cl.program(cfg).model, phys_steps), data0)
+                    t_phys_of[cfg.sim] = _run(pc, data0)[1]
+                t_phys = t_phys_of[cfg.sim]
                 rec = row.pop("_record")
                 row.update(_replay_split(rec, row.pop("_loop_iters"), trial, replay_solve, replay_build, t_phys,
                                          row["run_s"]))  # fmt: skip

@@ -35,6 +35,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="ADMM linear-system method (default: MPCParams'; 'inverse' suits large GPU batches)")  # fmt: skip
     parser.add_argument("--reference", type=int, default=8,
                         help="QPs solved one by one by the reference solver (Clarabel); 0 = skip")  # fmt: skip
+    parser.add_argument("--loop-preset", default=None, choices=["thesis", "tuned"],
+                        help="the MPC of a closed-loop configuration (control.LOOP_PRESETS: its Q, R, μ, force bounds and "
+                             "QP settings; default: MPCParams' defaults)")
+    parser.add_argument("--qp", default=None, choices=["loop", "fast"],
+                        help="QP settings control.LOOP_QP or control.FAST_QP (default: those of the MPC parameters)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", metavar="FILE", default=None, help="also write the results as JSON")
 
@@ -90,6 +95,14 @@ def main(args: argparse.Namespace) -> int:
     if any(b < 1 for b in args.batch) or args.repeat < 1:
         raise SystemExit("--batch sizes and --repeat must be >= 1")
     params = mpc.MPCParams()
+    if args.loop_preset is not None:
+        from jaxsmpc.control import loop_preset
+
+        params = loop_preset(args.loop_preset).mpc
+    if args.qp is not None:
+        from jaxsmpc import control
+
+        params = dataclasses.replace(params, qp_settings={"loop": control.LOOP_QP, "fast": control.FAST_QP}[args.qp])
     if args.eps is not None:
         params = dataclasses.replace(
             params, qp_settings=dataclasses.replace(params.qp_settings, eps_abs=args.eps, eps_rel=args.eps)
@@ -104,7 +117,8 @@ def main(args: argparse.Namespace) -> int:
         backend=jax.default_backend(), device=str(device.device_kind), dtype=str(dtype),
         jax=jax.__version__, cpu=platform.processor() or platform.machine(), cpu_count=os.cpu_count(),
         eps=params.qp_settings.eps_abs, max_iter=params.qp_settings.max_iter,
-        kkt_solver=params.qp_settings.kkt_solver, presets="six mixed (cycled)",
+        kkt_solver=params.qp_settings.kkt_solver, presets="six mixed (cycled)", loop_preset=args.loop_preset,
+        qp=args.qp,
     )  # fmt: skip
     print(f"jaxsmpc bench mpc — {info['backend']} ({info['device']}), {info['dtype']}, "
           f"eps {info['eps']:g}, jax {info['jax']}, {info['cpu_count']} CPU cores")  # fmt: skip
