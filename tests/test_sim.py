@@ -249,6 +249,11 @@ def test_foot_forces_carry_the_weight(pallets):
     assert f.shape == (4, 3) and np.all(f[:, 2] > 0.1 * weight / 4)
     assert abs(f[:, 2].sum() - weight) < 0.03 * weight
     assert np.linalg.norm(f[:, :2].sum(axis=0)) < 0.03 * weight
-    up = d.replace(qpos=d.qpos.at[:, 2].add(0.2))
-    up = jax.vmap(sim.step, in_axes=(None, 0, 0))(m, up, jnp.zeros((1, 12)))
-    assert np.all(np.asarray(jax.vmap(sim.foot_forces, in_axes=(None, 0))(m, up)) == 0.0)
+
+    @jax.jit
+    def lifted(d):  # one step 0.2 m higher (jitted: an eager MJX step dispatches hundreds of tiny programs)
+        up = d.replace(qpos=d.qpos.at[:, 2].add(0.2))
+        up = jax.vmap(sim.step, in_axes=(None, 0, 0))(m, up, jnp.zeros((1, 12)))
+        return jax.vmap(sim.foot_forces, in_axes=(None, 0))(m, up)
+
+    assert np.all(np.asarray(lifted(d)) == 0.0)

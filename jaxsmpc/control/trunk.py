@@ -90,7 +90,7 @@ class TrunkParams:
     current qpos/qvel (True) or use the fields as the last physics step left them (one step old,
     as the Jacobian-transpose path reads them); warm_start: start each leg step's ADMM from the
     previous step's solution (v̇, F and the multipliers; the closed loop carries them) instead of
-    v̇ = 0, F = F_MPC (why: docs/design.md#trunk-controller-warm-start); qp: `jaxsmpc.qp.Settings`.
+    v̇ = 0, F = F_MPC (why: docs/design.md#trunk-controller-warm-start-off); qp: `jaxsmpc.qp.Settings`.
     The thesis gives no numbers for Q_tc, R_tc or q̈_max; these are ours.
     """
 
