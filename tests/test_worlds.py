@@ -118,7 +118,7 @@ def test_a_batch_on_different_courses_and_robots_compiles_once():
     for seeds in ([0, 1], [2, 3]):
         c = dict(preset=np.array(["MPC", "SMPC"]), course=np.array([key, key]), seed=np.array(seeds),
                  payload_mass=np.array([0.0, 6.0]), foot_friction=np.array([0.8, 1.0]),
-                 noise_omega=np.array([0.0, 0.02]))  # fmt: skip
+                 noise_omega=np.array([0.0, 0.02]), mpc_model=np.array(["nominal", "drawn"]))  # fmt: skip
         worlds.append(draws.world_of_columns(cfg, c))
         n0 = len(compiles)
         log = jax.block_until_ready(run_trials(cfg, c))
@@ -129,7 +129,60 @@ def test_a_batch_on_different_courses_and_robots_compiles_once():
     # a tiny kernel the first time it is used: 0.1-0.3 s)
     assert max(first) > 10.0 and all(t < 1.0 for t in second), (first, second)
     assert not np.array_equal(np.asarray(worlds[0].fields["geom_pos"]), np.asarray(worlds[1].fields["geom_pos"]))
+    # trial 1's MPC knows its 6 kg payload, trial 0's is nominal
+    np.testing.assert_allclose(np.asarray(worlds[0].mpc_model[0]), [cfg.mpc.mass, cfg.mpc.mass + 6.0])
     for log in (log0, log1):
         assert np.all(np.asarray(log.outcome) == Outcome.TIMEOUT)  # 0.12 s: nobody falls or arrives
         assert np.all(np.isfinite(np.asarray(log.omega)))
     assert not np.allclose(np.asarray(log0.omega[1]), np.asarray(log1.omega[1]))
+
+
+def test_mpc_model_with_the_payload():
+    """mpc_model = "drawn": the MPC's centroidal model is the composite of the robot and the point
+    mass (the same inertia as the payload's body composite about the shared CoM), the controller
+    measures with the payload's body fields, and its planned weight support rises by the payload."""
+    from jaxsmpc import mpc
+
+    params = mpc.MPCParams()
+    m_p, r = 12.0, np.array([0.08, -0.04, 0.05])
+    mass, ib = world.mpc_model_with_payload(params.mass, params.inertia, m_p, r)
+    # against the body composite of `world.add_point_mass` (a body of principal moments d, identity axes)
+    d = np.array([1.5, 8.0, 9.0])
+    tot, com, quat, moments = world.add_point_mass(params.mass, np.zeros(3), np.array([1.0, 0, 0, 0]), d, m_p, r)
+    rot = np.zeros(9)
+    mujoco.mju_quat2Mat(rot, quat)
+    rot = rot.reshape(3, 3)
+    mass2, ib2 = world.mpc_model_with_payload(params.mass, np.diag(d), m_p, r)
+    assert mass2 == mass == tot
+    np.testing.assert_allclose(rot @ np.diag(moments) @ rot.T, ib2, atol=1e-9)
+    np.testing.assert_allclose(ib - np.asarray(params.inertia), ib2 - np.diag(d), atol=1e-12)
+    assert np.abs(ib2 - np.diag(d)).max() > 0.01
+
+    spec = scenes.parse_course(RANDOM)
+    mj, m = sim.load(spec.nominal())
+    items = [{"course": spec.nominal(), "payload_mass": m_p, "payload_com": tuple(r), "mpc_model": k}
+             for k in ("nominal", "drawn")]  # fmt: skip
+    w = world.world_batch(mj, m, items, mpc_nominal=(params.mass, params.inertia))
+    np.testing.assert_allclose(np.asarray(w.mpc_model[0]), [params.mass, mass])
+    np.testing.assert_allclose(np.asarray(w.mpc_model[1][1]), ib, atol=1e-12)
+    trunk = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, C.TRUNK_BODY)
+    bm = np.asarray(w.ctl_fields["body_mass"])
+    np.testing.assert_allclose(bm[:, trunk], [mj.body_mass[trunk], mj.body_mass[trunk] + m_p])
+    assert world.world_batch(mj, m, items[:1], mpc_nominal=(params.mass, params.inertia)).mpc_model is None
+    with pytest.raises(ValueError, match="mpc_model"):
+        world.world_batch(mj, m, items[1:])
+
+    # one standing robot, four feet down: the planned vertical forces carry the model's weight
+    n = params.horizon
+    x0 = jnp.zeros(12).at[5].set(0.56)
+    feet = jnp.tile(jnp.array([[0.37, 0.2, -0.56], [0.37, -0.2, -0.56], [-0.37, 0.2, -0.56], [-0.37, -0.2, -0.56]]),
+                    (n, 1, 1))  # fmt: skip
+    x_ref = jnp.tile(x0, (n, 1))
+    args = [jnp.stack([a, a]) for a in (x0, x_ref, jnp.zeros((n, 3)), jnp.ones((n, 4), bool), feet)]
+    st = mpc.stack_settings([mpc.preset("MPC")] * 2)
+    model = (jnp.array([params.mass, mass]), jnp.stack([jnp.asarray(params.inertia), jnp.asarray(ib)]))
+    fz = np.asarray(mpc.solve_batch(params, st, *args, model=model).grf[..., 2].sum(-1))
+    g = abs(params.gravity)
+    np.testing.assert_allclose(fz, [params.mass * g, mass * g], rtol=0.02)
+    fz0 = np.asarray(mpc.solve_batch(params, st, *args).grf[..., 2].sum(-1))
+    np.testing.assert_allclose(fz0, fz[0], rtol=1e-6)

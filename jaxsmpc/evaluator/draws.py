@@ -22,7 +22,7 @@ from jaxsmpc.evaluator.schema import TRIAL_SETTINGS, loop_course
 from sims import scenes
 
 WORLD_SETTINGS = ("payload_mass", "payload_com", "foot_friction", "torque_limit",
-                  "noise_theta", "noise_omega", "noise_pos", "noise_vel")  # fmt: skip
+                  "noise_theta", "noise_omega", "noise_pos", "noise_vel", "mpc_model")  # fmt: skip
 NOISE = ("noise_theta", "noise_omega", "noise_pos", "noise_vel")
 
 
@@ -103,8 +103,9 @@ def world_of_columns(config, columns: Mapping[str, Any], force: bool | None = No
             course=course, payload_mass=float(r.get("payload_mass", 0.0)),
             payload_com=tuple(r.get("payload_com", (0.0, 0.0, 0.0))),
             foot_friction=None if ff == "course" else float(ff), torque_limit=float(r.get("torque_limit", 150.0)),
-            noise=[float(r[k]) if k in r and float(r[k]) != 0.0 else c for k, c in zip(NOISE, cfg_noise)]))  # fmt: skip
-    return world.world_batch(mj, m, items)
+            noise=[float(r[k]) if k in r and float(r[k]) != 0.0 else c for k, c in zip(NOISE, cfg_noise)],
+            mpc_model=str(r.get("mpc_model", "nominal"))))  # fmt: skip
+    return world.world_batch(mj, m, items, mpc_nominal=(config.mpc.mass, config.mpc.inertia))
 
 
 @functools.lru_cache(maxsize=8)

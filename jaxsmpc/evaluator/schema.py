@@ -174,14 +174,17 @@ TRIAL_SETTINGS: dict[str, Setting] = {s.name: s for s in (
     Setting("course", "course", "pallets", "the course: a built-in one, a course file or an inline table "
             "(format below; static: trials are batched per course, a course with ranges draws one per trial)",
             choices=tuple(scenes.COURSES)),
-    Setting("payload_mass", "number", 0.0, "a point mass fixed to the trunk (world model only; the MPC's stays "
-            "nominal)", "kg", lo=0.0, hi=50.0, drawable=True),
+    Setting("payload_mass", "number", 0.0, "a point mass fixed to the trunk (the simulated robot; the MPC's "
+            "model stays nominal unless mpc_model = \"drawn\")", "kg", lo=0.0, hi=50.0, drawable=True),
     Setting("payload_com", "vector", (0.0, 0.0, 0.0), "where the payload sits: offset from the trunk's CoM, "
             "trunk frame", "m", lo=-0.5, hi=0.5, size=3, drawable=True),
     Setting("foot_friction", "number", "course", "foot-terrain sliding friction (set on the feet and the "
             "terrain); 'course': the course's", lo=0.05, hi=5.0, special=("course",), drawable=True),
     Setting("torque_limit", "number", 150.0, "the simulated motors' torque limit (the controller keeps its own "
             "150)", "N·m", lo=10.0, hi=500.0, drawable=True),
+    Setting("mpc_model", "choice", "nominal", "the MPC's model: nominal (Table 1's mass, eq 85's inertia) or "
+            "drawn (with the trial's payload: its mass, the composite inertia, the CoM measured with it)",
+            choices=("nominal", "drawn")),
     Setting("noise_theta", "number", 0.0, "std of the noise on the measured Θ (thesis §3.2; replaces [loop]'s)",
             "rad", lo=0.0, hi=1.0, drawable=True),
     Setting("noise_omega", "number", 0.0, "std of the noise on the measured ω", "rad/s", lo=0.0, hi=1.0,

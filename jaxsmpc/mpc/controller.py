@@ -117,12 +117,14 @@ def build(
     theta_ref: jax.Array,
     contact: jax.Array,
     feet: jax.Array,
+    model: tuple[jax.Array, jax.Array] | None = None,
 ) -> Problem:
     """Build the QP of one robot (no batch axes; vmap for many).
 
     x0 (12,) measured state; x_ref (N, 12) x_d at steps 1..N; theta_ref (N, 3) Θ_d[k] for the
     linearisation at steps 0..N-1; contact (N, 4) bool; feet (N, 4, 3) foot positions relative to
-    the CoM in the world frame at steps 0..N-1.
+    the CoM in the world frame at steps 0..N-1. ``model``: the robot's (mass [kg], (3, 3) body
+    inertia [kg·m²]) in eq 35-36 instead of ``params``' (a trial whose MPC knows its payload).
     """
     n_y = params.horizon
     dtype = jnp.result_type(x0, x_ref, theta_ref, feet, jnp.float32)
@@ -134,9 +136,9 @@ def build(
     n = nu + ns
     inf = jnp.asarray(jnp.inf, dtype)
 
-    ib = jnp.asarray(params.inertia, dtype)
+    mass, ib = (params.mass, jnp.asarray(params.inertia, dtype)) if model is None else model
     ib = 0.5 * (ib + ib.T)  # eq 85 is printed slightly asymmetric (0.0284 / 0.02838, ...)
-    m = mdl.discretise(theta_ref, feet, contact, ts=params.ts, mass=params.mass, inertia_body=ib,
+    m = mdl.discretise(theta_ref, feet, contact, ts=params.ts, mass=mass, inertia_body=ib,
                        gravity=params.gravity)  # fmt: skip
     c = mdl.condense(m)
     x_free = c.Sx @ x0 + c.Sg @ jnp.full((n_y,), m.g, dtype)
@@ -154,7 +156,7 @@ def build(
         h = h + params.R_internal * _block_diag(_internal_projector(sk, contact))
     f = wsu.T @ err
     if params.R_about_weight:  # ½R|u − u_g|²: u_g = the weight shared by the stance feet, vertical
-        f = f - params.R * _weight_split(params, contact, dtype).reshape(-1)
+        f = f - params.R * _weight_split(params, contact, dtype, mass).reshape(-1)
     cost_offset = 0.5 * jnp.dot(err, qbar * err)
     P = jnp.zeros((n, n), dtype)
     P = P.at[:nu, :nu].set(fs * fs * h)
@@ -309,14 +311,15 @@ def _internal_projector(sk: jax.Array, contact: jax.Array) -> jax.Array:
     return jnp.eye(mdl.NU, dtype=sk.dtype) - jnp.swapaxes(g, 1, 2) @ inner
 
 
-def _weight_split(params: MPCParams, contact, dtype) -> jax.Array:
-    """(N, 4, 3): the robot's weight shared evenly by the stance feet of each step, vertical."""
+def _weight_split(params: MPCParams, contact, dtype, mass=None) -> jax.Array:
+    """(N, 4, 3): the robot's weight (``mass``, default ``params.mass``) shared evenly by the stance
+    feet of each step, vertical."""
     n_st = jnp.maximum(jnp.sum(contact, axis=1, keepdims=True), 1)
-    fz = jnp.where(contact, params.mass * abs(params.gravity) / n_st, 0.0)
+    fz = jnp.where(contact, (params.mass if mass is None else mass) * abs(params.gravity) / n_st, 0.0)
     return jnp.zeros(contact.shape + (3,), dtype).at[..., 2].set(fz)
 
 
-def _finish(params: MPCParams, prob: Problem, sol, path, iterations, contact, feet) -> MPCOutput:
+def _finish(params: MPCParams, prob: Problem, sol, path, iterations, contact, feet, mass=None) -> MPCOutput:
     n_y = params.horizon
     nu = n_y * mdl.NU
     dtype = prob.x_free.dtype
@@ -330,7 +333,7 @@ def _finish(params: MPCParams, prob: Problem, sol, path, iterations, contact, fe
     # Without a solution (infeasible, non-finite) the applied GRFs are the static weight split over
     # the stance feet, so the closed loop stays finite; status records it and cost is NaN.
     # (MAX_ITER keeps the last ADMM iterate.)
-    split = _weight_split(params, contact, dtype)
+    split = _weight_split(params, contact, dtype, mass)
     u = jnp.where(ok, params.unit_force * x[:nu].reshape(n_y, 4, 3), split)
     u = jnp.where(contact[..., None], u, 0.0)  # eq 52 exactly for the applied forces
     slack = jnp.where(ok, x[nu : nu + 2 * n_y], 0.0)
@@ -369,11 +372,13 @@ def solve_batch(
     contact: jax.Array,
     feet: jax.Array,
     warm_start: WarmStart | None = None,
+    model: tuple[jax.Array, jax.Array] | None = None,
 ) -> MPCOutput:
     """Build and solve the MPC for a batch of robots (one leading axis B on every argument).
 
     Shapes: settings fields (B, ...), x0 (B, 12), x_ref (B, N, 12), theta_ref (B, N, 3),
-    contact (B, N, 4), feet (B, N, 4, 3), warm_start fields (B, ...) or None. Variants, Σw, p,
+    contact (B, N, 4), feet (B, N, 4, 3), warm_start fields (B, ...) or None; ``model``: each
+    robot's (mass (B,), body inertia (B, 3, 3)) for its MPC, or None (``params``'). Variants, Σw, p,
     tightening kind, truncation and the infeasibility mode are array data, so one compiled
     program serves a batch that mixes the six controllers. The fallback QP (infeasible="fallback")
     is solved only when some robot of the batch needs it (a `lax.cond` on the whole batch).
@@ -384,7 +389,11 @@ def solve_batch(
         batch = validate_settings(settings, params.horizon)
         if len(batch) != 1:
             raise ValueError(f"settings: expected one leading batch axis, got batch shape {batch}")
-    prob = jax.vmap(lambda s, *a: build(params, s, *a))(settings, x0, x_ref, theta_ref, contact, feet)
+    if model is None:
+        prob = jax.vmap(lambda s, *a: build(params, s, *a))(settings, x0, x_ref, theta_ref, contact, feet)
+    else:
+        prob = jax.vmap(lambda s, x, xr, tr, c, f, ms, ib: build(params, s, x, xr, tr, c, f, model=(ms, ib)))(
+            settings, x0, x_ref, theta_ref, contact, feet, *model)
     ws = None if warm_start is None else (warm_start.x, warm_start.y, warm_start.z, warm_start.rho)
     qps = prob.qp
     sol = qp.solve(qps.P, qps.q, qps.A, qps.l, qps.u, settings=params.qp_settings, warm_start=ws)
@@ -411,9 +420,10 @@ def solve_batch(
         sol = linalg.tree_where(need, sol2, sol)
         iters = iters + jnp.where(need, sol2.iterations, 0)
         path = jnp.where(need, SolvePath.FALLBACK, path)
-    return jax.vmap(lambda pr, so, pa, it, c, f: _finish(params, pr, so, pa, it, c, f))(
-        prob, sol, path, iters, jnp.asarray(contact, bool), jnp.asarray(feet)
-    )
+    args = (prob, sol, path, iters, jnp.asarray(contact, bool), jnp.asarray(feet))
+    if model is None:
+        return jax.vmap(lambda *a: _finish(params, *a))(*args)
+    return jax.vmap(lambda *a: _finish(params, *a))(*args, model[0])
 
 
 def _slack_max(params: MPCParams, x: jax.Array) -> jax.Array:

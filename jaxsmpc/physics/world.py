@@ -43,17 +43,31 @@ class World(NamedTuple):
 
     fields: MJX model field → value (`WORLD_FIELDS` present in the model); terrain: the course's
     `sims.scenes.Terrain`; goal_x: () goal line [m]; noise: (4,) standard deviations of the noise
-    on the measured Θ [rad], ω [rad/s], CoM position [m] and velocity [m/s] (thesis §3.2)."""
+    on the measured Θ [rad], ω [rad/s], CoM position [m] and velocity [m/s] (thesis §3.2);
+    mpc_model: None (every MPC uses its nominal mass and inertia) or each trial's (mass (), body
+    inertia (3, 3)) for its MPC; ctl_fields: None (the controller measures with the nominal model) or
+    the body fields of the model each trial's controller measures its CoM with."""
 
     fields: dict
     terrain: scenes.Terrain
     goal_x: jax.Array
     noise: jax.Array
+    mpc_model: tuple | None = None
+    ctl_fields: dict | None = None
 
 
 def model_of(m, fields: Mapping[str, jax.Array]):
     """The MJX model ``m`` with one trial's world fields."""
     return m.replace(**fields)
+
+
+def mpc_model_with_payload(mass: float, inertia, m_p: float, r) -> tuple[float, np.ndarray]:
+    """The centroidal model's (mass, body inertia about the CoM) of a robot of ``mass`` and
+    ``inertia`` (eq 85) carrying a point mass ``m_p`` at ``r`` from its CoM (body frame): the
+    two-body composite, I' = I + (m m_p / (m + m_p)) (|r|² E − r rᵀ)."""
+    r = np.asarray(r, float)
+    total = mass + m_p
+    return total, np.asarray(inertia, float) + (mass * m_p / total) * (r @ r * np.eye(3) - np.outer(r, r))
 
 
 def _quat_of(r: np.ndarray) -> np.ndarray:
@@ -115,11 +129,14 @@ def host_model(nominal: mujoco.MjModel, course: scenes.Course, *, payload_mass: 
     return m
 
 
-def world_batch(nominal: mujoco.MjModel, mjx_model, trials: Sequence[Mapping[str, Any]], dtype=None) -> World:
+def world_batch(nominal: mujoco.MjModel, mjx_model, trials: Sequence[Mapping[str, Any]], dtype=None,
+                mpc_nominal: tuple[float, Any] | None = None) -> World:
     """The `World` of each trial, stacked along a leading batch axis. ``trials``: per trial a dict
     with ``course`` (a `sims.scenes.Course`), optional ``payload_mass`` [kg], ``payload_com`` (3,)
     [m, trunk frame, from the trunk's CoM], ``foot_friction``, ``torque_limit`` [N·m] (None: the
-    model's) and ``noise`` (4,) (Θ, ω, position, velocity standard deviations)."""
+    model's), ``noise`` (4,) (Θ, ω, position, velocity standard deviations) and ``mpc_model``
+    ("nominal", or "drawn": the trial's MPC uses ``mpc_nominal`` = (mass, inertia) with the payload
+    added, `mpc_model_with_payload`, and the controller measures the CoM with the payload)."""
     names = [f for f in WORLD_FIELDS if hasattr(mjx_model, f)]
     dtype = dtype or mjx_model.opt.timestep.dtype
     fields, normals, offsets, goals, noise = {f: [] for f in names}, [], [], [], []
@@ -141,8 +158,19 @@ def world_batch(nominal: mujoco.MjModel, mjx_model, trials: Sequence[Mapping[str
         kind = np.asarray(like).dtype if like is not None else dtype
         return jnp.asarray(a, dtype=kind)
 
+    mpc_model = ctl_fields = None
+    drawn = [tr.get("mpc_model", "nominal") == "drawn" for tr in trials]
+    if any(drawn):
+        if mpc_nominal is None:
+            raise ValueError("world: a trial's mpc_model is 'drawn', but no nominal MPC model was given")
+        models = [mpc_model_with_payload(*mpc_nominal, tr.get("payload_mass", 0.0), tr.get("payload_com", (0.0,) * 3))
+                  if d else (float(mpc_nominal[0]), np.asarray(mpc_nominal[1], float)) for tr, d in zip(trials, drawn)]
+        mpc_model = (put([mm for mm, _ in models]), put([ib for _, ib in models]))
+        body = [f for f in names if f.startswith("body_")]
+        ctl_fields = {f: put([fields[f][i] if d else np.asarray(getattr(nominal, f)) for i, d in enumerate(drawn)],
+                             getattr(mjx_model, f)) for f in body}  # fmt: skip
     return World({f: put(v, getattr(mjx_model, f)) for f, v in fields.items()},
-                 scenes.Terrain(put(normals), put(offsets)), put(goals), put(noise))  # fmt: skip
+                 scenes.Terrain(put(normals), put(offsets)), put(goals), put(noise), mpc_model, ctl_fields)  # fmt: skip
 
 
 # MuJoCo's flag that a geom's frame is its body's (a shortcut of MuJoCo C's kinematics), which
