@@ -143,3 +143,30 @@ def test_swing_xy_delay_lifts_in_place_first():
         legs.LegControlParams(release_steps=-1)
     with pytest.raises(ValueError, match="release_steps"):
         legs.LegControlParams(release_steps=2.5)
+
+
+def test_swing_step_delay_clears_the_edge_it_steps_down_from():
+    """Stepping down 12 cm with step_delay 0.15: the foot is above its foothold by s = 0.7 and still
+    above its lift-off height there, so it descends past the edge in place; stepping up it rises
+    in place until s = 0.3; a level swing is unchanged; velocity is the derivative of position."""
+    T, delay, extra = 0.25, 0.15, 0.15
+    s = jnp.linspace(0, 1, 401)
+    traj = lambda p0, pf, apex, sd: tuple(map(np.asarray, jax.vmap(  # noqa: E731
+        lambda si: legs.swing_trajectory(p0, pf, apex, si, T, delay, sd))(s)))
+    p0, pf, apex = jnp.array([0.0, 0.1, 0.14]), jnp.array([0.3, 0.1, 0.02]), 0.24
+    pos, vel, _ = traj(p0, pf, apex, extra)
+    base = traj(p0, pf, apex, 0.0)[0]
+    sn = np.asarray(s)
+    at = sn >= 1 - delay - extra
+    np.testing.assert_allclose(pos[at, 0], pf[0], atol=1e-12)
+    assert pos[at, 2][0] > float(p0[2]) + 0.02  # still 2 cm above the lift-off height
+    assert base[np.argmax(sn >= 1 - delay - extra), 0] < float(pf[0]) - 0.01  # without it: short of the foothold
+    np.testing.assert_allclose(pos[sn <= delay, 0], p0[0], atol=1e-12)
+    np.testing.assert_allclose(pos[:, 2], base[:, 2], atol=1e-12)
+    np.testing.assert_allclose(pos[[0, -1]], jnp.stack([p0, pf]), atol=1e-12)
+    fd = np.gradient(pos, sn * T, axis=0)
+    np.testing.assert_allclose(fd[2:-2], vel[2:-2], atol=0.05 * np.abs(vel).max())
+    up, _, _ = traj(pf, p0, apex, extra)  # the reverse swing, stepping up
+    np.testing.assert_allclose(up[sn <= delay + extra, 0], pf[0], atol=1e-12)
+    level = jnp.array([0.3, 0.1, 0.14])
+    np.testing.assert_allclose(traj(p0, level, apex, extra)[0], traj(p0, level, apex, 0.0)[0], atol=1e-12)

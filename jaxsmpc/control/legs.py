@@ -95,7 +95,7 @@ def _cubic(u):
     return 3 * u**2 - 2 * u**3, 6 * u - 6 * u**2, 6 - 12 * u
 
 
-def swing_trajectory(p0, pf, apex_z, s, swing_time, xy_delay=0.0):
+def swing_trajectory(p0, pf, apex_z, s, swing_time, xy_delay=0.0, step_delay=0.0):
     """Foot reference of a swing at progress ``s`` ∈ [0, 1] from lift-off ``p0`` to touchdown ``pf``.
 
     The horizontal path is one cubic from p0 to pf; the vertical path is two cubics, p0_z → apex_z
@@ -104,19 +104,25 @@ def swing_trajectory(p0, pf, apex_z, s, swing_time, xy_delay=0.0):
     ``xy_delay`` ∈ [0, 0.3): the horizontal cubic runs on s ∈ [xy_delay, 1 - xy_delay] only, so the
     foot first rises and last sets down in place, as on the ellipse, whose height at a fifth of the
     way across is 80 % of the apex (62 % with no delay, 79 % at a delay of 0.15): a foot stepping
-    up onto a box clears its front edge by that much more.
+    up onto a box clears its front edge by that much more. ``step_delay`` ∈ [0, 0.5 - xy_delay):
+    added to the delay at the lower end of a swing between heights (fully from 5 cm of height
+    difference): a foot stepping down finishes its horizontal move that much earlier, still high,
+    and descends in place past the edge it leaves; one stepping up rises in place that much longer.
     Returns (position, velocity, acceleration), each (..., 3); time derivatives use ds/dt = 1/swing_time.
     p0, pf: (..., 3); apex_z, s: (...,).
     """
     s = jnp.clip(s, 0.0, 1.0)
-    span = 1.0 - 2.0 * xy_delay
-    sx = jnp.clip((s - xy_delay) / span, 0.0, 1.0)
+    dz = pf[..., 2] - p0[..., 2]
+    start = xy_delay + step_delay * jnp.clip(dz / 0.05, 0.0, 1.0)  # stepping up: rise in place longer
+    end = xy_delay + step_delay * jnp.clip(-dz / 0.05, 0.0, 1.0)  # stepping down: arrive above the foothold earlier
+    span = 1.0 - start - end
+    sx = jnp.clip((s - start) / span, 0.0, 1.0)
     h, dh, ddh = _cubic(sx)
     t_xy = swing_time * span
     xy = p0[..., :2] + (pf[..., :2] - p0[..., :2]) * h[..., None]
     vxy = (pf[..., :2] - p0[..., :2]) * (dh / t_xy)[..., None]
     axy = (pf[..., :2] - p0[..., :2]) * (ddh / t_xy**2)[..., None]
-    moving = ((s > xy_delay) & (s < 1.0 - xy_delay))[..., None]
+    moving = ((s > start) & (s < 1.0 - end))[..., None]
     vxy = jnp.where(moving, vxy, 0.0)
     axy = jnp.where(moving, axy, 0.0)
     first = s < 0.5
@@ -147,7 +153,7 @@ class LegControlParams:
     natural frequency [rad/s], ``swing_zeta`` the damping ratio. Stance legs apply τ = -Jᵀ F + h_a
     plus a light joint damping ``stance_kd`` [N·m·s/rad]. ``torque_limit`` [N·m]: bound on each
     joint's torque (a stance leg's three are scaled together, `limit_torque`).
-    ``swing_xy_delay``: see `swing_trajectory` (why: docs/design.md#swing_xy_delay).
+    ``swing_xy_delay``, ``swing_step_delay``: see `swing_trajectory` (why: docs/design.md#swing_xy_delay).
     ``touchdown_speed`` [m/s]: a leg scheduled in stance whose foot has not yet touched the
     terrain (a late touchdown) keeps the swing controller, holding the foot's horizontal position
     and descending at this speed; it gets stance torques from its first contact to its lift-off,
@@ -161,6 +167,7 @@ class LegControlParams:
     swing_zeta: float = 1.0
     stance_kd: float = 2.0
     swing_xy_delay: float = 0.15
+    swing_step_delay: float = 0.0
     torque_limit: float = 150.0
     touchdown_speed: float = 0.2
     release_steps: int = 0
@@ -174,6 +181,8 @@ class LegControlParams:
             raise ValueError(f"stance_kd must be in [0, 100], got {self.stance_kd}")
         if not 0.0 <= self.swing_xy_delay < 0.3:
             raise ValueError(f"swing_xy_delay must be in [0, 0.3), got {self.swing_xy_delay}")
+        if not 0.0 <= self.swing_step_delay < 0.5 - self.swing_xy_delay:
+            raise ValueError(f"swing_step_delay must be in [0, 0.5 - swing_xy_delay), got {self.swing_step_delay}")
         if not 0.0 <= self.touchdown_speed <= 2.0:
             raise ValueError(f"touchdown_speed must be in [0, 2] m/s, got {self.touchdown_speed}")
         if not (isinstance(self.release_steps, int) and 0 <= self.release_steps <= 100):

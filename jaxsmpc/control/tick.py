@@ -165,7 +165,7 @@ def leg_control(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_ph
     # swing: world-frame trajectory to the foothold -> trunk frame -> IK
     centre = carry.target.at[:, 2].add(hyq.FOOT_RADIUS)
     pos_d, vel_d, acc_d = lg.swing_trajectory(liftoff, centre, carry.apex, s, g.swing_time,
-                                                cfg.legs.swing_xy_delay)
+                                                cfg.legs.swing_xy_delay, cfg.legs.swing_step_delay)
     pos_d = jnp.where(search[:, None], feet, pos_d)
     vel_d = jnp.where(search[:, None], jnp.array([0.0, 0.0, -cfg.legs.touchdown_speed]), vel_d)
     acc_d = jnp.where(search[:, None], 0.0, acc_d)
