@@ -164,3 +164,26 @@ def test_drawn_courses_and_payloads_are_row_columns_and_binned_in_the_report(tmp
     assert (rep / "binned_drawn.png").is_file()
     b = pd.read_csv(rep / "binned_drawn.csv")
     assert set(b["drawn"]) >= {"course_top_max", "payload_mass"}
+
+
+def test_error_bars_are_never_negative():
+    """An interval bound a rounding error past its mean (Wilson's at a rate of 0) draws no bar
+    instead of failing the plot; undefined bounds draw none either."""
+    from jaxsmpc.evaluator import plots
+
+    err = plots._err([0.0, 0.5, 2.0], [1e-17, 0.4, np.nan], [0.3, 0.6, np.nan])
+    np.testing.assert_allclose(err, [[0.0, 0.1, 0.0], [0.3, 0.1, 0.0]])
+
+
+def test_heatmap_marks():
+    """--mark parses SETTING=VALUE:LABEL and says the expected form otherwise; a mark between two
+    cells of an axis sits between them, in proportion."""
+    from jaxsmpc.cli.report import parse_mark
+    from jaxsmpc.evaluator import plots
+
+    assert parse_mark("sigma_w_scale=2.98:measured (ω_x)") == ("sigma_w_scale", 2.98, "measured (ω_x)")
+    for bad in ("sigma_w_scale=1", "sigma_w_scale:eq 89", "=1:x", "p=nan:x", "p=one:x"):
+        with pytest.raises(ValueError, match="expected SETTING=VALUE:LABEL"):
+            parse_mark(bad)
+    assert plots._axis_position([0.5, 1.0, 2.0, 4.0], 3.0) == pytest.approx(2.5)
+    assert plots._axis_position([0.5, 1.0, 2.0, 4.0], 1.0) == pytest.approx(1.0)

@@ -80,7 +80,7 @@ def plot_against(df: pd.DataFrame, keys: list[str], metric: str, path: Path) -> 
                 for hk, h in (g.groupby(hue, sort=True) if hue else [(None, g)]):
                     s = stats.summary(h, by=x, metrics=[metric]).sort_index()
                     mean, lo, hi = s[(metric, "mean")], s[(metric, "ci_lo")], s[(metric, "ci_hi")]
-                    yerr = np.vstack([(mean - lo).fillna(0), (hi - mean).fillna(0)])
+                    yerr = _err(mean, lo, hi)
                     lab = f"{hue[0]} = {hk[0] if isinstance(hk, tuple) else hk}" if hue else None
                     ax.errorbar(s.index, mean, yerr=yerr, marker="o", ms=3, capsize=2, lw=1, label=lab)
                 _xticks(ax, x, np.sort(g[x].unique()))
@@ -95,8 +95,17 @@ def plot_against(df: pd.DataFrame, keys: list[str], metric: str, path: Path) -> 
     return True
 
 
-def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path) -> list[Path]:
-    """One heatmap per pivot table (mean of a metric over two swept settings), values printed."""
+def _axis_position(values, v: float) -> float:
+    """Where the value ``v`` falls on a heatmap axis of sorted ``values`` (cell index, interpolated)."""
+    x = np.asarray(values, float)
+    return float(np.interp(v, x, np.arange(len(x)))) if len(x) > 1 else 0.0
+
+
+def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path,
+             marks: list[tuple[str, float, str]] | None = None) -> list[Path]:
+    """One heatmap per pivot table (mean of a metric over two swept settings), values printed.
+    ``marks``: (setting, value, label) drawn as a dashed line across the heatmap at that value of
+    that axis (interpolated between its cells), e.g. the Σw the thesis chose and the measured one."""
     from jaxsmpc.evaluator.report import fmt
     from jaxsmpc.evaluator.schema import label
 
@@ -113,6 +122,16 @@ def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path) -> list[Path]:
             ax.set_ylabel(label(str(pv.index.name)))
             for (r, c), v in np.ndenumerate(pv.to_numpy(dtype=float)):
                 ax.text(c, r, fmt(v), ha="center", va="center", fontsize=6, color="w")
+            for setting, v, text in marks or ():
+                for axis, vals in (("y", pv.index), ("x", pv.columns)):
+                    if str(vals.name) != setting or not vals.min() <= v <= vals.max():
+                        continue
+                    at = _axis_position(vals, v)
+                    line = ax.axhline if axis == "y" else ax.axvline
+                    line(at, color="r", ls="--", lw=0.9)
+                    xy = (pv.shape[1] - 0.55, at) if axis == "y" else (at, pv.shape[0] - 0.55)
+                    ax.text(*xy, text, color="r", fontsize=6, ha="right", va="bottom",
+                            rotation=0 if axis == "y" else 90)
             fig.colorbar(im, ax=ax, label=f"mean {metric_label(metric)}")
             ax.set_title(name.replace("__", " — "))
             fig.tight_layout()
@@ -120,6 +139,13 @@ def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path) -> list[Path]:
             save(fig, p)
             paths.append(p)
     return paths
+
+
+def _err(mean, lo, hi) -> np.ndarray:
+    """(2, n) error-bar lengths below and above the mean: 0 where undefined, never negative (an
+    interval's bound may sit a rounding error past the mean, e.g. Wilson's at a rate of 0 or 1)."""
+    mean, lo, hi = (np.asarray(a, float) for a in (mean, lo, hi))
+    return np.maximum(np.nan_to_num(np.vstack([mean - lo, hi - mean])), 0.0)
 
 
 def plot_bars(df: pd.DataFrame, by: list[str], metrics: list[str], path: Path) -> None:
@@ -136,7 +162,7 @@ def plot_bars(df: pd.DataFrame, by: list[str], metrics: list[str], path: Path) -
         fig, axes = plt.subplots(rows, cols, figsize=(PAGE_IN, 2.3 * rows), squeeze=False)
         for ax, m in zip(axes.ravel(), metrics):
             mean = s[(m, "mean")].to_numpy()
-            err = np.vstack([(s[(m, "mean")] - s[(m, "ci_lo")]).fillna(0), (s[(m, "ci_hi")] - s[(m, "mean")]).fillna(0)])
+            err = _err(s[(m, "mean")], s[(m, "ci_lo")], s[(m, "ci_hi")])
             ax.errorbar(range(len(labels)), mean, yerr=err, fmt="o", ms=3, capsize=3)
             ax.margins(x=0.15)
             ax.grid(alpha=0.3)
@@ -257,7 +283,7 @@ def plot_binned(df: pd.DataFrame, by: list[str], xs: list[str], path: Path, bins
                 mid = g[("x_mid", "")].to_numpy()
                 for i, m in enumerate(("goal", "n_viol_total")):
                     mean, lo, hi = (g[(m, k)].to_numpy(float) for k in ("mean", "ci_lo", "ci_hi"))
-                    axes[i, j].errorbar(mid, mean, yerr=np.vstack([np.nan_to_num(mean - lo), np.nan_to_num(hi - mean)]),
+                    axes[i, j].errorbar(mid, mean, yerr=_err(mean, lo, hi),
                                         marker="o", ms=3, capsize=2, lw=1, label=row_label(gk))  # fmt: skip
             for i, m in enumerate(("goal", "n_viol_total")):
                 axes[i, j].set_ylabel(metric_label(m))

@@ -295,8 +295,9 @@ def missing_trials(df: pd.DataFrame, cfg: dict) -> list[tuple[str, int]]:
 
 
 def write_report(out: str | Path, by: list[str] | None = None, stream=None, trace_start: float | None = None,
-                 trace_span: float = 12.0) -> Path:
-    """Tables to `stream` (default stdout) and DIR/report/; plots as PNG. Returns the report folder."""
+                 trace_span: float = 12.0, marks: list[tuple[str, float, str]] | None = None) -> Path:
+    """Tables to `stream` (default stdout) and DIR/report/; plots as PNG. Returns the report folder.
+    ``marks``: (setting, value, label) lines on the heatmaps (`plots.heatmaps`)."""
     stream = stream or sys.stdout
     out = Path(out)
     df = add_derived(results.load(out))
@@ -378,7 +379,8 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
             f"{pv.index.name} \\ {pv.columns.name}")), ""]
     if pvs:
         print(f"\n{len(pvs)} pivot tables -> {rep}/pivot_*.csv", file=stream)
-        plots.heatmaps({k: v for k, v in pvs.items() if k.startswith(("n_viol_total", "cost_mean"))}, rep)
+        plots.heatmaps({k: v for k, v in pvs.items() if k.startswith(("n_viol_total", "cost_mean", "fall"))}, rep,
+                       marks)
     for m in ("n_viol_total", "cost_mean"):
         plots.plot_against(walk, by, m, rep / f"{m}_vs_settings.png")
     plots.plot_bars(walk, by, ["n_viol_wx_max", "n_viol_wx_min", "n_viol_wy_max", "n_viol_wy_min", "cost_mean"],
