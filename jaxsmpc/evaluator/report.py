@@ -388,7 +388,9 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
     plots.plot_omega_trace(results.load_traces(out), df, rep / "omega_trace.png", trace_start, trace_span)
     drawn = drawn_columns(df, by)
     if drawn and "goal" in df and plots.plot_binned(df, by, drawn, rep / "binned_drawn.png"):
-        parts = [plots.binned_rates(df, by, x).assign(drawn=x) for x in drawn]
+        parts = [plots.binned_rates(df, by, x) for x in drawn]
+        for p, x in zip(parts, drawn):
+            p[("drawn", "")] = x
         results.write_csv(rep / "binned_drawn.csv", pd.concat([p for p in parts if not p.empty]))
         md += ["## Goal rate and ω violations against the drawn quantities", "",
                "Trials binned by quartiles of each drawn value (course and robot): "
