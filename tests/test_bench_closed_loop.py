@@ -54,3 +54,16 @@ def test_trunk_specs_override_the_params_and_their_qp():
                          ("mu=3", "mu"), ("q_wrench=1", "q_wrench")]:
         with pytest.raises(SystemExit, match=needle):
             parse_trunk_spec(spec, base)
+
+
+def test_worlds_on_needs_the_loop_alone():
+    """--worlds on times the whole loop only: with the split it stops before any compile."""
+    import argparse
+
+    from jaxsmpc.bench import closed_loop
+
+    parser = argparse.ArgumentParser()
+    closed_loop.add_arguments(parser)
+    with pytest.raises(SystemExit, match="--no-split"):
+        closed_loop.main(parser.parse_args(["--worlds", "off", "on"]))
+    assert parser.parse_args(["--worlds", "off", "on", "--no-split"]).worlds == ["off", "on"]

@@ -48,6 +48,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "jaxsmpc.qp.Settings, e.g. warm_start=true,qp.max_iter=200")
     parser.add_argument("--loop-preset", nargs="+", default=["default"], choices=["default", "thesis", "tuned"],
                         help="loop configurations, side by side (control.LOOP_PRESETS; 'default': LoopConfig's defaults)")
+    parser.add_argument("--worlds", nargs="+", default=["off"], choices=["off", "on"],
+                        help="on: every trial carries its own world (the course's MJX model fields and terrain "
+                             "as per-trial data, as a study with drawn courses or robots runs), here the same "
+                             "course for all; off: the fixed-course program; both are timed side by side "
+                             "(on needs --no-split)")
     parser.add_argument("--repeats", type=int, default=1,
                         help="timed runs of each compiled loop (the median is reported; on a shared machine "
                              "use 3 or more)")
@@ -272,6 +277,9 @@ def main(args: argparse.Namespace) -> int:
         raise SystemExit("--batch sizes must be >= 1 and --duration > 0")
     if not 1 <= args.repeats <= 100:
         raise SystemExit(f"--repeats = {args.repeats}: must be in 1..100")
+    worlds = list(dict.fromkeys(args.worlds))
+    if "on" in worlds and not args.no_split:
+        raise SystemExit("--worlds on times the whole loop only: add --no-split")
     qps = [(spec, parse_qp_spec(spec)) for spec in args.qp]  # validated before any compile
     mappings = list(dict.fromkeys(args.stance_mapping))
     presets = list(dict.fromkeys(args.loop_preset))
@@ -282,6 +290,8 @@ def main(args: argparse.Namespace) -> int:
     # (loop preset, stance mapping, QP spec, QP settings, trunk spec, TrunkParams); the trunk only matters for wbc
     variants = [(p, sm, spec, q, ts, tp) for p in presets for sm in mappings for spec, q in qps
                 for ts, tp in (trunks[p] if sm == "wbc" else [("default", bases[p].trunk)])]
+    with_worlds = [w for _ in variants for w in worlds]
+    variants = [v for v in variants for _ in worlds]
     cfgs = [dataclasses.replace(bases[p], trunk_controller=sm == "wbc", trunk=tp,
                                 mpc=dataclasses.replace(bases[p].mpc, qp_settings=q))
             for p, sm, _, q, _, tp in variants]  # fmt: skip
@@ -299,7 +309,8 @@ def main(args: argparse.Namespace) -> int:
           f"{args.course}, {args.duration:g} s per trial = {ticks} MPC ticks, {phys_steps} physics steps, "
           f"matmul precision {info['matmul_precision']}")
     for k, (lp, sm, spec, q, ts, _) in enumerate(variants):
-        print(f"  variant {k}: loop preset {lp}, stance mapping {sm}{', trunk ' + ts if sm == 'wbc' else ''}, QP {spec} -> kkt_solver={q.kkt_solver}, scaling={q.scaling}, rho={q.rho:g}, "
+        print(f"  variant {k}: loop preset {lp}, stance mapping {sm}{', trunk ' + ts if sm == 'wbc' else ''}"
+              f"{', per-trial worlds' if with_worlds[k] == 'on' else ''}, QP {spec} -> kkt_solver={q.kkt_solver}, scaling={q.scaling}, rho={q.rho:g}, "
               f"max_iter={q.max_iter}, eps_abs={q.eps_abs:g}, eps_rel={q.eps_rel:g}, "
               f"refactor_fraction={q.refactor_fraction:g}, adaptive_rho_interval={q.adaptive_rho_interval}, "
               f"warm_rho={q.warm_rho}, compact_fraction={q.compact_fraction:g}")
@@ -314,8 +325,8 @@ def main(args: argparse.Namespace) -> int:
         # every variant compiled first, then timed in interleaved rounds, so that a load that comes
         # and goes on a shared machine falls on all of them alike
         prepared = []
-        for sm, cfg, (run, run_rec, _, _) in zip((v[1] for v in variants), cfgs, programs):
-            _, trial, keys = trial_inputs(cfg, dict(cols, stance_mapping=np.full(b, sm)))
+        for sm, w, cfg, (run, run_rec, _, _) in zip((v[1] for v in variants), with_worlds, cfgs, programs):
+            _, trial, keys = trial_inputs(cfg, dict(cols, stance_mapping=np.full(b, sm)), world=w == "on")
             data0 = sim.reset(cl.program(cfg).model, keys, terrain=terrain)
             compiled, t_compile = _timed_compile(run if args.no_split else run_rec, trial, data0)
             prepared.append(dict(trial=trial, data0=data0, compiled=compiled, t_compile=t_compile, times=[], out=None))
@@ -326,7 +337,7 @@ def main(args: argparse.Namespace) -> int:
         for k, ((lp, sm, spec, _, ts, _), cfg, (_, _, replay_solve, replay_build), p) in enumerate(zip(variants, cfgs, programs, prepared)):
             trial, data0 = p["trial"], p["data0"]
             row = _loop_row(cfg, p["compiled"], p["t_compile"], p["times"], p["out"], b, split=not args.no_split)
-            row.update(loop_preset=lp, stance_mapping=sm, qp=spec, trunk=ts, variant=k)
+            row.update(loop_preset=lp, stance_mapping=sm, qp=spec, trunk=ts, worlds=with_worlds[k], variant=k)
             if not args.no_split:
                 if cfg.sim not in t_phys_of:  # the same for every variant of one physics configuration
                     pc, _ = _timed_compile(_physics_program(cfg, cl.program(cfg).model, phys_steps), data0)
