@@ -193,3 +193,13 @@ def test_noise_estimate_leaves_out_trials_that_fell():
     assert pooled["trials_pooled"] == 3 and pooled["sigma_w"][0] > 10 * sw[0]
     with pytest.raises(ValueError, match="every trial fell"):
         noise.estimate(make_log(B, T, omega=om, omega_pred=pred, outcome=np.full(B, 2, np.int32)))
+
+
+def test_wilson_interval_holds_the_estimate_at_zero_and_one():
+    """At k = 0 and k = n the score interval's end is the estimate exactly, not a rounding error past
+    it (at n = 3 the lower bound of 0/3 came out 5.6e-17)."""
+    n = np.arange(1, 200)
+    lo0, hi0 = jstats.wilson_interval(np.zeros_like(n), n)
+    lo1, hi1 = jstats.wilson_interval(n, n)
+    assert np.all(lo0 == 0.0) and np.all(hi0 > 0.0)
+    assert np.all(hi1 == 1.0) and np.all(lo1 < 1.0)

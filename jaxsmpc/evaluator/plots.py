@@ -142,8 +142,8 @@ def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path,
 
 
 def _err(mean, lo, hi) -> np.ndarray:
-    """(2, n) error-bar lengths below and above the mean: 0 where undefined, never negative (an
-    interval's bound may sit a rounding error past the mean, e.g. Wilson's at a rate of 0 or 1)."""
+    """(2, n) error-bar lengths below and above the mean: 0 where undefined, never negative
+    (matplotlib refuses negative lengths; `stats` intervals hold their mean)."""
     mean, lo, hi = (np.asarray(a, float) for a in (mean, lo, hi))
     return np.maximum(np.nan_to_num(np.vstack([mean - lo, hi - mean])), 0.0)
 

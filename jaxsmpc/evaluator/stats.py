@@ -23,7 +23,8 @@ def wilson_interval(k, n, confidence: float = 0.95) -> tuple[np.ndarray, np.ndar
         den = 1 + z**2 / n
         mid = (ph + z**2 / (2 * n)) / den
         half = z * np.sqrt(ph * (1 - ph) / n + z**2 / (4 * n**2)) / den
-    lo, hi = np.clip(mid - half, 0, 1), np.clip(mid + half, 0, 1)
+    # the bounds hold the estimate itself: at k = 0 or k = n, mid ∓ half is 0 or 1 only up to rounding
+    lo, hi = np.clip(np.minimum(mid - half, ph), 0, 1), np.clip(np.maximum(mid + half, ph), 0, 1)
     return np.where(n > 0, lo, np.nan), np.where(n > 0, hi, np.nan)
 
 
