@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
-
-import numpy as np
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -26,7 +25,7 @@ def parse_mark(text: str) -> tuple[str, float, str]:
         v = float(value)
     except ValueError:
         v = None
-    if not eq or not colon or not key.strip() or not label.strip() or v is None or not np.isfinite(v):
+    if not eq or not colon or not key.strip() or not label.strip() or v is None or not math.isfinite(v):
         raise ValueError(f"--mark {text!r}: expected SETTING=VALUE:LABEL with a finite number VALUE, "
                          "e.g. 'sigma_w_scale=1:eq 89'")
     return key.strip(), v, label.strip()

@@ -116,13 +116,10 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
         if w is None:
             plan = jax.vmap(lambda c, sp, ph: make_plan(cfg, geom, static, m, terrain, c, sp, ph))(
                 carry, trial.speed, trial.start_phase)
-        elif w.ctl_fields is None:
-            plan = jax.vmap(lambda c, sp, ph, t, nz: make_plan(cfg, geom, static, m, t, c, sp, ph, noise=nz))(
-                carry, trial.speed, trial.start_phase, w.terrain, w.noise)
-        else:  # some trial's controller knows its payload: it measures with its own model
-            plan = jax.vmap(lambda c, sp, ph, t, nz, f: make_plan(cfg, geom, static, world.model_of(m, f), t, c, sp, ph,
-                                                                  noise=nz))(
-                carry, trial.speed, trial.start_phase, w.terrain, w.noise, w.ctl_fields)
+        else:  # where some trial's controller knows its payload (ctl_fields), each measures with its own model
+            plan = jax.vmap(lambda c, sp, ph, t, nz, f: make_plan(cfg, geom, static, world.model_of(m, f) if f else m,
+                                                                  t, c, sp, ph, noise=nz))(
+                carry, trial.speed, trial.start_phase, w.terrain, w.noise, w.ctl_fields or {})
         out = mpc.solve_batch(cfg.mpc, trial.settings, plan.x0, plan.x_ref, plan.theta_ref, plan.contact,
                               plan.feet, carry.warm, model=None if w is None else w.mpc_model)
         # A QP that missed its iteration budget (MAX_ITER) applies the step of the latest converged

@@ -61,13 +61,25 @@ def model_of(m, fields: Mapping[str, jax.Array]):
     return m.replace(**fields)
 
 
+def composite(mass: float, com, inertia, m_p: float, p) -> tuple[float, np.ndarray, np.ndarray]:
+    """A body of ``mass``, CoM ``com`` and (3, 3) ``inertia`` about it, with a point mass ``m_p`` at
+    ``p`` added (one frame): (total mass, new CoM, inertia about the new CoM), parallel-axis theorem."""
+    com, p = np.asarray(com, float), np.asarray(p, float)
+    total = mass + m_p
+    c = (mass * com + m_p * p) / total
+
+    def shift(mm, d):
+        return mm * (d @ d * np.eye(3) - np.outer(d, d))
+
+    return total, c, np.asarray(inertia, float) + shift(mass, com - c) + shift(m_p, p - c)
+
+
 def mpc_model_with_payload(mass: float, inertia, m_p: float, r) -> tuple[float, np.ndarray]:
     """The centroidal model's (mass, body inertia about the CoM) of a robot of ``mass`` and
     ``inertia`` (eq 85) carrying a point mass ``m_p`` at ``r`` from its CoM (body frame): the
-    two-body composite, I' = I + (m m_p / (m + m_p)) (|r|² E − r rᵀ)."""
-    r = np.asarray(r, float)
-    total = mass + m_p
-    return total, np.asarray(inertia, float) + (mass * m_p / total) * (r @ r * np.eye(3) - np.outer(r, r))
+    two-body `composite`, I' = I + (m m_p / (m + m_p)) (|r|² E − r rᵀ)."""
+    total, _, full = composite(mass, np.zeros(3), inertia, m_p, r)
+    return total, full
 
 
 def _quat_of(r: np.ndarray) -> np.ndarray:
@@ -84,13 +96,7 @@ def add_point_mass(mass, ipos, iquat, inertia, m_p, p) -> tuple[float, np.ndarra
     rot = np.zeros(9)
     mujoco.mju_quat2Mat(rot, iquat)
     rot = rot.reshape(3, 3)
-    total = mass + m_p
-    com = (mass * ipos + m_p * np.asarray(p)) / total
-
-    def shift(mm, d):
-        return mm * (d @ d * np.eye(3) - np.outer(d, d))
-
-    full = rot @ np.diag(inertia) @ rot.T + shift(mass, ipos - com) + shift(m_p, np.asarray(p) - com)
+    total, com, full = composite(mass, ipos, rot @ np.diag(inertia) @ rot.T, m_p, p)
     moments, axes = np.linalg.eigh(full)
     if np.linalg.det(axes) < 0:
         axes[:, 0] = -axes[:, 0]
