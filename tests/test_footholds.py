@@ -1,5 +1,7 @@
 """Nominal footholds (eq 26) and terrain-aware adaptation away from edges."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -59,6 +61,27 @@ def test_edge_rings_grade_the_edge_cost_by_the_distance_to_the_edge():
     np.testing.assert_allclose(edge[2], [2 * step, step, 0.0], atol=1e-12)
     with pytest.raises(ValueError, match="edge_rings"):
         fh.FootholdParams(edge_rings=0)
+
+
+def test_front_radius_keeps_a_foothold_off_the_foot_of_a_face_ahead():
+    """A nominal foothold 2 cm before a 0.15 m face ahead: with the rings alone (front_radius =
+    edge_radius) the cheapest candidate is the nearest one edge_radius from the face, where the
+    next swing has to rise 15 cm before moving; with front_radius it is at least that far back
+    from the face, or on the box. Behind the trunk's heading the face costs nothing extra."""
+    nominal = jnp.array([[0.48, 0.0]])
+    hip = jnp.array([[0.45, 0.0, 0.6]])
+    heading = jnp.array([1.0, 0.0])
+    run = lambda p, hd: fh.adapt_footholds(p, _box_terrain, nominal.repeat(4, 0), hip.repeat(4, 0), heading=hd)  # noqa: E731
+    base = fh.FootholdParams(w_shin=0.0)
+    rings = run(dataclasses.replace(base, front_radius=base.edge_radius), heading)
+    front = run(base, heading)
+    assert 0.5 - float(rings[0, 0]) < base.front_radius - 0.02  # ring only: close in front of the face
+    x = float(front[0, 0])
+    assert 0.5 - x >= base.front_radius - 1e-9 or x >= 0.5 + base.edge_radius - 1e-9
+    back = run(base, -heading)  # walking away from the face: the rings alone decide
+    np.testing.assert_allclose(np.asarray(back), np.asarray(run(dataclasses.replace(base, front_radius=base.edge_radius), -heading)), atol=1e-12)
+    with pytest.raises(ValueError, match="front_radius"):
+        fh.FootholdParams(front_radius=0.04)
 
 
 def test_reach_limit_moves_foothold_towards_hip():

@@ -145,28 +145,54 @@ def test_swing_xy_delay_lifts_in_place_first():
         legs.LegControlParams(release_steps=2.5)
 
 
-def test_swing_step_delay_clears_the_edge_it_steps_down_from():
-    """Stepping down 12 cm with step_delay 0.15: the foot is above its foothold by s = 0.7 and still
-    above its lift-off height there, so it descends past the edge in place; stepping up it rises
-    in place until s = 0.3; a level swing is unchanged; velocity is the derivative of position."""
-    T, delay, extra = 0.25, 0.15, 0.15
-    s = jnp.linspace(0, 1, 401)
-    traj = lambda p0, pf, apex, sd: tuple(map(np.asarray, jax.vmap(  # noqa: E731
-        lambda si: legs.swing_trajectory(p0, pf, apex, si, T, delay, sd))(s)))
-    p0, pf, apex = jnp.array([0.0, 0.1, 0.14]), jnp.array([0.3, 0.1, 0.02]), 0.24
-    pos, vel, _ = traj(p0, pf, apex, extra)
-    base = traj(p0, pf, apex, 0.0)[0]
-    sn = np.asarray(s)
-    at = sn >= 1 - delay - extra
-    np.testing.assert_allclose(pos[at, 0], pf[0], atol=1e-12)
-    assert pos[at, 2][0] > float(p0[2]) + 0.02  # still 2 cm above the lift-off height
-    assert base[np.argmax(sn >= 1 - delay - extra), 0] < float(pf[0]) - 0.01  # without it: short of the foothold
-    np.testing.assert_allclose(pos[sn <= delay, 0], p0[0], atol=1e-12)
-    np.testing.assert_allclose(pos[:, 2], base[:, 2], atol=1e-12)
-    np.testing.assert_allclose(pos[[0, -1]], jnp.stack([p0, pf]), atol=1e-12)
-    fd = np.gradient(pos, sn * T, axis=0)
+def _collisions(p0, pf, apex, delay, face, top, up, r=0.02, n=801):
+    """Swing samples whose foot sphere enters a box of height ``top`` beyond (``up``) or before
+    x = ``face``, and the lowest foot-centre height above the box's top while over it."""
+    s = jnp.linspace(0.0, 1.0, n)
+    pos = np.asarray(jax.vmap(lambda si: legs.swing_trajectory(p0, pf, apex, si, 0.25, delay)[0])(s))
+    over = pos[:, 0] >= face - r if up else pos[:, 0] <= face + r
+    return int(np.sum(over & (pos[:, 2] < top + r - 1e-9))), pos
+
+
+def test_swing_timing_clears_the_face_it_steps_up_to_and_the_edge_it_steps_down_from():
+    """A foot lifting off 2.5 cm before a 0.2 m face hits it on the symmetric swing (delay 0.15)
+    and clears it once `swing_timing` holds the horizontal move back until the foot is up; one
+    stepping down 0.2 m from 4 cm behind an edge is likewise carried past the edge before it
+    descends; a swing over level ground keeps the symmetric delays; velocity stays the
+    derivative of position."""
+    r, top, c, xy = 0.02, 0.2, 0.03, 0.15
+
+    def timing(x0, x1, z0, zf, box):
+        u = np.linspace(0.0, 1.0, 21)
+        path_top = jnp.asarray(np.where(box(x0 + (x1 - x0) * u), top, 0.0))
+        apex = jnp.asarray(max(z0, zf, top + r) + 0.1)
+        return legs.swing_timing(path_top, jnp.asarray(z0), jnp.asarray(zf), apex, r, xy, c, 0.2), apex
+
+    # step up: face at 0.84, dilated by the foot radius
+    p0, pf = jnp.array([0.795, 0.0, r]), jnp.array([1.04, 0.0, top + r])
+    d, apex = timing(0.795, 1.04, r, top + r, lambda x: x >= 0.84 - r)
+    assert float(d[0]) > xy and float(d[1]) == pytest.approx(xy)
+    assert _collisions(p0, pf, apex, xy, 0.84, top, True)[0] > 0
+    hits, pos = _collisions(p0, pf, apex, d, 0.84, top, True)
+    assert hits == 0
+    first = np.argmax(pos[:, 0] >= 0.84 - r)  # where the foot reaches the face: `clearance` above the top (grid-sampled)
+    assert pos[first, 2] >= top + r + c - 0.01
+    # step down: edge at 0.78
+    p0, pf = jnp.array([0.61, 0.0, top + r]), jnp.array([0.826, 0.0, r])
+    d, apex = timing(0.61, 0.826, top + r, r, lambda x: x <= 0.78 + r)
+    assert float(d[1]) > xy and float(d[0]) == pytest.approx(xy)
+    assert _collisions(p0, pf, apex, xy, 0.78, top, False)[0] > 0
+    hits, pos = _collisions(p0, pf, apex, d, 0.78, top, False)
+    assert hits == 0
+    s = np.linspace(0.0, 1.0, 801)
+    vel = np.asarray(jax.vmap(lambda si: legs.swing_trajectory(p0, pf, apex, si, 0.25, d)[1])(jnp.asarray(s)))
+    fd = np.gradient(pos, s * 0.25, axis=0)
     np.testing.assert_allclose(fd[2:-2], vel[2:-2], atol=0.05 * np.abs(vel).max())
-    up, _, _ = traj(pf, p0, apex, extra)  # the reverse swing, stepping up
-    np.testing.assert_allclose(up[sn <= delay + extra, 0], pf[0], atol=1e-12)
-    level = jnp.array([0.3, 0.1, 0.14])
-    np.testing.assert_allclose(traj(p0, level, apex, extra)[0], traj(p0, level, apex, 0.0)[0], atol=1e-12)
+    # level ground: nothing to clear
+    d, _ = timing(0.0, 0.3, r, r, lambda x: x > 10.0)
+    np.testing.assert_allclose(np.asarray(d), [xy, xy], atol=1e-12)
+    with pytest.raises(ValueError, match="swing_max_delay"):
+        legs.LegControlParams(swing_max_delay=0.31)
+    with pytest.raises(ValueError, match="swing_clearance"):
+        legs.LegControlParams(swing_clearance=-0.01)
+

@@ -33,6 +33,10 @@ class FootholdParams:
     rectangular window aligned with the heading (world x when no heading is given); off by default
     (why: docs/design.md#rectangular-search-window-off).
 
+    ``front_radius`` [m]: terrain that rises ahead of a candidate, along the heading, within this
+    distance (beyond edge_radius, at two more points) costs as an edge does: the foot's next swing
+    starts there and must rise over it before moving (the VFA's foot-frontal-collision criterion;
+    edge_radius turns it off; why: docs/design.md#front_radius).
     ``edge_radius`` [m]: ring radius at which the height difference to the candidate is measured
     (edges and roughness). ``edge_rings``: rings at edge_radius·j/edge_rings, j = 1.., each adding
     its worst height step beyond ``edge_threshold`` [m], so the edge cost grows towards the edge
@@ -77,6 +81,7 @@ class FootholdParams:
     search_ahead: float | None = None
     grid_ahead: int | None = None
     edge_radius: float = 0.05
+    front_radius: float = 0.10
     edge_rings: int = 2
     edge_threshold: float = 0.01
     w_edge: float = 200.0
@@ -111,6 +116,8 @@ class FootholdParams:
             raise ValueError(f"grid_ahead must be None or in [1, 61], got {self.grid_ahead}")
         if not 0.0 < self.edge_radius <= 0.2:
             raise ValueError(f"edge_radius must be in (0, 0.2] m, got {self.edge_radius}")
+        if not self.edge_radius <= self.front_radius <= 0.3:
+            raise ValueError(f"front_radius must be in [edge_radius, 0.3] m, got {self.front_radius}")
         if not (isinstance(self.edge_rings, int) and 1 <= self.edge_rings <= 4):
             raise ValueError(f"edge_rings must be an integer in 1..4, got {self.edge_rings!r}")
         if not 0.0 <= self.shin_radius <= 0.1:
@@ -234,6 +241,13 @@ def foothold_cost(params: FootholdParams, height_normal, cand_xy, nominal_xy, hi
     foot = jnp.concatenate([cand_xy, h[:, None]], axis=1)
     reach = jnp.linalg.norm(foot - hip, axis=1)
     reach_pen = jnp.maximum(reach - params.reach_max, 0.0) + jnp.maximum(params.reach_min - reach, 0.0)
+    if heading is not None and params.front_radius > params.edge_radius:
+        # a rise ahead (the next swing's frontal collision), beyond the rings
+        d = params.edge_radius + (params.front_radius - params.edge_radius) * jnp.array([0.5, 1.0], cand_xy.dtype)
+        ahead = cand_xy[:, None, :] + d[None, :, None] * heading[None, None, :]
+        h_ahead, _ = height_normal(ahead.reshape(-1, 2))
+        rise = jnp.max(h_ahead.reshape(cand_xy.shape[0], -1), axis=1) - h
+        edge = edge + jnp.maximum(rise - params.edge_threshold, 0.0)
     cost = params.w_edge * edge + params.w_slope * slope + params.w_distance * dist2 + params.w_reach * reach_pen
     if heading is not None:
         dip = shin_dip(params, height_normal, foot, hip, heading, knee_dir, height_within)

@@ -95,26 +95,32 @@ def _cubic(u):
     return 3 * u**2 - 2 * u**3, 6 * u - 6 * u**2, 6 - 12 * u
 
 
-def swing_trajectory(p0, pf, apex_z, s, swing_time, xy_delay=0.0, step_delay=0.0):
+def _profile(p0z, apex_z, pfz, s):
+    """Vertical swing profile: p0z → apex_z on s ∈ [0, ½], apex_z → pfz on [½, 1] (two cubics)."""
+    first = s < 0.5
+    u = jnp.where(first, 2 * s, 2 * s - 1)
+    g, dg, ddg = _cubic(u)
+    za = jnp.where(first, p0z, apex_z)
+    zb = jnp.where(first, apex_z, pfz)
+    return za + (zb - za) * g, (zb - za) * dg * 2.0, (zb - za) * ddg * 4.0
+
+
+def swing_trajectory(p0, pf, apex_z, s, swing_time, delay=0.0):
     """Foot reference of a swing at progress ``s`` ∈ [0, 1] from lift-off ``p0`` to touchdown ``pf``.
 
     The horizontal path is one cubic from p0 to pf; the vertical path is two cubics, p0_z → apex_z
     on s ∈ [0, ½] and apex_z → pf_z on s ∈ [½, 1], all with zero velocity at their ends, so the foot
     lifts, peaks at mid-swing and sets down vertically (the two halves of the ellipse of §3.4.2).
-    ``xy_delay`` ∈ [0, 0.3): the horizontal cubic runs on s ∈ [xy_delay, 1 - xy_delay] only, so the
-    foot first rises and last sets down in place, as on the ellipse, whose height at a fifth of the
-    way across is 80 % of the apex (62 % with no delay, 79 % at a delay of 0.15): a foot stepping
-    up onto a box clears its front edge by that much more. ``step_delay`` ∈ [0, 0.5 - xy_delay):
-    added to the delay at the lower end of a swing between heights (fully from 5 cm of height
-    difference): a foot stepping down finishes its horizontal move that much earlier, still high,
-    and descends in place past the edge it leaves; one stepping up rises in place that much longer.
-    Returns (position, velocity, acceleration), each (..., 3); time derivatives use ds/dt = 1/swing_time.
-    p0, pf: (..., 3); apex_z, s: (...,).
+    ``delay``: the horizontal cubic runs on s ∈ [start, 1 - end] only, so the foot first rises and
+    last sets down in place, as on the ellipse; a scalar (start = end, in [0, 0.3)) or (..., 2)
+    per swing (`swing_timing`, which lengthens them where the terrain along the path needs it).
+    At a fifth of the way across, the ellipse is at 80 % of its apex, the cubics at 62 % with no
+    delay and 79 % at a delay of 0.15. Returns (position, velocity, acceleration), each (..., 3);
+    time derivatives use ds/dt = 1/swing_time. p0, pf: (..., 3); apex_z, s: (...,).
     """
     s = jnp.clip(s, 0.0, 1.0)
-    dz = pf[..., 2] - p0[..., 2]
-    start = xy_delay + step_delay * jnp.clip(dz / 0.05, 0.0, 1.0)  # stepping up: rise in place longer
-    end = xy_delay + step_delay * jnp.clip(-dz / 0.05, 0.0, 1.0)  # stepping down: arrive above the foothold earlier
+    delay = jnp.asarray(delay, dtype=p0.dtype)
+    start, end = (delay, delay) if delay.ndim == 0 else (delay[..., 0], delay[..., 1])
     span = 1.0 - start - end
     sx = jnp.clip((s - start) / span, 0.0, 1.0)
     h, dh, ddh = _cubic(sx)
@@ -125,18 +131,43 @@ def swing_trajectory(p0, pf, apex_z, s, swing_time, xy_delay=0.0, step_delay=0.0
     moving = ((s > start) & (s < 1.0 - end))[..., None]
     vxy = jnp.where(moving, vxy, 0.0)
     axy = jnp.where(moving, axy, 0.0)
-    first = s < 0.5
-    u = jnp.where(first, 2 * s, 2 * s - 1)
-    g, dg, ddg = _cubic(u)
-    za = jnp.where(first, p0[..., 2], apex_z)
-    zb = jnp.where(first, apex_z, pf[..., 2])
-    z = za + (zb - za) * g
-    vz = (zb - za) * dg * 2.0 / swing_time
-    az = (zb - za) * ddg * 4.0 / swing_time**2
+    z, dz, ddz = _profile(p0[..., 2], apex_z, pf[..., 2], s)
     pos = jnp.concatenate([xy, z[..., None]], axis=-1)
-    vel = jnp.concatenate([vxy, vz[..., None]], axis=-1)
-    acc = jnp.concatenate([axy, az[..., None]], axis=-1)
+    vel = jnp.concatenate([vxy, (dz / swing_time)[..., None]], axis=-1)
+    acc = jnp.concatenate([axy, (ddz / swing_time**2)[..., None]], axis=-1)
     return pos, vel, acc
+
+
+def swing_timing(path_top, p0z, pfz, apex_z, foot_radius, xy_delay, clearance, max_extra, n_delay=9, n_s=61):
+    """Start and end delays (..., 2) of a swing's horizontal move that keep the foot ``clearance``
+    above the terrain along its path (the frontal-collision criterion of the VFA, §3.4.3).
+
+    path_top (..., K): the highest terrain within the foot's radius at K points evenly along the
+    straight path from lift-off (first) to touchdown (last); p0z, pfz, apex_z: foot-centre heights
+    of `swing_trajectory`. While the foot rises (s < ½), terrain more than 2 cm above the lift-off
+    ground is an obstacle, while it descends, terrain that far above the touchdown ground: a foot
+    stepping up onto a box rises in place until it clears the box's face, one stepping down moves
+    past the edge it leaves before it descends. Each delay is searched on ``n_delay`` values from
+    ``xy_delay`` to ``xy_delay + max_extra``; the pair with the smallest sum among those that clear
+    (else the least deep collision) wins, so a swing over level ground keeps (xy_delay, xy_delay).
+    """
+    dt = path_top.dtype
+    k = path_top.shape[-1]
+    d = xy_delay + max_extra * jnp.linspace(0.0, 1.0, n_delay, dtype=dt)
+    a, e = jnp.meshgrid(d, d, indexing="ij")
+    a, e = a.reshape(-1), e.reshape(-1)  # (P,) candidate (start, end)
+    s = jnp.linspace(0.0, 1.0, n_s, dtype=dt)
+    h = _cubic(jnp.clip((s[None, :] - a[:, None]) / (1.0 - a - e)[:, None], 0.0, 1.0))[0]  # (P, S)
+    idx = jnp.clip(h * (k - 1), 0.0, k - 1.0)
+    lo, hi = jnp.floor(idx).astype(jnp.int32), jnp.ceil(idx).astype(jnp.int32)
+    top = jnp.maximum(jnp.take(path_top, lo, axis=-1), jnp.take(path_top, hi, axis=-1))  # (..., P, S)
+    z = _profile(p0z[..., None, None], apex_z[..., None, None], pfz[..., None, None], s)[0]
+    level = jnp.where(s < 0.5, p0z[..., None, None], pfz[..., None, None]) - foot_radius + 0.02
+    dip = jnp.where(top > level, top + foot_radius + clearance - z, 0.0)
+    worst = jnp.max(jnp.maximum(dip, 0.0), axis=-1)  # (..., P)
+    cost = jnp.where(worst > 1e-4, 10.0 + worst, 0.0) + a + e
+    i = jnp.argmin(cost, axis=-1)
+    return jnp.stack([a[i], e[i]], axis=-1)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -153,7 +184,9 @@ class LegControlParams:
     natural frequency [rad/s], ``swing_zeta`` the damping ratio. Stance legs apply τ = -Jᵀ F + h_a
     plus a light joint damping ``stance_kd`` [N·m·s/rad]. ``torque_limit`` [N·m]: bound on each
     joint's torque (a stance leg's three are scaled together, `limit_torque`).
-    ``swing_xy_delay``, ``swing_step_delay``: see `swing_trajectory` (why: docs/design.md#swing_xy_delay).
+    ``swing_xy_delay``: see `swing_trajectory` (why: docs/design.md#swing_xy_delay);
+    ``swing_clearance`` [m] and ``swing_max_delay``: see `swing_timing` (0 keeps every swing's
+    delays at swing_xy_delay; why: docs/design.md#swing_timing).
     ``touchdown_speed`` [m/s]: a leg scheduled in stance whose foot has not yet touched the
     terrain (a late touchdown) keeps the swing controller, holding the foot's horizontal position
     and descending at this speed; it gets stance torques from its first contact to its lift-off,
@@ -167,7 +200,8 @@ class LegControlParams:
     swing_zeta: float = 1.0
     stance_kd: float = 2.0
     swing_xy_delay: float = 0.15
-    swing_step_delay: float = 0.0
+    swing_clearance: float = 0.03
+    swing_max_delay: float = 0.2
     torque_limit: float = 150.0
     touchdown_speed: float = 0.2
     release_steps: int = 0
@@ -181,8 +215,11 @@ class LegControlParams:
             raise ValueError(f"stance_kd must be in [0, 100], got {self.stance_kd}")
         if not 0.0 <= self.swing_xy_delay < 0.3:
             raise ValueError(f"swing_xy_delay must be in [0, 0.3), got {self.swing_xy_delay}")
-        if not 0.0 <= self.swing_step_delay < 0.5 - self.swing_xy_delay:
-            raise ValueError(f"swing_step_delay must be in [0, 0.5 - swing_xy_delay), got {self.swing_step_delay}")
+        if not 0.0 <= self.swing_clearance <= 0.2:
+            raise ValueError(f"swing_clearance must be in [0, 0.2] m, got {self.swing_clearance}")
+        if not 0.0 <= self.swing_max_delay <= 0.45 - self.swing_xy_delay:
+            raise ValueError("swing_max_delay must be in [0, 0.45 - swing_xy_delay] (the horizontal move keeps "
+                             f"at least a tenth of the swing), got {self.swing_max_delay}")
         if not 0.0 <= self.touchdown_speed <= 2.0:
             raise ValueError(f"touchdown_speed must be in [0, 2] m/s, got {self.touchdown_speed}")
         if not (isinstance(self.release_steps, int) and 0 <= self.release_steps <= 100):

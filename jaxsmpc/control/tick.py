@@ -52,6 +52,7 @@ class Carry(NamedTuple):
     target: jax.Array  # (4, 3) current foothold of each leg (terrain surface)
     plane: jax.Array  # (N, 3) terrain plane of each horizon step, filtered (plane_tau)
     apex: jax.Array  # (4,) swing apex height of each leg
+    swing_delay: jax.Array  # (4, 2) start and end delays of each swing's horizontal move (`legs.swing_timing`)
     grf: jax.Array  # (4, 3) GRFs held between MPC ticks
     plan: jax.Array  # (N, 4, 3) GRF plan of the latest tick whose QP converged, shifted to now
     warm: mpc.WarmStart
@@ -100,13 +101,24 @@ def _rot_z(yaw):
     return jnp.array([[c, -s], [s, c]])
 
 
-def _apex(cfg: LoopConfig, height, p0, pf_centre):
-    """Swing apex per leg: step_height above the highest of lift-off, touchdown, terrain between."""
+def _swing_shape(cfg: LoopConfig, height, foot_top, p0, pf_centre):
+    """Swing apex per leg (step_height above the highest of lift-off, touchdown and the terrain
+    between) and the delays of its horizontal move (`legs.swing_timing`; ``foot_top``: the highest
+    terrain within the foot's radius)."""
     u = jnp.linspace(-0.1, 1.1, 13)
     path = p0[:, None, :2] + (pf_centre[:, None, :2] - p0[:, None, :2]) * u[None, :, None]
     h = height(path.reshape(-1, 2))
     top = jnp.max(h.reshape(4, -1), axis=1) + hyq.FOOT_RADIUS
-    return jnp.maximum(jnp.maximum(p0[:, 2], pf_centre[:, 2]), top) + cfg.step_height
+    apex = jnp.maximum(jnp.maximum(p0[:, 2], pf_centre[:, 2]), top) + cfg.step_height
+    lp = cfg.legs
+    if lp.swing_max_delay == 0.0:
+        return apex, jnp.full((4, 2), lp.swing_xy_delay, p0.dtype)
+    u = jnp.linspace(0.0, 1.0, 21)
+    path = p0[:, None, :2] + (pf_centre[:, None, :2] - p0[:, None, :2]) * u[None, :, None]
+    path_top = foot_top(path.reshape(-1, 2)).reshape(4, -1)
+    delay = lg.swing_timing(path_top, p0[:, 2], pf_centre[:, 2], apex, hyq.FOOT_RADIUS, lp.swing_xy_delay,
+                            lp.swing_clearance, lp.swing_max_delay)
+    return apex, delay
 
 
 def _leg_wrench_forces(qm, rot, feet_rel, stance, ddq_d):
@@ -164,8 +176,7 @@ def leg_control(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_ph
 
     # swing: world-frame trajectory to the foothold -> trunk frame -> IK
     centre = carry.target.at[:, 2].add(hyq.FOOT_RADIUS)
-    pos_d, vel_d, acc_d = lg.swing_trajectory(liftoff, centre, carry.apex, s, g.swing_time,
-                                                cfg.legs.swing_xy_delay, cfg.legs.swing_step_delay)
+    pos_d, vel_d, acc_d = lg.swing_trajectory(liftoff, centre, carry.apex, s, g.swing_time, carry.swing_delay)
     pos_d = jnp.where(search[:, None], feet, pos_d)
     vel_d = jnp.where(search[:, None], jnp.array([0.0, 0.0, -cfg.legs.touchdown_speed]), vel_d)
     acc_d = jnp.where(search[:, None], 0.0, acc_d)
@@ -233,6 +244,7 @@ class Plan(NamedTuple):
     feet: jax.Array
     target: jax.Array
     apex: jax.Array
+    swing_delay: jax.Array
     theta: jax.Array
     omega: jax.Array
     pos: jax.Array
@@ -333,9 +345,13 @@ def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry,
     feet_rel = feet_world - com_k[:, None, :]
 
     p0 = jnp.where(stance[:, None], obs.feet, carry.liftoff)
-    apex = _apex(cfg, height, p0, target.at[:, 2].add(hyq.FOOT_RADIUS))
+    foot_top = functools.partial(scenes.terrain_height, scenes.dilate(terrain, hyq.FOOT_RADIUS))
+    apex, delay = _swing_shape(cfg, height, foot_top, p0, target.at[:, 2].add(hyq.FOOT_RADIUS))
     apex = jnp.where(keep, carry.apex, apex)
-    return Plan(x0, x_ref, theta_ref, contact, feet_rel, target, apex, obs.theta, obs.omega, obs.com_pos,
+    # a swing's timing is set until its horizontal move begins (a later change would move the foot back)
+    moving = (~stance) & (s > carry.swing_delay[:, 0])
+    delay = jnp.where(moving[:, None], carry.swing_delay, delay)
+    return Plan(x0, x_ref, theta_ref, contact, feet_rel, target, apex, delay, obs.theta, obs.omega, obs.com_pos,
                  obs.com_vel, key, plane, ref_now[0], ref_base, ref_t)
 
 
