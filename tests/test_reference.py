@@ -2,6 +2,7 @@
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxsmpc.control import com_reference as ref
 
@@ -87,3 +88,31 @@ def test_held_times_hold_the_reference_between_stance_changes():
     np.testing.assert_allclose(later, [0.0, 0.15 / 1.4, 0.15 / 1.4], atol=1e-12)
     # a held reference lags a ramp: positions from held times never run ahead of k Ts
     assert np.all(dt <= tk + 1e-12)
+
+
+def test_supervisor_steers_back_to_the_line_and_heading_within_its_limits():
+    """The course's supervisor (eq 29-30's inputs): 0.1 m left of the line and yawed 0.1 rad left,
+    it commands a rightward velocity and a rightward yaw rate in proportion, saturating at
+    0.1 m/s and 0.3 rad/s; with its gains at 0 (the default) both commands are 0; eq 31 then
+    carries the reference back towards the line and eq 29 turns its yaw back."""
+    import dataclasses
+
+    from jaxsmpc.control import LoopConfig
+    from jaxsmpc.control.tick import supervisor
+
+    cfg = dataclasses.replace(LoopConfig(course="flat"), steer_lateral=0.5, steer_yaw=1.0)
+    vy, wz = supervisor(cfg, jnp.array(0.1), jnp.array(0.1))
+    np.testing.assert_allclose([float(vy), float(wz)], [-0.05, -0.1], atol=1e-12)
+    vy, wz = supervisor(cfg, jnp.array(-2.0), jnp.array(-2.0 * np.pi - 1.0))  # far off, wrapped yaw
+    np.testing.assert_allclose([float(vy), float(wz)], [0.1, 0.3], atol=1e-12)
+    vy, wz = supervisor(LoopConfig(course="flat"), jnp.array(0.3), jnp.array(0.2))
+    assert float(vy) == 0.0 and float(wz) == 0.0
+    feet = jnp.array([[0.4, 0.3, 0.0], [0.4, -0.3, 0.0], [-0.4, 0.3, 0.0], [-0.4, -0.3, 0.0]])
+    vy, wz = supervisor(cfg, jnp.array(0.1), jnp.array(0.1))
+    x_ref, theta = ref.com_reference(
+        pos=jnp.array([0.0, 0.1, 0.6]), yaw=jnp.array(0.1), vel_cmd=jnp.stack([jnp.array(0.15), vy]),
+        yaw_rate_cmd=wz, feet_horizon=jnp.broadcast_to(feet, (12, 4, 3)), com_height=0.55, horizon=12, ts=0.04)
+    assert np.all(np.diff(np.asarray(x_ref[:, 4])) < 0)  # y moves back towards the line
+    assert np.all(np.diff(np.asarray(theta[:, 2])) < 0)  # the yaw turns back
+    with pytest.raises(ValueError, match="steer_yaw"):
+        LoopConfig(course="flat", steer_yaw=-1.0)

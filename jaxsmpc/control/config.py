@@ -88,6 +88,11 @@ class LoopConfig:
     the thesis) (why: docs/design.md#plane_tau-terrain-plane-filter).
     reference_hold: build the CoM reference at the stance changes and hold it between them (ZOH,
     §3.4.5, `com_reference.held_times`); False: eq 29-31 at each MPC step's own time.
+    steer_lateral [1/s], steer_yaw [1/s]: the course's supervisor, which chooses eq 29-30's inputs
+    (§3.4.5: "selected by the user or a supervision system"): a lateral velocity command
+    V_f,y = -steer_lateral (y - y_start), at most 0.1 m/s, and a yaw-rate command ψ̇_d =
+    -steer_yaw ψ, at most 0.3 rad/s, steer the trunk back to the course's line and heading (0:
+    V_f,y = ψ̇_d = 0; why: docs/design.md#steer-the-courses-supervisor).
     Noise on the state the controller sees (std per component; 0 = ground truth): noise_omega
     [rad/s], noise_vel [m/s], noise_theta [rad], noise_pos [m].
     Fall: trunk height above the terrain below ``fall_height`` [m], |roll| or |pitch| above
@@ -118,6 +123,8 @@ class LoopConfig:
     foothold_rigid_velocity: bool = True
     plane_tau: float = 0.2
     reference_hold: bool = False
+    steer_lateral: float = 0.0
+    steer_yaw: float = 0.0
     noise_omega: float = 0.0
     noise_vel: float = 0.0
     noise_theta: float = 0.0
@@ -147,6 +154,8 @@ class LoopConfig:
         need(0.0 <= self.foothold_freeze <= 1.0, "foothold_freeze", "in [0, 1]")
         need(0.0 <= self.speed_ramp <= 10.0, "speed_ramp", "in [0, 10] s")
         need(0.0 <= self.plane_tau <= 5.0, "plane_tau", "in [0, 5] s")
+        need(0.0 <= self.steer_lateral <= 10.0, "steer_lateral", "in [0, 10] 1/s")
+        need(0.0 <= self.steer_yaw <= 10.0, "steer_yaw", "in [0, 10] 1/s")
         need(isinstance(self.trunk_controller, bool), "trunk_controller", "True or False")
         need(isinstance(self.trunk, tc.TrunkParams), "trunk", "a jaxsmpc.control.trunk.TrunkParams")
         for f in ("noise_omega", "noise_vel", "noise_theta", "noise_pos"):

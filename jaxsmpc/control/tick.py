@@ -121,6 +121,15 @@ def _swing_shape(cfg: LoopConfig, height, foot_top, p0, pf_centre):
     return apex, delay
 
 
+def supervisor(cfg: LoopConfig, y_offset, yaw):
+    """The course's supervisor: eq 30's lateral velocity command V_f,y [m/s] and eq 29's yaw-rate
+    command ψ̇_d [rad/s] that steer the trunk back to the course's line (``y_offset`` from it [m])
+    and heading (yaw 0), within ±0.1 m/s and ±0.3 rad/s (`LoopConfig.steer_lateral`, `steer_yaw`)."""
+    vy = jnp.clip(-cfg.steer_lateral * y_offset, -0.1, 0.1)
+    yaw_rate = jnp.clip(-cfg.steer_yaw * jnp.arctan2(jnp.sin(yaw), jnp.cos(yaw)), -0.3, 0.3)
+    return vy, yaw_rate
+
+
 def _leg_wrench_forces(qm, rot, feet_rel, stance, ddq_d):
     """ΔF (4, 3) on the stance feet that produces the legs' wrench W_leg = M_ua q̈_d (eq 55-56);
     qm: the full (18, 18) mass matrix."""
@@ -289,7 +298,8 @@ def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry,
     # footholds (eq 26-28) around the neutral points under the hips, horizontal frame
     if cfg.speed_ramp > 0.0:  # the commanded speed rises linearly from 0 over speed_ramp seconds
         speed = speed * jnp.clip(carry.t / cfg.speed_ramp, 0.0, 1.0)
-    v_cmd = jnp.stack([speed, jnp.zeros_like(speed)])
+    vy_cmd, yaw_rate = supervisor(cfg, pos[1] - carry.y_start, yaw)
+    v_cmd = jnp.stack([speed, vy_cmd.astype(speed.dtype)])
     rz = _rot_z(yaw)
     neutral = pos[None, :2] + jnp.asarray(static.neutral) @ rz.T
     nominal = fh.nominal_footholds(neutral, vel_fh[:2], v_cmd, dt_td, g.stance_time, cfg.footholds.raibert_gain)
@@ -320,7 +330,7 @@ def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry,
 
     lat = carry.y_start if cfg.lateral_anchor else None
     plane = rf.filter_plane(carry.plane, rf.fit_plane(plane_pts), ts, cfg.plane_tau)  # (N, 3)
-    yaw_rate = jnp.zeros_like(speed)
+    yaw_rate = yaw_rate.astype(speed.dtype)
     if cfg.reference_hold:  # §3.4.5: built at the stance changes (from the state then), held between
         changed = (carry.t < 0.5 * ts) | (gt.stance_changes(g, carry.t - ts, start_phase)[0][0] <= ts + 1e-9)
         ref_base = jnp.where(changed, jnp.stack([pos[0], pos[1], yaw]), carry.ref_base)
