@@ -195,4 +195,6 @@ def test_swing_timing_clears_the_face_it_steps_up_to_and_the_edge_it_steps_down_
         legs.LegControlParams(swing_max_delay=0.31)
     with pytest.raises(ValueError, match="swing_clearance"):
         legs.LegControlParams(swing_clearance=-0.01)
+    with pytest.raises(ValueError, match="touchdown_gain"):
+        legs.LegControlParams(touchdown_gain=-1.0)
 

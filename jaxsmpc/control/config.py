@@ -200,10 +200,10 @@ def _tuned(cfg: LoopConfig) -> dict:
     """The project's earlier configuration (its results up to the thesis configuration): `Q_WALK`,
     μ = `MU_WALK`, no leg-inertia compensation, the reference sampled at every MPC step with its y
     anchored and its plane filtered (0.2 s), shins that do not collide (a shin touch is a fall),
-    swings with fixed delays and footholds without the frontal check (`legs.swing_timing`,
-    ``front_radius``). Trials used ``stance_mapping = "jt"``."""
+    swings with fixed delays and a constant late-touchdown speed, footholds without the frontal
+    check (`legs.swing_timing`, ``touchdown_gain``, ``front_radius``). Trials used ``stance_mapping = "jt"``."""
     return dict(mpc=dataclasses.replace(cfg.mpc, Q=Q_WALK, mu=MU_WALK),
-                legs=dataclasses.replace(cfg.legs, swing_max_delay=0.0),
+                legs=dataclasses.replace(cfg.legs, swing_max_delay=0.0, touchdown_gain=0.0),
                 footholds=dataclasses.replace(cfg.footholds, front_radius=cfg.footholds.edge_radius),
                 sim=dataclasses.replace(cfg.sim, shin_collisions=False), leg_inertia=False, reference_hold=False,
                 lateral_anchor=True, plane_tau=0.2)

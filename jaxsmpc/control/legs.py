@@ -191,7 +191,10 @@ class LegControlParams:
     terrain (a late touchdown) keeps the swing controller, holding the foot's horizontal position
     and descending at this speed; it gets stance torques from its first contact to its lift-off,
     also when the foot bounces. 0 applies stance torques by the schedule alone
-    (why: docs/design.md#touchdown_speed). ``release_steps``: a touched foot out of contact for
+    (why: docs/design.md#touchdown_speed); ``touchdown_gain`` [1/s] adds this much speed per m
+    the late foot is still above its planned foothold, so that one that lags a step down closes
+    the gap within a few leg steps (0: the constant speed; why: docs/design.md#touchdown_gain).
+    ``release_steps``: a touched foot out of contact for
     this many consecutive leg-control steps loses its stance torques again until it is back on
     the terrain (0: never, the default; why: docs/design.md#release_steps-off).
     """
@@ -204,6 +207,7 @@ class LegControlParams:
     swing_max_delay: float = 0.2
     torque_limit: float = 150.0
     touchdown_speed: float = 0.2
+    touchdown_gain: float = 10.0
     release_steps: int = 0
 
     def __post_init__(self):
@@ -220,6 +224,8 @@ class LegControlParams:
         if not 0.0 <= self.swing_max_delay <= 0.45 - self.swing_xy_delay:
             raise ValueError("swing_max_delay must be in [0, 0.45 - swing_xy_delay] (the horizontal move keeps "
                              f"at least a tenth of the swing), got {self.swing_max_delay}")
+        if not 0.0 <= self.touchdown_gain <= 50.0:
+            raise ValueError(f"touchdown_gain must be in [0, 50] 1/s, got {self.touchdown_gain}")
         if not 0.0 <= self.touchdown_speed <= 2.0:
             raise ValueError(f"touchdown_speed must be in [0, 2] m/s, got {self.touchdown_speed}")
         if not (isinstance(self.release_steps, int) and 0 <= self.release_steps <= 100):

@@ -187,7 +187,9 @@ def leg_control(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_ph
     centre = carry.target.at[:, 2].add(hyq.FOOT_RADIUS)
     pos_d, vel_d, acc_d = lg.swing_trajectory(liftoff, centre, carry.apex, s, g.swing_time, carry.swing_delay)
     pos_d = jnp.where(search[:, None], feet, pos_d)
-    vel_d = jnp.where(search[:, None], jnp.array([0.0, 0.0, -cfg.legs.touchdown_speed]), vel_d)
+    lag = jnp.maximum(feet[:, 2] - centre[:, 2], 0.0)  # a late foot still above its planned foothold
+    down = cfg.legs.touchdown_speed + cfg.legs.touchdown_gain * lag
+    vel_d = jnp.where(search[:, None], jnp.stack([jnp.zeros_like(down), jnp.zeros_like(down), -down], axis=-1), vel_d)
     acc_d = jnp.where(search[:, None], 0.0, acc_d)
     rel = (pos_d - base) @ rot
     q_d, _ = lg.inverse_kinematics(geom, rel)
