@@ -300,8 +300,8 @@ def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry,
     # footholds (eq 26-28) around the neutral points under the hips, horizontal frame
     if cfg.speed_ramp > 0.0:  # the commanded speed rises linearly from 0 over speed_ramp seconds
         speed = speed * jnp.clip(carry.t / cfg.speed_ramp, 0.0, 1.0)
-    vy_cmd, yaw_rate = supervisor(cfg, pos[1] - carry.y_start, yaw)
-    v_cmd = jnp.stack([speed, vy_cmd.astype(speed.dtype)])
+    vy_cmd, yaw_rate = (c.astype(speed.dtype) for c in supervisor(cfg, pos[1] - carry.y_start, yaw))
+    v_cmd = jnp.stack([speed, vy_cmd])
     rz = _rot_z(yaw)
     neutral = pos[None, :2] + jnp.asarray(static.neutral) @ rz.T
     nominal = fh.nominal_footholds(neutral, vel_fh[:2], v_cmd, dt_td, g.stance_time, cfg.footholds.raibert_gain)
@@ -332,7 +332,6 @@ def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry,
 
     lat = carry.y_start if cfg.lateral_anchor else None
     plane = rf.filter_plane(carry.plane, rf.fit_plane(plane_pts), ts, cfg.plane_tau)  # (N, 3)
-    yaw_rate = yaw_rate.astype(speed.dtype)
     if cfg.reference_hold:  # §3.4.5: built at the stance changes (from the state then), held between
         changed = (carry.t < 0.5 * ts) | (gt.stance_changes(g, carry.t - ts, start_phase)[0][0] <= ts + 1e-9)
         ref_base = jnp.where(changed, jnp.stack([pos[0], pos[1], yaw]), carry.ref_base)
