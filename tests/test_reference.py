@@ -116,3 +116,37 @@ def test_supervisor_steers_back_to_the_line_and_heading_within_its_limits():
     assert np.all(np.diff(np.asarray(theta[:, 2])) < 0)  # the yaw turns back
     with pytest.raises(ValueError, match="steer_yaw"):
         LoopConfig(course="flat", steer_yaw=-1.0)
+
+
+def test_foothold_velocity_filter_damps_a_tick_to_tick_oscillation_and_follows_a_step():
+    """`tick.filter_velocity` (LoopConfig.foothold_vel_tau): a measured velocity that alternates
+    0.15 ± 0.2 m/s from tick to tick (a trunk vibration at half the MPC rate) leaves at most
+    a/(2 - a) of its amplitude in the footholds' velocity; a step is followed with the filter's
+    time constant (63 % after about tau); tau = 0 and the first tick pass the measurement."""
+    from jaxsmpc.control import LoopConfig
+    from jaxsmpc.control.tick import filter_velocity
+
+    ts, tau = 0.04, 0.1
+    a = ts / (tau + ts)
+    v = jnp.array([0.0, 0.0])
+    out = []
+    for k in range(60):
+        meas = jnp.array([0.15 + 0.2 * (-1) ** k, 0.0])
+        v = filter_velocity(v, meas, k == 0, ts, tau)
+        out.append(float(v[0]))
+    tail = np.asarray(out[30:])
+    assert np.max(np.abs(tail - 0.15)) <= 1.001 * 0.2 * a / (2 - a)  # the steady-state amplitude
+    assert np.max(np.abs(tail - 0.15)) > 0.5 * 0.2 * a / (2 - a)  # damped, not removed: a first-order lag
+    v = jnp.zeros(2)
+    step = []
+    for k in range(1, 11):
+        v = filter_velocity(v, jnp.array([1.0, -1.0]), False, ts, tau)
+        step.append(float(v[0]))
+    # after tau = 2.5 ticks: between the 2nd and 3rd tick's values, around 1 - e^-1
+    assert step[1] < 1 - np.exp(-1) < step[2] + 0.05
+    assert step[-1] > 0.95 and float(v[1]) == -step[-1]
+    m = jnp.array([0.3, 0.1])
+    np.testing.assert_array_equal(filter_velocity(jnp.zeros(2), m, False, ts, 0.0), m)
+    np.testing.assert_array_equal(filter_velocity(jnp.ones(2), m, True, ts, tau), m)
+    with pytest.raises(ValueError, match="foothold_vel_tau"):
+        LoopConfig(course="flat", foothold_vel_tau=2.0)

@@ -83,6 +83,8 @@ class LoopConfig:
     use the CoM velocity of the rigid trunk (trunk twist at the CoM) instead of the whole-body CoM
     velocity, which carries the swing legs' momentum; the MPC's state keeps the whole-body CoM
     velocity (why: docs/design.md#foothold_rigid_velocity).
+    foothold_vel_tau: time constant [s] of a first-order low-pass filter, over the ticks, on that
+    velocity (0: each tick's own measurement; why: docs/design.md#foothold_vel_tau).
     plane_tau: time constant [s] of a first-order low-pass filter, over the ticks, on the terrain
     plane of each horizon step (eq 32; `com_reference.filter_plane`; 0: each tick's own fit, as in
     the thesis) (why: docs/design.md#plane_tau-terrain-plane-filter).
@@ -121,6 +123,7 @@ class LoopConfig:
     arms_on_anchor: bool = False
     start_hold: bool = True
     foothold_rigid_velocity: bool = True
+    foothold_vel_tau: float = 0.0
     plane_tau: float = 0.2
     reference_hold: bool = False
     steer_lateral: float = 0.0
@@ -154,6 +157,7 @@ class LoopConfig:
         need(0.0 <= self.foothold_freeze <= 1.0, "foothold_freeze", "in [0, 1]")
         need(0.0 <= self.speed_ramp <= 10.0, "speed_ramp", "in [0, 10] s")
         need(0.0 <= self.plane_tau <= 5.0, "plane_tau", "in [0, 5] s")
+        need(0.0 <= self.foothold_vel_tau <= 1.0, "foothold_vel_tau", "in [0, 1] s")
         need(0.0 <= self.steer_lateral <= 10.0, "steer_lateral", "in [0, 10] 1/s")
         need(0.0 <= self.steer_yaw <= 10.0, "steer_yaw", "in [0, 10] 1/s")
         need(isinstance(self.trunk_controller, bool), "trunk_controller", "True or False")

@@ -135,7 +135,7 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
         keep = solved & jnp.all(jnp.isfinite(u_plan), axis=(1, 2, 3))
         new_plan = jnp.where(keep[:, None, None, None], u_plan, shifted)
         warm = jax.tree.map(_finite_or_zero, out.warm_start)
-        c = carry._replace(target=plan.target, plane=plan.plane, ref_base=plan.ref_base, ref_t=plan.ref_t, apex=plan.apex, swing_delay=plan.swing_delay, grf=grf, plan=new_plan, warm=warm, key=plan.key)
+        c = carry._replace(target=plan.target, plane=plan.plane, ref_base=plan.ref_base, ref_t=plan.ref_t, apex=plan.apex, swing_delay=plan.swing_delay, vel_fh=plan.vel_fh, grf=grf, plan=new_plan, warm=warm, key=plan.key)
 
         def leg(state, _):
             cc, n_fail, hit = state
@@ -252,6 +252,7 @@ def initial_carry(cfg: LoopConfig, m, trial: Trial, data0: mjx.Data) -> Carry:
             obs.feet.at[..., 2].add(-hyq.FOOT_RADIUS)),
         apex=obs.feet[..., 2] + cfg.step_height,
         swing_delay=jnp.full((b, 4, 2), cfg.legs.swing_xy_delay, dt),
+        vel_fh=jnp.zeros((b, 2), dt),
         grf=jnp.zeros((b, 4, 3), dt),
         plan=jnp.zeros((b, cfg.mpc.horizon, 4, 3), dt).at[..., 2].set(cfg.mpc.mass * abs(cfg.mpc.gravity) / 4),
         warm=mpc.cold_start(cfg.mpc, (b,), dt),

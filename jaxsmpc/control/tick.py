@@ -53,6 +53,7 @@ class Carry(NamedTuple):
     plane: jax.Array  # (N, 3) terrain plane of each horizon step, filtered (plane_tau)
     apex: jax.Array  # (4,) swing apex height of each leg
     swing_delay: jax.Array  # (4, 2) start and end delays of each swing's horizontal move (`legs.swing_timing`)
+    vel_fh: jax.Array  # (2,) the footholds' horizontal velocity, low-passed over the ticks (foothold_vel_tau)
     grf: jax.Array  # (4, 3) GRFs held between MPC ticks
     plan: jax.Array  # (N, 4, 3) GRF plan of the latest tick whose QP converged, shifted to now
     warm: mpc.WarmStart
@@ -119,6 +120,16 @@ def _swing_shape(cfg: LoopConfig, height, foot_top, p0, pf_centre):
     delay = lg.swing_timing(path_top, p0[:, 2], pf_centre[:, 2], apex, hyq.FOOT_RADIUS, lp.swing_xy_delay,
                             lp.swing_clearance, lp.swing_max_delay)
     return apex, delay
+
+
+def filter_velocity(previous, measured, first, ts: float, tau: float):
+    """The footholds' velocity (eq 26's ṙ and the Raibert feedback) low-passed over the MPC ticks:
+    previous + a (measured - previous), a = ts / (tau + ts) (`LoopConfig.foothold_vel_tau`); the
+    measurement itself at the first tick (``first``) or with tau = 0."""
+    if tau <= 0.0:
+        return measured
+    a = ts / (tau + ts)
+    return jnp.where(first, measured, previous + a * (measured - previous))
 
 
 def supervisor(cfg: LoopConfig, y_offset, yaw):
@@ -265,6 +276,7 @@ class Plan(NamedTuple):
     ref_now: jax.Array  # (12,) the reference in use, at the tick's own time (Tables 4-5 as the thesis)
     ref_base: jax.Array
     ref_t: jax.Array
+    vel_fh: jax.Array
 
 
 def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry, speed, start_phase, noise=None):
@@ -291,6 +303,7 @@ def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry,
     vel_fh = vel
     if cfg.foothold_rigid_velocity:
         vel_fh = obs.base_vel + jnp.cross(obs.omega, obs.com_pos - obs.base_pos) + (vel - obs.com_vel)
+    vel_fh = filter_velocity(carry.vel_fh, vel_fh[:2], carry.t < 0.5 * ts, ts, cfg.foothold_vel_tau)
     x0 = jnp.concatenate([theta, pos, omega, vel])
 
     hold = gt.start_hold(g, start_phase) if cfg.start_hold else None
@@ -304,7 +317,7 @@ def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry,
     v_cmd = jnp.stack([speed, vy_cmd])
     rz = _rot_z(yaw)
     neutral = pos[None, :2] + jnp.asarray(static.neutral) @ rz.T
-    nominal = fh.nominal_footholds(neutral, vel_fh[:2], v_cmd, dt_td, g.stance_time, cfg.footholds.raibert_gain)
+    nominal = fh.nominal_footholds(neutral, vel_fh, v_cmd, dt_td, g.stance_time, cfg.footholds.raibert_gain)
     hip_xy = obs.base_pos[None, :2] + jnp.asarray(hyq.HIP_POSITIONS)[:, :2] @ rz.T + dt_td[:, None] * v_cmd[None]
     ground_td = height(nominal)
     hip_z = ground_td + cfg.com_height + (obs.base_pos[2] - obs.com_pos[2])
@@ -363,7 +376,7 @@ def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry,
     moving = (~stance) & (s > carry.swing_delay[:, 0])
     delay = jnp.where(moving[:, None], carry.swing_delay, delay)
     return Plan(x0, x_ref, theta_ref, contact, feet_rel, target, apex, delay, obs.theta, obs.omega, obs.com_pos,
-                 obs.com_vel, key, plane, ref_now[0], ref_base, ref_t)
+                 obs.com_vel, key, plane, ref_now[0], ref_base, ref_t, vel_fh)
 
 
 def trial_outcome(cfg: LoopConfig, terrain, goal_x, carry: Carry, nonfoot):
