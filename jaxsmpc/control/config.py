@@ -84,7 +84,7 @@ class LoopConfig:
     velocity, which carries the swing legs' momentum; the MPC's state keeps the whole-body CoM
     velocity (why: docs/design.md#foothold_rigid_velocity).
     foothold_vel_tau: time constant [s] of a first-order low-pass filter, over the ticks, on that
-    velocity (0: each tick's own measurement; why: docs/design.md#foothold_vel_tau).
+    velocity (0: each tick's own measurement, as eq 26; why: docs/design.md#foothold_vel_tau).
     plane_tau: time constant [s] of a first-order low-pass filter, over the ticks, on the terrain
     plane of each horizon step (eq 32; `com_reference.filter_plane`; 0: each tick's own fit, as in
     the thesis) (why: docs/design.md#plane_tau-terrain-plane-filter).
@@ -123,7 +123,7 @@ class LoopConfig:
     arms_on_anchor: bool = False
     start_hold: bool = True
     foothold_rigid_velocity: bool = True
-    foothold_vel_tau: float = 0.0
+    foothold_vel_tau: float = 0.1
     plane_tau: float = 0.2
     reference_hold: bool = False
     steer_lateral: float = 0.0
@@ -205,12 +205,13 @@ def _tuned(cfg: LoopConfig) -> dict:
     μ = `MU_WALK`, no leg-inertia compensation, the reference sampled at every MPC step with its y
     anchored and its plane filtered (0.2 s), shins that do not collide (a shin touch is a fall),
     swings with fixed delays and a constant late-touchdown speed, footholds without the frontal
-    check (`legs.swing_timing`, ``touchdown_gain``, ``front_radius``). Trials used ``stance_mapping = "jt"``."""
+    check and from each tick's own velocity (`legs.swing_timing`, ``touchdown_gain``,
+    ``front_radius``, ``foothold_vel_tau``). Trials used ``stance_mapping = "jt"``."""
     return dict(mpc=dataclasses.replace(cfg.mpc, Q=Q_WALK, mu=MU_WALK),
                 legs=dataclasses.replace(cfg.legs, swing_max_delay=0.0, touchdown_gain=0.0),
                 footholds=dataclasses.replace(cfg.footholds, front_radius=cfg.footholds.edge_radius),
                 sim=dataclasses.replace(cfg.sim, shin_collisions=False), leg_inertia=False, reference_hold=False,
-                lateral_anchor=True, plane_tau=0.2)
+                lateral_anchor=True, plane_tau=0.2, foothold_vel_tau=0.0)
 
 
 # Named loop configurations (a study's ``[loop] preset = "..."``; its other [loop] keys override the preset's).
