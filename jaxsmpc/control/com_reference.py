@@ -54,10 +54,16 @@ def filter_plane(previous, fit, ts: float, tau: float):
     roll and pitch follow the fits with that lag. tau = 0 returns ``fit`` (eq 32 as printed, a
     fresh fit at every tick; why the loop filters: docs/design.md#plane_tau-terrain-plane-filter).
     """
-    if tau <= 0.0:
-        return fit
     prev = jnp.concatenate([previous[1:], previous[-1:]], axis=0)
-    return prev + ts / (tau + ts) * (fit - prev)
+    return lowpass(prev, fit, ts, tau)
+
+
+def lowpass(previous, measured, ts: float, tau: float):
+    """One step of the discrete first-order filter of time constant ``tau`` [s] at the tick ``ts``:
+    previous + a (measured - previous), a = ts / (tau + ts); tau = 0 returns ``measured``."""
+    if tau <= 0.0:
+        return measured
+    return previous + ts / (tau + ts) * (measured - previous)
 
 
 def held_times(change_dt, horizon: int, ts: float, offset=0.0, first: int = 1):

@@ -124,12 +124,9 @@ def _swing_shape(cfg: LoopConfig, height, foot_top, p0, pf_centre):
 
 def filter_velocity(previous, measured, first, ts: float, tau: float):
     """The footholds' velocity (eq 26's ṙ and the Raibert feedback) low-passed over the MPC ticks:
-    previous + a (measured - previous), a = ts / (tau + ts) (`LoopConfig.foothold_vel_tau`); the
-    measurement itself at the first tick (``first``) or with tau = 0."""
-    if tau <= 0.0:
-        return measured
-    a = ts / (tau + ts)
-    return jnp.where(first, measured, previous + a * (measured - previous))
+    `com_reference.lowpass` (`LoopConfig.foothold_vel_tau`); the measurement itself at the first
+    tick (``first``) or with tau = 0."""
+    return jnp.where(first, measured, rf.lowpass(previous, measured, ts, tau))
 
 
 def supervisor(cfg: LoopConfig, y_offset, yaw):
