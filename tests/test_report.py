@@ -8,7 +8,7 @@ import pytest
 from scipy import stats
 
 from jaxsmpc import cli
-from jaxsmpc.evaluator import report, results, sweep
+from jaxsmpc.evaluator import report, results, schema, sweep
 from test_sweep import FakeRunner, quiet, study_from
 
 
@@ -164,6 +164,9 @@ def test_drawn_courses_and_payloads_are_row_columns_and_binned_in_the_report(tmp
     assert (rep / "binned_drawn.png").is_file()
     b = pd.read_csv(rep / "binned_drawn.csv")
     assert set(b["drawn"]) >= {"course_top_max", "payload_mass"}
+    # the binned plot's axes name each drawn quantity with its unit
+    assert schema.label("course_top_max") == "highest pallet top [m]"
+    assert schema.label("course_yaw_absmax").endswith("[°]") and schema.label("payload_mass") == "payload_mass [kg]"
 
 
 def test_error_bars_are_never_negative():
