@@ -267,6 +267,10 @@ def test_shipped_sweep_files_validate():
     assert ps[0] == 0.005 and ps[-1] == 0.2 and scales[0] == 0.25 and scales[-1] == 4.0 and 1.0 in scales
     from jaxsmpc import control as cl
 
+    assert {x["stance_mapping"] for x in sp.settings} == {"wbc"} and sp.loop.get("preset") == "thesis"
+    tm = st.load_study(root / "thesis_measured.toml")
+    cases = {(x["preset"], x["truncation"], x["infeasible"]) for x in tm.settings}
+    assert cases == {(c, t, m) for c in ("SMPC", "SMPC-L") for t, m in ((4, "soften"), (1, "truncate"), (4, "truncate"))}
     for study in (thesis, sp):  # the GPU studies run the fast QP settings
         assert st.loop_config(study.loop, "pallets").mpc.qp_settings == cl.FAST_QP
     assert st.loop_config(smoke.loop, "flat").mpc.qp_settings == cl.LOOP_QP
