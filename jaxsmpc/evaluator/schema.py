@@ -273,18 +273,10 @@ def setting_columns(s: Mapping[str, Any]) -> dict[str, Any]:
     return cols
 
 
-# the drawn course's summary columns (`sims.scenes.course_file.course_columns`): what they are and their unit
-COURSE_LABELS = {
-    "course_top_max": "highest pallet top [m]", "course_yaw_absmax": "largest |yaw| of a pallet [°]",
-    "course_tilt_absmax": "largest |roll| or |pitch| of a pallet [°]",
-    "course_spacing_min": "smallest pallet spacing [m]",
-}  # fmt: skip
-
-
 def label(column: str) -> str:
     """Axis label of a setting's parquet column (``sigma_w_eff_x`` → ``sigma_w_eff_x [rad²/s²]``)."""
-    if column in COURSE_LABELS:
-        return COURSE_LABELS[column]
+    if column in scenes.COURSE_SUMMARY_LABELS:
+        return scenes.COURSE_SUMMARY_LABELS[column]
     base = column.removeprefix("sigma_w_eff_").removesuffix("_x").removesuffix("_y").removesuffix("_z")
     if column.startswith("sigma_w_eff_"):
         base = "sigma_w"

@@ -165,6 +165,14 @@ class CourseSpec:
                       ground_friction=get(self.ground_friction))
 
 
+# what each summary column of `course_columns` is, with its unit (axis labels of the report's plots)
+COURSE_SUMMARY_LABELS = {
+    "course_top_max": "highest pallet top [m]", "course_yaw_absmax": "largest |yaw| of a pallet [°]",
+    "course_tilt_absmax": "largest |roll| or |pitch| of a pallet [°]",
+    "course_spacing_min": "smallest pallet spacing [m]",
+}  # fmt: skip
+
+
 def course_columns(c: Course) -> dict[str, float]:
     """A drawn course as parquet columns: per box ``course_box<i>_{x,y,top,yaw,pitch,roll}``
     (angles in degrees), ``course_goal_x``, ``course_friction``, and summaries over the boxes:
