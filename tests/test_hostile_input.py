@@ -149,8 +149,27 @@ def test_report_of_an_unfinished_study_says_what_is_missing(tmp_path):
     buf = io.StringIO()
     report.write_report(out, stream=buf)
     text = buf.getvalue()
-    assert text.startswith("INCOMPLETE:") and "of 3 trials missing" in text
-    assert "INCOMPLETE" in (out / "report" / "tables.md").read_text()
+    assert text.startswith("INCOMPLETE: 8 of 12 trials missing in 3 of 4 settings")
+    assert "2 of 3 trials missing for preset=MPC, p=0.05" in text
+    md = (out / "report" / "tables.md").read_text()
+    assert "INCOMPLETE" in md and md.count("trials missing for") == 3
+
+
+def test_a_long_list_of_missing_settings_is_cut_on_the_console_and_whole_in_the_report(tmp_path):
+    import io
+
+    from jaxsmpc.evaluator import report
+
+    out = tmp_path / "o"
+    many = STUDY.replace("p = [0.01, 0.05]", "p = [0.01, 0.02, 0.03, 0.04, 0.05, 0.06]")
+    with pytest.raises(KeyboardInterrupt):
+        sweep.run_study(study_from(many), out, runner=FakeRunner(die_at=2), progress=quiet)
+    buf = io.StringIO()
+    report.write_report(out, stream=buf)
+    head = buf.getvalue().splitlines()[0]
+    assert head.startswith("INCOMPLETE: 32 of 36 trials missing in 11 of 12 settings")
+    assert head.count("trials missing for") == report.MAX_MISSING_SHOWN and "5 more in report/tables.md" in head
+    assert (out / "report" / "tables.md").read_text().count("trials missing for") == 11
 
 
 def test_report_on_a_mixed_folder_is_a_clear_error(tmp_path, capsys):

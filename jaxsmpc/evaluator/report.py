@@ -278,6 +278,9 @@ def drawn_columns(df: pd.DataFrame, by: list[str]) -> list[str]:
     return out
 
 
+MAX_MISSING_SHOWN = 6  # settings listed on the console; report/tables.md lists all
+
+
 def missing_trials(df: pd.DataFrame, cfg: dict) -> list[tuple[str, int]]:
     """(setting, trials missing) for each setting of the study's config.json with fewer rows than
     its ``trials``; empty for a complete study (or without a config)."""
@@ -312,10 +315,14 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
     md = [f"# Report: {out.name}", ""]
     missing = missing_trials(df, cfg)
     if missing:
-        note = ("INCOMPLETE: " + "; ".join(f"{k} of {cfg['trials']} trials missing for {s}" for s, k in missing)
-                + " (run `jaxsmpc sweep FILE --resume` to finish the study)")
-        md += [note, ""]
-        print(note, file=stream)
+        n_set, n_trials = len(cfg["settings"]), len(cfg["settings"]) * cfg["trials"]
+        head = (f"INCOMPLETE: {sum(k for _, k in missing)} of {n_trials} trials missing in {len(missing)} of "
+                f"{n_set} settings (run `jaxsmpc sweep FILE --resume` to finish the study)")
+        listed = [f"{k} of {cfg['trials']} trials missing for {s}" for s, k in missing]
+        md += [head + ":", "", *(f"- {x}" for x in listed), ""]
+        shown = listed if len(listed) <= MAX_MISSING_SHOWN else listed[:MAX_MISSING_SHOWN] + [
+            f"... {len(listed) - MAX_MISSING_SHOWN} more in report/tables.md"]
+        print(head + ": " + "; ".join(shown), file=stream)
     md += [f"{len(df)} trials; groups by {', '.join(by)}; "
            "mean, σ (sample) and 95 % confidence interval of the mean (t-distribution; Wilson's score "
            "interval for the goal and fall rates).", ""]
