@@ -268,6 +268,8 @@ def test_shipped_sweep_files_validate():
     from jaxsmpc import control as cl
 
     assert {x["stance_mapping"] for x in sp.settings} == {"wbc"} and sp.loop.get("preset") == "thesis"
+    cpu = st.load_study(root / "sigma_p_cpu.toml")  # the same surface at the CPU's 10 trials per point
+    assert cpu.settings == sp.settings and cpu.loop == sp.loop and cpu.trials == 10
     tm = st.load_study(root / "thesis_measured.toml")
     cases = {(x["preset"], x["truncation"], x["infeasible"]) for x in tm.settings}
     assert cases == {(c, t, m) for c in ("SMPC", "SMPC-L") for t, m in ((4, "soften"), (1, "truncate"), (4, "truncate"))}
