@@ -190,3 +190,20 @@ def test_heatmap_marks():
             parse_mark(bad)
     assert plots._axis_position([0.5, 1.0, 2.0, 4.0], 3.0) == pytest.approx(2.5)
     assert plots._axis_position([0.5, 1.0, 2.0, 4.0], 1.0) == pytest.approx(1.0)
+
+
+def test_heatmap_cells_without_a_value_say_why(tmp_path):
+    """A walked-trials mean is empty where every trial fell ("all fell") or none ran ("no data");
+    the heatmap draws them (grey, that text) and frames a mark that is a cell of its axis."""
+    from jaxsmpc.evaluator import plots
+
+    idx = pd.Index([0.5, 1.0], name="sigma_w_scale")
+    cols = pd.Index([0.01, 0.1], name="p")
+    viol = pd.DataFrame([[np.nan, 3.0], [np.nan, 2.0]], index=idx, columns=cols)
+    fall = pd.DataFrame([[1.0, 0.0], [np.nan, 0.0]], index=idx, columns=cols)
+    why = report.empty_cells({"n_viol_total__SMPC": viol, "fall__SMPC": fall})
+    assert set(why) == {"n_viol_total__SMPC"}
+    assert why["n_viol_total__SMPC"].to_numpy().tolist() == [["all fell", "no data"], ["no data", "no data"]]
+    (p,) = plots.heatmaps({"n_viol_total__SMPC": viol}, tmp_path, [("sigma_w_scale", 1.0, "eq 89")], why)
+    assert p.stat().st_size > 5000 and p.with_suffix(".pdf").exists()
+    assert schema.label("sigma_w_scale").startswith("Σw scale") and "eq 79" in schema.label("p")

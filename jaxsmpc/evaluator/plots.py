@@ -102,10 +102,15 @@ def _axis_position(values, v: float) -> float:
 
 
 def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path,
-             marks: list[tuple[str, float, str]] | None = None) -> list[Path]:
+             marks: list[tuple[str, float, str]] | None = None,
+             empty: dict[str, pd.DataFrame] | None = None) -> list[Path]:
     """One heatmap per pivot table (mean of a metric over two swept settings), values printed.
-    ``marks``: (setting, value, label) drawn as a dashed line across the heatmap at that value of
-    that axis (interpolated between its cells), e.g. the Σw the thesis chose and the measured one."""
+    ``marks``: (setting, value, label): a value that is a cell of that axis frames its row (column);
+    one between two cells is a dashed line there, in proportion; e.g. the Σw the thesis chose and
+    the measured one. ``empty``: per pivot, the text of its cells without a value (grey), e.g.
+    "all fell" for a mean over the trials that walked."""
+    from matplotlib.patches import Rectangle
+
     from jaxsmpc.evaluator.report import fmt
     from jaxsmpc.evaluator.schema import label
 
@@ -113,27 +118,42 @@ def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path,
     paths = []
     for name, pv in pvs.items():
         metric = name.split("__")[0]
+        vals = pv.to_numpy(dtype=float)
         with plt.rc_context(FONT):
             fig, ax = plt.subplots(figsize=(COLUMN_IN, 2.9))
-            im = ax.imshow(pv.to_numpy(dtype=float), origin="lower", aspect="auto", cmap="viridis")
+            ax.set_facecolor("0.85")  # cells without a value
+            im = ax.imshow(np.ma.masked_invalid(vals), origin="lower", aspect="auto", cmap="viridis")
             ax.set_xticks(range(pv.shape[1]), [fmt(v) for v in pv.columns], rotation=45)
             ax.set_yticks(range(pv.shape[0]), [fmt(v) for v in pv.index])
             ax.set_xlabel(label(str(pv.columns.name)))
             ax.set_ylabel(label(str(pv.index.name)))
-            for (r, c), v in np.ndenumerate(pv.to_numpy(dtype=float)):
-                ax.text(c, r, fmt(v), ha="center", va="center", fontsize=6, color="w")
+            why = (empty or {}).get(name)
+            for (r, c), v in np.ndenumerate(vals):
+                if np.isfinite(v):
+                    ax.text(c, r, fmt(v), ha="center", va="center", fontsize=6, color="w")
+                else:
+                    text = "no data" if why is None else str(why.iloc[r, c])
+                    ax.text(c, r, text, ha="center", va="center", fontsize=5, color="0.3")
             for setting, v, text in marks or ():
-                for axis, vals in (("y", pv.index), ("x", pv.columns)):
-                    if str(vals.name) != setting or not vals.min() <= v <= vals.max():
+                for axis, ticks in (("y", pv.index), ("x", pv.columns)):
+                    if str(ticks.name) != setting or not ticks.min() <= v <= ticks.max():
                         continue
-                    at = _axis_position(vals, v)
-                    line = ax.axhline if axis == "y" else ax.axvline
-                    line(at, color="r", ls="--", lw=0.9)
-                    xy = (pv.shape[1] - 0.55, at) if axis == "y" else (at, pv.shape[0] - 0.55)
+                    at = _axis_position(ticks, v)
+                    on_cell = abs(at - round(at)) < 1e-9
+                    n_along = pv.shape[1] if axis == "y" else pv.shape[0]
+                    if on_cell:  # frame the row / column of that value, its numbers left readable
+                        xy, w, h = ((-0.5, at - 0.5), n_along, 1) if axis == "y" else ((at - 0.5, -0.5), 1, n_along)
+                        ax.add_patch(Rectangle(xy, w, h, fill=False, ec="r", lw=1.3, clip_on=False))
+                    else:
+                        (ax.axhline if axis == "y" else ax.axvline)(at, color="r", ls="--", lw=0.9)
+                    edge = at + 0.5 if on_cell else at
+                    xy = (n_along - 0.55, edge) if axis == "y" else (edge, n_along - 0.55)
                     ax.text(*xy, text, color="r", fontsize=6, ha="right", va="bottom",
-                            rotation=0 if axis == "y" else 90)
+                            rotation=0 if axis == "y" else 90,
+                            bbox={"fc": "w", "ec": "none", "alpha": 0.85, "pad": 0.8})
             fig.colorbar(im, ax=ax, label=f"mean {metric_label(metric)}")
-            ax.set_title(name.replace("__", " — "))
+            group = name.split("__", 1)[1] if "__" in name else ""
+            ax.set_title(f"{metric_label(metric)}{' — ' + group if group else ''}")
             fig.tight_layout()
             p = folder / f"heatmap_{name}.png"
             save(fig, p)

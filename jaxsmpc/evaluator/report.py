@@ -238,6 +238,21 @@ def numeric_swept(df: pd.DataFrame, keys: list[str]) -> list[str]:
     return [k for k in keys if pd.api.types.is_numeric_dtype(df[k]) and df[k].nunique() > 1]
 
 
+def empty_cells(pvs: dict[str, pd.DataFrame]) -> dict[str, pd.DataFrame]:
+    """Why a cell of a walked-trials pivot has no value: "all fell" where its fall pivot (same
+    group) is 1, else "no data" (a setting not run yet)."""
+    out = {}
+    for name, pv in pvs.items():
+        metric, _, group = name.partition("__")
+        fall = pvs.get("fall" + ("__" + group if group else ""))
+        if metric == "fall" or fall is None:
+            continue
+        fell = fall.reindex(index=pv.index, columns=pv.columns)
+        out[name] = pd.DataFrame(np.where(fell.to_numpy(dtype=float) == 1.0, "all fell", "no data"),
+                                 index=pv.index, columns=pv.columns)
+    return out
+
+
 def pivots(df: pd.DataFrame, keys: list[str], metrics: list[str]) -> dict[str, pd.DataFrame]:
     """Mean of each metric over a 2-D numeric grid (first two numeric swept keys), per other group."""
     num = numeric_swept(df, keys)
@@ -387,7 +402,7 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
     if pvs:
         print(f"\n{len(pvs)} pivot tables -> {rep}/pivot_*.csv", file=stream)
         plots.heatmaps({k: v for k, v in pvs.items() if k.startswith(("n_viol_total", "cost_mean", "fall"))}, rep,
-                       marks)
+                       marks, empty_cells(pvs))
     for m in ("n_viol_total", "cost_mean"):
         plots.plot_against(walk, by, m, rep / f"{m}_vs_settings.png")
     plots.plot_bars(walk, by, ["n_viol_wx_max", "n_viol_wx_min", "n_viol_wy_max", "n_viol_wy_min", "cost_mean"],

@@ -273,10 +273,16 @@ def setting_columns(s: Mapping[str, Any]) -> dict[str, Any]:
     return cols
 
 
+# axis labels of the unitless settings a study sweeps, in words
+AXIS_LABELS = {"sigma_w_scale": "Σw scale s (Σw = s · sigma_w)", "p": "violation probability p (eq 79)"}
+
+
 def label(column: str) -> str:
     """Axis label of a setting's parquet column (``sigma_w_eff_x`` → ``sigma_w_eff_x [rad²/s²]``)."""
     if column in scenes.COURSE_SUMMARY_LABELS:
         return scenes.COURSE_SUMMARY_LABELS[column]
+    if column in AXIS_LABELS:
+        return AXIS_LABELS[column]
     base = column.removeprefix("sigma_w_eff_").removesuffix("_x").removesuffix("_y").removesuffix("_z")
     if column.startswith("sigma_w_eff_"):
         base = "sigma_w"
