@@ -207,3 +207,30 @@ def test_heatmap_cells_without_a_value_say_why(tmp_path):
     (p,) = plots.heatmaps({"n_viol_total__SMPC": viol}, tmp_path, [("sigma_w_scale", 1.0, "eq 89")], why)
     assert p.stat().st_size > 5000 and p.with_suffix(".pdf").exists()
     assert schema.label("sigma_w_scale").startswith("Σw scale") and "eq 79" in schema.label("p")
+
+
+def test_swept_values_are_labelled_short_and_exact_on_ticks_and_legends(tmp_path):
+    """Ticks and legend entries show a setting's value as written in the study (0.005, 1.5, 4, not
+    0.00500 or 4.00), the legend names the setting in words, and one legend serves a row of panels."""
+    from jaxsmpc.evaluator import plots
+
+    assert [plots._tick(v) for v in (0.005, 0.1, 1.0, 1.5, 4.0, 2.98)] == ["0.005", "0.1", "1", "1.5", "4", "2.98"]
+    assert plots._tick("pallets") == "pallets"
+    rng = np.random.default_rng(0)
+    df = pd.DataFrame([{"preset": pr, "sigma_w_scale": s, "p": p, "n_viol_total": float(rng.integers(5, 30))}
+                       for pr in ("SMPC", "SMPC-L") for s in (0.5, 1.0) for p in (0.01, 0.1) for _ in range(3)])
+    plt = plots._plt()
+    figs = []
+    real_save = plots.save
+    plots.save = lambda fig, path: figs.append(fig)
+    try:
+        assert plots.plot_against(df, ["preset", "sigma_w_scale", "p"], "n_viol_total", tmp_path / "x.png")
+    finally:
+        plots.save = real_save
+    axes = np.array(figs[0].axes).reshape(2, 2)
+    legends = [[ax.get_legend() for ax in row] for row in axes]
+    assert [[lg is not None for lg in row] for row in legends] == [[False, True], [False, True]]
+    assert [t.get_text() for t in legends[1][1].get_texts()] == ["s = 0.5", "s = 1"]
+    assert legends[0][1].get_title().get_text() == schema.label("p")
+    assert [t.get_text() for t in axes[1, 0].get_xticklabels()] == ["0.01", "0.1"]
+    plt.close(figs[0])

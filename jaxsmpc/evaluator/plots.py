@@ -49,20 +49,28 @@ def save(fig, path: Path) -> None:
     _plt().close(fig)
 
 
+def _tick(v) -> str:
+    """A swept setting's value as a tick label: as short as it is exact (0.005, 1.5, 4)."""
+    try:
+        return f"{float(v):g}"
+    except (TypeError, ValueError):
+        return str(v)
+
+
 def _xticks(ax, x: str, xs) -> None:
-    from jaxsmpc.evaluator.report import fmt
     from jaxsmpc.evaluator.schema import label
 
     if x in ("p", "sigma_w_scale") and xs.min() > 0:
         ax.set_xscale("log")
         ax.minorticks_off()
-    ax.set_xticks(xs, [fmt(v) for v in xs], rotation=45)
+    ax.set_xticks(xs, [_tick(v) for v in xs], rotation=45)
     ax.set_xlabel(label(x))
 
 
 def plot_against(df: pd.DataFrame, keys: list[str], metric: str, path: Path) -> bool:
     """metric (mean and 95 % CI) against each numeric swept key; one line per value of the other."""
     from jaxsmpc.evaluator.report import numeric_swept, row_label
+    from jaxsmpc.evaluator.schema import AXIS_SYMBOLS, label
 
     num = numeric_swept(df, keys)
     if not num:
@@ -72,7 +80,8 @@ def plot_against(df: pd.DataFrame, keys: list[str], metric: str, path: Path) -> 
     panels = list(df.groupby(cat, sort=False)) if cat else [("all", df)]
     with plt.rc_context(FONT):
         w = min(PAGE_IN, COLUMN_IN * len(panels))
-        fig, axes = plt.subplots(len(num), len(panels), figsize=(w, 2.6 * len(num)), squeeze=False)
+        fig, axes = plt.subplots(len(num), len(panels), figsize=(w, 2.6 * len(num)), squeeze=False,
+                                 sharey="row")  # panels of a row compare on one scale
         for i, x in enumerate(num):
             hue = [k for k in num if k != x][:1]
             for j, (pk, g) in enumerate(panels):
@@ -81,14 +90,17 @@ def plot_against(df: pd.DataFrame, keys: list[str], metric: str, path: Path) -> 
                     s = stats.summary(h, by=x, metrics=[metric]).sort_index()
                     mean, lo, hi = s[(metric, "mean")], s[(metric, "ci_lo")], s[(metric, "ci_hi")]
                     yerr = _err(mean, lo, hi)
-                    lab = f"{hue[0]} = {hk[0] if isinstance(hk, tuple) else hk}" if hue else None
+                    hv = hk[0] if isinstance(hk, tuple) else hk
+                    lab = f"{AXIS_SYMBOLS.get(hue[0], hue[0])} = {_tick(hv)}" if hue else None
                     ax.errorbar(s.index, mean, yerr=yerr, marker="o", ms=3, capsize=2, lw=1, label=lab)
                 _xticks(ax, x, np.sort(g[x].unique()))
-                ax.set_ylabel(metric_label(metric))
+                if j == 0:
+                    ax.set_ylabel(metric_label(metric))
                 ax.set_title(row_label(pk))
                 ax.grid(alpha=0.3)
-                if hue:
-                    ax.legend()
+                if hue and j == len(panels) - 1:  # one legend per row, beside it, off the data
+                    ax.legend(title=label(hue[0]), loc="upper left", bbox_to_anchor=(1.02, 1.0),
+                              title_fontsize=7)
         fig.suptitle("mean per trial with its 95 % confidence interval", fontsize=8)
         fig.tight_layout()
         save(fig, path)
@@ -123,8 +135,8 @@ def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path,
             fig, ax = plt.subplots(figsize=(COLUMN_IN, 2.9))
             ax.set_facecolor("0.85")  # cells without a value
             im = ax.imshow(np.ma.masked_invalid(vals), origin="lower", aspect="auto", cmap="viridis")
-            ax.set_xticks(range(pv.shape[1]), [fmt(v) for v in pv.columns], rotation=45)
-            ax.set_yticks(range(pv.shape[0]), [fmt(v) for v in pv.index])
+            ax.set_xticks(range(pv.shape[1]), [_tick(v) for v in pv.columns], rotation=45)
+            ax.set_yticks(range(pv.shape[0]), [_tick(v) for v in pv.index])
             ax.set_xlabel(label(str(pv.columns.name)))
             ax.set_ylabel(label(str(pv.index.name)))
             why = (empty or {}).get(name)
