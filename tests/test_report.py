@@ -234,3 +234,21 @@ def test_swept_values_are_labelled_short_and_exact_on_ticks_and_legends(tmp_path
     assert legends[0][1].get_title().get_text() == schema.label("p")
     assert [t.get_text() for t in axes[1, 0].get_xticklabels()] == ["0.01", "0.1"]
     plt.close(figs[0])
+
+
+def test_a_setting_with_one_value_per_line_is_not_drawn_and_its_old_figure_goes(tmp_path, thesis_like):
+    """A numeric setting that takes one value in each line (e.g. truncation 1 for one preset, 4 for
+    another) makes no line plot; a report rerun removes such a figure left by an earlier run."""
+    from jaxsmpc.evaluator import plots
+
+    df = pd.DataFrame([{"preset": pr, "truncation": t, "n_viol_total": float(v)}
+                       for pr, t in (("SMPC", 1), ("SMPC-L", 4)) for v in (3, 4, 5)])
+    assert not plots.plot_against(df, ["preset", "truncation"], "n_viol_total", tmp_path / "x.png")
+    assert not (tmp_path / "x.png").exists()
+    df2 = pd.concat([df, df.assign(truncation=2)])  # now each preset has two points
+    assert plots.plot_against(df2, ["preset", "truncation"], "n_viol_total", tmp_path / "x.png")
+    stale = thesis_like / "report" / "n_viol_total_vs_settings.png"
+    stale.parent.mkdir(exist_ok=True)
+    stale.write_bytes(b"old")
+    report.write_report(thesis_like, stream=io.StringIO())  # presets only: nothing numeric is swept
+    assert not stale.exists() and not stale.with_suffix(".pdf").exists()

@@ -42,7 +42,8 @@ def _plt():
 
 def save(fig, path: Path) -> None:
     """Write the figure as ``path`` (PNG, 200 dpi) and the same name with .pdf, atomically."""
-    for fmt_, kw in (("png", {"dpi": 200}), ("pdf", {})):
+    # no creation date in the PDF: the same data give the same bytes, so a rerun leaves git clean
+    for fmt_, kw in (("png", {"dpi": 200}), ("pdf", {"metadata": {"CreationDate": None}})):
         buf = io.BytesIO()
         fig.savefig(buf, format=fmt_, bbox_inches="tight", **kw)
         results.write_bytes(path.with_suffix(f".{fmt_}"), buf.getvalue())
@@ -72,10 +73,21 @@ def plot_against(df: pd.DataFrame, keys: list[str], metric: str, path: Path) -> 
     from jaxsmpc.evaluator.report import numeric_swept, row_label
     from jaxsmpc.evaluator.schema import AXIS_SYMBOLS, label
 
-    num = numeric_swept(df, keys)
+    swept = numeric_swept(df, keys)
+    cat = [k for k in keys if k not in swept]
+
+    def hue_of(x):  # the other numeric setting, one line per value
+        return [k for k in swept if k != x][:1]
+
+    def lines(d, x):
+        by = cat + hue_of(x)
+        return list(d.groupby(by)) if by else [(None, d)]
+
+    # a line needs two points: draw the axes along which some line has two values with data
+    has = df.dropna(subset=[metric])
+    num = [x for x in swept if any(g[x].nunique() >= 2 for _, g in lines(has, x))]
     if not num:
         return False
-    cat = [k for k in keys if k not in num]
     plt = _plt()
     panels = list(df.groupby(cat, sort=False)) if cat else [("all", df)]
     with plt.rc_context(FONT):
@@ -83,7 +95,7 @@ def plot_against(df: pd.DataFrame, keys: list[str], metric: str, path: Path) -> 
         fig, axes = plt.subplots(len(num), len(panels), figsize=(w, 2.6 * len(num)), squeeze=False,
                                  sharey="row")  # panels of a row compare on one scale
         for i, x in enumerate(num):
-            hue = [k for k in num if k != x][:1]
+            hue = hue_of(x)
             for j, (pk, g) in enumerate(panels):
                 ax = axes[i, j]
                 for hk, h in (g.groupby(hue, sort=True) if hue else [(None, g)]):

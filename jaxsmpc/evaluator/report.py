@@ -404,7 +404,9 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
         plots.heatmaps({k: v for k, v in pvs.items() if k.startswith(("n_viol_total", "cost_mean", "fall"))}, rep,
                        marks, empty_cells(pvs))
     for m in ("n_viol_total", "cost_mean"):
-        plots.plot_against(walk, by, m, rep / f"{m}_vs_settings.png")
+        if not plots.plot_against(walk, by, m, rep / f"{m}_vs_settings.png"):
+            for f in (rep / f"{m}_vs_settings.png", rep / f"{m}_vs_settings.pdf"):  # no stale figure
+                f.unlink(missing_ok=True)
     plots.plot_bars(walk, by, ["n_viol_wx_max", "n_viol_wx_min", "n_viol_wy_max", "n_viol_wy_min", "cost_mean"],
               rep / "violations_cost.png")
     plots.plot_omega_trace(results.load_traces(out), df, rep / "omega_trace.png", trace_start, trace_span)
