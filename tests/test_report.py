@@ -210,11 +210,13 @@ def test_heatmap_cells_without_a_value_say_why(tmp_path):
 
 
 def test_swept_values_are_labelled_short_and_exact_on_ticks_and_legends(tmp_path):
-    """Ticks and legend entries show a setting's value as written in the study (0.005, 1.5, 4, not
-    0.00500 or 4.00), the legend names the setting in words, and one legend serves a row of panels."""
+    """Ticks and legend entries show a setting's value as short as it is exact (1.5, 4, not 4.00;
+    p in percent as the axis label says), the legend names the setting in words, and one legend
+    serves a row of panels."""
     from jaxsmpc.evaluator import plots
 
     assert [plots._tick(v) for v in (0.005, 0.1, 1.0, 1.5, 4.0, 2.98)] == ["0.005", "0.1", "1", "1.5", "4", "2.98"]
+    assert [plots._tick(v, "p") for v in (0.005, 0.01, 0.15)] == ["0.5", "1", "15"]
     assert plots._tick("pallets") == "pallets"
     rng = np.random.default_rng(0)
     df = pd.DataFrame([{"preset": pr, "sigma_w_scale": s, "p": p, "n_viol_total": float(rng.integers(5, 30))}
@@ -232,7 +234,9 @@ def test_swept_values_are_labelled_short_and_exact_on_ticks_and_legends(tmp_path
     assert [[lg is not None for lg in row] for row in legends] == [[False, True], [False, True]]
     assert [t.get_text() for t in legends[1][1].get_texts()] == ["s = 0.5", "s = 1"]
     assert legends[0][1].get_title().get_text() == schema.label("p")
-    assert [t.get_text() for t in axes[1, 0].get_xticklabels()] == ["0.01", "0.1"]
+    assert [t.get_text() for t in axes[1, 0].get_xticklabels()] == ["1", "10"]  # p in percent
+    assert "[%]" in axes[1, 0].get_xlabel()
+    assert [t.get_text() for t in legends[0][1].get_texts()] == ["p = 1 %", "p = 10 %"]
     plt.close(figs[0])
 
 

@@ -23,8 +23,11 @@ METRIC_LABELS = {
     "n_viol_wx_min": "ω_x < ω_x,min [ticks]", "n_viol_wy_max": "ω_y > ω_y,max [ticks]",
     "n_viol_wy_min": "ω_y < ω_y,min [ticks]", "cost_mean": "J_c, mean QP objective [–]",
     "rms_ldot_x": "RMS L̇_φ [N·m]", "rms_ldot_y": "RMS L̇_θ [N·m]", "rms_ldot_z": "RMS L̇_ψ [N·m]",
-    "goal": "reached the goal [fraction]", "fall": "fell [fraction]", "qp_not_solved": "ticks with QP not solved",
+    "goal": "reached the goal [fraction]", "fall": "fall rate [fraction of trials]", "qp_not_solved": "ticks with QP not solved",
 }  # fmt: skip
+
+
+RATES = ("goal", "fall")  # fractions of trials: printed 0.00-1.00 alike
 
 
 def metric_label(m: str) -> str:
@@ -50,12 +53,22 @@ def save(fig, path: Path) -> None:
     _plt().close(fig)
 
 
-def _tick(v) -> str:
-    """A swept setting's value as a tick label: as short as it is exact (0.005, 1.5, 4)."""
+def _tick(v, setting: str = "") -> str:
+    """A swept setting's value as a tick label: as short as it is exact (1.5, 4), in percent for
+    the settings the axis label says so of (p = 0.005 → "0.5")."""
+    from jaxsmpc.evaluator.schema import PERCENT_AXES
+
     try:
-        return f"{float(v):g}"
+        return f"{float(v) * (100 if setting in PERCENT_AXES else 1):.6g}"
     except (TypeError, ValueError):
         return str(v)
+
+
+def _legend_entry(setting: str, v) -> str:
+    from jaxsmpc.evaluator.schema import AXIS_SYMBOLS, PERCENT_AXES
+
+    unit = " %" if setting in PERCENT_AXES else ""
+    return f"{AXIS_SYMBOLS.get(setting, setting)} = {_tick(v, setting)}{unit}"
 
 
 def _xticks(ax, x: str, xs) -> None:
@@ -64,14 +77,14 @@ def _xticks(ax, x: str, xs) -> None:
     if x in ("p", "sigma_w_scale") and xs.min() > 0:
         ax.set_xscale("log")
         ax.minorticks_off()
-    ax.set_xticks(xs, [_tick(v) for v in xs], rotation=45)
+    ax.set_xticks(xs, [_tick(v, x) for v in xs], rotation=45)
     ax.set_xlabel(label(x))
 
 
 def plot_against(df: pd.DataFrame, keys: list[str], metric: str, path: Path) -> bool:
     """metric (mean and 95 % CI) against each numeric swept key; one line per value of the other."""
     from jaxsmpc.evaluator.report import numeric_swept, row_label
-    from jaxsmpc.evaluator.schema import AXIS_SYMBOLS, label
+    from jaxsmpc.evaluator.schema import label
 
     swept = numeric_swept(df, keys)
     cat = [k for k in keys if k not in swept]
@@ -103,7 +116,7 @@ def plot_against(df: pd.DataFrame, keys: list[str], metric: str, path: Path) -> 
                     mean, lo, hi = s[(metric, "mean")], s[(metric, "ci_lo")], s[(metric, "ci_hi")]
                     yerr = _err(mean, lo, hi)
                     hv = hk[0] if isinstance(hk, tuple) else hk
-                    lab = f"{AXIS_SYMBOLS.get(hue[0], hue[0])} = {_tick(hv)}" if hue else None
+                    lab = _legend_entry(hue[0], hv) if hue else None
                     ax.errorbar(s.index, mean, yerr=yerr, marker="o", ms=3, capsize=2, lw=1, label=lab)
                 _xticks(ax, x, np.sort(g[x].unique()))
                 if j == 0:
@@ -113,7 +126,7 @@ def plot_against(df: pd.DataFrame, keys: list[str], metric: str, path: Path) -> 
                 if hue and j == len(panels) - 1:  # one legend per row, beside it, off the data
                     ax.legend(title=label(hue[0]), loc="upper left", bbox_to_anchor=(1.02, 1.0),
                               title_fontsize=7)
-        fig.suptitle("mean per trial with its 95 % confidence interval", fontsize=8)
+        fig.suptitle("mean per trial and its 95 % confidence interval (t, over the trials of a point)", fontsize=8)
         fig.tight_layout()
         save(fig, path)
     return True
@@ -147,14 +160,15 @@ def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path,
             fig, ax = plt.subplots(figsize=(COLUMN_IN, 2.9))
             ax.set_facecolor("0.85")  # cells without a value
             im = ax.imshow(np.ma.masked_invalid(vals), origin="lower", aspect="auto", cmap="viridis")
-            ax.set_xticks(range(pv.shape[1]), [_tick(v) for v in pv.columns], rotation=45)
-            ax.set_yticks(range(pv.shape[0]), [_tick(v) for v in pv.index])
+            ax.set_xticks(range(pv.shape[1]), [_tick(v, str(pv.columns.name)) for v in pv.columns], rotation=45)
+            ax.set_yticks(range(pv.shape[0]), [_tick(v, str(pv.index.name)) for v in pv.index])
             ax.set_xlabel(label(str(pv.columns.name)))
             ax.set_ylabel(label(str(pv.index.name)))
             why = (empty or {}).get(name)
             for (r, c), v in np.ndenumerate(vals):
                 if np.isfinite(v):
-                    ax.text(c, r, fmt(v), ha="center", va="center", fontsize=6, color="w")
+                    ax.text(c, r, f"{v:.2f}" if metric in RATES else fmt(v), ha="center", va="center", fontsize=6,
+                            color="w")
                 else:
                     text = "no data" if why is None else str(why.iloc[r, c])
                     ax.text(c, r, text, ha="center", va="center", fontsize=5, color="0.3")
@@ -175,7 +189,7 @@ def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path,
                     ax.text(*xy, text, color="r", fontsize=6, ha="right", va="bottom",
                             rotation=0 if axis == "y" else 90,
                             bbox={"fc": "w", "ec": "none", "alpha": 0.85, "pad": 0.8})
-            fig.colorbar(im, ax=ax, label=f"mean {metric_label(metric)}")
+            fig.colorbar(im, ax=ax, label=metric_label(metric) if metric in RATES else f"mean {metric_label(metric)}")
             group = name.split("__", 1)[1] if "__" in name else ""
             ax.set_title(f"{metric_label(metric)}{' — ' + group if group else ''}")
             fig.tight_layout()

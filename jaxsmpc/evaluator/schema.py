@@ -274,8 +274,9 @@ def setting_columns(s: Mapping[str, Any]) -> dict[str, Any]:
 
 
 # axis labels of the unitless settings a study sweeps, in words
-AXIS_LABELS = {"sigma_w_scale": "Σw scale s (Σw = s · sigma_w)", "p": "violation probability p (eq 79)"}
+AXIS_LABELS = {"sigma_w_scale": "Σw scale s (Σw = s · sigma_w)", "p": "violation probability p [%] (eq 79)"}
 AXIS_SYMBOLS = {"sigma_w_scale": "s", "p": "p"}  # the same settings in a legend entry ("s = 1.5")
+PERCENT_AXES = ("p",)  # drawn in percent, as the thesis and the READMEs write them (p = 1 %)
 
 
 def label(column: str) -> str:
