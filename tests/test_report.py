@@ -206,6 +206,17 @@ def test_heatmap_cells_without_a_value_say_why(tmp_path):
     assert why["n_viol_total__SMPC"].to_numpy().tolist() == [["all fell", "no data"], ["no data", "no data"]]
     (p,) = plots.heatmaps({"n_viol_total__SMPC": viol}, tmp_path, [("sigma_w_scale", 1.0, "eq 89")], why)
     assert p.stat().st_size > 5000 and p.with_suffix(".pdf").exists()
+    figs, real_save = [], plots.save
+    plots.save = lambda fig, path: figs.append(fig)
+    try:  # the marks are named in a legend (a framed row, a dashed line between rows), not over the cells
+        plots.heatmaps({"n_viol_total__SMPC": viol}, tmp_path,
+                       [("sigma_w_scale", 1.0, "eq 89"), ("sigma_w_scale", 0.75, "between")], why)
+    finally:
+        plots.save = real_save
+    ax = figs[0].axes[0]
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["eq 89 (s = 1)", "between (s = 0.75)"]
+    assert "all fell" in [t.get_text() for t in ax.texts] and "3.00" in [t.get_text() for t in ax.texts]
+    plots._plt().close(figs[0])
     assert schema.label("sigma_w_scale").startswith("Σw scale") and "eq 79" in schema.label("p")
 
 

@@ -146,7 +146,8 @@ def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path,
     one between two cells is a dashed line there, in proportion; e.g. the Σw the thesis chose and
     the measured one. ``empty``: per pivot, the text of its cells without a value (grey), e.g.
     "all fell" for a mean over the trials that walked."""
-    from matplotlib.patches import Rectangle
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch, Rectangle
 
     from jaxsmpc.evaluator.report import fmt
     from jaxsmpc.evaluator.schema import label
@@ -172,23 +173,24 @@ def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path,
                 else:
                     text = "no data" if why is None else str(why.iloc[r, c])
                     ax.text(c, r, text, ha="center", va="center", fontsize=5, color="0.3")
+            keys = []  # the marks are named in a legend under the axes, off the cells' numbers
             for setting, v, text in marks or ():
                 for axis, ticks in (("y", pv.index), ("x", pv.columns)):
                     if str(ticks.name) != setting or not ticks.min() <= v <= ticks.max():
                         continue
                     at = _axis_position(ticks, v)
-                    on_cell = abs(at - round(at)) < 1e-9
                     n_along = pv.shape[1] if axis == "y" else pv.shape[0]
-                    if on_cell:  # frame the row / column of that value, its numbers left readable
+                    if abs(at - round(at)) < 1e-9:  # frame the row / column of that value, its numbers left readable
                         xy, w, h = ((-0.5, at - 0.5), n_along, 1) if axis == "y" else ((at - 0.5, -0.5), 1, n_along)
                         ax.add_patch(Rectangle(xy, w, h, fill=False, ec="r", lw=1.3, clip_on=False))
-                    else:
+                        keys.append(Patch(fill=False, ec="r", lw=1.3, label=f"{text} ({_legend_entry(setting, v)})"))
+                    else:  # between two cells, in proportion
                         (ax.axhline if axis == "y" else ax.axvline)(at, color="r", ls="--", lw=0.9)
-                    edge = at + 0.5 if on_cell else at
-                    xy = (n_along - 0.55, edge) if axis == "y" else (edge, n_along - 0.55)
-                    ax.text(*xy, text, color="r", fontsize=6, ha="right", va="bottom",
-                            rotation=0 if axis == "y" else 90,
-                            bbox={"fc": "w", "ec": "none", "alpha": 0.85, "pad": 0.8})
+                        keys.append(Line2D([], [], color="r", ls="--", lw=0.9,
+                                           label=f"{text} ({_legend_entry(setting, v)})"))
+            if keys:
+                ax.legend(handles=keys, loc="upper center", bbox_to_anchor=(0.5, -0.3), ncol=len(keys),
+                          frameon=False, fontsize=6, handlelength=1.6)
             fig.colorbar(im, ax=ax, label=metric_label(metric) if metric in RATES else f"mean {metric_label(metric)}")
             group = name.split("__", 1)[1] if "__" in name else ""
             ax.set_title(f"{metric_label(metric)}{' — ' + group if group else ''}")
