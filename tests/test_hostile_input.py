@@ -52,6 +52,16 @@ def test_config_records_provenance_and_the_full_loop_config(tmp_path):
     loop = cfg["loop_config"]["flat"]
     assert loop["duration"] == 3.0 and loop["mpc"]["mu"] > 0 and loop["sim"]["timestep"] > 0
     assert cfg["code"] == provenance.code_identity()
+    assert loop["trunk_controller"] is False  # every trial maps stance by Jᵀ
+
+
+def test_config_says_the_trunk_controller_ran_when_a_trial_asks_for_it(tmp_path):
+    """stance_mapping = "wbc" compiles the trunk controller in (run_batch turns it on); the
+    recorded loop configuration says so, where a reader checks the stance path."""
+    out = tmp_path / "o"
+    text = STUDY.replace('start_phase = "spread"', 'start_phase = "spread"\nstance_mapping = "wbc"')
+    sweep.run_study(study_from(text), out, runner=FakeRunner(), progress=quiet)
+    assert results.load_config(out)["loop_config"]["flat"]["trunk_controller"] is True
 
 
 def test_resume_with_other_code_is_refused_unless_asked(tmp_path):

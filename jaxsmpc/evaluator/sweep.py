@@ -89,6 +89,14 @@ def default_runner(loop: Mapping[str, Any], progress_every: int = 0, world: Mapp
     return run
 
 
+def run_config(study: Study, chunks: list[Chunk], course: str) -> dict[str, Any]:
+    """The closed loop's configuration on ``course`` as the study runs it, for config.json: the
+    trunk controller compiled in where a chunk on that course asks for the 'wbc' stance mapping
+    (as `run_batch` does), so that a reader checks the stance path there."""
+    wbc = [c.stance_mapping == "wbc" for c in chunks if c.course == course]
+    return dataclasses.asdict(schema.with_trunk_controller(loop_config(study.loop, course), wbc))
+
+
 def _place(settings: dict[str, np.ndarray], devices: list) -> dict[str, Any]:
     """Shard the numeric settings along the batch axis over `devices` (no-op for one device)."""
     if len(devices) < 2:
@@ -268,7 +276,7 @@ def run_study(
     courses = list(dict.fromkeys(c.course for c in chunks))
     cfg = {"fingerprint": fp, **study.resolved(), "chunks": [c.name for c in chunks], "code": code,
            "provenance": prov, "provenance_history": history,
-           "loop_config": {schema.course_name(c): dataclasses.asdict(loop_config(study.loop, c)) for c in courses}}  # fmt: skip
+           "loop_config": {schema.course_name(c): run_config(study, chunks, c) for c in courses}}  # fmt: skip
     results.write_json(cfg_path, cfg)
     if study.source:
         results.write_text(out / "study.toml", study.source)
