@@ -98,7 +98,8 @@ class LoopConfig:
     Noise on the state the controller sees (std per component; 0 = ground truth): noise_omega
     [rad/s], noise_vel [m/s], noise_theta [rad], noise_pos [m].
     Fall: trunk height above the terrain below ``fall_height`` [m], |roll| or |pitch| above
-    ``fall_angle`` [rad], or a trunk/shin contact.
+    ``fall_angle`` [rad], or a trunk contact; a shin or knee contact is a fall only where the shins
+    do not collide (``sim.shin_collisions`` off, the `tuned` preset), else a counted shin strike.
     progress_every: ticks between progress lines on stderr while a batch runs (0: none; the
     sweep command sets it); only reporting, the arithmetic is the same.
     """

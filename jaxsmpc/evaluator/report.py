@@ -48,8 +48,11 @@ TABLES: list[tuple[str, str, list[tuple[str, str, float]]]] = [
         ("rms_pos_now_x", "RMS x", 1e3), ("rms_pos_now_y", "RMS y", 1e3), ("rms_pos_now_z", "RMS z", 1e3),
         ("rms_pos_x", "RMS x (1-step)", 1e3), ("rms_pos_y", "RMS y (1-step)", 1e3), ("rms_pos_z", "RMS z (1-step)", 1e3),
     ]),
-    ("table6", "Table 6 – cost J_c (mean QP objective per tick) and time per MPC tick t_c [ms]", [
-        ("cost_mean", "J_c", 1.0), ("tc_ms", "t_c batch [ms]", 1.0), ("tc_trial_ms", "t_c per trial [ms]", 1.0),
+    ("table6", "Table 6 – cost J_c (mean QP objective per tick) and the loop's wall time per MPC tick [ms] "
+               "(physics, trunk controller and planner included, and the compile where includes_compile; "
+               "the thesis's t_c, one MPC solve, is `jaxsmpc bench mpc`)", [
+        ("cost_mean", "J_c", 1.0), ("tc_ms", "wall time per tick, batch [ms]", 1.0),
+        ("tc_trial_ms", "wall time per tick, per trial [ms]", 1.0),
     ]),
     ("outcomes", "Outcomes and QP statistics", [
         ("goal", "reached goal (fraction)", 1.0), ("fall", "fell (fraction)", 1.0),

@@ -19,7 +19,8 @@ the metrics of `jaxsmpc.evaluator.metrics.metric_columns` and ``outcome_name`` |
 (wall time of the batch's closed-loop call, first call of a process includes the compile, flagged
 by ``includes_compile``), ``batch_compile_s`` (the part of it JAX spent tracing, lowering and
 compiling, from `jax.monitoring`'s compile events), ``tc_ms`` (= batch_wall_s / ticks: wall time per MPC tick of the whole
-batch, Table 6's t_c on this hardware), ``tc_trial_ms`` (= tc_ms / padded batch size),
+batch: physics, trunk controller and planner included, so not the thesis's t_c of one MPC solve, which
+`jaxsmpc bench mpc` measures), ``tc_trial_ms`` (= tc_ms / padded batch size),
 ``batch_size``, ``n_devices``.
 """
 
