@@ -273,6 +273,13 @@ def test_shipped_sweep_files_validate():
     tm = st.load_study(root / "thesis_measured.toml")
     cases = {(x["preset"], x["truncation"], x["infeasible"]) for x in tm.settings}
     assert cases == {(c, t, m) for c in ("SMPC", "SMPC-L") for t, m in ((4, "soften"), (1, "truncate"), (4, "truncate"))}
+    seeds = st.load_study(root / "thesis_seeds.toml")
+    for base, variant in ((thesis, "thesis_raibert0.toml"), (seeds, "seeds_raibert0.toml")):
+        v = st.load_study(root / variant)  # the same study with eq 26's footholds alone
+        assert v.settings == base.settings and v.trials == base.trials
+        assert v.loop == {**base.loop, "footholds": {"raibert_gain": 0.0}}
+        assert st.loop_config(v.loop, "pallets").footholds.raibert_gain == 0.0
+        assert st.loop_config(base.loop, "pallets").footholds.raibert_gain > 0
     for study in (thesis, sp):  # the GPU studies run the fast QP settings
         assert st.loop_config(study.loop, "pallets").mpc.qp_settings == cl.FAST_QP
     assert st.loop_config(smoke.loop, "flat").mpc.qp_settings == cl.LOOP_QP
