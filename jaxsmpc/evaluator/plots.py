@@ -27,9 +27,6 @@ METRIC_LABELS = {
 }  # fmt: skip
 
 
-RATES = ("goal", "fall")  # fractions of trials: printed 0.00-1.00 alike
-
-
 def metric_label(m: str) -> str:
     return METRIC_LABELS.get(m, m)
 
@@ -149,7 +146,7 @@ def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path,
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch, Rectangle
 
-    from jaxsmpc.evaluator.report import fmt
+    from jaxsmpc.evaluator.report import PROPORTIONS, fmt
     from jaxsmpc.evaluator.schema import label
 
     plt = _plt()
@@ -168,7 +165,7 @@ def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path,
             why = (empty or {}).get(name)
             for (r, c), v in np.ndenumerate(vals):
                 if np.isfinite(v):
-                    ax.text(c, r, f"{v:.2f}" if metric in RATES else fmt(v), ha="center", va="center", fontsize=6,
+                    ax.text(c, r, f"{v:.2f}" if metric in PROPORTIONS else fmt(v), ha="center", va="center", fontsize=6,
                             color="w")
                 else:
                     text = "no data" if why is None else str(why.iloc[r, c])
@@ -180,18 +177,18 @@ def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path,
                         continue
                     at = _axis_position(ticks, v)
                     n_along = pv.shape[1] if axis == "y" else pv.shape[0]
+                    key = f"{text} ({_legend_entry(setting, v)})"
                     if abs(at - round(at)) < 1e-9:  # frame the row / column of that value, its numbers left readable
                         xy, w, h = ((-0.5, at - 0.5), n_along, 1) if axis == "y" else ((at - 0.5, -0.5), 1, n_along)
                         ax.add_patch(Rectangle(xy, w, h, fill=False, ec="r", lw=1.3, clip_on=False))
-                        keys.append(Patch(fill=False, ec="r", lw=1.3, label=f"{text} ({_legend_entry(setting, v)})"))
+                        keys.append(Patch(fill=False, ec="r", lw=1.3, label=key))
                     else:  # between two cells, in proportion
                         (ax.axhline if axis == "y" else ax.axvline)(at, color="r", ls="--", lw=0.9)
-                        keys.append(Line2D([], [], color="r", ls="--", lw=0.9,
-                                           label=f"{text} ({_legend_entry(setting, v)})"))
+                        keys.append(Line2D([], [], color="r", ls="--", lw=0.9, label=key))
             if keys:
                 ax.legend(handles=keys, loc="upper center", bbox_to_anchor=(0.5, -0.3), ncol=len(keys),
                           frameon=False, fontsize=6, handlelength=1.6)
-            fig.colorbar(im, ax=ax, label=metric_label(metric) if metric in RATES else f"mean {metric_label(metric)}")
+            fig.colorbar(im, ax=ax, label=metric_label(metric) if metric in PROPORTIONS else f"mean {metric_label(metric)}")
             group = name.split("__", 1)[1] if "__" in name else ""
             ax.set_title(f"{metric_label(metric)}{' — ' + group if group else ''}")
             fig.tight_layout()

@@ -42,6 +42,7 @@ from sims import scenes
 
 from jaxsmpc import provenance
 from jaxsmpc.control import exported
+from jaxsmpc.control.batch import with_trunk_controller
 from jaxsmpc.control.logs import Outcome, TickLog
 from jaxsmpc.evaluator import draws, metrics, results, schema
 from jaxsmpc.evaluator.schema import StudyError
@@ -95,7 +96,7 @@ def run_config(study: Study, chunks: list[Chunk], course: str) -> dict[str, Any]
     trunk controller compiled in where a chunk on that course asks for the 'wbc' stance mapping
     (as `run_batch` does), so that a reader checks the stance path there."""
     wbc = [c.stance_mapping == "wbc" for c in chunks if c.course == course]
-    return dataclasses.asdict(schema.with_trunk_controller(loop_config(study.loop, course), wbc))
+    return dataclasses.asdict(with_trunk_controller(loop_config(study.loop, course), wbc))
 
 
 def _place(settings: dict[str, np.ndarray], devices: list) -> dict[str, Any]:
