@@ -266,6 +266,7 @@ def test_shipped_sweep_files_validate():
     scales = sorted({x["sigma_w_scale"] for x in sp.settings})
     assert ps[0] == 0.005 and ps[-1] == 0.2 and scales[0] == 0.25 and scales[-1] == 4.0 and 1.0 in scales
     from jaxsmpc import control as cl
+    from jaxsmpc.control.trunk import TrunkParams
 
     assert {x["stance_mapping"] for x in sp.settings} == {"wbc"} and sp.loop.get("preset") == "thesis"
     cpu = st.load_study(root / "sigma_p_cpu.toml")  # the same surface at the CPU's 10 trials per point
@@ -274,12 +275,11 @@ def test_shipped_sweep_files_validate():
     cases = {(x["preset"], x["truncation"], x["infeasible"]) for x in tm.settings}
     assert cases == {(c, t, m) for c in ("SMPC", "SMPC-L") for t, m in ((4, "soften"), (1, "truncate"), (4, "truncate"))}
     seeds = st.load_study(root / "thesis_seeds.toml")
-    for base, variant in ((thesis, "thesis_raibert0.toml"), (seeds, "seeds_raibert0.toml")):
-        v = st.load_study(root / variant)  # the same study with eq 26's footholds alone
-        assert v.settings == base.settings and v.trials == base.trials
-        assert v.loop == {**base.loop, "footholds": {"raibert_gain": 0.0}}
-        assert st.loop_config(v.loop, "pallets").footholds.raibert_gain == 0.0
-        assert st.loop_config(base.loop, "pallets").footholds.raibert_gain > 0
+    assert seeds.trials == 100 and seeds.loop == thesis.loop
+    for study in (thesis, seeds, tm, sp):  # the thesis's footholds (eq 26 alone), the trunk QP's defaults
+        cfg = st.loop_config(study.loop, "pallets")
+        assert cfg.footholds.raibert_gain == 0.0 and cfg.trunk.qp == TrunkParams().qp
+        assert cfg.trunk.qp.scaling == 0 and cfg.trunk.qp.eps_abs == 1e-4
     for study in (thesis, sp):  # the GPU studies run the fast QP settings
         assert st.loop_config(study.loop, "pallets").mpc.qp_settings == cl.FAST_QP
     assert st.loop_config(smoke.loop, "flat").mpc.qp_settings == cl.LOOP_QP

@@ -195,8 +195,10 @@ def _thesis(cfg: LoopConfig) -> dict:
     """The thesis's controller (§3.4, Table 1, eq 86): eq 86's Q, μ = 0.7 and Table 1's force bounds
     in the MPC, the legs' wrench added to the MPC wrench (eq 55-56), the CoM reference built at the
     stance changes and held between them, fitted anew at every tick (eq 29-33), and physical shins.
-    Trials take the trunk controller (eq 59) with the trial setting ``stance_mapping = "wbc"``."""
+    Trials take the trunk controller (eq 59) with the trial setting ``stance_mapping = "wbc"``.
+    Footholds by eq 26 alone, without the default's velocity feedback (``raibert_gain`` 0)."""
     return dict(mpc=dataclasses.replace(cfg.mpc, Q=Q_EQ86, mu=0.7, f_min=10.0, f_max=1000.0),
+                footholds=dataclasses.replace(cfg.footholds, raibert_gain=0.0),
                 sim=dataclasses.replace(cfg.sim, shin_collisions=True), leg_inertia=True, reference_hold=True,
                 lateral_anchor=False, plane_tau=0.0)
 

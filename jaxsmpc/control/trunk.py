@@ -70,8 +70,10 @@ N_ROWS = 62
 
 def _default_qp_settings() -> qpsolve.Settings:
     # the plain ADMM test, as the loop's presets (docs/design.md#the-loops-qp-settings-keep-the-plain-admm);
-    # explicit KKT inverse and a check every 25 iterations (docs/design.md#trunk-controller-qp-checked-every-25-iterations)
-    return qpsolve.Settings(max_iter=1000, check_every=25, kkt_solver="inverse", eps_abs=1e-5, eps_rel=1e-5, rho=0.1,
+    # explicit KKT inverse and a check every 25 iterations (docs/design.md#trunk-controller-qp-checked-every-25-iterations);
+    # OSQP's 1e-4 termination and no Ruiz equilibration (docs/design.md#trunk-controller-qp-eps-1e-4-no-ruiz)
+    return qpsolve.Settings(max_iter=1000, check_every=25, kkt_solver="inverse", eps_abs=1e-4, eps_rel=1e-4, rho=0.1,
+                            scaling=0,
                             check_gap=False,
                             polish=False, check_convexity=False, merge_parallel_rows=False,
                             certificate_checks=1)
