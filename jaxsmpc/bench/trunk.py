@@ -9,8 +9,13 @@ random velocities, trot stance pairs) to stance torques:
 - wbc: `jaxsmpc.control.trunk.stance_torque_wbc`: MJX kinematics/M/h refresh, foot Jacobians and J̇v, QP
   build, batched ADMM.
 
-With ``--physics`` the cost of the physics a leg step runs (``--substeps`` MJX steps) is timed too,
-for scale. Times are wall-clock medians of jitted calls after a warm-up (compile excluded).
+``--trunk`` runs trunk-controller variants side by side ('default', or ``key=value,...`` overrides
+of `TrunkParams` and its ``qp.`` settings, as in ``jaxsmpc bench closed-loop``). With ``--physics`` the cost of the physics a leg step runs (``--substeps`` MJX steps) is timed too,
+for scale. With ``--loop-seconds S`` each variant also runs the closed loop (thesis preset, pallet
+course, ``--loop-batch`` trials of the six presets, trunk controller on) for S seconds and reports
+the distribution of its trunk QPs' iterations: mean, 99th percentile, the share that stopped at
+``max_iter`` (their iterate applied, not a fallback) and the batch's slowest per call (what a
+batched ADMM pays). Times are wall-clock medians of jitted calls after a warm-up (compile excluded).
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from jaxsmpc.control import legs as lg
 from jaxsmpc.physics import sim
 from jaxsmpc.control import trunk
 from jaxsmpc.bench import median_time
+from jaxsmpc.bench.closed_loop import parse_trunk_spec
 
 
 def add_arguments(parser) -> None:
@@ -30,6 +36,12 @@ def add_arguments(parser) -> None:
     parser.add_argument("--repeats", type=int, default=20, help="timed calls per case (median reported)")
     parser.add_argument("--physics", action="store_true", help="also time the physics substeps of a leg step")
     parser.add_argument("--substeps", type=int, default=2, help="physics steps per leg step (2 at 250 Hz, 2 ms)")
+    parser.add_argument("--loop-seconds", type=float, default=0.0,
+                        help="also run the closed loop this long per variant and report its trunk QPs' iterations")
+    parser.add_argument("--loop-batch", type=int, default=12, help="trials in that closed loop (default 12)")
+    parser.add_argument("--trunk", nargs="+", default=["default"], metavar="SPEC",
+                        help="trunk-controller variants side by side: 'default' or comma-separated key=value "
+                             "overrides of TrunkParams and its qp.* settings (e.g. qp.scaling=10,qp.eps_abs=1e-5)")
 
 
 def _inputs(m, b, seed=0):
@@ -60,7 +72,7 @@ def main(args) -> int:
     _, m = sim.load("flat")
     geom = lg.LegGeometry()
     legp = lg.LegControlParams()
-    params = trunk.TrunkParams()
+    variants = {spec: parse_trunk_spec(spec, trunk.TrunkParams()) for spec in dict.fromkeys(args.trunk)}
 
     def jt_one(d, grf, stance, ddq):
         q = d.qpos[7:19].reshape(4, 3)
@@ -70,28 +82,63 @@ def main(args) -> int:
         tau = lg.stance_torque(legp, jac_w, grf, bias, d.qvel[6:18].reshape(4, 3))
         return lg.limit_torque(tau, legp.torque_limit)
 
-    def wbc_one(d, grf, stance, ddq):
-        return trunk.stance_torque_wbc(params, m, d, grf, stance, ddq)
+    def wbc(params):
+        return lambda d, grf, stance, ddq: trunk.stance_torque_wbc(params, m, d, grf, stance, ddq)
 
     def physics_one(d, grf, stance, ddq):
         tau = jnp.zeros(12, d.qpos.dtype)
         return jax.lax.fori_loop(0, args.substeps, lambda _, x: sim.step(m, x, tau), d).qpos
 
-    paths = {"jt": jt_one, "wbc": wbc_one}
+    wbcs = [f"wbc{k}" for k in range(len(variants))]
+    paths = {"jt": jt_one, **{w: wbc(p) for w, p in zip(wbcs, variants.values())}}
     if args.physics:
         paths["physics"] = physics_one
     fns = {k: jax.jit(jax.vmap(f)) for k, f in paths.items()}
     print(f"jaxsmpc bench trunk: {jax.default_backend()} ({jax.devices()[0].device_kind}), "
-          f"{jnp.zeros(1).dtype}, ADMM eps {params.qp.eps_abs:g}, max_iter {params.qp.max_iter}; "
-          f"median of {args.repeats} calls, compile excluded")  # fmt: skip
-    head = f"{'batch':>6s} " + " ".join(f"{k + ' µs/robot':>17s}" for k in paths) + f" {'wbc/jt':>8s} {'QP iters mean/max':>18s} {'solved':>7s}"
-    print(head)
+          f"{jnp.zeros(1).dtype}; median of {args.repeats} calls, compile excluded")  # fmt: skip
+    for w, (spec, p) in zip(wbcs, variants.items()):
+        print(f"  {w}: trunk {spec}: ADMM eps {p.qp.eps_abs:g}, max_iter {p.qp.max_iter}, Ruiz passes {p.qp.scaling}, "
+              f"check every {p.qp.check_every}")  # fmt: skip
+    head = f"{'batch':>6s} " + " ".join(f"{k + ' µs/robot':>17s}" for k in paths)
+    print(head + "".join(f" {w + '/jt':>8s} {'QP iters mean/max':>18s} {'solved':>7s}" for w in wbcs))
     for b in sizes:
         ins = _inputs(m, b)
         per = {k: median_time(fns[k], *ins, repeat=args.repeats) / b * 1e6 for k in paths}
-        _, status, iters = fns["wbc"](*ins)
-        it = np.asarray(iters)
-        solved = float(np.mean(np.asarray(status) == 1))
-        print(f"{b:>6d} " + " ".join(f"{per[k]:>17.1f}" for k in paths)
-              + f" {per['wbc'] / per['jt']:>8.0f} {it.mean():>9.0f}/{it.max():<8d} {solved:>7.0%}")  # fmt: skip
+        line = f"{b:>6d} " + " ".join(f"{per[k]:>17.1f}" for k in paths)
+        for w in wbcs:
+            _, status, iters = fns[w](*ins)
+            it = np.asarray(iters)
+            solved = float(np.mean(np.asarray(status) == 1))
+            line += f" {per[w] / per['jt']:>8.0f} {it.mean():>9.0f}/{it.max():<8d} {solved:>7.0%}"
+        print(line)
+    if args.loop_seconds > 0:
+        _loop_iterations(args, variants)
     return 0
+
+
+def _loop_iterations(args, variants) -> None:
+    """The trunk QPs' iteration counts in the closed loop, per ``--trunk`` variant."""
+    import dataclasses
+
+    from jaxsmpc import control as cl
+    from jaxsmpc.cli.course import course_settings
+    from jaxsmpc.evaluator.schema import trial_inputs
+    from jaxsmpc.presets import PRESETS
+
+    b = args.loop_batch
+    print(f"closed loop: thesis preset, pallets, {b} trials, {args.loop_seconds:g} s, trunk QP iterations per call:")
+    print(f"  {'variant':<6} {'calls':>6} {'mean':>6} {'p99':>5} {'max':>5} {'at max_iter':>11} {'batch max, mean':>15}")
+    for w, (spec, params) in zip((f"wbc{k}" for k in range(len(variants))), variants.items()):
+        base = cl.loop_preset("thesis", course="pallets", duration=args.loop_seconds)
+        cfg = dataclasses.replace(base, trunk_controller=True, trunk=params)
+        cols = course_settings(list(PRESETS), -(-b // len(PRESETS)), "pallets")
+        cols = {k: np.asarray(v)[:b] for k, v in cols.items()}
+        _, trial, keys = trial_inputs(cfg, dict(cols, stance_mapping=np.full(b, "wbc")))
+        prog = cl.program(cfg)
+        data0 = sim.reset(prog.model, keys, terrain=prog.terrain)
+        rec = []
+        with trunk.recording_iterations(lambda it, st: rec.append(np.array(it))):
+            jax.block_until_ready(prog.run(trial, data0))  # traced here, so with the callback
+        it = np.stack(rec)
+        print(f"  {w:<6} {it.shape[0]:>6d} {it.mean():>6.0f} {np.percentile(it, 99):>5.0f} {it.max():>5d} "
+              f"{np.mean(it >= params.qp.max_iter):>11.1%} {it.max(axis=1).mean():>15.0f}")

@@ -319,8 +319,31 @@ def solve_batch(params: TrunkParams, m: mjx.Model, d: mjx.Data, grf, stance, ddq
     """`solve` over a leading batch axis of d, grf (B, 4, 3), stance (B, 4), ddq_d (B, 12)
     (and ``warm`` = (U (B, 30), y (B, 62)))."""
     if warm is None:
-        return jax.vmap(lambda dd, g, s, a: solve(params, m, dd, g, s, a, leg_wrench))(d, grf, stance, ddq_d)
-    return jax.vmap(lambda dd, g, s, a, w: solve(params, m, dd, g, s, a, leg_wrench, w))(d, grf, stance, ddq_d, warm)
+        out = jax.vmap(lambda dd, g, s, a: solve(params, m, dd, g, s, a, leg_wrench))(d, grf, stance, ddq_d)
+    else:
+        out = jax.vmap(lambda dd, g, s, a, w: solve(params, m, dd, g, s, a, leg_wrench, w))(d, grf, stance, ddq_d, warm)
+    if _ITERATION_HOOK:  # read when traced: only a program compiled inside `recording_iterations` calls back
+        jax.debug.callback(_ITERATION_HOOK[-1], out.iterations, out.status)
+    return out
+
+
+_ITERATION_HOOK: list = []
+
+
+class recording_iterations:
+    """Context manager for diagnostics: programs traced inside it hand every `solve_batch` call's
+    ADMM iterations and statuses (host arrays, (B,)) to ``callback`` as they run
+    (`jaxsmpc bench trunk --loop-seconds`)."""
+
+    def __init__(self, callback):
+        self.callback = callback
+
+    def __enter__(self):
+        _ITERATION_HOOK.append(self.callback)
+        return self
+
+    def __exit__(self, *exc):
+        _ITERATION_HOOK.remove(self.callback)
 
 
 def stance_torque_wbc(params: TrunkParams, m: mjx.Model, d: mjx.Data, grf, stance, ddq_d, leg_wrench: bool = True):
