@@ -3,6 +3,8 @@ quantities against MuJoCo C, and the ADMM solution against quadprog on the same 
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -185,14 +187,33 @@ def test_params_validated():
 
 def test_warm_start_from_the_solution_converges_at_once(case):
     # TrunkParams.warm_start: the next leg step starts from the last [v̇; F] and multipliers; started
-    # at the solution itself, the ADMM stops at its first check with the same torques
-    warm_params = trunk.TrunkParams(warm_start=True)
-    out = case["out"]
+    # at the solution itself, the ADMM stops at its first check with the same torques. At a tight
+    # tolerance, so that the cold solve needs several checks (at the default 1e-4 most need one).
+    tight = dataclasses.replace(PARAMS.qp, eps_abs=1e-7, eps_rel=1e-7)
+    cold_params = trunk.TrunkParams(qp=tight)
+    warm_params = trunk.TrunkParams(warm_start=True, qp=tight)
+    args = (case["d"], jnp.asarray(case["grf"]), jnp.asarray(case["stance"]), jnp.asarray(case["ddq"]))
+    out = jax.tree.map(np.asarray, jax.jit(lambda *a: trunk.solve_batch(cold_params, case["m"], *a))(*args))
     u = np.concatenate([out.vdot, out.force.reshape(B, 12)], axis=1)
     run = jax.jit(lambda dd, g, s, a, w: trunk.solve_batch(warm_params, case["m"], dd, g, s, a, warm=w))
-    again = jax.tree.map(np.asarray, run(case["d"], jnp.asarray(case["grf"]), jnp.asarray(case["stance"]),
-                                         jnp.asarray(case["ddq"]), (jnp.asarray(u), jnp.asarray(out.dual))))
-    assert np.all(again.status[GOOD] == qpsolve.Status.SOLVED)
-    assert np.all(again.iterations[GOOD] <= PARAMS.qp.check_every) and out.iterations[GOOD].sum() > 3 * again.iterations[GOOD].sum()
-    np.testing.assert_allclose(again.tau[GOOD], out.tau[GOOD], atol=0.5)  # N·m, within the ADMM's tolerance
+    again = jax.tree.map(np.asarray, run(*args, (jnp.asarray(u), jnp.asarray(out.dual))))
+    assert np.all(out.status[GOOD] == qpsolve.Status.SOLVED) and np.all(again.status[GOOD] == qpsolve.Status.SOLVED)
+    assert np.all(again.iterations[GOOD] <= tight.check_every) and out.iterations[GOOD].sum() > 3 * again.iterations[GOOD].sum()
+    np.testing.assert_allclose(again.tau[GOOD], out.tau[GOOD], atol=0.05)  # N·m, within the ADMM's tolerance
+    np.testing.assert_allclose(again.tau[GOOD], case["out"].tau[GOOD], atol=0.5)  # and the default's solution
     assert again.fallback[5] and np.all(np.isfinite(again.tau))  # a NaN warm start or input stays contained
+
+
+def test_recording_iterations_hands_over_each_calls_counts(case):
+    # the diagnostic hook of `jaxsmpc bench trunk --loop-seconds`: a program traced inside the
+    # context reports every solve_batch call's iterations and statuses; one traced outside does not
+    seen = []
+    args = (case["d"], jnp.asarray(case["grf"]), jnp.asarray(case["stance"]), jnp.asarray(case["ddq"]))
+    with trunk.recording_iterations(lambda it, st: seen.append((np.array(it), np.array(st)))):
+        out = jax.jit(lambda *a: trunk.solve_batch(PARAMS, case["m"], *a))(*args)
+        jax.block_until_ready(out)
+    assert len(seen) == 1
+    np.testing.assert_array_equal(seen[0][0], np.asarray(out.iterations))
+    np.testing.assert_array_equal(seen[0][1], np.asarray(out.status))
+    jax.block_until_ready(jax.jit(lambda *a: trunk.solve_batch(PARAMS, case["m"], *a).tau)(*args))
+    assert len(seen) == 1 and not trunk._ITERATION_HOOK
