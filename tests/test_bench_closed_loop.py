@@ -1,4 +1,4 @@
-"""`jaxsmpc bench closed-loop --qp`: the QP variants it compares are validated before any compile."""
+"""`jaxsmpc bench closed-loop` and `bench trunk`: the variants and arguments they compare are validated before any compile."""
 
 import pytest
 
@@ -67,3 +67,20 @@ def test_worlds_on_needs_the_loop_alone():
     with pytest.raises(SystemExit, match="--no-split"):
         closed_loop.main(parser.parse_args(["--worlds", "off", "on"]))
     assert parser.parse_args(["--worlds", "off", "on", "--no-split"]).worlds == ["off", "on"]
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--loop-seconds", "-1"], "--loop-seconds"),
+    (["--loop-seconds", "120"], "--loop-seconds"),
+    (["--loop-batch", "0"], "--loop-batch"),
+    (["--substeps", "0"], "--substeps"),
+])
+def test_bench_trunk_rejects_bad_arguments_before_any_compile(argv, needle):
+    import argparse
+
+    from jaxsmpc.bench import trunk as bench_trunk
+
+    parser = argparse.ArgumentParser()
+    bench_trunk.add_arguments(parser)
+    with pytest.raises(SystemExit, match=needle):
+        bench_trunk.main(parser.parse_args(argv))

@@ -633,7 +633,7 @@ _FAST = dict(_LOOP_QP_FIELDS, kkt_solver="inverse", warm_rho=True, compact_level
 _MPC = dict(_LOOP_QP_FIELDS, max_iter=4000, scaling=10, compact_fraction=1.0)
 # the trunk controller's: since then also an explicit KKT inverse and a check every 25 iterations
 # (docs/design.md#trunk-controller-qp-checked-every-25-iterations)
-_TRUNK = dict(_LOOP_QP_FIELDS, eps_abs=1e-5, eps_rel=1e-5, scaling=10, compact_fraction=1.0, kkt_solver="inverse",
+_TRUNK = dict(_LOOP_QP_FIELDS, eps_abs=1e-4, eps_rel=1e-4, scaling=0, compact_fraction=1.0, kkt_solver="inverse",
               check_every=25)
 
 

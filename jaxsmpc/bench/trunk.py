@@ -10,8 +10,8 @@ random velocities, trot stance pairs) to stance torques:
   build, batched ADMM.
 
 ``--trunk`` runs trunk-controller variants side by side ('default', or ``key=value,...`` overrides
-of `TrunkParams` and its ``qp.`` settings, as in ``jaxsmpc bench closed-loop``). With ``--physics`` the cost of the physics a leg step runs (``--substeps`` MJX steps) is timed too,
-for scale. With ``--loop-seconds S`` each variant also runs the closed loop (thesis preset, pallet
+of `TrunkParams` and its ``qp.`` settings, as in ``jaxsmpc bench closed-loop``). With ``--physics``
+the cost of the physics a leg step runs (``--substeps`` MJX steps) is timed too, for scale. With ``--loop-seconds S`` each variant also runs the closed loop (thesis preset, pallet
 course, ``--loop-batch`` trials of the six presets, trunk controller on) for S seconds and reports
 the distribution of its trunk QPs' iterations: mean, 99th percentile, the share that stopped at
 ``max_iter`` (their iterate applied, not a fallback) and the batch's slowest per call (what a
@@ -69,6 +69,10 @@ def main(args) -> int:
         raise SystemExit(f"--repeats = {args.repeats}: must be in 1..1000")
     if not 1 <= args.substeps <= 20:
         raise SystemExit(f"--substeps = {args.substeps}: must be in 1..20")
+    if not 0.0 <= args.loop_seconds <= 60.0:
+        raise SystemExit(f"--loop-seconds = {args.loop_seconds}: must be in [0, 60] s (0: no closed loop)")
+    if not 1 <= args.loop_batch <= 4096:
+        raise SystemExit(f"--loop-batch = {args.loop_batch}: must be in 1..4096")
     _, m = sim.load("flat")
     geom = lg.LegGeometry()
     legp = lg.LegControlParams()
@@ -139,6 +143,8 @@ def _loop_iterations(args, variants) -> None:
         rec = []
         with trunk.recording_iterations(lambda it, st: rec.append(np.array(it))):
             jax.block_until_ready(prog.run(trial, data0))  # traced here, so with the callback
+        if not rec:  # the config's program was traced earlier in this process, outside the context
+            raise RuntimeError("bench trunk --loop-seconds: the closed loop ran without recording its trunk QPs")
         it = np.stack(rec)
         print(f"  {w:<6} {it.shape[0]:>6d} {it.mean():>6.0f} {np.percentile(it, 99):>5.0f} {it.max():>5d} "
               f"{np.mean(it >= params.qp.max_iter):>11.1%} {it.max(axis=1).mean():>15.0f}")
