@@ -262,6 +262,14 @@ def _replay_programs(cfg):
     return jax.jit(solve), jax.jit(build)
 
 
+def preset_mix(b: int, course: str) -> dict:
+    """Trial columns of ``b`` trials on ``course``, the six presets in turn (the benchmarks' batch)."""
+    from jaxsmpc.cli.course import course_settings
+
+    cols = course_settings(list(PRESETS), max(1, -(-b // len(PRESETS))), course)
+    return {k: np.asarray(v)[:b] for k, v in cols.items()}
+
+
 def main(args: argparse.Namespace) -> int:
     import dataclasses
 
@@ -269,7 +277,6 @@ def main(args: argparse.Namespace) -> int:
     import jax.numpy as jnp
 
     from jaxsmpc import control as cl
-    from jaxsmpc.cli.course import course_settings
     from jaxsmpc.evaluator.schema import trial_inputs
     from jaxsmpc.physics import sim
 
@@ -319,8 +326,7 @@ def main(args: argparse.Namespace) -> int:
     programs = [(cl.program(c).run, cl.program(c, record_mpc=True).run) + _replay_programs(c) for c in cfgs]
     rows = []
     for b in args.batch:
-        cols = course_settings(list(PRESETS), max(1, -(-b // len(PRESETS))), args.course)
-        cols = {k: np.asarray(v)[:b] for k, v in cols.items()}
+        cols = preset_mix(b, args.course)
         t_phys_of = {}
         # every variant compiled first, then timed in interleaved rounds, so that a load that comes
         # and goes on a shared machine falls on all of them alike

@@ -28,7 +28,7 @@ from jaxsmpc.control import legs as lg
 from jaxsmpc.physics import sim
 from jaxsmpc.control import trunk
 from jaxsmpc.bench import median_time
-from jaxsmpc.bench.closed_loop import parse_trunk_spec
+from jaxsmpc.bench.closed_loop import parse_trunk_spec, preset_mix
 
 
 def add_arguments(parser) -> None:
@@ -125,9 +125,7 @@ def _loop_iterations(args, variants) -> None:
     import dataclasses
 
     from jaxsmpc import control as cl
-    from jaxsmpc.cli.course import course_settings
     from jaxsmpc.evaluator.schema import trial_inputs
-    from jaxsmpc.presets import PRESETS
 
     b = args.loop_batch
     print(f"closed loop: thesis preset, pallets, {b} trials, {args.loop_seconds:g} s, trunk QP iterations per call:")
@@ -135,9 +133,7 @@ def _loop_iterations(args, variants) -> None:
     for w, (spec, params) in zip((f"wbc{k}" for k in range(len(variants))), variants.items()):
         base = cl.loop_preset("thesis", course="pallets", duration=args.loop_seconds)
         cfg = dataclasses.replace(base, trunk_controller=True, trunk=params)
-        cols = course_settings(list(PRESETS), -(-b // len(PRESETS)), "pallets")
-        cols = {k: np.asarray(v)[:b] for k, v in cols.items()}
-        _, trial, keys = trial_inputs(cfg, dict(cols, stance_mapping=np.full(b, "wbc")))
+        _, trial, keys = trial_inputs(cfg, dict(preset_mix(b, "pallets"), stance_mapping=np.full(b, "wbc")))
         prog = cl.program(cfg)
         data0 = sim.reset(prog.model, keys, terrain=prog.terrain)
         rec = []

@@ -41,6 +41,7 @@ Jacobian transpose alone (why: docs/design.md#stance-mapping-jacobian-transpose)
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from typing import NamedTuple
 
@@ -330,20 +331,16 @@ def solve_batch(params: TrunkParams, m: mjx.Model, d: mjx.Data, grf, stance, ddq
 _ITERATION_HOOK: list = []
 
 
-class recording_iterations:
-    """Context manager for diagnostics: programs traced inside it hand every `solve_batch` call's
-    ADMM iterations and statuses (host arrays, (B,)) to ``callback`` as they run
+@contextlib.contextmanager
+def recording_iterations(callback):
+    """For diagnostics: programs traced inside this context hand every `solve_batch` call's ADMM
+    iterations and statuses (host arrays, (B,)) to ``callback`` as they run
     (`jaxsmpc bench trunk --loop-seconds`)."""
-
-    def __init__(self, callback):
-        self.callback = callback
-
-    def __enter__(self):
-        _ITERATION_HOOK.append(self.callback)
-        return self
-
-    def __exit__(self, *exc):
-        _ITERATION_HOOK.remove(self.callback)
+    _ITERATION_HOOK.append(callback)
+    try:
+        yield
+    finally:
+        _ITERATION_HOOK.remove(callback)
 
 
 def stance_torque_wbc(params: TrunkParams, m: mjx.Model, d: mjx.Data, grf, stance, ddq_d, leg_wrench: bool = True):
