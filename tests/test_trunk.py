@@ -185,6 +185,24 @@ def test_params_validated():
     np.testing.assert_array_equal(trunk.stance_mapping_code(["jt", "wbc"]), [False, True])
 
 
+def test_float32_data_get_their_own_ruiz_passes(case):
+    # TrunkParams.float32_scaling: in float32 (a GPU's precision) the trunk QP runs with one Ruiz
+    # pass (without, one QP in ten stops at max_iter in the loop; docs/design.md); float64 keeps qp
+    assert PARAMS.qp_settings(jnp.float64) == PARAMS.qp and PARAMS.qp.scaling == 0
+    s32 = PARAMS.qp_settings(jnp.float32)
+    assert s32 == dataclasses.replace(PARAMS.qp, scaling=PARAMS.float32_scaling) and s32.scaling == 1
+    assert trunk.TrunkParams(float32_scaling=3).qp_settings(jnp.float32).scaling == 3
+    with pytest.raises(ValueError, match="TrunkParams.float32_scaling"):
+        trunk.TrunkParams(float32_scaling=-1)
+    prob = case["prob"]
+    f32 = [jnp.asarray(getattr(prob, k)[GOOD], jnp.float32) for k in ("P", "q", "A", "l", "u")]
+    sol = jax.tree.map(np.asarray, jax.jit(lambda *a: qpsolve.solve(*a, settings=s32))(*f32))
+    assert sol.x.dtype == np.float32 and np.all(sol.status == qpsolve.Status.SOLVED)
+    for i, b in enumerate(GOOD):  # the same forces as quadprog's float64 solution, to the ADMM's tolerance
+        x = _quadprog(prob.P[b], prob.q[b], prob.A[b], prob.l[b], prob.u[b])
+        np.testing.assert_allclose(sol.x[i, trunk.N_VDOT:], x[trunk.N_VDOT:], atol=1.0, err_msg=f"element {b}")
+
+
 def test_warm_start_from_the_solution_converges_at_once(case):
     # TrunkParams.warm_start: the next leg step starts from the last [v̇; F] and multipliers; started
     # at the solution itself, the ADMM stops at its first check with the same torques. At a tight

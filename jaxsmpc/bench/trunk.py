@@ -101,8 +101,9 @@ def main(args) -> int:
     print(f"jaxsmpc bench trunk: {jax.default_backend()} ({jax.devices()[0].device_kind}), "
           f"{jnp.zeros(1).dtype}; median of {args.repeats} calls, compile excluded")  # fmt: skip
     for w, (spec, p) in zip(wbcs, variants.items()):
-        print(f"  {w}: trunk {spec}: ADMM eps {p.qp.eps_abs:g}, max_iter {p.qp.max_iter}, Ruiz passes {p.qp.scaling}, "
-              f"check every {p.qp.check_every}")  # fmt: skip
+        s = p.qp_settings(jnp.zeros(1).dtype)  # the settings this precision's solves use
+        print(f"  {w}: trunk {spec}: ADMM eps {s.eps_abs:g}, max_iter {s.max_iter}, Ruiz passes {s.scaling}, "
+              f"check every {s.check_every}")  # fmt: skip
     head = f"{'batch':>6s} " + " ".join(f"{k + ' µs/robot':>17s}" for k in paths)
     print(head + "".join(f" {w + '/jt':>8s} {'QP iters mean/max':>18s} {'solved':>7s}" for w in wbcs))
     for b in sizes:

@@ -72,7 +72,8 @@ N_ROWS = 62
 def _default_qp_settings() -> qpsolve.Settings:
     # the plain ADMM test, as the loop's presets (docs/design.md#the-loops-qp-settings-keep-the-plain-admm);
     # explicit KKT inverse and a check every 25 iterations (docs/design.md#trunk-controller-qp-checked-every-25-iterations);
-    # OSQP's 1e-4 termination and no Ruiz equilibration (docs/design.md#trunk-controller-qp-eps-1e-4-no-ruiz)
+    # OSQP's 1e-4 termination and no Ruiz equilibration in float64 (`float32_scaling` sets float32's;
+    # docs/design.md#trunk-controller-qp-eps-1e-4-ruiz-in-float32-only)
     return qpsolve.Settings(max_iter=1000, check_every=25, kkt_solver="inverse", eps_abs=1e-4, eps_rel=1e-4, rho=0.1,
                             scaling=0,
                             check_gap=False,
@@ -95,7 +96,9 @@ class TrunkParams:
     current qpos/qvel (True) or use the fields as the last physics step left them (one step old,
     as the Jacobian-transpose path reads them); warm_start: start each leg step's ADMM from the
     previous step's solution (v̇, F and the multipliers; the closed loop carries them) instead of
-    v̇ = 0, F = F_MPC (why: docs/design.md#trunk-controller-warm-start-off); qp: `jaxsmpc.qp.Settings`.
+    v̇ = 0, F = F_MPC (why: docs/design.md#trunk-controller-warm-start-off); qp: `jaxsmpc.qp.Settings`;
+    float32_scaling: Ruiz passes used instead of ``qp.scaling`` when the QP's data are float32 (the
+    GPU's precision: without equilibration there one QP in ten stops at max_iter; design.md).
     The thesis gives no numbers for Q_tc, R_tc or q̈_max; these are ours.
     """
 
@@ -111,6 +114,7 @@ class TrunkParams:
     refresh: bool = True
     warm_start: bool = False
     qp: qpsolve.Settings = dataclasses.field(default_factory=_default_qp_settings)
+    float32_scaling: int = 1
 
     def __post_init__(self):
         need = field_checker(self)
@@ -126,6 +130,15 @@ class TrunkParams:
         need(0.0 < self.torque_limit <= 1000.0, "torque_limit", "in (0, 1000] N·m")
         need(0.0 < self.ddq_max <= 1e5, "ddq_max", "in (0, 1e5] rad/s²")
         need(isinstance(self.qp, qpsolve.Settings), "qp", "a jaxsmpc.qp.Settings")
+        need(isinstance(self.float32_scaling, int) and not isinstance(self.float32_scaling, bool)
+             and 0 <= self.float32_scaling <= 100, "float32_scaling", "an integer in [0, 100]")
+
+    def qp_settings(self, dtype) -> qpsolve.Settings:
+        """The ADMM settings for QP data of this dtype: ``qp`` with ``float32_scaling`` Ruiz passes
+        in float32 (or lower), ``qp`` as it is in float64."""
+        if jnp.finfo(dtype).bits <= 32:
+            return dataclasses.replace(self.qp, scaling=self.float32_scaling)
+        return self.qp
 
 
 class Dynamics(NamedTuple):
@@ -301,7 +314,7 @@ def solve(params: TrunkParams, m: mjx.Model, d: mjx.Data, grf, stance, ddq_d, le
         x0 = x0.at[N_VDOT:].set(jnp.where(jnp.repeat(st, 3) > 0, x0[N_VDOT:], 0.0))  # swing feet: F = 0
         ok0 = jnp.all(jnp.isfinite(x0)) & jnp.all(jnp.isfinite(y_prev))
         start = (jnp.where(ok0, x0, 0.0), jnp.where(ok0, y_prev, 0.0))
-    sol = qpsolve.solve(prob.P, prob.q, prob.A, prob.l, prob.u, settings=params.qp, warm_start=start)
+    sol = qpsolve.solve(prob.P, prob.q, prob.A, prob.l, prob.u, settings=params.qp_settings(prob.P.dtype), warm_start=start)
     ok = ((sol.status == qpsolve.Status.SOLVED) | (sol.status == qpsolve.Status.MAX_ITER)) & jnp.all(jnp.isfinite(sol.x))
     x = jnp.where(ok, sol.x + prob.shift, prob.shift)
     vdot, force = x[:N_VDOT], x[N_VDOT:]
