@@ -105,6 +105,23 @@ def test_grid_pivots_and_heatmaps(grid):
     assert len(t2.columns) == 12  # one column per grid point
 
 
+def test_pivots_span_every_setting_that_ran():
+    """A row where no trial walked, and a cell one group did not run (a sweep stopped early), stay
+    in every group's pivot, empty, so that the heatmap says "all fell" or "not run" there."""
+    cells = [("SMPC", 1.0, 0.01), ("SMPC", 1.0, 0.1), ("SMPC", 2.0, 0.01), ("SMPC", 2.0, 0.1),
+             ("SMPC-L", 1.0, 0.01), ("SMPC-L", 1.0, 0.1), ("SMPC-L", 2.0, 0.01)]
+    df = pd.DataFrame([{"preset": c, "sigma_w_scale": s, "p": p, "n_viol_total": 10 * s + p,
+                        "fall": float(s == 2.0 and p == 0.01)} for c, s, p in cells])
+    walk = df[df.fall == 0]
+    pvs = {**report.pivots(walk, ["preset", "sigma_w_scale", "p"], ["n_viol_total"], grid=df),
+           **report.pivots(df, ["preset", "sigma_w_scale", "p"], ["fall"])}
+    v = pvs["n_viol_total__SMPC-L"]
+    assert v.shape == (2, 2) and v.loc[1.0, 0.1] == pytest.approx(10.1) and v.loc[2.0].isna().all()
+    assert pvs["n_viol_total__SMPC"].loc[2.0, 0.1] == pytest.approx(20.1)
+    why = report.empty_cells(pvs)["n_viol_total__SMPC-L"]
+    assert why.loc[2.0].tolist() == ["all fell", "not run"]
+
+
 def test_cli_report(thesis_like, capsys):
     assert cli.main(["report", str(thesis_like), "--trace-start", "0.2", "--trace-span", "0.4"]) == 0
     assert "Table 2" in capsys.readouterr().out
@@ -193,7 +210,7 @@ def test_heatmap_marks():
 
 
 def test_heatmap_cells_without_a_value_say_why(tmp_path):
-    """A walked-trials mean is empty where every trial fell ("all fell") or none ran ("no data");
+    """A walked-trials mean is empty where every trial fell ("all fell") or none ran ("not run");
     the heatmap draws them (grey, that text) and frames a mark that is a cell of its axis."""
     from jaxsmpc.evaluator import plots
 
@@ -203,7 +220,7 @@ def test_heatmap_cells_without_a_value_say_why(tmp_path):
     fall = pd.DataFrame([[1.0, 0.0], [np.nan, 0.0]], index=idx, columns=cols)
     why = report.empty_cells({"n_viol_total__SMPC": viol, "fall__SMPC": fall})
     assert set(why) == {"n_viol_total__SMPC"}
-    assert why["n_viol_total__SMPC"].to_numpy().tolist() == [["all fell", "no data"], ["no data", "no data"]]
+    assert why["n_viol_total__SMPC"].to_numpy().tolist() == [["all fell", "not run"], ["not run", "not run"]]
     (p,) = plots.heatmaps({"n_viol_total__SMPC": viol}, tmp_path, [("sigma_w_scale", 1.0, "eq 89")], why)
     assert p.stat().st_size > 5000 and p.with_suffix(".pdf").exists()
     figs, real_save = [], plots.save

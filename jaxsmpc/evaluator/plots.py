@@ -168,7 +168,7 @@ def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path,
                     ax.text(c, r, f"{v:.2f}" if metric in PROPORTIONS else fmt(v), ha="center", va="center", fontsize=6,
                             color="w")
                 else:
-                    text = "no data" if why is None else str(why.iloc[r, c])
+                    text = "not run" if why is None else str(why.iloc[r, c])
                     ax.text(c, r, text, ha="center", va="center", fontsize=5, color="0.3")
             keys = []  # the marks are named in a legend under the axes, off the cells' numbers
             for setting, v, text in marks or ():

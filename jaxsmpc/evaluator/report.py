@@ -243,7 +243,7 @@ def numeric_swept(df: pd.DataFrame, keys: list[str]) -> list[str]:
 
 def empty_cells(pvs: dict[str, pd.DataFrame]) -> dict[str, pd.DataFrame]:
     """Why a cell of a walked-trials pivot has no value: "all fell" where its fall pivot (same
-    group) is 1, else "no data" (a setting not run yet)."""
+    group) is 1, else "not run" (no trial of that setting in the results, e.g. a sweep stopped early)."""
     out = {}
     for name, pv in pvs.items():
         metric, _, group = name.partition("__")
@@ -251,24 +251,29 @@ def empty_cells(pvs: dict[str, pd.DataFrame]) -> dict[str, pd.DataFrame]:
         if metric == "fall" or fall is None:
             continue
         fell = fall.reindex(index=pv.index, columns=pv.columns)
-        out[name] = pd.DataFrame(np.where(fell.to_numpy(dtype=float) == 1.0, "all fell", "no data"),
+        out[name] = pd.DataFrame(np.where(fell.to_numpy(dtype=float) == 1.0, "all fell", "not run"),
                                  index=pv.index, columns=pv.columns)
     return out
 
 
-def pivots(df: pd.DataFrame, keys: list[str], metrics: list[str]) -> dict[str, pd.DataFrame]:
-    """Mean of each metric over a 2-D numeric grid (first two numeric swept keys), per other group."""
-    num = numeric_swept(df, keys)
+def pivots(df: pd.DataFrame, keys: list[str], metrics: list[str], grid: pd.DataFrame | None = None) -> dict[str, pd.DataFrame]:
+    """Mean of each metric over a 2-D numeric grid (first two numeric swept keys), per other group.
+    Every pivot spans the values of those keys in ``grid`` (default ``df``; the report passes all
+    trials when ``df`` holds those that walked), so a row where no trial walked or ran stays, empty."""
+    grid = df if grid is None else grid
+    num = numeric_swept(grid, keys)
     if len(num) < 2:
         return {}
     x, y = num[:2]
+    rows, cols = np.sort(grid[x].dropna().unique()), np.sort(grid[y].dropna().unique())
     rest = [k for k in keys if k not in (x, y)]
     out = {}
     groups = df.groupby(rest, sort=False) if rest else [((), df)]
     for gk, g in groups:
         gl = "_".join(str(v) for v in (gk if isinstance(gk, tuple) else (gk,)))
         for m in metrics:
-            pv = g.pivot_table(index=x, columns=y, values=m, aggfunc="mean")
+            pv = g.pivot_table(index=x, columns=y, values=m, aggfunc="mean", dropna=False)
+            pv = pv.reindex(index=pd.Index(rows, name=x), columns=pd.Index(cols, name=y))
             out[f"{m}{'__' + gl if gl else ''}"] = pv
     return out
 
@@ -396,7 +401,7 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
     results.write_csv(rep / "summary.csv", stats.summary(ordered(df, by), by=by, metrics=metrics,
                                                           proportions=PROPORTIONS))
 
-    pvs = {**pivots(walk, by, ["n_viol_total", "n_viol_wx_max", "cost_mean"]),
+    pvs = {**pivots(walk, by, ["n_viol_total", "n_viol_wx_max", "cost_mean"], grid=df),
            **pivots(df, by, ["qp_not_solved", "fall"])}
     for name, pv in pvs.items():
         results.write_csv(rep / f"pivot_{name}.csv", pv)
