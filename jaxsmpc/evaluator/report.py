@@ -256,7 +256,8 @@ def empty_cells(pvs: dict[str, pd.DataFrame]) -> dict[str, pd.DataFrame]:
     return out
 
 
-def pivots(df: pd.DataFrame, keys: list[str], metrics: list[str], grid: pd.DataFrame | None = None) -> dict[str, pd.DataFrame]:
+def pivots(df: pd.DataFrame, keys: list[str], metrics: list[str],
+           grid: pd.DataFrame | None = None) -> dict[str, pd.DataFrame]:
     """Mean of each metric over a 2-D numeric grid (first two numeric swept keys), per other group.
     Every pivot spans the values of those keys in ``grid`` (default ``df``; the report passes all
     trials when ``df`` holds those that walked), so a row where no trial walked or ran stays, empty."""
