@@ -318,6 +318,26 @@ def test_rows_columns_and_metrics(reference):
     assert len(tr) == 4 * T_FAKE  # seed 0 -> all ticks valid
 
 
+def test_traces_keep_every_fall(tmp_path):
+    """Besides trial 0 of each setting, the traces keep every trial that fell (all its valid ticks,
+    with the CoM position), so that a rare fall can be looked at without a replay."""
+
+    class Falls(FakeRunner):
+        def __call__(self, s):
+            log = super().__call__(s)
+            return log._replace(outcome=jnp.where(jnp.asarray(s["seed"]) == 1, 2, log.outcome))
+
+    s = study_from(STUDY)
+    sweep.run_study(s, tmp_path, runner=Falls(), progress=quiet)
+    df, tr = results.load(tmp_path), results.load_traces(tmp_path)
+    fell = df[df["outcome_name"] == "FALL"]
+    assert len(fell) == 4 and set(fell["trial"]) == {1}  # seed i is trial i of each setting
+    assert set(map(tuple, tr[["setting_id", "trial"]].drop_duplicates().to_numpy())) == {
+        (sid, t) for sid in range(4) for t in (0, 1)}
+    one = tr[(tr["setting_id"] == 2) & (tr["trial"] == 1)]
+    assert len(one) == sweep_fake_ticks([1])[0] and {"pos_x", "pos_y", "pos_z"} <= set(tr.columns)
+
+
 def sweep_fake_ticks(seeds):
     return T_FAKE - np.asarray(seeds) % 3
 

@@ -285,7 +285,7 @@ def plot_omega_trace(traces: pd.DataFrame, df: pd.DataFrame, path: Path, t0: flo
         fig, axes = plt.subplots(len(first), 2, figsize=(PAGE_IN, 1.2 * len(first) + 0.6), sharex=True,
                                  sharey="col", squeeze=False)  # fmt: skip
         for i, (_, row) in enumerate(first.iterrows()):
-            tr = traces[traces["setting_id"] == row["setting_id"]]
+            tr = traces[(traces["setting_id"] == row["setting_id"]) & (traces["trial"] == row["trial"])]
             if t0 is not None:
                 tr = tr[(tr["time"] >= t0) & (tr["time"] <= t0 + span)]
             for j, a in enumerate("xy"):

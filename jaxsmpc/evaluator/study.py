@@ -31,7 +31,7 @@ STUDY_KEYS = {
     "description": "free text",
     "trials": "seeded trials per setting, integer >= 1",
     "batch_size": "trials per batch (chunk), integer >= 1",
-    "store_traces": "store per-tick traces of the first trial of each setting, true/false",
+    "store_traces": "store per-tick traces of the first trial of each setting and of every trial that fell, true/false",
 }
 SECTIONS = {
     "study": "study options: " + ", ".join(STUDY_KEYS),

@@ -50,7 +50,7 @@ from jaxsmpc.evaluator.study import (Chunk, Study, count_option, loop_config, pl
                                      trial_settings)
 
 Runner = Callable[[dict[str, np.ndarray]], TickLog]
-TRACE_FIELDS = ("omega", "omega_pred", "omega_ref", "theta", "theta_ref", "ldot")
+TRACE_FIELDS = ("omega", "omega_pred", "omega_ref", "theta", "theta_ref", "ldot", "pos")
 TS = 0.04  # MPC sampling time, s (thesis: 25 Hz), unless the study's [loop.mpc] sets ts
 
 
@@ -115,11 +115,13 @@ def _place(settings: dict[str, np.ndarray], devices: list) -> dict[str, Any]:
 
 
 def _trace_frame(study: Study, chunk: Chunk, log: TickLog) -> pd.DataFrame:
-    """Long table of the ticks of the chunk's first-trial-of-a-setting elements."""
+    """Long table of the ticks of the chunk's first trial of each setting and of every trial that
+    fell (a fall is rare and its trace is what a diagnosis starts from)."""
     frames = []
     ts = float(study.loop.get("mpc", {}).get("ts", TS))
+    outcome = np.asarray(log.outcome)
     for b, (sid, t) in enumerate(chunk.trials):
-        if t != 0:
+        if t != 0 and outcome[b] != Outcome.FALL:
             continue
         valid = np.asarray(log.valid[b]).astype(bool)
         ticks = np.nonzero(valid)[0]
