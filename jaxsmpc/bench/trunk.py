@@ -11,8 +11,9 @@ random velocities, trot stance pairs) to stance torques:
 
 ``--trunk`` runs trunk-controller variants side by side ('default', or ``key=value,...`` overrides
 of `TrunkParams` and its ``qp.`` settings, as in ``jaxsmpc bench closed-loop``). With ``--physics``
-the cost of the physics a leg step runs (``--substeps`` MJX steps) is timed too, for scale. With ``--loop-seconds S`` each variant also runs the closed loop (thesis preset, pallet
-course, ``--loop-batch`` trials of the six presets, trunk controller on) for S seconds and reports
+the cost of the physics a leg step runs (``--substeps`` MJX steps) is timed too, for scale. With
+``--loop-seconds S`` each variant also runs the closed loop (thesis preset, pallet course,
+``--loop-batch`` trials of the six presets, trunk controller on) for S seconds and reports
 the distribution of its trunk QPs' iterations: mean, 99th percentile, the share that stopped at
 ``max_iter`` (their iterate applied, not a fallback) and the batch's slowest per call (what a
 batched ADMM pays). Times are wall-clock medians of jitted calls after a warm-up (compile excluded).

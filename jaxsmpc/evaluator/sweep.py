@@ -120,21 +120,24 @@ def _trace_frame(study: Study, chunk: Chunk, log: TickLog) -> pd.DataFrame:
     frames = []
     ts = float(study.loop.get("mpc", {}).get("ts", TS))
     outcome = np.asarray(log.outcome)
-    for b, (sid, t) in enumerate(chunk.trials):
-        if t != 0 and outcome[b] != Outcome.FALL:
-            continue
-        valid = np.asarray(log.valid[b]).astype(bool)
-        ticks = np.nonzero(valid)[0]
+    keep = [b for b, (_, t) in enumerate(chunk.trials) if t == 0 or outcome[b] == Outcome.FALL]
+    if not keep:
+        return pd.DataFrame()
+    fields = (*TRACE_FIELDS, "valid", "omega_lo", "omega_hi", "cost", "qp_path")
+    host = {f: np.asarray(getattr(log, f)[np.asarray(keep)]) for f in fields}  # one transfer per field
+    for j, b in enumerate(keep):
+        sid, t = chunk.trials[b]
+        ticks = np.nonzero(host["valid"][j].astype(bool))[0]
         d = {"setting_id": sid, "trial": t, "tick": ticks, "time": ticks * ts}
         for f in TRACE_FIELDS:
-            a = np.asarray(getattr(log, f)[b])[ticks]
+            a = host[f][j][ticks]
             for i, ax in enumerate("xyz"):
                 d[f"{f}_{ax}"] = a[:, i]
         for i, ax in enumerate("xy"):
-            d[f"omega_lo_{ax}"] = float(np.asarray(log.omega_lo[b])[i])
-            d[f"omega_hi_{ax}"] = float(np.asarray(log.omega_hi[b])[i])
-        d["cost"] = np.asarray(log.cost[b])[ticks]
-        d["qp_path"] = np.asarray(log.qp_path[b])[ticks]
+            d[f"omega_lo_{ax}"] = float(host["omega_lo"][j][i])
+            d[f"omega_hi_{ax}"] = float(host["omega_hi"][j][i])
+        d["cost"] = host["cost"][j][ticks]
+        d["qp_path"] = host["qp_path"][j][ticks]
         frames.append(pd.DataFrame(d))
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
 
