@@ -207,11 +207,11 @@ def _tuned(cfg: LoopConfig) -> dict:
     """The project's earlier configuration (its results up to the thesis configuration): `Q_WALK`,
     μ = `MU_WALK`, no leg-inertia compensation, the reference sampled at every MPC step with its y
     anchored and its plane filtered (0.2 s), shins that do not collide (a shin touch is a fall),
-    swings with fixed delays and a constant late-touchdown speed, footholds without the frontal
-    check and from each tick's own velocity (`legs.swing_timing`, ``touchdown_gain``,
-    ``front_radius``, ``foothold_vel_tau``). Trials used ``stance_mapping = "jt"``."""
+    swings with fixed delays and apex and a constant late-touchdown speed, footholds without the
+    frontal check and from each tick's own velocity (`legs.swing_plan`, ``swing_joint_check``,
+    ``touchdown_gain``, ``front_radius``, ``foothold_vel_tau``). Trials used ``stance_mapping = "jt"``."""
     return dict(mpc=dataclasses.replace(cfg.mpc, Q=Q_WALK, mu=MU_WALK),
-                legs=dataclasses.replace(cfg.legs, swing_max_delay=0.0, touchdown_gain=0.0),
+                legs=dataclasses.replace(cfg.legs, swing_max_delay=0.0, touchdown_gain=0.0, swing_joint_check=False),
                 footholds=dataclasses.replace(cfg.footholds, front_radius=cfg.footholds.edge_radius),
                 sim=dataclasses.replace(cfg.sim, shin_collisions=False), leg_inertia=False, reference_hold=False,
                 lateral_anchor=True, plane_tau=0.2, foothold_vel_tau=0.0)

@@ -61,20 +61,22 @@ def jacobian(geom: LegGeometry, q):
 
 
 def inverse_kinematics(geom: LegGeometry, p):
-    """Joint angles that put each foot at ``p`` (4, 3), trunk frame. Returns (q (4, 3), reachable (4,)).
+    """Joint angles that put each foot at ``p`` (4, ..., 3), trunk frame. Returns (q (4, ..., 3),
+    reachable (4, ...)): leg i's targets are ``p[i]``, any number of them.
 
     Unreachable targets are clamped to the workspace boundary (knee straight / folded), so the result
     is always finite; ``reachable`` says whether the target was inside it.
     """
-    hip = jnp.asarray(geom.hip, dtype=p.dtype)
-    side = jnp.asarray(geom.side, dtype=p.dtype)
-    knee = jnp.asarray(geom.knee, dtype=p.dtype)
+    lead = (4,) + (1,) * (p.ndim - 2)
+    hip = jnp.asarray(geom.hip, dtype=p.dtype).reshape(lead + (3,))
+    side = jnp.asarray(geom.side, dtype=p.dtype).reshape(lead)
+    knee = jnp.asarray(geom.knee, dtype=p.dtype).reshape(lead)
     d = p - hip
-    py, pz = d[:, 1], d[:, 2]
+    py, pz = d[..., 1], d[..., 2]
     a = jnp.arctan2(py, -pz)  # a = -s q_HAA rotates the leg plane onto the sagittal plane
     haa = -side * a
     rho = jnp.sqrt(py**2 + pz**2)
-    x = -d[:, 0]
+    x = -d[..., 0]
     z = rho - geom.l0
     l1, l2 = geom.l1, geom.l2
     d2 = x**2 + z**2
@@ -84,6 +86,16 @@ def inverse_kinematics(geom: LegGeometry, p):
     kfe = knee * jnp.arccos(cos_k)
     hfe = jnp.arctan2(x, z) - jnp.arctan2(l2 * jnp.sin(kfe), l1 + l2 * jnp.cos(kfe))
     return jnp.stack([haa, hfe, kfe], axis=-1), reachable
+
+
+def range_excess(geom: LegGeometry, p, margin: float):
+    """How far [rad] the IK of foot targets ``p`` (4, ..., 3, trunk frame) leaves the joint ranges
+    (`sims.hyq.constants.JOINT_RANGE`) shrunk by ``margin`` on each side: the largest of the three
+    joints' excesses, 0 inside, 1 for a target out of reach. Shape (4, ...)."""
+    q, reachable = inverse_kinematics(geom, p)
+    rng = jnp.asarray(hyq.JOINT_RANGE, dtype=p.dtype).reshape((4,) + (1,) * (p.ndim - 2) + (3, 2))
+    excess = jnp.maximum(rng[..., 0] + margin - q, q - rng[..., 1] + margin)
+    return jnp.where(reachable, jnp.max(jnp.maximum(excess, 0.0), axis=-1), 1.0)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -138,36 +150,70 @@ def swing_trajectory(p0, pf, apex_z, s, swing_time, delay=0.0):
     return pos, vel, acc
 
 
-def swing_timing(path_top, p0z, pfz, apex_z, foot_radius, xy_delay, clearance, max_extra, n_delay=9, n_s=61):
-    """Start and end delays (..., 2) of a swing's horizontal move that keep the foot ``clearance``
-    above the terrain along its path (the frontal-collision criterion of the VFA, §3.4.3).
+def swing_plan(path_top, p0, pf, apex_z, foot_radius, xy_delay, clearance, max_extra, apex_drops=(0.0,),
+               joint_excess=None, n_delay=9, n_s=61, n_joint=16):
+    """Delays (..., 2) of a swing's horizontal move and its apex height (...,): the plan that keeps
+    the foot ``clearance`` above the terrain along its path (the frontal-collision criterion of the
+    VFA, §3.4.3) and, given ``joint_excess``, the legs inside their joint ranges.
 
     path_top (..., K): the highest terrain within the foot's radius at K points evenly along the
-    straight path from lift-off (first) to touchdown (last); p0z, pfz, apex_z: foot-centre heights
-    of `swing_trajectory`. While the foot rises (s < ½), terrain more than 2 cm above the lift-off
-    ground is an obstacle, while it descends, terrain that far above the touchdown ground: a foot
-    stepping up onto a box rises in place until it clears the box's face, one stepping down moves
-    past the edge it leaves before it descends. Each delay is searched on ``n_delay`` values from
-    ``xy_delay`` to ``xy_delay + max_extra``; the pair with the smallest sum among those that clear
-    (else the least deep collision) wins, so a swing over level ground keeps (xy_delay, xy_delay).
+    straight path from lift-off (first) to touchdown (last); p0, pf (..., 3): foot-centre lift-off
+    and touchdown; apex_z (...,): the nominal apex of `swing_trajectory`. While the foot rises
+    (s < ½), terrain more than 2 cm above the lift-off ground is an obstacle, while it descends,
+    terrain that far above the touchdown ground: a foot stepping up onto a box rises in place until
+    it clears the box's face, one stepping down moves past the edge it leaves before it descends.
+    Each delay is searched on ``n_delay`` values from ``xy_delay`` to ``xy_delay + max_extra``, the
+    apex on ``apex_z - apex_drops``. ``joint_excess(pos (..., A, P, J, 3), s (J,)) -> (..., A, P, J)``:
+    how far [rad] the leg leaves its joint range with its foot at ``pos`` at progress ``s`` (checked on
+    ``n_joint`` points of s ∈ [0.1, 1]). Ranking: plans that clear the terrain first, then those in
+    range, then the least apex drop, then the smallest delay sum (else the least deep collision, or
+    the least excess summed over the points), so a swing over level ground within range keeps (xy_delay, xy_delay) and the apex.
     """
     dt = path_top.dtype
     k = path_top.shape[-1]
     d = xy_delay + max_extra * jnp.linspace(0.0, 1.0, n_delay, dtype=dt)
     a, e = jnp.meshgrid(d, d, indexing="ij")
     a, e = a.reshape(-1), e.reshape(-1)  # (P,) candidate (start, end)
+    drops = jnp.asarray(apex_drops, dtype=dt)  # (A,)
+    apex = apex_z[..., None] - drops  # (..., A)
+
+    def shape(s):  # horizontal fraction (P, S) and heights (..., A, S) at progress s
+        h = _cubic(jnp.clip((s[None, :] - a[:, None]) / (1.0 - a - e)[:, None], 0.0, 1.0))[0]
+        z = _profile(p0[..., 2, None, None], apex[..., :, None], pf[..., 2, None, None], s)[0]
+        return h, z
+
     s = jnp.linspace(0.0, 1.0, n_s, dtype=dt)
-    h = _cubic(jnp.clip((s[None, :] - a[:, None]) / (1.0 - a - e)[:, None], 0.0, 1.0))[0]  # (P, S)
+    h, z = shape(s)
     idx = jnp.clip(h * (k - 1), 0.0, k - 1.0)
     lo, hi = jnp.floor(idx).astype(jnp.int32), jnp.ceil(idx).astype(jnp.int32)
     top = jnp.maximum(jnp.take(path_top, lo, axis=-1), jnp.take(path_top, hi, axis=-1))  # (..., P, S)
-    z = _profile(p0z[..., None, None], apex_z[..., None, None], pfz[..., None, None], s)[0]
-    level = jnp.where(s < 0.5, p0z[..., None, None], pfz[..., None, None]) - foot_radius + 0.02
-    dip = jnp.where(top > level, top + foot_radius + clearance - z, 0.0)
-    worst = jnp.max(jnp.maximum(dip, 0.0), axis=-1)  # (..., P)
-    cost = jnp.where(worst > 1e-4, 10.0 + worst, 0.0) + a + e
-    i = jnp.argmin(cost, axis=-1)
-    return jnp.stack([a[i], e[i]], axis=-1)
+    level = jnp.where(s < 0.5, p0[..., 2, None, None], pf[..., 2, None, None]) - foot_radius + 0.02
+    dip = jnp.where(top[..., None, :, :] > level[..., None, :, :],
+                    top[..., None, :, :] + foot_radius + clearance - z[..., :, None, :], 0.0)  # (..., A, P, S)
+    worst = jnp.max(jnp.maximum(dip, 0.0), axis=-1)  # (..., A, P)
+    cost = jnp.where(worst > 1e-4, 100.0 + worst, 0.0) + a + e + jnp.arange(len(apex_drops), dtype=dt)[:, None]
+    if joint_excess is not None:
+        sj = jnp.linspace(0.1, 1.0, n_joint, dtype=dt)
+        hj, zj = shape(sj)
+        xy = p0[..., None, None, :2] + (pf - p0)[..., None, None, :2] * hj[..., None]  # (..., P, J, 2)
+        pos = jnp.concatenate([jnp.broadcast_to(xy[..., None, :, :, :], zj.shape[:-1] + hj.shape + (2,)),
+                               jnp.broadcast_to(zj[..., :, None, :, None], zj.shape[:-1] + hj.shape + (1,))], -1)
+        jx = jnp.sum(joint_excess(pos, sj), axis=-1)  # (..., A, P)
+        cost = cost + jnp.where(jx > 1e-4, 10.0 + 100.0 * jx, 0.0)
+    flat = cost.reshape(cost.shape[:-2] + (-1,))
+    i = jnp.argmin(flat, axis=-1)
+    ia, ip = i // a.shape[0], i % a.shape[0]
+    return jnp.stack([a[ip], e[ip]], axis=-1), jnp.take_along_axis(apex, ia[..., None], axis=-1)[..., 0]
+
+
+def swing_timing(path_top, p0z, pfz, apex_z, foot_radius, xy_delay, clearance, max_extra, n_delay=9, n_s=61):
+    """`swing_plan`'s delays (..., 2) for the nominal apex and no joint-range check, from the
+    lift-off and touchdown heights ``p0z``, ``pfz`` alone."""
+    zero = jnp.zeros_like(p0z)
+    p0 = jnp.stack([zero, zero, p0z], axis=-1)
+    pf = jnp.stack([zero, zero, pfz], axis=-1)
+    return swing_plan(path_top, p0, pf, apex_z, foot_radius, xy_delay, clearance, max_extra,
+                      n_delay=n_delay, n_s=n_s)[0]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -186,7 +232,9 @@ class LegControlParams:
     joint's torque (a stance leg's three are scaled together, `limit_torque`).
     ``swing_xy_delay``: see `swing_trajectory` (why: docs/design.md#swing_xy_delay);
     ``swing_clearance`` [m] and ``swing_max_delay``: see `swing_timing` (0 keeps every swing's
-    delays at swing_xy_delay; why: docs/design.md#swing_timing).
+    delays at swing_xy_delay; why: docs/design.md#swing_timing). ``swing_joint_check``: the plan
+    also keeps the leg inside its joint ranges less ``swing_joint_margin`` [rad], by its delays
+    or by lowering the apex up to ``swing_apex_drop`` [m] (why: docs/design.md#swing_joint_check).
     ``touchdown_speed`` [m/s]: a leg scheduled in stance whose foot has not yet touched the
     terrain (a late touchdown) keeps the swing controller, holding the foot's horizontal position
     and descending at this speed; it gets stance torques from its first contact to its lift-off,
@@ -209,6 +257,9 @@ class LegControlParams:
     touchdown_speed: float = 0.2
     touchdown_gain: float = 10.0
     release_steps: int = 0
+    swing_joint_check: bool = True
+    swing_apex_drop: float = 0.06
+    swing_joint_margin: float = 0.01
 
     def __post_init__(self):
         if not 0.0 < self.swing_omega <= 200.0:
@@ -230,6 +281,12 @@ class LegControlParams:
             raise ValueError(f"touchdown_speed must be in [0, 2] m/s, got {self.touchdown_speed}")
         if not (isinstance(self.release_steps, int) and 0 <= self.release_steps <= 100):
             raise ValueError(f"release_steps must be an int in [0, 100], got {self.release_steps}")
+        if not isinstance(self.swing_joint_check, bool):
+            raise ValueError(f"swing_joint_check must be true or false, got {self.swing_joint_check!r}")
+        if not 0.0 <= self.swing_apex_drop <= 0.1:
+            raise ValueError(f"swing_apex_drop must be in [0, 0.1] m, got {self.swing_apex_drop}")
+        if not 0.0 <= self.swing_joint_margin <= 0.2:
+            raise ValueError(f"swing_joint_margin must be in [0, 0.2] rad, got {self.swing_joint_margin}")
         if not 0.0 < self.torque_limit <= 1000.0:
             raise ValueError(f"torque_limit must be in (0, 1000] N·m, got {self.torque_limit}")
 

@@ -102,23 +102,37 @@ def _rot_z(yaw):
     return jnp.array([[c, -s], [s, c]])
 
 
-def _swing_shape(cfg: LoopConfig, height, foot_top, p0, pf_centre):
+def _swing_shape(cfg: LoopConfig, geom, height, foot_top, p0, pf_centre, base, rot, v_cmd, dt_td):
     """Swing apex per leg (step_height above the highest of lift-off, touchdown and the terrain
-    between) and the delays of its horizontal move (`legs.swing_timing`; ``foot_top``: the highest
-    terrain within the foot's radius)."""
+    between, lowered by up to ``swing_apex_drop`` where the leg would leave its joint range) and the
+    delays of its horizontal move (`legs.swing_plan`; ``foot_top``: the highest terrain within the
+    foot's radius). The joint check takes the trunk at ``base`` with rotation ``rot``, moving at
+    the commanded ``v_cmd`` until the swing's sample times (``dt_td``: time to each touchdown)."""
     u = jnp.linspace(-0.1, 1.1, 13)
     path = p0[:, None, :2] + (pf_centre[:, None, :2] - p0[:, None, :2]) * u[None, :, None]
     h = height(path.reshape(-1, 2))
     top = jnp.max(h.reshape(4, -1), axis=1) + hyq.FOOT_RADIUS
     apex = jnp.maximum(jnp.maximum(p0[:, 2], pf_centre[:, 2]), top) + cfg.step_height
     lp = cfg.legs
-    if lp.swing_max_delay == 0.0:
+    if lp.swing_max_delay == 0.0 and not lp.swing_joint_check:
         return apex, jnp.full((4, 2), lp.swing_xy_delay, p0.dtype)
     u = jnp.linspace(0.0, 1.0, 21)
     path = p0[:, None, :2] + (pf_centre[:, None, :2] - p0[:, None, :2]) * u[None, :, None]
     path_top = foot_top(path.reshape(-1, 2)).reshape(4, -1)
-    delay = lg.swing_timing(path_top, p0[:, 2], pf_centre[:, 2], apex, hyq.FOOT_RADIUS, lp.swing_xy_delay,
-                            lp.swing_clearance, lp.swing_max_delay)
+    excess, drops = None, (0.0,)
+    if lp.swing_joint_check:
+        v = jnp.concatenate([v_cmd, jnp.zeros((1,), v_cmd.dtype)])
+        t_sw = cfg.gait.swing_time
+
+        def excess(pos, s):  # pos (4, A, P, J, 3) world, s (J,)
+            tau = dt_td[:, None] - (1.0 - s)[None, :] * t_sw  # (4, J): time from now to each sample
+            trunk = base + tau[:, None, None, :, None] * v  # (4, 1, 1, J, 3)
+            return lg.range_excess(geom, (pos - trunk) @ rot, lp.swing_joint_margin)
+
+        drops = tuple(lp.swing_apex_drop * k / 3.0 for k in range(4)) if lp.swing_apex_drop > 0.0 else (0.0,)
+    delay, apex = lg.swing_plan(path_top, p0, pf_centre, apex, hyq.FOOT_RADIUS, lp.swing_xy_delay,
+                                lp.swing_clearance, lp.swing_max_delay, apex_drops=drops, joint_excess=excess,
+                                n_delay=9 if lp.swing_max_delay > 0.0 else 1)
     return apex, delay
 
 
@@ -367,7 +381,8 @@ def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry,
 
     p0 = jnp.where(stance[:, None], obs.feet, carry.liftoff)
     foot_top = functools.partial(scenes.terrain_height, scenes.dilate(terrain, hyq.FOOT_RADIUS))
-    apex, delay = _swing_shape(cfg, height, foot_top, p0, target.at[:, 2].add(hyq.FOOT_RADIUS))
+    apex, delay = _swing_shape(cfg, geom, height, foot_top, p0, target.at[:, 2].add(hyq.FOOT_RADIUS), obs.base_pos,
+                               sim.quat_to_rotation(obs.base_quat), v_cmd, dt_td)
     apex = jnp.where(keep, carry.apex, apex)
     # a swing's timing is set until its horizontal move begins (a later change would move the foot back)
     moving = (~stance) & (s > carry.swing_delay[:, 0])
