@@ -65,6 +65,25 @@ def test_ik_inverts_fk():
     np.testing.assert_allclose(legs.forward_kinematics(GEOM, q2), p, atol=1e-9)
 
 
+def test_ik_takes_many_targets_per_leg_and_range_excess_measures_the_joint_ranges():
+    """Leg i's targets p[i, ...] give the same angles as one (4, 3) call per slice; the standing
+    pose is inside every range, and a hind hip (HFE) turned 0.1 rad past its lower limit reads 0.1."""
+    rng = np.random.default_rng(2)
+    q = STAND[:, None, :] + jnp.asarray(rng.uniform(-0.25, 0.25, (4, 5, 3)))
+    p = jnp.stack([legs.forward_kinematics(GEOM, q[:, j]) for j in range(5)], axis=1)  # (4, 5, 3)
+    q2, ok = legs.inverse_kinematics(GEOM, p)
+    assert q2.shape == (4, 5, 3) and ok.shape == (4, 5) and bool(jnp.all(ok))
+    np.testing.assert_allclose(q2, q, atol=1e-9)
+    stand_feet = legs.forward_kinematics(GEOM, STAND)
+    np.testing.assert_allclose(legs.range_excess(GEOM, stand_feet, 0.0), 0.0, atol=0.0)
+    past = STAND.at[3, 1].set(-1.2217304764 - 0.1)
+    ex = legs.range_excess(GEOM, legs.forward_kinematics(GEOM, past), 0.0)
+    np.testing.assert_allclose(ex, [0.0, 0.0, 0.0, 0.1], atol=1e-9)
+    np.testing.assert_allclose(legs.range_excess(GEOM, legs.forward_kinematics(GEOM, past), 0.05)[3], 0.15, atol=1e-9)
+    far = stand_feet.at[2, 2].add(-1.0)
+    assert float(legs.range_excess(GEOM, far, 0.0)[2]) == 1.0
+
+
 def test_ik_unreachable_is_finite_and_flagged():
     p = legs.forward_kinematics(GEOM, STAND).at[0, 2].add(-1.0)
     q, ok = legs.inverse_kinematics(GEOM, p)
@@ -198,3 +217,60 @@ def test_swing_timing_clears_the_face_it_steps_up_to_and_the_edge_it_steps_down_
     with pytest.raises(ValueError, match="touchdown_gain"):
         legs.LegControlParams(touchdown_gain=-1.0)
 
+
+
+def test_swing_plan_keeps_a_hind_leg_stepping_down_inside_its_joint_range():
+    """The right-hind step off the thesis course's second pallet as the closed loop met it (trunk
+    pitched 3.7° at 0.18 m/s, lift-off 4 cm before the far face, touchdown 6 cm past it): the
+    nominal swing asks the hip (HFE) for -1.32 rad, past its -1.22 rad limit, so the foot trails
+    its plan. With the joint check, `swing_plan` lowers the apex and moves the horizontal cubic so
+    that every joint stays in range along the whole path, and the foot still clears the edge; a
+    level swing well inside the ranges keeps the nominal delays and apex."""
+    from sims.hyq import constants as hyq
+
+    r, top, face, t_sw = hyq.FOOT_RADIUS, 0.126, 3.30, 0.24
+    c, sn = np.cos(np.deg2rad(3.7)), np.sin(np.deg2rad(3.7))
+    rot = jnp.array([[c, 0.0, sn], [0.0, 1.0, 0.0], [-sn, 0.0, c]])
+    base, v = jnp.array([3.543, 0.362, 0.664]), jnp.array([0.18, 0.0, 0.0])
+    legs_p0 = jnp.tile(jnp.array([3.196, 0.128, top + r]), (4, 1))
+    legs_pf = jnp.tile(jnp.array([3.361, 0.06, r]), (4, 1))
+    u = np.linspace(0.0, 1.0, 21)
+    path_top = jnp.tile(jnp.asarray(np.where(3.196 + 0.165 * u <= face + r, top, 0.0)), (4, 1))
+    apex0 = jnp.full(4, top + r + 0.10)
+
+    def excess(pos, s, margin=0.01):  # the trunk moves on at v until each sample's time
+        trunk = base + (t_sw * s)[None, None, None, :, None] * v
+        return legs.range_excess(GEOM, (pos - trunk) @ rot, margin)
+
+    def hind_path(delay, apex):
+        s = jnp.linspace(0.0, 1.0, 401)
+        pos = jax.vmap(lambda si: legs.swing_trajectory(legs_p0[3], legs_pf[3], apex, si, t_sw, delay)[0])(s)
+        rel = (pos - base - (t_sw * s)[:, None] * v) @ rot
+        return pos, np.asarray(legs.range_excess(GEOM, jnp.broadcast_to(rel, (4,) + rel.shape), 0.0)[3])
+
+    args = (path_top, legs_p0, legs_pf, apex0, r, 0.15, 0.03, 0.2)
+    d0, a0 = legs.swing_plan(*args)
+    _, ex0 = hind_path(d0[3], a0[3])
+    assert ex0.max() > 0.08  # HFE -1.32 against -1.22
+    d1, a1 = legs.swing_plan(*args, apex_drops=(0.0, 0.02, 0.04, 0.06), joint_excess=excess)
+    pos1, ex1 = hind_path(d1[3], a1[3])
+    assert ex1.max() < 2e-3 and float(a1[3]) < float(a0[3])
+    assert _collisions(legs_p0[3], legs_pf[3], a1[3], d1[3], face, top, False, r=r)[0] == 0
+    # level ground, the foot under the hip: nothing to change
+    base_flat = jnp.array([3.55, 0.33, 0.66])
+    under_hips = jnp.asarray(hyq.HIP_POSITIONS).at[:, 2].set(r - 0.66) + base_flat
+    flat0, flatf = under_hips.at[:, 0].add(-0.06), under_hips.at[:, 0].add(0.09)
+
+    def excess_flat(pos, s):
+        return legs.range_excess(GEOM, pos - base_flat - (t_sw * s)[None, None, None, :, None] * v, 0.01)
+
+    flat_args = (jnp.zeros((4, 21)), flat0, flatf, jnp.full(4, r + 0.10), r, 0.15, 0.03, 0.2)
+    d2, a2 = legs.swing_plan(*flat_args, apex_drops=(0.0, 0.02, 0.04, 0.06), joint_excess=excess_flat)
+    np.testing.assert_allclose(np.asarray(d2), 0.15, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(a2), r + 0.10, atol=1e-12)
+    with pytest.raises(ValueError, match="swing_apex_drop"):
+        legs.LegControlParams(swing_apex_drop=0.2)
+    with pytest.raises(ValueError, match="swing_joint_margin"):
+        legs.LegControlParams(swing_joint_margin=-0.1)
+    with pytest.raises(ValueError, match="swing_joint_check"):
+        legs.LegControlParams(swing_joint_check=1)

@@ -84,7 +84,8 @@ def inverse_kinematics(geom: LegGeometry, p):
     reachable = (cos_k <= 1.0) & (cos_k >= -1.0)
     cos_k = jnp.clip(cos_k, -1.0 + 1e-9, 1.0 - 1e-9)
     kfe = knee * jnp.arccos(cos_k)
-    hfe = jnp.arctan2(x, z) - jnp.arctan2(l2 * jnp.sin(kfe), l1 + l2 * jnp.cos(kfe))
+    sin_k = knee * jnp.sqrt(1.0 - cos_k**2)  # sin(kfe), cos(kfe) = cos_k
+    hfe = jnp.arctan2(x, z) - jnp.arctan2(l2 * sin_k, l1 + l2 * cos_k)
     return jnp.stack([haa, hfe, kfe], axis=-1), reachable
 
 
@@ -151,7 +152,7 @@ def swing_trajectory(p0, pf, apex_z, s, swing_time, delay=0.0):
 
 
 def swing_plan(path_top, p0, pf, apex_z, foot_radius, xy_delay, clearance, max_extra, apex_drops=(0.0,),
-               joint_excess=None, n_delay=9, n_s=61, n_joint=16):
+               joint_excess=None, n_delay=9, n_s=61, n_joint=6):
     """Delays (..., 2) of a swing's horizontal move and its apex height (...,): the plan that keeps
     the foot ``clearance`` above the terrain along its path (the frontal-collision criterion of the
     VFA, §3.4.3) and, given ``joint_excess``, the legs inside their joint ranges.
@@ -165,7 +166,7 @@ def swing_plan(path_top, p0, pf, apex_z, foot_radius, xy_delay, clearance, max_e
     Each delay is searched on ``n_delay`` values from ``xy_delay`` to ``xy_delay + max_extra``, the
     apex on ``apex_z - apex_drops``. ``joint_excess(pos (..., A, P, J, 3), s (J,)) -> (..., A, P, J)``:
     how far [rad] the leg leaves its joint range with its foot at ``pos`` at progress ``s`` (checked on
-    ``n_joint`` points of s ∈ [0.1, 1]). Ranking: plans that clear the terrain first, then those in
+    ``n_joint`` points of s ∈ [0.25, 1]). Ranking: plans that clear the terrain first, then those in
     range, then the least apex drop, then the smallest delay sum (else the least deep collision, or
     the least excess summed over the points), so a swing over level ground within range keeps (xy_delay, xy_delay) and the apex.
     """
@@ -193,7 +194,7 @@ def swing_plan(path_top, p0, pf, apex_z, foot_radius, xy_delay, clearance, max_e
     worst = jnp.max(jnp.maximum(dip, 0.0), axis=-1)  # (..., A, P)
     cost = jnp.where(worst > 1e-4, 100.0 + worst, 0.0) + a + e + jnp.arange(len(apex_drops), dtype=dt)[:, None]
     if joint_excess is not None:
-        sj = jnp.linspace(0.1, 1.0, n_joint, dtype=dt)
+        sj = jnp.linspace(0.25, 1.0, n_joint, dtype=dt)
         hj, zj = shape(sj)
         xy = p0[..., None, None, :2] + (pf - p0)[..., None, None, :2] * hj[..., None]  # (..., P, J, 2)
         pos = jnp.concatenate([jnp.broadcast_to(xy[..., None, :, :, :], zj.shape[:-1] + hj.shape + (2,)),

@@ -107,7 +107,8 @@ def _swing_shape(cfg: LoopConfig, geom, height, foot_top, p0, pf_centre, base, r
     between, lowered by up to ``swing_apex_drop`` where the leg would leave its joint range) and the
     delays of its horizontal move (`legs.swing_plan`; ``foot_top``: the highest terrain within the
     foot's radius). The joint check takes the trunk at ``base`` with rotation ``rot``, moving at
-    the commanded ``v_cmd`` until the swing's sample times (``dt_td``: time to each touchdown)."""
+    the commanded ``v_cmd`` until the swing's sample times (``dt_td``: time to each touchdown); it
+    searches the terrain on 31 points of s instead of 61 (its cost: docs/design.md#swing_joint_check)."""
     u = jnp.linspace(-0.1, 1.1, 13)
     path = p0[:, None, :2] + (pf_centre[:, None, :2] - p0[:, None, :2]) * u[None, :, None]
     h = height(path.reshape(-1, 2))
@@ -129,10 +130,10 @@ def _swing_shape(cfg: LoopConfig, geom, height, foot_top, p0, pf_centre, base, r
             trunk = base + tau[:, None, None, :, None] * v  # (4, 1, 1, J, 3)
             return lg.range_excess(geom, (pos - trunk) @ rot, lp.swing_joint_margin)
 
-        drops = tuple(lp.swing_apex_drop * k / 3.0 for k in range(4)) if lp.swing_apex_drop > 0.0 else (0.0,)
+        drops = tuple(lp.swing_apex_drop * k / 2.0 for k in range(3)) if lp.swing_apex_drop > 0.0 else (0.0,)
     delay, apex = lg.swing_plan(path_top, p0, pf_centre, apex, hyq.FOOT_RADIUS, lp.swing_xy_delay,
                                 lp.swing_clearance, lp.swing_max_delay, apex_drops=drops, joint_excess=excess,
-                                n_delay=9 if lp.swing_max_delay > 0.0 else 1)
+                                n_delay=9 if lp.swing_max_delay > 0.0 else 1, n_s=31 if lp.swing_joint_check else 61)
     return apex, delay
 
 
