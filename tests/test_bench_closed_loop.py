@@ -84,3 +84,22 @@ def test_bench_trunk_rejects_bad_arguments_before_any_compile(argv, needle):
     bench_trunk.add_arguments(parser)
     with pytest.raises(SystemExit, match=needle):
         bench_trunk.main(parser.parse_args(argv))
+
+
+@pytest.mark.parametrize("spec, needle", [
+    ("swing_joint_checks=false", "swing_joint_checks"),  # unknown field
+    ("swing_joint_check=yes", "swing_joint_check"),      # not a bool
+    ("swing_apex_drop=0.5", "swing_apex_drop"),          # out of range (LegControlParams' own check)
+])
+def test_legs_specs_are_checked_before_any_compile(spec, needle):
+    """--legs variants are LegControlParams overrides; a bad one stops the bench naming the field."""
+    import argparse
+
+    from jaxsmpc.bench import closed_loop
+
+    parser = argparse.ArgumentParser()
+    closed_loop.add_arguments(parser)
+    args = parser.parse_args(["--legs", "default", spec, "--no-split"])
+    assert args.legs == ["default", spec]
+    with pytest.raises(SystemExit, match=needle):
+        closed_loop.main(args)

@@ -46,6 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="trunk-controller variants for the wbc mapping, side by side: 'default' (the loop "
                              "configuration's TrunkParams) or comma-separated TrunkParams overrides, 'qp.' for its QP's "
                              "jaxsmpc.qp.Settings, e.g. warm_start=true,qp.max_iter=200")
+    parser.add_argument("--legs", nargs="+", default=["default"], metavar="SPEC",
+                        help="leg-controller variants, side by side: 'default' (the loop configuration's "
+                             "LegControlParams) or comma-separated overrides, e.g. swing_joint_check=false")
     parser.add_argument("--loop-preset", nargs="+", default=["default"], choices=["default", "thesis", "tuned"],
                         help="loop configurations, side by side (control.LOOP_PRESETS; 'default': LoopConfig's defaults)")
     parser.add_argument("--worlds", nargs="+", default=["off"], choices=["off", "on"],
@@ -294,14 +297,19 @@ def main(args: argparse.Namespace) -> int:
                  else cl.loop_preset(p, course=args.course, duration=args.duration)) for p in presets}  # fmt: skip
     base = bases[presets[0]]
     trunks = {p: [(spec, parse_trunk_spec(spec, b.trunk)) for spec in dict.fromkeys(args.trunk)] for p, b in bases.items()}
+    legs = {p: [(spec, _with_overrides("--legs", spec, b.legs, "" if spec.strip() == "default" else spec))
+                for spec in dict.fromkeys(args.legs)] for p, b in bases.items()}
     # (loop preset, stance mapping, QP spec, QP settings, trunk spec, TrunkParams); the trunk only matters for wbc
     variants = [(p, sm, spec, q, ts, tp) for p in presets for sm in mappings for spec, q in qps
                 for ts, tp in (trunks[p] if sm == "wbc" else [("default", bases[p].trunk)])]
+    legs_of = [lg for v in variants for lg in legs[v[0]]]
+    variants = [v for v in variants for _ in legs[v[0]]]
     with_worlds = [w for _ in variants for w in worlds]
     variants = [v for v in variants for _ in worlds]
-    cfgs = [dataclasses.replace(bases[p], trunk_controller=sm == "wbc", trunk=tp,
+    legs_of = [lg for lg in legs_of for _ in worlds]
+    cfgs = [dataclasses.replace(bases[p], trunk_controller=sm == "wbc", trunk=tp, legs=lp_,
                                 mpc=dataclasses.replace(bases[p].mpc, qp_settings=q))
-            for p, sm, _, q, _, tp in variants]  # fmt: skip
+            for (p, sm, _, q, _, tp), (_, lp_) in zip(variants, legs_of)]  # fmt: skip
     m, terrain = cl.program(base).model, cl.program(base).terrain
     ticks = base.ticks
     phys_steps = ticks * base.leg_steps * base.physics_substeps
@@ -311,12 +319,14 @@ def main(args: argparse.Namespace) -> int:
                 ticks=ticks, physics_steps_per_trial=phys_steps, timestep=float(m.opt.timestep),
                 stance_mapping=mappings, loop_preset=presets, qp={spec: dataclasses.asdict(q) for spec, q in qps},
                 trunk={spec: dataclasses.asdict(t) for spec, t in trunks[presets[0]]},
+                legs={spec: dataclasses.asdict(x) for spec, x in legs[presets[0]]},
                 matmul_precision=str(jax.config.jax_default_matmul_precision))  # fmt: skip
     print(f"jaxsmpc bench closed-loop — {info['backend']} ({info['device']}), {info['dtype']}, "
           f"{args.course}, {args.duration:g} s per trial = {ticks} MPC ticks, {phys_steps} physics steps, "
           f"matmul precision {info['matmul_precision']}")
     for k, (lp, sm, spec, q, ts, _) in enumerate(variants):
         print(f"  variant {k}: loop preset {lp}, stance mapping {sm}{', trunk ' + ts if sm == 'wbc' else ''}"
+              f"{', legs ' + legs_of[k][0] if legs_of[k][0] != 'default' else ''}"
               f"{', per-trial worlds' if with_worlds[k] == 'on' else ''}, QP {spec} -> kkt_solver={q.kkt_solver}, scaling={q.scaling}, rho={q.rho:g}, "
               f"max_iter={q.max_iter}, eps_abs={q.eps_abs:g}, eps_rel={q.eps_rel:g}, "
               f"refactor_fraction={q.refactor_fraction:g}, adaptive_rho_interval={q.adaptive_rho_interval}, "
@@ -343,7 +353,8 @@ def main(args: argparse.Namespace) -> int:
         for k, ((lp, sm, spec, _, ts, _), cfg, (_, _, replay_solve, replay_build), p) in enumerate(zip(variants, cfgs, programs, prepared)):
             trial, data0 = p["trial"], p["data0"]
             row = _loop_row(cfg, p["compiled"], p["t_compile"], p["times"], p["out"], b, split=not args.no_split)
-            row.update(loop_preset=lp, stance_mapping=sm, qp=spec, trunk=ts, worlds=with_worlds[k], variant=k)
+            row.update(loop_preset=lp, stance_mapping=sm, qp=spec, trunk=ts, legs=legs_of[k][0], worlds=with_worlds[k],
+                       variant=k)
             if not args.no_split:
                 if cfg.sim not in t_phys_of:  # the same for every variant of one physics configuration
                     pc, _ = _timed_compile(_physics_program(cfg, cl.program(cfg).model, phys_steps), data0)

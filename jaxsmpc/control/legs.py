@@ -126,7 +126,7 @@ def swing_trajectory(p0, pf, apex_z, s, swing_time, delay=0.0):
     lifts, peaks at mid-swing and sets down vertically (the two halves of the ellipse of §3.4.2).
     ``delay``: the horizontal cubic runs on s ∈ [start, 1 - end] only, so the foot first rises and
     last sets down in place, as on the ellipse; a scalar (start = end, in [0, 0.3)) or (..., 2)
-    per swing (`swing_timing`, which lengthens them where the terrain along the path needs it).
+    per swing (`swing_plan`, which lengthens them where the terrain along the path needs it).
     At a fifth of the way across, the ellipse is at 80 % of its apex, the cubics at 62 % with no
     delay and 79 % at a delay of 0.15. Returns (position, velocity, acceleration), each (..., 3);
     time derivatives use ds/dt = 1/swing_time. p0, pf: (..., 3); apex_z, s: (...,).
@@ -168,7 +168,8 @@ def swing_plan(path_top, p0, pf, apex_z, foot_radius, xy_delay, clearance, max_e
     how far [rad] the leg leaves its joint range with its foot at ``pos`` at progress ``s`` (checked on
     ``n_joint`` points of s ∈ [0.25, 1]). Ranking: plans that clear the terrain first, then those in
     range, then the least apex drop, then the smallest delay sum (else the least deep collision, or
-    the least excess summed over the points), so a swing over level ground within range keeps (xy_delay, xy_delay) and the apex.
+    the least excess summed over the points), so a swing over level ground within range keeps
+    (xy_delay, xy_delay) and the apex.
     """
     dt = path_top.dtype
     k = path_top.shape[-1]
@@ -232,7 +233,7 @@ class LegControlParams:
     plus a light joint damping ``stance_kd`` [N·m·s/rad]. ``torque_limit`` [N·m]: bound on each
     joint's torque (a stance leg's three are scaled together, `limit_torque`).
     ``swing_xy_delay``: see `swing_trajectory` (why: docs/design.md#swing_xy_delay);
-    ``swing_clearance`` [m] and ``swing_max_delay``: see `swing_timing` (0 keeps every swing's
+    ``swing_clearance`` [m] and ``swing_max_delay``: see `swing_plan` (0 keeps every swing's
     delays at swing_xy_delay; why: docs/design.md#swing_timing). ``swing_joint_check``: the plan
     also keeps the leg inside its joint ranges less ``swing_joint_margin`` [rad], by its delays
     or by lowering the apex up to ``swing_apex_drop`` [m] (why: docs/design.md#swing_joint_check).

@@ -52,7 +52,7 @@ class Carry(NamedTuple):
     target: jax.Array  # (4, 3) current foothold of each leg (terrain surface)
     plane: jax.Array  # (N, 3) terrain plane of each horizon step, filtered (plane_tau)
     apex: jax.Array  # (4,) swing apex height of each leg
-    swing_delay: jax.Array  # (4, 2) start and end delays of each swing's horizontal move (`legs.swing_timing`)
+    swing_delay: jax.Array  # (4, 2) start and end delays of each swing's horizontal move (`legs.swing_plan`)
     vel_fh: jax.Array  # (2,) the footholds' horizontal velocity, low-passed over the ticks (foothold_vel_tau)
     grf: jax.Array  # (4, 3) GRFs held between MPC ticks
     plan: jax.Array  # (N, 4, 3) GRF plan of the latest tick whose QP converged, shifted to now
