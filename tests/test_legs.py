@@ -173,9 +173,9 @@ def _collisions(p0, pf, apex, delay, face, top, up, r=0.02, n=801):
     return int(np.sum(over & (pos[:, 2] < top + r - 1e-9))), pos
 
 
-def test_swing_timing_clears_the_face_it_steps_up_to_and_the_edge_it_steps_down_from():
+def test_swing_plan_clears_the_face_it_steps_up_to_and_the_edge_it_steps_down_from():
     """A foot lifting off 2.5 cm before a 0.2 m face hits it on the symmetric swing (delay 0.15)
-    and clears it once `swing_timing` holds the horizontal move back until the foot is up; one
+    and clears it once `swing_plan` holds the horizontal move back until the foot is up; one
     stepping down 0.2 m from 4 cm behind an edge is likewise carried past the edge before it
     descends; a swing over level ground keeps the symmetric delays; velocity stays the
     derivative of position."""
@@ -185,7 +185,8 @@ def test_swing_timing_clears_the_face_it_steps_up_to_and_the_edge_it_steps_down_
         u = np.linspace(0.0, 1.0, 21)
         path_top = jnp.asarray(np.where(box(x0 + (x1 - x0) * u), top, 0.0))
         apex = jnp.asarray(max(z0, zf, top + r) + 0.1)
-        return legs.swing_timing(path_top, jnp.asarray(z0), jnp.asarray(zf), apex, r, xy, c, 0.2), apex
+        p0, pf = jnp.array([x0, 0.0, z0]), jnp.array([x1, 0.0, zf])
+        return legs.swing_plan(path_top, p0, pf, apex, r, xy, c, 0.2)[0], apex
 
     # step up: face at 0.84, dilated by the foot radius
     p0, pf = jnp.array([0.795, 0.0, r]), jnp.array([1.04, 0.0, top + r])

@@ -208,16 +208,6 @@ def swing_plan(path_top, p0, pf, apex_z, foot_radius, xy_delay, clearance, max_e
     return jnp.stack([a[ip], e[ip]], axis=-1), jnp.take_along_axis(apex, ia[..., None], axis=-1)[..., 0]
 
 
-def swing_timing(path_top, p0z, pfz, apex_z, foot_radius, xy_delay, clearance, max_extra, n_delay=9, n_s=61):
-    """`swing_plan`'s delays (..., 2) for the nominal apex and no joint-range check, from the
-    lift-off and touchdown heights ``p0z``, ``pfz`` alone."""
-    zero = jnp.zeros_like(p0z)
-    p0 = jnp.stack([zero, zero, p0z], axis=-1)
-    pf = jnp.stack([zero, zero, pfz], axis=-1)
-    return swing_plan(path_top, p0, pf, apex_z, foot_radius, xy_delay, clearance, max_extra,
-                      n_delay=n_delay, n_s=n_s)[0]
-
-
 # ----------------------------------------------------------------------------------------------
 # Joint torques (§3.4.6, §3.4.8-3.4.9 in their simple forms).
 
