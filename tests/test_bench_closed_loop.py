@@ -103,3 +103,22 @@ def test_legs_specs_are_checked_before_any_compile(spec, needle):
     assert args.legs == ["default", spec]
     with pytest.raises(SystemExit, match=needle):
         closed_loop.main(args)
+
+
+@pytest.mark.parametrize("spec, needle", [
+    ("cones=elliptic", "cones"),           # unknown field
+    ("cone=conical", "cone"),              # not an allowed cone (SimConfig's own check)
+    ("iterations=0", "iterations"),        # out of range
+])
+def test_sim_specs_are_checked_before_any_compile(spec, needle):
+    """--sim variants are SimConfig overrides; a bad one stops the bench naming the field."""
+    import argparse
+
+    from jaxsmpc.bench import closed_loop
+
+    parser = argparse.ArgumentParser()
+    closed_loop.add_arguments(parser)
+    args = parser.parse_args(["--sim", "default", spec, "--no-split"])
+    assert args.sim == ["default", spec]
+    with pytest.raises(SystemExit, match=needle):
+        closed_loop.main(args)

@@ -49,6 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--legs", nargs="+", default=["default"], metavar="SPEC",
                         help="leg-controller variants, side by side: 'default' (the loop configuration's "
                              "LegControlParams) or comma-separated overrides, e.g. swing_joint_check=false")
+    parser.add_argument("--sim", nargs="+", default=["default"], metavar="SPEC",
+                        help="physics variants, side by side: 'default' (the loop configuration's SimConfig) or "
+                             "comma-separated overrides, e.g. cone=elliptic")
     parser.add_argument("--loop-preset", nargs="+", default=["default"], choices=["default", "thesis", "tuned"],
                         help="loop configurations, side by side (control.LOOP_PRESETS; 'default': LoopConfig's defaults)")
     parser.add_argument("--worlds", nargs="+", default=["off"], choices=["off", "on"],
@@ -297,8 +300,10 @@ def main(args: argparse.Namespace) -> int:
                  else cl.loop_preset(p, course=args.course, duration=args.duration)) for p in presets}  # fmt: skip
     base = bases[presets[0]]
     trunks = {p: [(spec, parse_trunk_spec(spec, b.trunk)) for spec in dict.fromkeys(args.trunk)] for p, b in bases.items()}
-    legs = {p: [(spec, _with_overrides("--legs", spec, b.legs, "" if spec.strip() == "default" else spec))
-                for spec in dict.fromkeys(args.legs)] for p, b in bases.items()}
+    # (legs spec, LegControlParams, sim spec, SimConfig): every leg variant with every physics variant
+    legs = {p: [(ls, _with_overrides("--legs", ls, b.legs, "" if ls.strip() == "default" else ls),
+                 ss, _with_overrides("--sim", ss, b.sim, "" if ss.strip() == "default" else ss))
+                for ls in dict.fromkeys(args.legs) for ss in dict.fromkeys(args.sim)] for p, b in bases.items()}
     # (loop preset, stance mapping, QP spec, QP settings, trunk spec, TrunkParams); the trunk only matters for wbc
     variants = [(p, sm, spec, q, ts, tp) for p in presets for sm in mappings for spec, q in qps
                 for ts, tp in (trunks[p] if sm == "wbc" else [("default", bases[p].trunk)])]
@@ -307,9 +312,9 @@ def main(args: argparse.Namespace) -> int:
     with_worlds = [w for _ in variants for w in worlds]
     variants = [v for v in variants for _ in worlds]
     legs_of = [lg for lg in legs_of for _ in worlds]
-    cfgs = [dataclasses.replace(bases[p], trunk_controller=sm == "wbc", trunk=tp, legs=lp_,
+    cfgs = [dataclasses.replace(bases[p], trunk_controller=sm == "wbc", trunk=tp, legs=lp_, sim=sc,
                                 mpc=dataclasses.replace(bases[p].mpc, qp_settings=q))
-            for (p, sm, _, q, _, tp), (_, lp_) in zip(variants, legs_of)]  # fmt: skip
+            for (p, sm, _, q, _, tp), (_, lp_, _, sc) in zip(variants, legs_of)]  # fmt: skip
     m, terrain = cl.program(base).model, cl.program(base).terrain
     ticks = base.ticks
     phys_steps = ticks * base.leg_steps * base.physics_substeps
@@ -319,7 +324,8 @@ def main(args: argparse.Namespace) -> int:
                 ticks=ticks, physics_steps_per_trial=phys_steps, timestep=float(m.opt.timestep),
                 stance_mapping=mappings, loop_preset=presets, qp={spec: dataclasses.asdict(q) for spec, q in qps},
                 trunk={spec: dataclasses.asdict(t) for spec, t in trunks[presets[0]]},
-                legs={spec: dataclasses.asdict(x) for spec, x in legs[presets[0]]},
+                legs={ls: dataclasses.asdict(x) for ls, x, _, _ in legs[presets[0]]},
+                sim={ss: dataclasses.asdict(x) for _, _, ss, x in legs[presets[0]]},
                 matmul_precision=str(jax.config.jax_default_matmul_precision))  # fmt: skip
     print(f"jaxsmpc bench closed-loop — {info['backend']} ({info['device']}), {info['dtype']}, "
           f"{args.course}, {args.duration:g} s per trial = {ticks} MPC ticks, {phys_steps} physics steps, "
@@ -327,6 +333,7 @@ def main(args: argparse.Namespace) -> int:
     for k, (lp, sm, spec, q, ts, _) in enumerate(variants):
         print(f"  variant {k}: loop preset {lp}, stance mapping {sm}{', trunk ' + ts if sm == 'wbc' else ''}"
               f"{', legs ' + legs_of[k][0] if legs_of[k][0] != 'default' else ''}"
+              f"{', sim ' + legs_of[k][2] if legs_of[k][2] != 'default' else ''}"
               f"{', per-trial worlds' if with_worlds[k] == 'on' else ''}, QP {spec} -> kkt_solver={q.kkt_solver}, scaling={q.scaling}, rho={q.rho:g}, "
               f"max_iter={q.max_iter}, eps_abs={q.eps_abs:g}, eps_rel={q.eps_rel:g}, "
               f"refactor_fraction={q.refactor_fraction:g}, adaptive_rho_interval={q.adaptive_rho_interval}, "
@@ -353,7 +360,7 @@ def main(args: argparse.Namespace) -> int:
         for k, ((lp, sm, spec, _, ts, _), cfg, (_, _, replay_solve, replay_build), p) in enumerate(zip(variants, cfgs, programs, prepared)):
             trial, data0 = p["trial"], p["data0"]
             row = _loop_row(cfg, p["compiled"], p["t_compile"], p["times"], p["out"], b, split=not args.no_split)
-            row.update(loop_preset=lp, stance_mapping=sm, qp=spec, trunk=ts, legs=legs_of[k][0], worlds=with_worlds[k],
+            row.update(loop_preset=lp, stance_mapping=sm, qp=spec, trunk=ts, legs=legs_of[k][0], sim=legs_of[k][2], worlds=with_worlds[k],
                        variant=k)
             if not args.no_split:
                 if cfg.sim not in t_phys_of:  # the same for every variant of one physics configuration
