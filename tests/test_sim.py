@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from mujoco import mjx
+
 from jaxsmpc.physics import sim
 from sims import scenes
 from sims.hyq import constants as C
@@ -257,3 +259,34 @@ def test_foot_forces_carry_the_weight(pallets):
         return jax.vmap(sim.foot_forces, in_axes=(None, 0))(m, up)
 
     assert np.all(np.asarray(lifted(d)) == 0.0)
+
+
+_FOOT_ON_PLANE = """<mujoco><worldbody><geom type="plane" size="1 1 0.1" friction="1 0.005 0.0001"/>
+<body pos="0 0 0.02"><joint type="slide" axis="1 0 0"/><joint type="slide" axis="0 1 0"/><joint type="slide" axis="0 0 1"/>
+<geom type="sphere" size="0.02" mass="2" friction="1 0.005 0.0001"/></body></worldbody></mujoco>"""
+
+
+@pytest.mark.parametrize("cone, angle, slides", [
+    ("pyramidal", 0.0, False), ("pyramidal", 45.0, True),    # MuJoCo's pyramid: |f_x| + |f_y| <= μ f_z
+    ("elliptic", 0.0, False), ("elliptic", 45.0, False),     # Coulomb's cone: |f_t| <= μ f_z
+])
+def test_the_friction_cone_of_the_plant_against_the_controllers_pyramid(cone, angle, slides):
+    """A foot-sized point mass on a μ = 1 plane, pushed with 0.85 of its weight (the corner of the
+    thesis's pyramid, eq 48, at 0.6 per axis): the elliptic cone holds it in every direction;
+    MuJoCo's pyramidal cone lets it slide along the diagonals, where its friction is μ/√2
+    (docs/design.md#thesis-preset-elliptic-friction-cone)."""
+    m = sim.configure(mujoco.MjModel.from_xml_string(_FOOT_ON_PLANE), sim.SimConfig(cone=cone))
+    mx = mjx.put_model(m, impl="jax")
+    w = 2.0 * 9.81 * 0.85 * np.array([np.cos(np.radians(angle)), np.sin(np.radians(angle)), 0.0])
+    d = mjx.make_data(mx)
+    d = d.replace(xfrc_applied=d.xfrc_applied.at[1, :3].set(jnp.asarray(w, d.xfrc_applied.dtype)))
+
+    @jax.jit
+    def settle_then_push(d):
+        return jax.lax.fori_loop(0, 250, lambda _, d: mjx.step(mx, d), d)  # 0.5 s
+
+    moved = float(np.hypot(*np.asarray(settle_then_push(d).qpos[:2])))
+    if slides:
+        assert moved > 0.05, moved  # μ/√2 < 0.85: about 0.17 m in 0.5 s
+    else:
+        assert moved < 0.015, moved  # held: the soft contact's deflection and creep, 2-10 mm

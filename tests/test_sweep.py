@@ -280,6 +280,8 @@ def test_shipped_sweep_files_validate():
         cfg = st.loop_config(study.loop, "pallets")
         assert cfg.footholds.raibert_gain == 0.0 and cfg.trunk.qp == TrunkParams().qp
         assert cfg.trunk.qp.scaling == 0 and cfg.trunk.qp.eps_abs == 1e-4 and cfg.trunk.float32_scaling == 1
+        assert cfg.sim.cone == "elliptic" and cfg.sim.shin_collisions  # Coulomb friction, shins that collide
+    assert st.loop_config({"preset": "tuned"}, "pallets").sim.cone == "pyramidal"  # as the earlier results ran
     for study in (thesis, sp):  # the GPU studies run the fast QP settings
         assert st.loop_config(study.loop, "pallets").mpc.qp_settings == cl.FAST_QP
     assert st.loop_config(smoke.loop, "flat").mpc.qp_settings == cl.LOOP_QP

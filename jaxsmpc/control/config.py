@@ -196,10 +196,13 @@ def _thesis(cfg: LoopConfig) -> dict:
     in the MPC, the legs' wrench added to the MPC wrench (eq 55-56), the CoM reference built at the
     stance changes and held between them, fitted anew at every tick (eq 29-33), and physical shins.
     Trials take the trunk controller (eq 59) with the trial setting ``stance_mapping = "wbc"``.
-    Footholds by eq 26 alone, without the default's velocity feedback (``raibert_gain`` 0)."""
+    Footholds by eq 26 alone, without the default's velocity feedback (``raibert_gain`` 0). The
+    plant's friction is Coulomb's cone (elliptic), the cone that eq 48's pyramid approximates
+    (why: docs/design.md#thesis-preset-elliptic-friction-cone)."""
     return dict(mpc=dataclasses.replace(cfg.mpc, Q=Q_EQ86, mu=0.7, f_min=10.0, f_max=1000.0),
                 footholds=dataclasses.replace(cfg.footholds, raibert_gain=0.0),
-                sim=dataclasses.replace(cfg.sim, shin_collisions=True), leg_inertia=True, reference_hold=True,
+                sim=dataclasses.replace(cfg.sim, shin_collisions=True, cone="elliptic"), leg_inertia=True,
+                reference_hold=True,
                 lateral_anchor=False, plane_tau=0.0)
 
 

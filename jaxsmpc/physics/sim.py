@@ -137,7 +137,13 @@ def load(scene, config: SimConfig = SimConfig()) -> tuple[mujoco.MjModel, mjx.Mo
     """
     if not isinstance(config, SimConfig):
         raise TypeError(f"config: expected SimConfig, got {type(config).__name__}")
-    mj_model = scene_model(scene, config.shin_collisions)
+    mj_model = configure(scene_model(scene, config.shin_collisions), config)
+    return mj_model, mjx.put_model(mj_model, impl="jax")
+
+
+def configure(mj_model: mujoco.MjModel, config: SimConfig) -> mujoco.MjModel:
+    """Write the config's physics (step, solver, friction cone, contact impedance on every geom)
+    into a MuJoCo model, in place; returns it."""
     opt = mj_model.opt
     opt.timestep = config.timestep
     opt.solver = _SOLVERS[config.solver]
@@ -148,7 +154,7 @@ def load(scene, config: SimConfig = SimConfig()) -> tuple[mujoco.MjModel, mjx.Mo
     opt.integrator = _INTEGRATORS[config.integrator]
     mj_model.geom_solref[:] = config.contact_solref
     mj_model.geom_solimp[:] = config.contact_solimp
-    return mj_model, mjx.put_model(mj_model, impl="jax")
+    return mj_model
 
 
 # ---------------------------------------------------------------------------------------------
