@@ -86,39 +86,24 @@ def test_bench_trunk_rejects_bad_arguments_before_any_compile(argv, needle):
         bench_trunk.main(parser.parse_args(argv))
 
 
-@pytest.mark.parametrize("spec, needle", [
-    ("swing_joint_checks=false", "swing_joint_checks"),  # unknown field
-    ("swing_joint_check=yes", "swing_joint_check"),      # not a bool
-    ("swing_apex_drop=0.5", "swing_apex_drop"),          # out of range (LegControlParams' own check)
+@pytest.mark.parametrize("flag, spec, needle", [
+    ("--legs", "swing_joint_checks=false", "swing_joint_checks"),  # unknown field
+    ("--legs", "swing_joint_check=yes", "swing_joint_check"),      # not a bool
+    ("--legs", "swing_apex_drop=0.5", "swing_apex_drop"),          # out of range (LegControlParams' own check)
+    ("--sim", "cones=elliptic", "cones"),                          # unknown field
+    ("--sim", "cone=conical", "cone"),                             # not an allowed cone (SimConfig's own check)
+    ("--sim", "iterations=0", "iterations"),                       # out of range
 ])
-def test_legs_specs_are_checked_before_any_compile(spec, needle):
-    """--legs variants are LegControlParams overrides; a bad one stops the bench naming the field."""
+def test_legs_and_sim_specs_are_checked_before_any_compile(flag, spec, needle):
+    """--legs and --sim variants are LegControlParams and SimConfig overrides; a bad one stops the
+    bench naming the field."""
     import argparse
 
     from jaxsmpc.bench import closed_loop
 
     parser = argparse.ArgumentParser()
     closed_loop.add_arguments(parser)
-    args = parser.parse_args(["--legs", "default", spec, "--no-split"])
-    assert args.legs == ["default", spec]
-    with pytest.raises(SystemExit, match=needle):
-        closed_loop.main(args)
-
-
-@pytest.mark.parametrize("spec, needle", [
-    ("cones=elliptic", "cones"),           # unknown field
-    ("cone=conical", "cone"),              # not an allowed cone (SimConfig's own check)
-    ("iterations=0", "iterations"),        # out of range
-])
-def test_sim_specs_are_checked_before_any_compile(spec, needle):
-    """--sim variants are SimConfig overrides; a bad one stops the bench naming the field."""
-    import argparse
-
-    from jaxsmpc.bench import closed_loop
-
-    parser = argparse.ArgumentParser()
-    closed_loop.add_arguments(parser)
-    args = parser.parse_args(["--sim", "default", spec, "--no-split"])
-    assert args.sim == ["default", spec]
+    args = parser.parse_args([flag, "default", spec, "--no-split"])
+    assert getattr(args, flag[2:]) == ["default", spec]
     with pytest.raises(SystemExit, match=needle):
         closed_loop.main(args)

@@ -142,18 +142,12 @@ def load(scene, config: SimConfig = SimConfig()) -> tuple[mujoco.MjModel, mjx.Mo
 
 
 def configure(mj_model: mujoco.MjModel, config: SimConfig) -> mujoco.MjModel:
-    """Write the config's physics (step, solver, friction cone, contact impedance on every geom)
-    into a MuJoCo model, in place; returns it."""
+    """The config's physics (step, solver, friction cone, every geom's impedance) written into a MuJoCo model."""
     opt = mj_model.opt
-    opt.timestep = config.timestep
-    opt.solver = _SOLVERS[config.solver]
-    opt.iterations = config.iterations
-    opt.ls_iterations = config.ls_iterations
-    opt.cone = _CONES[config.cone]
+    opt.timestep, opt.iterations, opt.ls_iterations = config.timestep, config.iterations, config.ls_iterations
+    opt.solver, opt.cone, opt.integrator = _SOLVERS[config.solver], _CONES[config.cone], _INTEGRATORS[config.integrator]
     opt.impratio = config.impratio
-    opt.integrator = _INTEGRATORS[config.integrator]
-    mj_model.geom_solref[:] = config.contact_solref
-    mj_model.geom_solimp[:] = config.contact_solimp
+    mj_model.geom_solref[:], mj_model.geom_solimp[:] = config.contact_solref, config.contact_solimp
     return mj_model
 
 
