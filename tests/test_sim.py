@@ -5,9 +5,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
-
 from mujoco import mjx
+from scipy.spatial.transform import Rotation
 
 from jaxsmpc.physics import sim
 from sims import scenes
@@ -282,10 +281,10 @@ def test_the_friction_cone_of_the_plant_against_the_controllers_pyramid(cone, an
     d = d.replace(xfrc_applied=d.xfrc_applied.at[1, :3].set(jnp.asarray(w, d.xfrc_applied.dtype)))
 
     @jax.jit
-    def settle_then_push(d):
-        return jax.lax.fori_loop(0, 250, lambda _, d: mjx.step(mx, d), d)  # 0.5 s
+    def pushed(d):
+        return jax.lax.fori_loop(0, 250, lambda _, d: mjx.step(mx, d), d)  # 0.5 s, the push from the start
 
-    moved = float(np.hypot(*np.asarray(settle_then_push(d).qpos[:2])))
+    moved = float(np.hypot(*np.asarray(pushed(d).qpos[:2])))
     if slides:
         assert moved > 0.05, moved  # μ/√2 < 0.85: about 0.17 m in 0.5 s
     else:

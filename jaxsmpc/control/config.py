@@ -201,9 +201,8 @@ def _thesis(cfg: LoopConfig) -> dict:
     (why: docs/design.md#thesis-preset-elliptic-friction-cone)."""
     return dict(mpc=dataclasses.replace(cfg.mpc, Q=Q_EQ86, mu=0.7, f_min=10.0, f_max=1000.0),
                 footholds=dataclasses.replace(cfg.footholds, raibert_gain=0.0),
-                sim=dataclasses.replace(cfg.sim, shin_collisions=True, cone="elliptic"), leg_inertia=True,
-                reference_hold=True,
-                lateral_anchor=False, plane_tau=0.0)
+                sim=dataclasses.replace(cfg.sim, shin_collisions=True, cone="elliptic"),
+                leg_inertia=True, reference_hold=True, lateral_anchor=False, plane_tau=0.0)
 
 
 def _tuned(cfg: LoopConfig) -> dict:
