@@ -35,6 +35,8 @@ def _kv(items: list[str], flag: str) -> dict[str, Any]:
 
 
 def main(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from jaxsmpc.evaluator import results, sweep, study as st
     from jaxsmpc.evaluator.noise import estimate
     from jaxsmpc.evaluator.schema import StudyError
@@ -58,6 +60,13 @@ def main(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
+    from jaxsmpc.evaluator import metrics
+
+    m = metrics.trial_metrics_jit(log)
+    n = np.asarray(m["n_viol_wx_max"], np.float64)
+    est["n_viol_wx_max_mean"] = float(n.mean())
+    est["n_viol_wx_max_std"] = float(n.std(ddof=1)) if n.size > 1 else float("nan")
+    est["goals"] = int(np.sum(np.asarray(m["outcome"]) == 1))
     est["course"] = args.course
     est["loop"] = " ".join(args.loop)
     est["settings"] = " ".join(args.set)
@@ -67,5 +76,8 @@ def main(args: argparse.Namespace) -> int:
     left = f" ({fell} that fell left out)" if fell and not args.include_falls else ""
     print(f"Σw = [{sw}] rad²/s² from {est['n_samples']} ticks of {est['trials_pooled']} of {est['trials']} "
           f"trial(s){left} -> {args.out}")
+    print("lag-1 autocorrelation of the error " + ", ".join(f"{x:.2f}" for x in est["lag1_autocorrelation"])
+          + "; actual/predicted Δω slope " + ", ".join(f"{x:.2f}" for x in est["dw_slope"])
+          + f"; n ω_x,max {est['n_viol_wx_max_mean']:.2f} ± {est['n_viol_wx_max_std']:.2f} (σ over trials)")
     print(f'use it in a sweep file:  sigma_w = "file:{args.out}"')
     return 0

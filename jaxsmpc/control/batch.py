@@ -23,16 +23,18 @@ from jaxsmpc.control.tick import Trial
 from jaxsmpc.physics import sim
 
 
-def make_trial(settings: mpc.ControllerSettings, speed, start_phase, seed, wbc, world=None) -> tuple[Trial, jax.Array]:
+def make_trial(settings: mpc.ControllerSettings, speed, start_phase, seed, wbc, world=None,
+               plant=None) -> tuple[Trial, jax.Array]:
     """The loop's inputs for B trials: controller settings (batched), forward speed [m/s] (B,),
     start phase in [0, 1) (B,), integer seeds (B,), and (B,) bool: stance torques from the trunk
     controller (eq 59) instead of the Jacobian transpose. Returns (Trial, reset keys (B, 2)): trial
     i's start jitter comes from PRNGKey(seed_i), its measurement noise from a key folded from it.
-    ``world``: a batched `jaxsmpc.physics.world.World` (each trial's course and robot), or None."""
+    ``world``: a batched `jaxsmpc.physics.world.World` (each trial's course and robot), or None;
+    ``plant``: a batched `jaxsmpc.control.uncertainty.Plant` (estimator, latency, pushes), or None."""
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seed, jnp.uint32))
     noise_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
     trial = Trial(jax.tree.map(jnp.asarray, settings), jnp.asarray(speed), jnp.asarray(start_phase), noise_keys,
-                  jnp.asarray(wbc), world)  # fmt: skip
+                  jnp.asarray(wbc), world, None if plant is None else jax.tree.map(jnp.asarray, plant))  # fmt: skip
     return trial, keys
 
 

@@ -26,7 +26,7 @@ class TickLog(NamedTuple):
     """
 
     valid: jax.Array  # (B, T) bool: tick happened before the trial ended
-    omega: jax.Array  # (B, T, 3) measured angular velocity ω_k (world)
+    omega: jax.Array  # (B, T, 3) the robot's angular velocity ω_k (world; ground truth)
     omega_pred: jax.Array  # (B, T, 3) ω_{k|k-1} predicted at the previous tick (eq 87); NaN at k=0
     omega_ref: jax.Array  # (B, T, 3) ω_d (zero in the thesis, eq 33)
     theta: jax.Array  # (B, T, 3) measured Θ
@@ -54,6 +54,8 @@ class TickLog(NamedTuple):
     # LoopConfig.reference_hold, the reference built at the latest stance change (the quantity the
     # thesis's Tables 4-5 track); without it, eq 29-31 at Δt = 0 (the measured r itself); None = absent
     ref_now: jax.Array | None = None
+    # (B, T, 3) the ω the controller measured: ω plus the estimator error, if any; None = ω itself
+    omega_meas: jax.Array | None = None
 
 
 

@@ -31,6 +31,7 @@ from jaxsmpc import linalg, mpc, qp
 from jaxsmpc.control import com_reference as rf
 from jaxsmpc.control import gait as gt
 from jaxsmpc.control import legs as lg
+from jaxsmpc.control import uncertainty as unc
 from jaxsmpc.control.config import LoopConfig
 from jaxsmpc.control.logs import Outcome, TickLog
 from jaxsmpc.control.tick import (Carry, Trial, leg_control, make_plan, physics_step, standing_static, stance_wbc,
@@ -79,6 +80,7 @@ class Diagnostics(NamedTuple):
     leg_force: jax.Array  # (B, T, L, 4, 3) world contact force on each foot (last physics substep)
     leg_loaded: jax.Array  # (B, T, L, 4) bool stance torques applied in the step
     leg_tau: jax.Array  # (B, T, L, 12) joint torques applied in the step
+    leg_grf: jax.Array  # (B, T, L, 4, 3) the MPC GRFs the step's stance torques were made from (latency)
 
 
 class MPCRecord(NamedTuple):
@@ -112,14 +114,15 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
     def tick(carry: Carry, trial: Trial):
         # a batch of worlds (`jaxsmpc.physics.world`): each trial's terrain, goal and simulated model
         # (its model fields under the vmap); without one, every trial walks the config's course
-        w = trial.world
+        w, pl = trial.world, trial.plant
+        tau = None if pl is None else pl.noise_tau
         if w is None:
-            plan = jax.vmap(lambda c, sp, ph: make_plan(cfg, geom, static, m, terrain, c, sp, ph))(
-                carry, trial.speed, trial.start_phase)
+            plan = jax.vmap(lambda c, sp, ph, ta: make_plan(cfg, geom, static, m, terrain, c, sp, ph, noise_tau=ta))(
+                carry, trial.speed, trial.start_phase, tau)
         else:  # where some trial's controller knows its payload (ctl_fields), each measures with its own model
-            plan = jax.vmap(lambda c, sp, ph, t, nz, f: make_plan(cfg, geom, static, world.model_of(m, f) if f else m,
-                                                                  t, c, sp, ph, noise=nz))(
-                carry, trial.speed, trial.start_phase, w.terrain, w.noise, w.ctl_fields or {})
+            plan = jax.vmap(lambda c, sp, ph, t, nz, f, ta: make_plan(
+                cfg, geom, static, world.model_of(m, f) if f else m, t, c, sp, ph, noise=nz, noise_tau=ta))(
+                carry, trial.speed, trial.start_phase, w.terrain, w.noise, w.ctl_fields or {}, tau)
         out = mpc.solve_batch(cfg.mpc, trial.settings, plan.x0, plan.x_ref, plan.theta_ref, plan.contact,
                               plan.feet, carry.warm, model=None if w is None else w.mpc_model)
         # A QP that missed its iteration budget (MAX_ITER) applies the step of the latest converged
@@ -136,9 +139,18 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
         new_plan = jnp.where(keep[:, None, None, None], u_plan, shifted)
         warm = jax.tree.map(_finite_or_zero, out.warm_start)
         c = carry._replace(target=plan.target, plane=plan.plane, ref_base=plan.ref_base, ref_t=plan.ref_t, apex=plan.apex, swing_delay=plan.swing_delay, vel_fh=plan.vel_fh, grf=grf, plan=new_plan, warm=warm, key=plan.key)
+        n_late = None
+        if pl is not None:  # the plant's uncertainty (`jaxsmpc.control.uncertainty`)
+            first = carry.t < 0.5 * cfg.mpc.ts
+            push = jax.vmap(lambda k, ps, p, t: unc.next_push(jax.random.fold_in(k, 0x5055), ps, p, t, cfg.mpc.ts))(
+                carry.key, carry.push, pl, carry.t)
+            c = c._replace(est_err=plan.est_err, push=push)
+            n_late = unc.latency_steps(pl.latency, cfg.leg_rate, first)
 
-        def leg(state, _):
+        def leg(state, j):
             cc, n_fail, hit = state
+            if n_late is not None:  # the leg steps before the latency has passed apply the previous GRFs
+                cc = cc._replace(grf=jnp.where((j < n_late)[:, None, None], carry.grf, grf))
             ctl = jax.vmap(lambda x, ph: leg_control(cfg, geom, m, x, ph))(cc, trial.start_phase)
             tau, failed = ctl.tau, jnp.zeros_like(trial.wbc)
             if cfg.trunk_controller:  # the QP runs only in leg steps where some trial uses it
@@ -147,19 +159,24 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
                     jnp.any(trial.wbc), lambda: stance_wbc(cfg, m, cc.data, cc.grf, ctl, trial.wbc, warm),
                     lambda: (tau, failed, warm))  # fmt: skip
                 cc = cc._replace(trunk_u=warm[0], trunk_y=warm[1])
+            pushed = pl is not None
             if w is None:
-                cc, touched = linalg.chunked_vmap(lambda x, t, k: physics_step(cfg, m, x, t, k), cc, tau, ctl)
+                cc, touched = linalg.chunked_vmap(lambda x, t, k: physics_step(cfg, m, x, t, k, pushed), cc, tau, ctl)
             else:
-                cc, touched = linalg.chunked_vmap(lambda x, t, k, f: physics_step(cfg, world.model_of(m, f), x, t, k),
-                                                  cc, tau, ctl, w.fields)
+                cc, touched = linalg.chunked_vmap(
+                    lambda x, t, k, f: physics_step(cfg, world.model_of(m, f), x, t, k, pushed), cc, tau, ctl, w.fields)
             trace = None
             if diagnostics:
                 trace = dict(feet=jax.vmap(lambda dd: sim.observe(m, dd).feet)(cc.data),
-                             force=jax.vmap(lambda dd: sim.foot_forces(m, dd))(cc.data), loaded=ctl.stance, tau=tau)
+                             force=jax.vmap(lambda dd: sim.foot_forces(m, dd))(cc.data), loaded=ctl.stance, tau=tau,
+                             grf=cc.grf)
             return (cc, n_fail + failed.astype(jnp.int32), hit | touched), trace
 
         start = (c, jnp.zeros(trial.wbc.shape, jnp.int32), jnp.zeros((*trial.wbc.shape, len(hyq.NON_FOOT_GEOMS)), bool))
-        (c, tc_fail, nonfoot_geoms), trace = jax.lax.scan(leg, start, None, length=cfg.leg_steps)
+        steps = None if pl is None else jnp.arange(cfg.leg_steps)
+        (c, tc_fail, nonfoot_geoms), trace = jax.lax.scan(leg, start, steps, length=cfg.leg_steps)
+        if pl is not None:
+            c = c._replace(grf=grf)
         # a trunk/shin touch at any substep of the tick, or at its end pose (the tick's start pose
         # was the previous tick's end, and a trial's first pose is checked by its first substep)
         if w is None:
@@ -182,7 +199,7 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
         contact0 = plan.contact[:, 0]
         ldot = jnp.sum(jnp.cross(jnp.where(contact0[..., None], feet_app, 0.0), grf), axis=1)
         row = dict(
-            valid=~carry.done, omega=plan.omega, omega_pred=carry.omega_pred, omega_ref=jnp.zeros_like(plan.omega),
+            valid=~carry.done, omega=plan.omega, omega_meas=plan.omega_meas, omega_pred=carry.omega_pred, omega_ref=jnp.zeros_like(plan.omega),
             theta=plan.theta, theta_ref=carry.ref_pred[:, 0:3], pos=plan.pos, pos_ref=carry.ref_pred[:, 3:6],
             vel=plan.vel, vel_ref=carry.ref_pred[:, 9:12], ldot=ldot, cost=out.cost, qp_status=out.status,
             qp_iters=out.iterations, qp_path=out.path, tc_fallback=tc_fail, shin_contact=nonfoot_geoms[:, 1:],
@@ -268,6 +285,8 @@ def initial_carry(cfg: LoopConfig, m, trial: Trial, data0: mjx.Data) -> Carry:
         x_start=obs.com_pos[:, 0],
         y_start=obs.com_pos[:, 1],
         key=trial.key,
+        est_err=None if trial.plant is None else jnp.zeros((b, 4, 3), dt),
+        push=None if trial.plant is None else jax.vmap(lambda _: unc.no_push(dt))(jnp.arange(b)),
     )
 
 

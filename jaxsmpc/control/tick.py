@@ -23,6 +23,7 @@ from jaxsmpc.control import footholds as fh
 from jaxsmpc.control import gait as gt
 from jaxsmpc.control import legs as lg
 from jaxsmpc.control import trunk as tc
+from jaxsmpc.control import uncertainty as unc
 from jaxsmpc.control.config import LoopConfig
 from jaxsmpc.control.logs import Outcome
 from jaxsmpc.physics import sim
@@ -39,6 +40,7 @@ class Trial(NamedTuple):
     key: jax.Array  # (B, 2) PRNG keys
     wbc: jax.Array  # (B,) bool: stance torques from the trunk controller (eq 59), else Jacobian transpose
     world: object = None  # a batched `jaxsmpc.physics.world.World` (per-trial course and robot), or None
+    plant: object = None  # a batched `jaxsmpc.control.uncertainty.Plant` (estimator, latency, pushes), or None
 
 
 class Carry(NamedTuple):
@@ -69,6 +71,9 @@ class Carry(NamedTuple):
     x_start: jax.Array  # () CoM x at the start
     y_start: jax.Array  # () CoM y at the start
     key: jax.Array  # (2,)
+    # with a `Trial.plant` (else None): the estimator error of Θ, ω, r, ṙ (rows) and the current push
+    est_err: jax.Array | None = None  # (4, 3)
+    push: unc.PushState | None = None
 
 
 class Standing(NamedTuple):
@@ -253,11 +258,15 @@ def stance_wbc(cfg: LoopConfig, m, data, grf, ctl: LegCommand, wbc, warm):
     return jnp.where(use, out.tau, ctl.tau), wbc & out.fallback, new_warm
 
 
-def physics_step(cfg: LoopConfig, m, carry: Carry, tau, ctl: LegCommand) -> tuple[Carry, jax.Array]:
+def physics_step(cfg: LoopConfig, m, carry: Carry, tau, ctl: LegCommand, push: bool = False) -> tuple[Carry, jax.Array]:
     """The physics substeps of one leg-control step of one trial under torques ``tau`` (12,); the
     step's per-leg state (lift-off points, touchdown latch) comes from ``ctl``. Also returns (5,)
     bool: the trunk / each shin penetrated the terrain at the start of some substep
-    (`sim.non_foot_contacts`, the exact distance to the terrain, so a touch is caught where it happens)."""
+    (`sim.non_foot_contacts`, the exact distance to the terrain, so a touch is caught where it happens).
+    ``push``: the trunk carries the force of ``carry.push`` acting at the step's start (`uncertainty`)."""
+    if push:
+        force = unc.push_force_at(carry.push, carry.t)
+        carry = carry._replace(data=unc.apply_push(carry.data, sim.trunk_body_id(m), force))
 
     def physics(state, _):
         dd, hit = state
@@ -289,12 +298,16 @@ class Plan(NamedTuple):
     ref_base: jax.Array
     ref_t: jax.Array
     vel_fh: jax.Array
+    omega_meas: jax.Array  # (3,) the ω the controller measured (with the estimator error)
+    est_err: jax.Array | None = None  # (4, 3) the estimator error of the tick (with a noise_tau)
 
 
-def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry, speed, start_phase, noise=None):
+def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry, speed, start_phase, noise=None,
+              noise_tau=None):
     """State → gait → footholds → reference → MPC inputs, for one trial at an MPC tick. ``noise``:
     (4,) standard deviations of the measurement noise on Θ, ω, position, velocity (default: the
-    config's ``noise_*``)."""
+    config's ``noise_*``); ``noise_tau``: its correlation time (`jaxsmpc.control.uncertainty`;
+    None: white, a draw per tick)."""
     g, p = cfg.gait, cfg.mpc
     n, ts = p.horizon, p.ts
     height_normal = functools.partial(scenes.terrain_height_normal, terrain)
@@ -305,10 +318,17 @@ def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry,
     key, k1, k2, k3, k4 = jax.random.split(carry.key, 5)
     dt = obs.com_pos.dtype
     sd = (cfg.noise_theta, cfg.noise_omega, cfg.noise_pos, cfg.noise_vel) if noise is None else noise
-    theta = obs.theta + sd[0] * jax.random.normal(k1, (3,), dt)
-    omega = obs.omega + sd[1] * jax.random.normal(k2, (3,), dt)
-    pos = obs.com_pos + sd[2] * jax.random.normal(k3, (3,), dt)
-    vel = obs.com_vel + sd[3] * jax.random.normal(k4, (3,), dt)
+    est_err = None
+    if noise_tau is None:
+        theta = obs.theta + sd[0] * jax.random.normal(k1, (3,), dt)
+        omega = obs.omega + sd[1] * jax.random.normal(k2, (3,), dt)
+        pos = obs.com_pos + sd[2] * jax.random.normal(k3, (3,), dt)
+        vel = obs.com_vel + sd[3] * jax.random.normal(k4, (3,), dt)
+    else:  # the same draws, low-passed over the ticks (tau = 0: the lines above exactly)
+        normal = jnp.stack([jax.random.normal(k, (3,), dt) for k in (k1, k2, k3, k4)])
+        est_err = unc.estimator_error(carry.est_err, jnp.stack([jnp.asarray(x, dt) for x in sd]), normal, ts,
+                                      noise_tau, carry.t < 0.5 * ts)
+        theta, omega, pos, vel = (x + e for x, e in zip((obs.theta, obs.omega, obs.com_pos, obs.com_vel), est_err))
     yaw = theta[2]
     # footholds: velocity of the CoM as a point of the rigid trunk, without the swing legs' momentum
     # (measurement noise kept; why: docs/design.md#foothold_rigid_velocity)
@@ -389,7 +409,7 @@ def make_plan(cfg: LoopConfig, geom, static: Standing, m, terrain, carry: Carry,
     moving = (~stance) & (s > carry.swing_delay[:, 0])
     delay = jnp.where(moving[:, None], carry.swing_delay, delay)
     return Plan(x0, x_ref, theta_ref, contact, feet_rel, target, apex, delay, obs.theta, obs.omega, obs.com_pos,
-                 obs.com_vel, key, plane, ref_now[0], ref_base, ref_t, vel_fh)
+                obs.com_vel, key, plane, ref_now[0], ref_base, ref_t, vel_fh, omega, est_err)
 
 
 def trial_outcome(cfg: LoopConfig, terrain, goal_x, carry: Carry, nonfoot):

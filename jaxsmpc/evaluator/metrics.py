@@ -38,6 +38,13 @@ Definitions (index k runs over the valid MPC ticks of one trial, n = their numbe
   terrain (a leg's shin in contact in a tick and not in the tick before, summed over the legs);
   ``shin_contact_ticks`` the ticks in which any shin touches. The shins collide
   (`jaxsmpc.physics.sim.SimConfig.shin_collisions`), so a strike is a disturbance, not a fall.
+- Attribution of the violations to steps of the attitude reference: ``n_ref_steps`` the ticks k
+  where |φ_d,k − φ_d,k−1| or |θ_d,k − θ_d,k−1| exceeds the trial's ``ref_step`` [rad] (Θ_d[k|k−1]
+  as in Tables 4-5); ``ticks_after_step`` the ticks within `REF_WINDOW` (0.2 s, 5 ticks at Ts = 40
+  ms) after a step (the step's own tick included); ``n_viol_wx_max_after_step`` and
+  ``n_viol_after_step`` (the four counts of Table 2 together) the violations on those ticks, and
+  ``share_viol_after_step`` their share of all four counts (NaN without violations): near 1, the
+  violations answer steps that the MPC saw coming in its reference, not unforeseen disturbances.
 - ``n_ticks`` valid ticks, ``outcome`` (`jaxsmpc.control.logs.Outcome`), ``outcome_time`` [s],
   ``distance`` forward CoM distance [m].
 
@@ -61,6 +68,10 @@ QP_PATHS = tuple(m.name.lower() for m in sorted(mpc.SolvePath, key=int))  # inde
 
 # Columns of the four violation counts, in the order of Table 2.
 VIOLATION_COLUMNS = ("n_viol_wx_max", "n_viol_wx_min", "n_viol_wy_max", "n_viol_wy_min")
+REF_STEP = 0.05  # rad per tick: default threshold of an attitude-reference step (the ref_step setting)
+REF_WINDOW = 5  # ticks after a step (0.2 s at Ts = 40 ms) whose violations are attributed to it
+ATTRIBUTION_COLUMNS = ("n_ref_steps", "ticks_after_step", "n_viol_wx_max_after_step", "n_viol_after_step",
+                       "share_viol_after_step")
 
 
 def _masked_rms(err: jax.Array, valid: jax.Array) -> jax.Array:
@@ -75,7 +86,20 @@ def _wrap_angle(a: jax.Array) -> jax.Array:
     return jnp.arctan2(jnp.sin(a), jnp.cos(a))
 
 
-def _one_trial(log: TickLog) -> dict[str, jax.Array]:
+def reference_steps(theta_ref: jax.Array, valid: jax.Array, threshold) -> tuple[jax.Array, jax.Array]:
+    """(steps (T,), after (T,)) of one trial: the ticks where the roll or pitch reference Θ_d[k|k−1]
+    jumps by more than ``threshold`` [rad] from the tick before, and the ticks within `REF_WINDOW`
+    ticks after such a step."""
+    d = jnp.abs(theta_ref[1:, 0:2] - theta_ref[:-1, 0:2])
+    ok = valid[1:] & valid[:-1] & jnp.all(jnp.isfinite(d), axis=1)
+    steps = jnp.concatenate([jnp.zeros(1, bool), ok & (jnp.max(jnp.where(jnp.isfinite(d), d, 0.0), axis=1) > threshold)])
+    after = steps
+    for j in range(1, REF_WINDOW + 1):
+        after = after | jnp.concatenate([jnp.zeros(j, bool), steps[:-j]])
+    return steps, after & valid
+
+
+def _one_trial(log: TickLog, ref_step=REF_STEP) -> dict[str, jax.Array]:
     """Metrics of one trial: every field of `log` without its batch axis."""
     valid = log.valid.astype(bool)
     out: dict[str, jax.Array] = {}
@@ -83,10 +107,18 @@ def _one_trial(log: TickLog) -> dict[str, jax.Array]:
     # Table 2: ticks at which the measured ω is outside the trial's bounds.
     wx, wy = log.omega[:, 0], log.omega[:, 1]
     lo, hi = log.omega_lo, log.omega_hi
-    for name, hit in zip(
-        VIOLATION_COLUMNS, (wx > hi[0], wx < lo[0], wy > hi[1], wy < lo[1]), strict=True
-    ):
+    hits = (wx > hi[0], wx < lo[0], wy > hi[1], wy < lo[1])
+    for name, hit in zip(VIOLATION_COLUMNS, hits, strict=True):
         out[name] = jnp.sum(valid & hit)
+
+    # which of them follow a step of the attitude reference
+    steps, after = reference_steps(log.theta_ref, valid, ref_step)
+    total = sum(out[c] for c in VIOLATION_COLUMNS)
+    out["n_ref_steps"] = jnp.sum(steps)
+    out["ticks_after_step"] = jnp.sum(after)
+    out["n_viol_wx_max_after_step"] = jnp.sum(after & hits[0])
+    out["n_viol_after_step"] = sum(jnp.sum(after & h) for h in hits)
+    out["share_viol_after_step"] = jnp.where(total > 0, out["n_viol_after_step"] / jnp.maximum(total, 1), jnp.nan)
 
     # Tables 3-5: RMS of L̇ and of the tracking errors.
     errors = {
@@ -138,12 +170,15 @@ def _one_trial(log: TickLog) -> dict[str, jax.Array]:
     return out
 
 
-def trial_metrics(log: TickLog) -> dict[str, jax.Array]:
+def trial_metrics(log: TickLog, ref_step=None) -> dict[str, jax.Array]:
     """Per-trial metrics of a batch: name -> (B,) array. See the module docstring for definitions.
 
+    ``ref_step``: (B,) or scalar threshold of the attribution metric [rad] (default `REF_STEP`).
     Jittable; vmapped over the batch axis of `log` (B trials, T ticks).
     """
-    return jax.vmap(_one_trial)(log)
+    b = log.valid.shape[0]
+    thr = jnp.broadcast_to(jnp.asarray(REF_STEP if ref_step is None else ref_step, log.omega.dtype), (b,))
+    return jax.vmap(_one_trial)(log, thr)
 
 
 trial_metrics_jit = jax.jit(trial_metrics)
@@ -151,7 +186,7 @@ trial_metrics_jit = jax.jit(trial_metrics)
 
 def metric_columns() -> tuple[str, ...]:
     """Names of the columns `trial_metrics` returns, in order (without running it)."""
-    cols = list(VIOLATION_COLUMNS)
+    cols = list(VIOLATION_COLUMNS) + list(ATTRIBUTION_COLUMNS)
     for q in ("ldot", "omega", "theta", "vel", "pos", "theta_now", "vel_now", "pos_now"):
         cols += [f"rms_{q}_{ax}" for ax in AXES]
     cols += ["cost_mean", "cost_sum", "n_cost_nonfinite", "qp_iters_mean", "qp_iters_max"]

@@ -24,9 +24,15 @@ import numpy as np
 from jaxsmpc.control.logs import TickLog
 
 
+def measured_omega(log: TickLog) -> jax.Array:
+    """(B, T, 3) the ω the controller measured (with the estimator error of an uncertain plant)."""
+    return log.omega if log.omega_meas is None else log.omega_meas
+
+
 def prediction_errors(log: TickLog) -> tuple[jax.Array, jax.Array]:
-    """e_k = ω_k − ω_{k|k−1} (eq 87), (B, T, 3), and its mask (B, T, 3): valid tick, finite error."""
-    err = log.omega - log.omega_pred
+    """e_k = ω_k − ω_{k|k−1} (eq 87), (B, T, 3), and its mask (B, T, 3): valid tick, finite error.
+    ω_k is the measured ω (the controller's, as in the thesis's framework), ω_{k|k−1} the MPC's."""
+    err = measured_omega(log) - log.omega_pred
     mask = log.valid.astype(bool)[..., None] & jnp.isfinite(err)
     return err, mask
 
@@ -72,6 +78,7 @@ def estimate(log: TickLog, include_falls: bool = False) -> dict[str, Any]:
         raise ValueError("every trial fell: no walking trial to estimate Σw from (include_falls to pool them)")
     include = None if include_falls else jnp.asarray(walked)
     s = jax.device_get(prediction_error_stats(log, include))
+    lag1, slope = error_structure(log, walked if not include_falls else np.ones_like(walked))
     return {
         "sigma_w": [float(x) for x in s["var"]],
         "mean": [float(x) for x in s["mean"]],
@@ -80,4 +87,30 @@ def estimate(log: TickLog, include_falls: bool = False) -> dict[str, Any]:
         "trials_pooled": int(np.shape(log.valid)[0] if include_falls else walked.sum()),
         "outcome_trial": [Outcome(int(o)).name for o in outcome],
         "sigma_w_trial": np.asarray(s["var_trial"]).tolist(),
+        "lag1_autocorrelation": lag1,
+        "dw_slope": slope,
     }
+
+
+def error_structure(log: TickLog, include) -> tuple[list[float], list[float]]:
+    """Per axis, over the included trials: the lag-1 autocorrelation of e_k (consecutive valid ticks
+    of a trial; 0 for a white error) and the slope of the actual Δω_k = ω_k − ω_{k−1} on the
+    predicted Δω = ω_{k|k−1} − ω_{k−1} (least squares through the origin; 1 for a model whose
+    predicted changes come true on average)."""
+    w = np.asarray(jax.device_get(measured_omega(log)), np.float64)
+    wp = np.asarray(jax.device_get(log.omega_pred), np.float64)
+    valid = np.asarray(jax.device_get(log.valid)).astype(bool) & np.asarray(include, bool)[:, None]
+    e = w - wp
+    pair = valid[:, 1:] & valid[:, :-1]
+    pair = pair[..., None] & np.isfinite(e[:, 1:]) & np.isfinite(e[:, :-1])
+    lag1, slope = [], []
+    for ax in range(3):
+        m = pair[..., ax]
+        a, b = e[:, 1:, ax][m], e[:, :-1, ax][m]
+        a, b = a - a.mean() if a.size else a, b - b.mean() if b.size else b
+        den = np.sqrt(np.sum(a * a) * np.sum(b * b))
+        lag1.append(float(np.sum(a * b) / den) if den > 0 else float("nan"))
+        act = (w[:, 1:, ax] - w[:, :-1, ax])[m]
+        pred = (wp[:, 1:, ax] - w[:, :-1, ax])[m]
+        slope.append(float(np.sum(act * pred) / np.sum(pred * pred)) if np.sum(pred * pred) > 0 else float("nan"))
+    return lag1, slope

@@ -25,6 +25,7 @@ from jaxsmpc.mpc.settings import OMEGA_MAX_EQ83, R_L_EQ86, SIGMA_W_EQ89
 from jaxsmpc.control.batch import make_trial, run_batch, with_trunk_controller
 from jaxsmpc.control.config import LoopConfig
 from jaxsmpc.control.trunk import STANCE_MAPPINGS
+from jaxsmpc.control.uncertainty import PLANT_SETTINGS, Plant
 from jaxsmpc.presets import PRESETS
 from jaxsmpc.validation import is_finite_number
 from sims import scenes
@@ -193,6 +194,18 @@ TRIAL_SETTINGS: dict[str, Setting] = {s.name: s for s in (
             drawable=True),
     Setting("noise_vel", "number", 0.0, "std of the noise on the measured CoM velocity", "m/s", lo=0.0, hi=1.0,
             drawable=True),
+    Setting("noise_tau", "number", 0.0, "correlation time of the measurement noise (an estimator's error is "
+            "low-pass: a Gauss-Markov process over the ticks); 0: white, a fresh draw per tick", "s", lo=0.0, hi=10.0),
+    Setting("latency", "number", 0.0, "MPC computation latency t_c: a tick's GRFs are applied from the first leg "
+            "step at or after it, the previous tick's until then (thesis Table 6: 6.5-7.0 ms)", "s", lo=0.0,
+            hi=0.04, hi_open=True),
+    Setting("push_force", "number", 0.0, "force of random horizontal pushes on the trunk's CoM", "N", lo=0.0,
+            hi=2000.0),
+    Setting("push_duration", "number", 0.1, "duration of each push", "s", lo=0.0, hi=2.0),
+    Setting("push_rate", "number", 0.0, "pushes per second (a Poisson process, one push at a time)", "1/s",
+            lo=0.0, hi=10.0),
+    Setting("ref_step", "number", 0.05, "metric only: an attitude-reference step is |Δφ_d| or |Δθ_d| above this "
+            "from one tick to the next (the n_viol_*_after_step columns)", "rad", lo=0.0, lo_open=True, hi=1.0),
     Setting("stance_mapping", "choice", "jt", "stance torques: jt (Jacobian transpose of the MPC's GRFs, §3.4.8) "
             "or wbc (the trunk controller's whole-body QP, eq 59, §3.4.9)", choices=STANCE_MAPPINGS),
 )}  # fmt: skip
@@ -343,11 +356,34 @@ def settings_from_columns(columns: Mapping[str, Any], *, horizon: int = 12) -> m
     )  # fmt: skip
 
 
-def trial_inputs(config: LoopConfig, columns: Mapping[str, Any], world: bool | None = None):
+def uses_plant(rows) -> bool:
+    """Whether some row sets the plant's uncertainty (`PLANT_SETTINGS`) off the deterministic plant."""
+    return any(k in r and k != "push_duration" and float(r[k]) != 0.0 for r in rows for k in PLANT_SETTINGS)
+
+
+def plant_of_columns(columns: Mapping[str, Any], b: int, force: bool | None = None) -> Plant | None:
+    """The batched `jaxsmpc.control.uncertainty.Plant` of a batch's columns, or None where every trial
+    runs the deterministic plant (``force``: True or False decides instead, e.g. for a whole study)."""
+    cols = {}
+    for k in PLANT_SETTINGS:
+        a = np.asarray(columns[k], np.float64) if k in columns else np.full(b, TRIAL_SETTINGS[k].default)
+        if a.shape != (b,):
+            raise ValueError(f"{k}: expected shape ({b},), got {a.shape}")
+        TRIAL_SETTINGS[k].check_column(a)
+        cols[k] = a
+    rows = [{k: cols[k][i] for k in PLANT_SETTINGS} for i in range(b)]
+    if not (uses_plant(rows) if force is None else force):
+        return None
+    return Plant(**cols)
+
+
+def trial_inputs(config: LoopConfig, columns: Mapping[str, Any], world: bool | None = None,
+                 plant: bool | None = None):
     """Check the named per-trial columns against `TRIAL_SETTINGS` and build the loop's inputs:
     (``config`` with the trunk controller compiled in if a trial asks for it, Trial, reset keys).
     Trials on a course with ranges, or with a world setting off its default, carry per-trial
-    worlds (`jaxsmpc.evaluator.draws.world_of_columns`; ``world`` True/False decides instead)."""
+    worlds (`jaxsmpc.evaluator.draws.world_of_columns`; ``world`` True/False decides instead);
+    trials with a plant setting off its default carry the plant's uncertainty (`plant_of_columns`)."""
     from jaxsmpc.evaluator.draws import WORLD_SETTINGS, world_of_columns
 
     if "preset" not in columns:
@@ -372,21 +408,22 @@ def trial_inputs(config: LoopConfig, columns: Mapping[str, Any], world: bool | N
     speed, phase, seed = col("speed"), col("start_phase"), col("seed", None)
     wbc = np.asarray([str(x) == "wbc" for x in col("stance_mapping", None)], bool)
     config = with_trunk_controller(config, wbc)
-    skip = ("speed", "start_phase", "seed", "course", "stance_mapping", *WORLD_SETTINGS)
+    skip = ("speed", "start_phase", "seed", "course", "stance_mapping", "ref_step", *WORLD_SETTINGS, *PLANT_SETTINGS)
     mpc_cols = {k: v for k, v in columns.items() if k not in skip}
     ctrl = settings_from_columns(mpc_cols, horizon=config.mpc.horizon)
-    trial, keys = make_trial(ctrl, speed, phase, seed, wbc, world_of_columns(config, columns, world))
+    trial, keys = make_trial(ctrl, speed, phase, seed, wbc, world_of_columns(config, columns, world),
+                             plant_of_columns(columns, b, plant))
     return config, trial, keys
 
 
 def run_trials(config: LoopConfig, columns: Mapping[str, Any], *, diagnostics: bool = False, start_xy=None,
-               mesh=None, saved_programs=None, world: bool | None = None):
+               mesh=None, saved_programs=None, world: bool | None = None, plant: bool | None = None):
     """Run a batch of closed-loop trials on ``config.course``, one entry of each column per trial.
 
     columns: named as in `TRIAL_SETTINGS` (leading batch axis B; missing ones take their defaults;
     'preset' is required). Returns a `TickLog` (B, T), or ``(TickLog, Diagnostics)`` with
     ``diagnostics``; ``start_xy``, ``mesh`` and ``saved_programs`` as `jaxsmpc.control.batch.run_batch`."""
-    config, trial, keys = trial_inputs(config, columns, world)
+    config, trial, keys = trial_inputs(config, columns, world, plant)
     return run_batch(config, trial, keys, start_xy=start_xy, diagnostics=diagnostics, mesh=mesh,
                      saved_programs=saved_programs)
 

@@ -64,10 +64,19 @@ def study_worlds(study: Study) -> dict[str, bool]:
             for k in keys}  # fmt: skip
 
 
-def default_runner(loop: Mapping[str, Any], progress_every: int = 0, world: Mapping[str, bool] | None = None) -> Runner:
+def study_plants(study: Study) -> dict[str, bool]:
+    """Per course of the study: whether its trials carry the plant's uncertainty
+    (`schema.uses_plant`), decided for the whole study as `study_worlds`."""
+    keys = dict.fromkeys(s["course"] for s in study.settings)
+    return {k: schema.uses_plant([s for s in study.settings if s["course"] == k]) for k in keys}
+
+
+def default_runner(loop: Mapping[str, Any], progress_every: int = 0, world: Mapping[str, bool] | None = None,
+                   plant: Mapping[str, bool] | None = None) -> Runner:
     """`jaxsmpc.evaluator.run_trials` with a `LoopConfig` from the study's [loop] table
     (``progress_every`` > 0: a progress line on stderr every that many ticks of a batch; ``world``:
-    per course, whether its trials carry per-trial worlds, `study_worlds`; default: per batch).
+    per course, whether its trials carry per-trial worlds, `study_worlds`; ``plant``: whether they
+    carry the plant's uncertainty, `study_plants`; default: per batch).
 
     One config per course (the course is static in the closed loop). While JAX's persistent
     compilation cache is on, the loop's traced program is kept beside it (`jaxsmpc.control.exported`)
@@ -86,7 +95,8 @@ def default_runner(loop: Mapping[str, Any], progress_every: int = 0, world: Mapp
         cfg = configs[course]
         sharding = getattr(settings.get("p"), "sharding", None)
         mesh = sharding.mesh if sharding is not None and len(sharding.device_set) > 1 else None
-        return schema.run_trials(cfg, settings, mesh=mesh, saved_programs=saved, world=(world or {}).get(course))
+        return schema.run_trials(cfg, settings, mesh=mesh, saved_programs=saved, world=(world or {}).get(course),
+                                 plant=(plant or {}).get(course))
 
     return run
 
@@ -169,7 +179,7 @@ def run_chunk(study: Study, chunk: Chunk, runner: Runner, pad_to: int, devices: 
     log = jax.block_until_ready(log)
     wall = time.perf_counter() - t0
     compile_s = min(_compile_seconds[0] - c0, wall)
-    m = jax.device_get(metrics.trial_metrics_jit(log))
+    m = jax.device_get(metrics.trial_metrics_jit(log, _ref_step(settings, len(chunk.trials), pad_to)))
     n_ticks = int(np.shape(log.valid)[1])
     rows = []
     for b, (sid, t) in enumerate(chunk.trials):
@@ -189,6 +199,12 @@ def run_chunk(study: Study, chunk: Chunk, runner: Runner, pad_to: int, devices: 
         rows.append(r)
     traces = _trace_frame(study, chunk, log) if study.store_traces else pd.DataFrame()
     return pd.DataFrame(rows), traces, wall
+
+
+def _ref_step(settings: Mapping[str, Any], n: int, pad_to: int) -> np.ndarray:
+    """(pad_to,) the attribution metric's threshold of each trial of a batch (the ``ref_step`` setting)."""
+    a = np.asarray(jax.device_get(settings["ref_step"])) if "ref_step" in settings else None
+    return np.full(pad_to, schema.TRIAL_SETTINGS["ref_step"].default) if a is None else a.astype(np.float64)
 
 
 def _code_text(code: dict | None) -> str:
@@ -276,7 +292,7 @@ def run_study(
     present = [c.name for c in mine if c.name in done]
     if present and not resume:
         raise StudyError(f"{out}: {len(present)} chunk(s) of this study are already there; pass --resume to continue")
-    runner = runner or default_runner(study.loop, world=study_worlds(study))
+    runner = runner or default_runner(study.loop, world=study_worlds(study), plant=study_plants(study))
 
     prov = provenance.provenance()
     history.append(prov)
