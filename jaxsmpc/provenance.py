@@ -21,6 +21,23 @@ def _version(dist: str) -> str | None:
         return None
 
 
+def package_version() -> str | None:
+    """jaxsmpc's version: the installed distribution's, else (a checkout on PYTHONPATH, as on a GPU
+    machine without an install) the one pyproject.toml beside the package names."""
+    installed = _version("jaxsmpc")
+    if installed is not None:
+        return installed
+    try:
+        import tomllib
+
+        with open(_ROOT / "pyproject.toml", "rb") as f:
+            return str(tomllib.load(f)["project"]["version"])
+    except (OSError, KeyError, ValueError):
+        from jaxsmpc import __version__
+
+        return __version__
+
+
 def git_state() -> dict[str, Any]:
     """The commit of the checkout the package runs from and, where its tracked code differs from
     that commit, a hash of the difference (False where it does not; None where the package is not a
@@ -39,7 +56,7 @@ def git_state() -> dict[str, Any]:
 
 def code_identity() -> dict[str, Any]:
     """The part of the provenance that decides whether two runs ran the same code."""
-    return {"jaxsmpc": _version("jaxsmpc"), **git_state(), "jax": _version("jax"), "jaxlib": _version("jaxlib"),
+    return {"jaxsmpc": package_version(), **git_state(), "jax": _version("jax"), "jaxlib": _version("jaxlib"),
             "mujoco": _version("mujoco"), "mujoco_mjx": _version("mujoco-mjx")}  # fmt: skip
 
 

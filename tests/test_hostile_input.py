@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import pandas as pd
 import pytest
 
 from jaxsmpc import provenance
@@ -105,10 +106,52 @@ def test_a_torn_part_is_named_by_load_and_run_again_by_resume(tmp_path):
     runner = FakeRunner()
     ran = sweep.run_study(study, out, runner=runner, resume=True, progress=said.append)
     assert ran == [part.stem] and runner.calls == 1
-    assert any("moved aside" in s for s in said)
-    again = results.load(out)
+    assert any("moved to" in s and results.QUARANTINE_DIR in s for s in said)
+    # the torn part lies outside the dataset folder: pandas reads the folder, load says it is there
+    assert results.quarantined(out) == [out / results.QUARANTINE_DIR / results.TRIALS_DIR / part.name]
+    assert len(pd.read_parquet(out / results.TRIALS_DIR)) == study.n_trials
+    with pytest.warns(UserWarning, match="torn part"):
+        again = results.load(out)
     cols = [c for c in full.columns if c not in ("batch_wall_s", "batch_compile_s", "tc_ms", "tc_trial_ms", "includes_compile")]
     assert again[cols].equals(full[cols])
+
+
+def test_out_under_a_regular_file_is_an_error_naming_out(tmp_path, capsys):
+    from jaxsmpc import cli
+
+    f = tmp_path / "afile"
+    f.write_text("")
+    study = tmp_path / "s.toml"
+    study.write_text(STUDY)
+    assert cli.main(["sweep", str(study), "--out", str(f / "sub")]) == 2
+    err = capsys.readouterr().err
+    assert "--out" in err and "is a file, not a folder" in err and "Traceback" not in err
+    assert not (f.parent / "sub").exists()
+
+
+def test_foot_friction_records_the_friction_the_trial_had():
+    from jaxsmpc.evaluator import schema
+
+    row = schema.defaults()
+    assert row["foot_friction"] == "course"
+    assert schema.setting_columns(row)["foot_friction"] == 1.0  # the feet's 1.0 on the pallets' 1.0
+    slippery = schema.setting_columns(dict(row, course='{"name": "ice", "friction": 0.3, "goal_x": 5.0}'))
+    assert slippery["foot_friction"] == 1.0  # MuJoCo takes the larger: the feet's
+    grippy = schema.setting_columns(dict(row, course='{"name": "grip", "friction": 2.0, "goal_x": 5.0}'))
+    assert grippy["foot_friction"] == 2.0
+    assert schema.setting_columns(dict(row, foot_friction=0.6))["foot_friction"] == 0.6
+
+
+def test_the_package_version_without_an_install_comes_from_pyproject(monkeypatch):
+    import tomllib
+    from pathlib import Path
+
+    import jaxsmpc
+
+    version = tomllib.loads((Path(jaxsmpc.__file__).parents[1] / "pyproject.toml").read_text())["project"]["version"]
+    assert jaxsmpc.__version__ == version
+    monkeypatch.setattr(provenance, "_version", lambda dist: None)  # as on PYTHONPATH, not installed
+    assert provenance.package_version() == version and provenance.code_identity()["jaxsmpc"] == version
 
 
 def test_an_empty_part_is_not_taken_for_done(tmp_path):

@@ -98,3 +98,14 @@ def test_sweep_format_lists_the_schemas_settings():
 
     text = (ROOT / "sweeps" / "README.md").read_text()
     assert markdown_table() in text, "sweeps/README.md's settings table differs from schema.markdown_table()"
+
+
+def test_no_command_prints_mjx_warp_import_messages():
+    # MJX's Warp backend prints two "Failed to import ..." lines when Warp is absent (jaxsmpc/_quiet.py)
+    import subprocess
+    import sys
+
+    code = "import jaxsmpc.physics.sim"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "Failed to import" not in out.stdout + out.stderr

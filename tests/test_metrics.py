@@ -197,3 +197,44 @@ def test_tracking_against_the_reference_in_use():
     err = pos[0, :, 0] - now[0, :, 3]
     np.testing.assert_allclose(out["rms_pos_now_x"], np.sqrt(np.mean(err**2)), rtol=1e-12)
     assert np.isnan(run(make_log(B, T, pos=pos))["rms_pos_now_x"]).all()
+
+
+def test_violations_are_attributed_to_attitude_reference_steps():
+    # 20 ticks; the roll reference steps by 0.08 rad at tick 4 and the pitch reference by 0.06 at
+    # tick 12 (a 0.04 change at tick 16 is below the 0.05 threshold); ω_x,max violations at ticks
+    # 5 and 9 (within 5 ticks of the step at 4: counted; 9 is not), ω_y,min at 12 (its own tick)
+    T = 20
+    th = np.zeros((1, T, 3))
+    th[0, 4:, 0] = 0.08
+    th[0, 12:, 1] = -0.06
+    th[0, 16:, 1] = -0.02
+    th[0, 0] = np.nan  # no reference at the first tick
+    om = np.zeros((1, T, 3))
+    om[0, [5, 10], 0] = 0.6
+    om[0, 12, 1] = -0.5
+    m = run(make_log(B=1, T=T, theta_ref=th, omega=om))
+    assert m["n_ref_steps"][0] == 2 and m["ticks_after_step"][0] == 12
+    assert m["n_viol_wx_max"][0] == 2 and m["n_viol_wx_max_after_step"][0] == 1
+    assert m["n_viol_after_step"][0] == 2 and m["share_viol_after_step"][0] == pytest.approx(2 / 3)
+    # a lower threshold makes the 0.04 change a step too; without violations the share is NaN
+    low = {k: np.asarray(v) for k, v in metrics.trial_metrics_jit(make_log(B=1, T=T, theta_ref=th, omega=om),
+                                                                   np.array([0.03])).items()}
+    assert low["n_ref_steps"][0] == 3 and low["n_viol_after_step"][0] == 2
+    assert np.isnan(run(make_log(B=1, T=T, theta_ref=th))["share_viol_after_step"][0])
+
+
+def test_prediction_error_variance_autocorrelation_and_slope():
+    # the measured ω follows ω_k = ω_{k-1} + 0.5 (ω_{k|k-1} − ω_{k-1}): the actual change is half the
+    # predicted one (slope 0.5); the error e = −0.5 Δ_pred alternates in sign (lag-1 ≈ −1)
+    T = 200
+    pred_step = 0.1 * (-1.0) ** np.arange(T)
+    om = np.zeros((1, T, 3))
+    pred = np.full((1, T, 3), np.nan)
+    for k in range(1, T):
+        pred[0, k] = om[0, k - 1] + pred_step[k]
+        om[0, k] = om[0, k - 1] + 0.5 * pred_step[k]
+    meas = om + 0.0  # the controller's measurement; the log's ω is the true one, here 0
+    m = run(make_log(B=1, T=T, omega=np.zeros((1, T, 3)), omega_meas=meas, omega_pred=pred))
+    assert m["dw_slope_x"][0] == pytest.approx(0.5, abs=1e-9)
+    assert m["pred_err_var_x"][0] == pytest.approx(np.var(-0.5 * pred_step[1:], ddof=1), rel=1e-9)
+    assert m["pred_err_lag1_x"][0] == pytest.approx(-1.0, abs=0.02)

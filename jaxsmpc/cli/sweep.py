@@ -21,10 +21,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="resume a folder whose chunks other code computed (recorded in config.json)")
 
 
+def out_folder(out: Path) -> Path:
+    """``out``, or StudyError naming --out where it cannot be a folder the sweep writes to: a path
+    under a regular file, or the nearest existing folder not writable."""
+    import os
+
+    from jaxsmpc.evaluator.schema import StudyError
+
+    for q in (out, *out.parents):
+        if q.exists():
+            if not q.is_dir():
+                raise StudyError(f"--out {str(out)!r}: {str(q)!r} is a file, not a folder")
+            if not os.access(q, os.W_OK | os.X_OK):
+                raise StudyError(f"--out {str(out)!r}: the folder {str(q)!r} is not writable")
+            break
+    return out
+
+
 def main(args: argparse.Namespace) -> int:
     from jaxsmpc.evaluator.schema import StudyError
     from jaxsmpc.evaluator.study import count_option, load_study, plan_chunks
-    from jaxsmpc.evaluator.sweep import default_runner, parse_shard, run_study, study_worlds
+    from jaxsmpc.evaluator.sweep import default_runner, parse_shard, run_study, study_plants, study_worlds
 
     try:
         study = load_study(args.file)
@@ -37,7 +54,9 @@ def main(args: argparse.Namespace) -> int:
             print(f"{study.name}: {len(study.settings)} setting(s) x {study.trials} trial(s) = {study.n_trials} trials, "
                   f"{len(chunks)} chunk(s); swept: {', '.join(study.swept) or 'nothing'}")
             return 0
-        runner = default_runner(study.loop, progress_every=0 if args.quiet else 25, world=study_worlds(study))  # a line per simulated second
+        out_folder(out)
+        runner = default_runner(study.loop, progress_every=0 if args.quiet else 25, world=study_worlds(study),
+                                plant=study_plants(study))  # a progress line per simulated second
         t0 = time.perf_counter()
         ran = run_study(study, out, runner=runner, resume=args.resume, shard=shard,
                         allow_code_change=args.allow_code_change)

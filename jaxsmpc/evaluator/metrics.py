@@ -45,6 +45,11 @@ Definitions (index k runs over the valid MPC ticks of one trial, n = their numbe
   ``n_viol_after_step`` (the four counts of Table 2 together) the violations on those ticks, and
   ``share_viol_after_step`` their share of all four counts (NaN without violations): near 1, the
   violations answer steps that the MPC saw coming in its reference, not unforeseen disturbances.
+- The prediction error of eq 87 per trial, e_k = ω_k − ω_{k|k−1} with the ω the controller
+  measured (`TickLog.omega_meas`): ``pred_err_var_{x,y,z}`` its sample variance (ddof 1; eq 88's
+  Σw_trial of this trial), ``pred_err_lag1_{x,y,z}`` its lag-1 autocorrelation (0 for a white
+  error) and ``dw_slope_{x,y,z}`` the least-squares slope (through 0) of the actual change
+  ω_k − ω_{k−1} on the predicted one ω_{k|k−1} − ω_{k−1} (1: the model's predicted changes come true).
 - ``n_ticks`` valid ticks, ``outcome`` (`jaxsmpc.control.logs.Outcome`), ``outcome_time`` [s],
   ``distance`` forward CoM distance [m].
 
@@ -94,9 +99,33 @@ def reference_steps(theta_ref: jax.Array, valid: jax.Array, threshold) -> tuple[
     ok = valid[1:] & valid[:-1] & jnp.all(jnp.isfinite(d), axis=1)
     steps = jnp.concatenate([jnp.zeros(1, bool), ok & (jnp.max(jnp.where(jnp.isfinite(d), d, 0.0), axis=1) > threshold)])
     after = steps
-    for j in range(1, REF_WINDOW + 1):
+    for j in range(1, min(REF_WINDOW, steps.shape[0] - 1) + 1):
         after = after | jnp.concatenate([jnp.zeros(j, bool), steps[:-j]])
     return steps, after & valid
+
+
+def _prediction_error(log: TickLog, valid: jax.Array) -> dict[str, jax.Array]:
+    """Eq 87's error of one trial: variance, lag-1 autocorrelation, actual-on-predicted Δω slope."""
+    w = log.omega if log.omega_meas is None else log.omega_meas
+    e = w - log.omega_pred
+    m = valid[:, None] & jnp.isfinite(e)
+    n = jnp.sum(m, axis=0)
+    ez = jnp.where(m, e, 0.0)
+    mean = jnp.sum(ez, axis=0) / jnp.maximum(n, 1)
+    dev = jnp.where(m, e - mean, 0.0)
+    var = jnp.where(n > 1, jnp.sum(dev**2, axis=0) / jnp.maximum(n - 1, 1), jnp.nan)
+    pair = m[1:] & m[:-1]
+    a, b = jnp.where(pair, dev[1:], 0.0), jnp.where(pair, dev[:-1], 0.0)
+    den = jnp.sqrt(jnp.sum(a * a, axis=0) * jnp.sum(b * b, axis=0))
+    lag1 = jnp.where(den > 0, jnp.sum(a * b, axis=0) / jnp.where(den > 0, den, 1.0), jnp.nan)
+    act = jnp.where(pair, w[1:] - w[:-1], 0.0)
+    pred = jnp.where(pair, log.omega_pred[1:] - w[:-1], 0.0)
+    pp = jnp.sum(pred * pred, axis=0)
+    slope = jnp.where(pp > 0, jnp.sum(act * pred, axis=0) / jnp.where(pp > 0, pp, 1.0), jnp.nan)
+    out = {}
+    for i, ax in enumerate(AXES):
+        out[f"pred_err_var_{ax}"], out[f"pred_err_lag1_{ax}"], out[f"dw_slope_{ax}"] = var[i], lag1[i], slope[i]
+    return out
 
 
 def _one_trial(log: TickLog, ref_step=REF_STEP) -> dict[str, jax.Array]:
@@ -119,6 +148,7 @@ def _one_trial(log: TickLog, ref_step=REF_STEP) -> dict[str, jax.Array]:
     out["n_viol_wx_max_after_step"] = jnp.sum(after & hits[0])
     out["n_viol_after_step"] = sum(jnp.sum(after & h) for h in hits)
     out["share_viol_after_step"] = jnp.where(total > 0, out["n_viol_after_step"] / jnp.maximum(total, 1), jnp.nan)
+    out.update(_prediction_error(log, valid))
 
     # Tables 3-5: RMS of L̇ and of the tracking errors.
     errors = {
@@ -192,6 +222,7 @@ def metric_columns() -> tuple[str, ...]:
     cols += ["cost_mean", "cost_sum", "n_cost_nonfinite", "qp_iters_mean", "qp_iters_max"]
     cols += [f"qp_status_{s.name}" for s in QP_STATUS]
     cols += [f"qp_path_{p}" for p in QP_PATHS]
+    cols += [f"{q}_{ax}" for q in ("pred_err_var", "pred_err_lag1", "dw_slope") for ax in AXES]
     cols += ["trunk_qp_fallbacks", "n_shin_strikes", "shin_contact_ticks", "n_ticks", "outcome", "outcome_time",
              "distance"]
     return tuple(cols)

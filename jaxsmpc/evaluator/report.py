@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +54,18 @@ TABLES: list[tuple[str, str, list[tuple[str, str, float]]]] = [
                "the thesis's t_c, one MPC solve, is `jaxsmpc bench mpc`)", [
         ("cost_mean", "J_c", 1.0), ("tc_ms", "wall time per tick, batch [ms]", 1.0),
         ("tc_trial_ms", "wall time per tick, per trial [ms]", 1.0),
+    ]),
+    ("attribution", "What the violations answer: steps of the attitude reference (|Δφ_d| or |Δθ_d| above the "
+                    "trial's ref_step per tick) and the violations within 0.2 s after one", [
+        ("n_ref_steps", "reference steps", 1.0), ("ticks_after_step", "ticks within 0.2 s after a step", 1.0),
+        ("n_viol_wx_max_after_step", "n ω_x,max after a step", 1.0),
+        ("share_viol_after_step", "share of the violations after a step", 1.0),
+    ]),
+    ("prediction", "The prediction error of eq 87 per trial: variance (eq 88, ×10⁻³ rad²/s²), lag-1 "
+                   "autocorrelation, actual-on-predicted Δω slope", [
+        ("pred_err_var_x", "Σw_x", 1e3), ("pred_err_var_y", "Σw_y", 1e3), ("pred_err_var_z", "Σw_z", 1e3),
+        ("pred_err_lag1_x", "lag-1 ω_x", 1.0), ("pred_err_lag1_y", "lag-1 ω_y", 1.0),
+        ("dw_slope_x", "Δω slope x", 1.0), ("dw_slope_y", "Δω slope y", 1.0),
     ]),
     ("outcomes", "Outcomes and QP statistics", [
         ("goal", "reached goal (fraction)", 1.0), ("fall", "fell (fraction)", 1.0),
@@ -327,7 +340,12 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
     ``marks``: (setting, value, label) lines on the heatmaps (`plots.heatmaps`)."""
     stream = stream or sys.stdout
     out = Path(out)
-    df = add_derived(results.load(out))
+    note = results.quarantine_note(out)
+    if note:
+        print(f"note: {note}", file=stream)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # said above
+        df = add_derived(results.load(out))
     try:
         cfg = results.load_config(out)
     except FileNotFoundError:

@@ -33,6 +33,7 @@ TRIALS_DIR = "trials"
 TRACES_DIR = "traces"
 CONFIG_FILE = "config.json"
 PART_GLOB = "part-*.parquet"
+QUARANTINE_DIR = "quarantine"  # beside trials/: torn parts moved out of the dataset folders
 
 
 # --------------------------------------------------------------------------------------------
@@ -228,6 +229,30 @@ def corrupt_parts(out: str | os.PathLike) -> dict[Path, str]:
     return bad
 
 
+def quarantine(out: str | os.PathLike, part: Path) -> Path:
+    """Move a part that does not read out of its dataset folder, to ``out/quarantine/<kind>/``
+    (so that ``pandas.read_parquet(out / "trials")`` still reads the folder); returns where."""
+    dest = Path(out) / QUARANTINE_DIR / part.parent.name / part.name
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    part.replace(dest)
+    return dest
+
+
+def quarantined(out: str | os.PathLike) -> list[Path]:
+    """The parts `quarantine` moved aside under ``out``."""
+    d = Path(out) / QUARANTINE_DIR
+    return sorted(p for p in d.rglob("*") if p.is_file()) if d.is_dir() else []
+
+
+def quarantine_note(out: str | os.PathLike) -> str | None:
+    """A line saying that torn parts lie in the quarantine folder, or None."""
+    q = quarantined(out)
+    if not q:
+        return None
+    return (f"{Path(out) / QUARANTINE_DIR}: {len(q)} torn part(s) of an interrupted run, moved out of the dataset "
+            "(their chunks were computed again by --resume); delete them when no longer needed")
+
+
 def _read_parts(folder: Path) -> pd.DataFrame:
     parts = sorted(folder.glob(PART_GLOB)) if folder.is_dir() else []
     if not parts:
@@ -242,8 +267,14 @@ def _read_parts(folder: Path) -> pd.DataFrame:
 
 
 def load(out: str | os.PathLike) -> pd.DataFrame:
-    """All trial rows of a study folder (every shard and chunk), sorted by setting and trial."""
+    """All trial rows of a study folder (every shard and chunk), sorted by setting and trial. Torn
+    parts moved to the quarantine folder are not read; a warning says they are there."""
     out = Path(out)
+    note = quarantine_note(out)
+    if note:
+        import warnings
+
+        warnings.warn(note, stacklevel=2)
     df = _read_parts(out / TRIALS_DIR)
     if df.empty:
         raise FileNotFoundError(f"{out}: no trial chunks under {out / TRIALS_DIR}")

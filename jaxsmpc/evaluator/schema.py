@@ -266,9 +266,14 @@ def defaults() -> dict[str, Any]:
     return {k: s.check(f"default {k}", s.default) for k, s in TRIAL_SETTINGS.items()}
 
 
-def setting_columns(s: Mapping[str, Any]) -> dict[str, Any]:
+FOOT_GEOM_FRICTION = 1.0  # sims/hyq/hyq.xml's foot spheres; MuJoCo takes the larger of two geoms' frictions
+
+
+def setting_columns(s: Mapping[str, Any], course=None) -> dict[str, Any]:
     """The parquet columns of one trial's settings: vectors split into ``_x/_y/_z`` columns, plus
-    the effective ``sigma_w_eff_*`` = sigma_w · sigma_w_scale."""
+    the effective ``sigma_w_eff_*`` = sigma_w · sigma_w_scale. ``foot_friction = "course"`` is
+    recorded as the foot-ground friction the trial had: the larger of the feet's and the ground's
+    of ``course`` (the trial's `sims.scenes.Course`; default the course setting's nominal one)."""
     cols: dict[str, Any] = {}
     for k in TRIAL_SETTINGS:
         v = s[k]
@@ -277,8 +282,13 @@ def setting_columns(s: Mapping[str, Any]) -> dict[str, Any]:
                 cols[f"{k}_{ax}"] = x
         elif k == "course":
             cols[k] = course_name(v)
-        elif k == "foot_friction":  # a number in every row: NaN where the course's friction holds
-            cols[k] = float("nan") if v == "course" else float(v)
+        elif k == "foot_friction":  # a number in every row: the course's where its friction holds
+            if v == "course":
+                c = course if course is not None else scenes.load_spec(loop_course(s["course"])).nominal()
+                cols[k] = max(FOOT_GEOM_FRICTION, float(c.ground_friction if c.ground_friction is not None
+                                                        else c.friction))
+            else:
+                cols[k] = float(v)
         else:
             cols[k] = v
     for ax, x in zip("xyz", s["sigma_w"]):

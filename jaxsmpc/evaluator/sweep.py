@@ -184,8 +184,8 @@ def run_chunk(study: Study, chunk: Chunk, runner: Runner, pad_to: int, devices: 
     rows = []
     for b, (sid, t) in enumerate(chunk.trials):
         r: dict[str, Any] = {"study": study.name, "setting_id": sid, "trial": t, "chunk": chunk.index}
-        _, resolved, course_cols = draws.draws(trial_settings(study, sid, t))
-        r.update(schema.setting_columns(resolved))
+        course, resolved, course_cols = draws.draws(trial_settings(study, sid, t))
+        r.update(schema.setting_columns(resolved, course))
         r.update(course_cols)
         for k in metrics.metric_columns():
             r[k] = np.asarray(m[k])[b].item()
@@ -286,8 +286,8 @@ def run_study(
         pair = [part, results.chunk_path(out, part.stem, results.TRIALS_DIR)]
         for q in dict.fromkeys(pair):
             if q.exists():
-                q.replace(q.with_name(q.name + ".corrupt"))
-        say(f"  {part}: {why}; moved aside (*.corrupt), its chunk runs again")
+                results.quarantine(out, q)
+        say(f"  {part}: {why}; moved to {out / results.QUARANTINE_DIR}, its chunk runs again")
     done = results.completed_chunks(out)
     present = [c.name for c in mine if c.name in done]
     if present and not resume:
