@@ -40,7 +40,7 @@ def test_latency_steps_and_pushes():
     lat = jnp.array([0.0, 0.004, 0.0068, 0.0101])
     assert np.asarray(unc.latency_steps(lat, 250.0, False)).tolist() == [0, 1, 2, 3]
     assert np.asarray(unc.latency_steps(lat, 250.0, True)).tolist() == [0, 0, 0, 0]  # the first tick
-    plant = unc.Plant(*(jnp.asarray(x) for x in (0.0, 0.0, 120.0, 0.1, 1e3)))
+    plant = unc.Plant(*(jnp.asarray(x) for x in (0.0, 0.0, 120.0, 0.1, 1e3)), noise=jnp.zeros(4))
     push = unc.next_push(jax.random.PRNGKey(1), unc.no_push(jnp.float32), plant, jnp.asarray(1.0), TS)
     assert 1.0 <= float(push.start) < 1.0 + TS and float(push.end) == pytest.approx(float(push.start) + 0.1)
     f = np.asarray(push.force)

@@ -117,8 +117,10 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
         w, pl = trial.world, trial.plant
         tau = None if pl is None else pl.noise_tau
         if w is None:
-            plan = jax.vmap(lambda c, sp, ph, ta: make_plan(cfg, geom, static, m, terrain, c, sp, ph, noise_tau=ta))(
-                carry, trial.speed, trial.start_phase, tau)
+            nzs = None if pl is None else pl.noise
+            plan = jax.vmap(lambda c, sp, ph, nz, ta: make_plan(cfg, geom, static, m, terrain, c, sp, ph, noise=nz,
+                                                                noise_tau=ta))(
+                carry, trial.speed, trial.start_phase, nzs, tau)
         else:  # where some trial's controller knows its payload (ctl_fields), each measures with its own model
             plan = jax.vmap(lambda c, sp, ph, t, nz, f, ta: make_plan(
                 cfg, geom, static, world.model_of(m, f) if f else m, t, c, sp, ph, noise=nz, noise_tau=ta))(

@@ -39,6 +39,7 @@ class Plant(NamedTuple):
     push_force: jax.Array  # [N]
     push_duration: jax.Array  # [s]
     push_rate: jax.Array  # push starts per second
+    noise: jax.Array  # (4,) std of the estimator error on Θ [rad], ω [rad/s], r [m], ṙ [m/s] (the noise_* settings)
 
 
 class PushState(NamedTuple):

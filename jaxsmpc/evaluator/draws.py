@@ -21,9 +21,12 @@ import numpy as np
 from jaxsmpc.evaluator.schema import TRIAL_SETTINGS, loop_course
 from sims import scenes
 
-WORLD_SETTINGS = ("payload_mass", "payload_com", "foot_friction", "torque_limit",
-                  "noise_theta", "noise_omega", "noise_pos", "noise_vel", "mpc_model")  # fmt: skip
+# settings that change the simulated model (a trial off their defaults carries a per-trial world)
+WORLD_SETTINGS = ("payload_mass", "payload_com", "foot_friction", "torque_limit", "mpc_model")
+# the measurement noise: drawn like them, carried by the world where there is one, else by the
+# plant's uncertainty (`jaxsmpc.control.uncertainty`), which needs no per-trial model
 NOISE = ("noise_theta", "noise_omega", "noise_pos", "noise_vel")
+DRAWN = WORLD_SETTINGS + NOISE
 
 
 def _range(v) -> tuple[float, float] | None:
@@ -36,7 +39,7 @@ def _range(v) -> tuple[float, float] | None:
 def resolve(row: Mapping[str, Any]) -> dict[str, Any]:
     """The row with every ranged world setting drawn for its trial (seed)."""
     out = dict(row)
-    for k in WORLD_SETTINGS:
+    for k in DRAWN:
         v = row.get(k)
         vals = list(v) if isinstance(v, (tuple, list)) else [v]
         if not any(_range(x) for x in vals):
@@ -84,17 +87,17 @@ def world_of_columns(config, columns: Mapping[str, Any], force: bool | None = No
     spec = scenes.load_spec(config.course)
     rows = []
     for i in range(b):
-        r = {k: _item(columns[k], i) for k in WORLD_SETTINGS if k in columns}
+        r = {k: _item(columns[k], i) for k in DRAWN if k in columns}
         r["seed"] = int(np.asarray(columns.get("seed", np.zeros(b, int)))[i])
         rows.append(resolve(r))
     if not (uses_world(spec, rows) if force is None else force):
         return None
     for r in rows:  # a drawn value must lie within the setting's range (it does: the bounds were checked)
-        for k in WORLD_SETTINGS:
+        for k in DRAWN:
             if k in r and not (k == "foot_friction" and r[k] == "course"):
                 TRIAL_SETTINGS[k].check(k, list(r[k]) if isinstance(r[k], tuple) else r[k])
     mj, m = _nominal(spec, config.sim)
-    cfg_noise = [getattr(config, k) for k in NOISE]
+    noise = noise_of_rows(config, rows)
     items = []
     for r in rows:
         course = spec.draw(r["seed"])[0] if spec.is_random else spec.nominal()
@@ -103,9 +106,30 @@ def world_of_columns(config, columns: Mapping[str, Any], force: bool | None = No
             course=course, payload_mass=float(r.get("payload_mass", 0.0)),
             payload_com=tuple(r.get("payload_com", (0.0, 0.0, 0.0))),
             foot_friction=None if ff == "course" else float(ff), torque_limit=float(r.get("torque_limit", 150.0)),
-            noise=[float(r[k]) if k in r and float(r[k]) != 0.0 else c for k, c in zip(NOISE, cfg_noise)],
+            noise=list(noise[len(items)]),
             mpc_model=str(r.get("mpc_model", "nominal"))))  # fmt: skip
     return world.world_batch(mj, m, items, mpc_nominal=(config.mpc.mass, config.mpc.inertia))
+
+
+def noise_of_rows(config, rows) -> np.ndarray:
+    """(B, 4) standard deviations of the noise on Θ, ω, position, velocity of resolved rows: each
+    trial's setting, or the config's ``noise_*`` where the trial's is 0."""
+    cfg_noise = [getattr(config, k) for k in NOISE]
+    return np.array([[float(r[k]) if k in r and float(r[k]) != 0.0 else c for k, c in zip(NOISE, cfg_noise)]
+                     for r in rows], float).reshape(len(rows), len(NOISE))
+
+
+def noise_of_columns(config, columns: Mapping[str, Any]) -> np.ndarray:
+    """`noise_of_rows` of a batch's columns (ranges drawn per trial, as `world_of_columns` draws them)."""
+    b = len(np.asarray(columns["preset"], dtype=object).ravel())
+    seeds = np.asarray(columns.get("seed", np.zeros(b, int)))
+    rows = [resolve({**{k: _item(columns[k], i) for k in NOISE if k in columns}, "seed": int(seeds[i])})
+            for i in range(b)]
+    for r in rows:
+        for k in NOISE:
+            if k in r:
+                TRIAL_SETTINGS[k].check(k, r[k])
+    return noise_of_rows(config, rows)
 
 
 @functools.lru_cache(maxsize=8)

@@ -367,13 +367,23 @@ def settings_from_columns(columns: Mapping[str, Any], *, horizon: int = 12) -> m
 
 
 def uses_plant(rows) -> bool:
-    """Whether some row sets the plant's uncertainty (`PLANT_SETTINGS`) off the deterministic plant."""
-    return any(k in r and k != "push_duration" and float(r[k]) != 0.0 for r in rows for k in PLANT_SETTINGS)
+    """Whether some row sets the plant's uncertainty (`PLANT_SETTINGS`, the ``noise_*`` settings) off
+    the deterministic plant (a range counts as set)."""
+    from jaxsmpc.evaluator.draws import NOISE
+
+    def off(k, v):
+        return isinstance(v, str) or (k != "push_duration" and float(v) != 0.0)
+
+    return any(k in r and off(k, r[k]) for r in rows for k in (*PLANT_SETTINGS, *NOISE))
 
 
-def plant_of_columns(columns: Mapping[str, Any], b: int, force: bool | None = None) -> Plant | None:
+def plant_of_columns(config: LoopConfig, columns: Mapping[str, Any], b: int,
+                     force: bool | None = None) -> Plant | None:
     """The batched `jaxsmpc.control.uncertainty.Plant` of a batch's columns, or None where every trial
-    runs the deterministic plant (``force``: True or False decides instead, e.g. for a whole study)."""
+    runs the deterministic plant (``force``: True or False decides instead, e.g. for a whole study).
+    Its noise is the trials' ``noise_*`` (ranges drawn per trial) or the config's."""
+    from jaxsmpc.evaluator.draws import NOISE, noise_of_columns
+
     cols = {}
     for k in PLANT_SETTINGS:
         a = np.asarray(columns[k], np.float64) if k in columns else np.full(b, TRIAL_SETTINGS[k].default)
@@ -381,10 +391,11 @@ def plant_of_columns(columns: Mapping[str, Any], b: int, force: bool | None = No
             raise ValueError(f"{k}: expected shape ({b},), got {a.shape}")
         TRIAL_SETTINGS[k].check_column(a)
         cols[k] = a
-    rows = [{k: cols[k][i] for k in PLANT_SETTINGS} for i in range(b)]
+    noise = noise_of_columns(config, columns)
+    rows = [{**{k: cols[k][i] for k in PLANT_SETTINGS}, **dict(zip(NOISE, noise[i]))} for i in range(b)]
     if not (uses_plant(rows) if force is None else force):
         return None
-    return Plant(**cols)
+    return Plant(**cols, noise=noise)
 
 
 def trial_inputs(config: LoopConfig, columns: Mapping[str, Any], world: bool | None = None,
@@ -394,7 +405,7 @@ def trial_inputs(config: LoopConfig, columns: Mapping[str, Any], world: bool | N
     Trials on a course with ranges, or with a world setting off its default, carry per-trial
     worlds (`jaxsmpc.evaluator.draws.world_of_columns`; ``world`` True/False decides instead);
     trials with a plant setting off its default carry the plant's uncertainty (`plant_of_columns`)."""
-    from jaxsmpc.evaluator.draws import WORLD_SETTINGS, world_of_columns
+    from jaxsmpc.evaluator.draws import DRAWN, world_of_columns
 
     if "preset" not in columns:
         raise ValueError("settings: the 'preset' column is required (it sets the batch size)")
@@ -418,11 +429,11 @@ def trial_inputs(config: LoopConfig, columns: Mapping[str, Any], world: bool | N
     speed, phase, seed = col("speed"), col("start_phase"), col("seed", None)
     wbc = np.asarray([str(x) == "wbc" for x in col("stance_mapping", None)], bool)
     config = with_trunk_controller(config, wbc)
-    skip = ("speed", "start_phase", "seed", "course", "stance_mapping", "ref_step", *WORLD_SETTINGS, *PLANT_SETTINGS)
+    skip = ("speed", "start_phase", "seed", "course", "stance_mapping", "ref_step", *DRAWN, *PLANT_SETTINGS)
     mpc_cols = {k: v for k, v in columns.items() if k not in skip}
     ctrl = settings_from_columns(mpc_cols, horizon=config.mpc.horizon)
     trial, keys = make_trial(ctrl, speed, phase, seed, wbc, world_of_columns(config, columns, world),
-                             plant_of_columns(columns, b, plant))
+                             plant_of_columns(config, columns, b, plant))
     return config, trial, keys
 
 
