@@ -255,6 +255,14 @@ def test_chunks_group_by_stance_mapping():
 
 def test_shipped_sweep_files_validate():
     root = Path(__file__).resolve().parents[1] / "sweeps"
+    for f in sorted(root.glob("*.toml")):  # every shipped study parses and validates
+        st.load_study(f)
+    # the thesis study's plant is the calibrated one; the deterministic study differs by it alone
+    plant = {"latency": 0.0068, "push_force": 200.0, "push_duration": 0.1, "push_rate": 1.6}
+    th, det = st.load_study(root / "thesis.toml"), st.load_study(root / "thesis_deterministic.toml")
+    assert all({k: x[k] for k in plant} == plant for x in th.settings)
+    assert [dict(x, **{k: 0.0 for k in ("latency", "push_force", "push_rate")}, push_duration=0.1)
+            for x in th.settings] == list(det.settings) and th.loop == det.loop
     smoke = st.load_study(root / "smoke.toml")
     thesis = st.load_study(root / "thesis.toml")
     sp = st.load_study(root / "sigma_p.toml")

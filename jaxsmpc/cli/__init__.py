@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "stand": ("jaxsmpc.cli.stand", "standing demo: joint PD + gravity compensation holds HyQ in MJX"),
     "sweep": ("jaxsmpc.cli.sweep", "run a study file (sweeps/*.toml) into a parquet dataset"),
     "report": ("jaxsmpc.cli.report", "thesis-style tables and plots of a sweep's results"),
+    "status": ("jaxsmpc.cli.status", "a study folder's chunks done, missing or torn; exit 0 when complete"),
     "estimate-noise": ("jaxsmpc.cli.noise", "estimate Σw from nominal-MPC prediction errors (eq 87-88)"),
 }
 

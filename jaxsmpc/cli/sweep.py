@@ -13,7 +13,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", help="study file (TOML, see sweeps/README.md)")
     parser.add_argument("--out", help="output folder (default results/<study name>/)")
     parser.add_argument("--resume", action="store_true", help="skip chunks already written to the output folder")
-    parser.add_argument("--shard", default="0/1", help="run slice i of N of the study's chunks (0-based), e.g. 2/8")
+    parser.add_argument("--shard", default="0/1", help="run slice i of N of the study's chunks (0-based), e.g. 2/8; "
+                        "auto: from a job array (SLURM_ARRAY_TASK_ID/COUNT or MIN/MAX, or JAXSMPC_SHARD=i/N)")
     parser.add_argument("--batch-size", type=int, help="trials per batch (overrides study.batch_size)")
     parser.add_argument("--check", action="store_true", help="validate the file, print the plan, run nothing")
     parser.add_argument("--quiet", action="store_true", help="no progress lines inside a batch (stderr)")

@@ -107,13 +107,27 @@ def read_json(path: str | os.PathLike) -> Any:
         return json.load(f)
 
 
-def write_parquet(path: str | os.PathLike, df: pd.DataFrame) -> None:
-    """Write a DataFrame as one parquet file, atomically (temp file + os.replace)."""
+PART_META_KEY = b"jaxsmpc"  # a part's own provenance (host, device, code) in its parquet metadata
+
+
+def write_parquet(path: str | os.PathLike, df: pd.DataFrame, meta: dict | None = None) -> None:
+    """Write a DataFrame as one parquet file, atomically (temp file + os.replace); ``meta`` (JSON)
+    goes into the file's schema metadata (`part_meta` reads it back), not into its rows."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = _temp_name(path)
-    df.to_parquet(tmp, engine="pyarrow", index=False)
+    table = pa.Table.from_pandas(df, preserve_index=False)
+    if meta is not None:
+        table = table.replace_schema_metadata({**(table.schema.metadata or {}),
+                                               PART_META_KEY: json.dumps(meta, sort_keys=True).encode()})
+    pq.write_table(table, tmp)
     _replace(tmp, path)
+
+
+def part_meta(path: str | os.PathLike) -> dict | None:
+    """The provenance `write_parquet` stored in a part (None for a part written without it)."""
+    raw = (pq.read_schema(path).metadata or {}).get(PART_META_KEY)
+    return json.loads(raw) if raw else None
 
 
 def _alive(pid: int) -> bool:

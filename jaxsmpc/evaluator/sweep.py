@@ -27,6 +27,7 @@ batch: physics, trunk controller and planner included, so not the thesis's t_c o
 from __future__ import annotations
 
 import dataclasses
+import os
 import re
 import sys
 import time
@@ -215,12 +216,57 @@ def _code_text(code: dict | None) -> str:
     return f"jaxsmpc {code.get('jaxsmpc')} at {commit}{dirty}, jax {code.get('jax')}, mujoco {code.get('mujoco')}"
 
 
-def parse_shard(text: str) -> tuple[int, int]:
-    """'i/N' with 0 <= i < N -> (i, N)."""
+def parse_shard(text: str, env: Mapping[str, str] | None = None) -> tuple[int, int]:
+    """'i/N' with 0 <= i < N -> (i, N); 'auto': the slice of a scheduler's array job (`shard_from_env`)."""
+    if text.strip() == "auto":
+        return shard_from_env(os.environ if env is None else env)
     m = re.fullmatch(r"(\d+)/(\d+)", text.strip())
     if not m or not (0 <= int(m.group(1)) < int(m.group(2))):
-        raise StudyError(f"--shard: expected i/N with 0 <= i < N (0-based), got {text!r}")
+        raise StudyError(f"--shard: expected i/N with 0 <= i < N (0-based) or 'auto', got {text!r}")
     return int(m.group(1)), int(m.group(2))
+
+
+def shard_from_env(env: Mapping[str, str]) -> tuple[int, int]:
+    """This task's (i, N) from a job array's environment: ``JAXSMPC_SHARD=i/N`` (any scheduler), or
+    SLURM's ``SLURM_ARRAY_TASK_ID`` with ``SLURM_ARRAY_TASK_COUNT`` or ``SLURM_ARRAY_TASK_MIN``/``MAX``
+    (and ``SLURM_ARRAY_TASK_STEP``): task k of an array ``--array=MIN-MAX:STEP`` is shard
+    (k − MIN)/STEP of (MAX − MIN)/STEP + 1. StudyError where none is set or the values disagree."""
+    if env.get("JAXSMPC_SHARD"):
+        try:
+            return parse_shard(env["JAXSMPC_SHARD"], env={})
+        except StudyError:
+            raise StudyError(f"--shard auto: JAXSMPC_SHARD = {env['JAXSMPC_SHARD']!r}, expected i/N with "
+                             "0 <= i < N") from None
+    if "SLURM_ARRAY_TASK_ID" not in env:
+        raise StudyError("--shard auto: not in a job array (neither JAXSMPC_SHARD=i/N nor SLURM_ARRAY_TASK_ID "
+                         "is set); give --shard i/N")
+
+    def num(k):
+        v = env.get(k)
+        if v is None or not v.strip().lstrip("-").isdigit():
+            raise StudyError(f"--shard auto: {k} = {v!r}, expected an integer")
+        return int(v)
+
+    task = num("SLURM_ARRAY_TASK_ID")
+    if "SLURM_ARRAY_TASK_MIN" in env and "SLURM_ARRAY_TASK_MAX" in env:
+        lo, hi = num("SLURM_ARRAY_TASK_MIN"), num("SLURM_ARRAY_TASK_MAX")
+        step = num("SLURM_ARRAY_TASK_STEP") if "SLURM_ARRAY_TASK_STEP" in env else 1
+        if step < 1 or hi < lo or (task - lo) % step or not lo <= task <= hi:
+            raise StudyError(f"--shard auto: SLURM_ARRAY_TASK_ID = {task} is not in the array {lo}-{hi}:{step}")
+        i, n = (task - lo) // step, (hi - lo) // step + 1
+        if "SLURM_ARRAY_TASK_COUNT" in env and num("SLURM_ARRAY_TASK_COUNT") != n:
+            raise StudyError(f"--shard auto: SLURM_ARRAY_TASK_COUNT = {env['SLURM_ARRAY_TASK_COUNT']} disagrees "
+                             f"with the array {lo}-{hi}:{step} ({n} tasks); submit a contiguous array "
+                             f"(e.g. --array=0-{n - 1})")  # fmt: skip
+        return i, n
+    if "SLURM_ARRAY_TASK_COUNT" in env:
+        n = num("SLURM_ARRAY_TASK_COUNT")
+        if not 0 <= task < n:
+            raise StudyError(f"--shard auto: SLURM_ARRAY_TASK_ID = {task} outside 0..{n - 1} "
+                             f"(SLURM_ARRAY_TASK_COUNT = {n}); submit the array as --array=0-{n - 1}")
+        return task, n
+    raise StudyError("--shard auto: SLURM_ARRAY_TASK_ID is set but neither SLURM_ARRAY_TASK_COUNT nor "
+                     "SLURM_ARRAY_TASK_MIN/MAX; give --shard i/N")
 
 
 def run_study(
@@ -252,6 +298,9 @@ def run_study(
             and 0 <= shard[0] < shard[1]):
         raise StudyError(f"shard = {shard!r}: expected (i, N) with integers 0 <= i < N (0-based)")
     i, n = shard
+    if n > len(chunks):
+        raise StudyError(f"shard {i}/{n}: the study has {len(chunks)} chunk(s), so shards {len(chunks)}..{n - 1} "
+                         f"would have none; use at most {len(chunks)} shards or a smaller --batch-size")
     mine = [c for c in chunks if c.index % n == i]
 
     cfg_path = out / results.CONFIG_FILE
@@ -322,7 +371,9 @@ def run_study(
         rows["includes_compile"] = first
         if not traces.empty:
             results.write_parquet(results.chunk_path(out, c.name, results.TRACES_DIR), traces)
-        results.write_parquet(results.chunk_path(out, c.name), rows)  # last: marks the chunk done
+        meta = {"host": prov.get("host"), "device": prov.get("device_kind"), "backend": prov.get("backend"),
+                "precision": prov.get("precision"), "shard": f"{i}/{n}", "code": code}
+        results.write_parquet(results.chunk_path(out, c.name), rows, meta)  # last: marks the chunk done
         ran.append(c.name)
         times.append(wall)
         steady = times[1:] or times

@@ -1,0 +1,81 @@
+"""A study across many machines, played on the CPU: shard tasks of a job array started at once
+into one folder (`--shard auto` from the scheduler's variables), one killed mid-chunk and resumed;
+`jaxsmpc status` is right at each point and the union equals a one-process run bit for bit."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from jaxsmpc.evaluator import results, status, sweep
+from jaxsmpc.evaluator.schema import StudyError
+
+WORKER = Path(__file__).resolve().parent / "shard_worker.py"
+TIMING = ["batch_wall_s", "batch_compile_s", "tc_ms", "tc_trial_ms", "includes_compile"]
+
+
+def _start(out, task, sleep, resume=False):
+    env = dict(os.environ, SLURM_ARRAY_TASK_ID=str(task), SLURM_ARRAY_TASK_MIN="0", SLURM_ARRAY_TASK_MAX="2",
+               SLURM_ARRAY_TASK_COUNT="3", WORKER_SLEEP=str(sleep), JAX_PLATFORMS="cpu")
+    env.pop("JAXSMPC_SHARD", None)
+    args = [sys.executable, str(WORKER), str(out)] + (["--resume"] if resume else [])
+    return subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _status_cli(out):
+    from jaxsmpc import cli
+
+    return cli.main(["status", str(out)])
+
+
+def test_shard_auto_reads_the_job_array():
+    assert sweep.parse_shard("auto", {"SLURM_ARRAY_TASK_ID": "2", "SLURM_ARRAY_TASK_COUNT": "4"}) == (2, 4)
+    assert sweep.parse_shard("auto", {"SLURM_ARRAY_TASK_ID": "7", "SLURM_ARRAY_TASK_MIN": "5",
+                                      "SLURM_ARRAY_TASK_MAX": "9"}) == (2, 5)
+    assert sweep.parse_shard("auto", {"SLURM_ARRAY_TASK_ID": "4", "SLURM_ARRAY_TASK_MIN": "0",
+                                      "SLURM_ARRAY_TASK_MAX": "6", "SLURM_ARRAY_TASK_STEP": "2"}) == (2, 4)
+    assert sweep.parse_shard("auto", {"JAXSMPC_SHARD": "1/3", "SLURM_ARRAY_TASK_ID": "0"}) == (1, 3)
+    for env, needle in (({}, "not in a job array"), ({"JAXSMPC_SHARD": "3/3"}, "JAXSMPC_SHARD"),
+                        ({"SLURM_ARRAY_TASK_ID": "4", "SLURM_ARRAY_TASK_COUNT": "4"}, "outside 0..3"),
+                        ({"SLURM_ARRAY_TASK_ID": "1", "SLURM_ARRAY_TASK_MIN": "0", "SLURM_ARRAY_TASK_MAX": "3",
+                          "SLURM_ARRAY_TASK_COUNT": "2"}, "disagrees"),
+                        ({"SLURM_ARRAY_TASK_ID": "x", "SLURM_ARRAY_TASK_COUNT": "2"}, "SLURM_ARRAY_TASK_ID")):
+        with pytest.raises(StudyError, match=needle):
+            sweep.parse_shard("auto", env)
+
+
+def test_a_job_array_with_a_killed_task_resumes_to_the_one_process_result(tmp_path, capsys):
+    one, out = tmp_path / "one", tmp_path / "array"
+    ref = subprocess.run([sys.executable, str(WORKER), str(one), "0/1"], capture_output=True, text=True, timeout=600,
+                         env=dict(os.environ, JAX_PLATFORMS="cpu"))
+    assert ref.returncode == 0, ref.stdout + ref.stderr
+    # the array's three tasks at once; task 1 is killed while it computes its second chunk
+    procs = {k: _start(out, k, sleep=0.3 if k != 1 else 3.0) for k in range(3)}
+    for k in (0, 2):
+        assert procs[k].wait(timeout=600) == 0, procs[k].stdout.read()
+    deadline = time.time() + 600
+    while not any(m and m.get("shard") == "1/3" for m in status.study_status(out).parts.values()):
+        assert time.time() < deadline and procs[1].poll() is None, "task 1 wrote no chunk"
+        time.sleep(0.2)
+    time.sleep(1.0)  # inside its next chunk's 3 s
+    procs[1].send_signal(signal.SIGKILL)
+    procs[1].wait(timeout=60)
+    mid = status.study_status(out)
+    assert not mid.complete and mid.missing and not mid.torn and not mid.mixed_code
+    assert {m["shard"] for m in mid.parts.values()} == {"0/3", "1/3", "2/3"}
+    assert _status_cli(out) == 1 and "INCOMPLETE" in capsys.readouterr().out
+    # the scheduler reruns the missing task with --resume
+    again = _start(out, 1, sleep=0.0, resume=True)
+    assert again.wait(timeout=600) == 0, again.stdout.read()
+    end = status.study_status(out)
+    assert end.complete and len(end.done) == len(end.chunks) == 9
+    assert _status_cli(out) == 0 and "complete" in capsys.readouterr().out
+    a, b = results.load(one), results.load(out)
+    cols = [c for c in a.columns if c not in TIMING]
+    pd.testing.assert_frame_equal(a[cols], b[cols])  # bit for bit
+    assert not list(out.rglob(".*.tmp-*"))  # the killed task's temp file was removed on resume
