@@ -229,6 +229,7 @@ def mapping_run():
     return cfg, log
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_trunk_controller_stance_mapping_walks(mapping_run):
     cfg, log = mapping_run
     out = np.asarray(log.outcome)

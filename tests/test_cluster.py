@@ -49,6 +49,7 @@ def test_shard_auto_reads_the_job_array():
             sweep.parse_shard("auto", env)
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_a_job_array_with_a_killed_task_resumes_to_the_one_process_result(tmp_path, capsys):
     one, out = tmp_path / "one", tmp_path / "array"
     ref = subprocess.run([sys.executable, str(WORKER), str(one), "0/1"], capture_output=True, text=True, timeout=600,

@@ -178,6 +178,7 @@ def test_mixed_batch_keeps_each_problem_its_own_outcome():
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_compacted_tail_gives_the_same_iterates():
     """compact_fraction < 1: once at most ⌈f·B⌉ elements run, they iterate on alone as a smaller
     batch (a second while loop); every output is bit-identical to the one-loop solve, also with
@@ -202,6 +203,7 @@ def test_compacted_tail_gives_the_same_iterates():
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_groups_give_the_same_iterates():
     """group_size: the batch solved as consecutive groups (the last one padded) gives every element
     the iteration it gets in the whole batch, with a warm start (x, y, z, ρ), warm ρ and a
@@ -259,6 +261,7 @@ def test_warm_start_cuts_iterations(random_batch):
     assert np.all(np.asarray(r.status) == Status.SOLVED)
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_refactor_fraction_moves_work_but_not_the_iterates():
     """refactor_fraction < 1: a check where at most ⌈f·B⌉ elements change ρ factorises only those
     (gathered), one with more the whole batch; every change takes effect at its check, so every

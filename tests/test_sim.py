@@ -228,6 +228,7 @@ def test_mjx_step_matches_mujoco_c(pallets, reset3, jit_step):
     np.testing.assert_allclose(np.asarray(d.qvel[0]), md.qvel, atol=1e-2)
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_foot_forces_carry_the_weight(pallets):
     """Standing under a joint PD, the terrain's forces on the four feet sum to the robot's weight,
     with no net horizontal force; feet lifted off the ground carry nothing."""

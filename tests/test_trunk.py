@@ -203,6 +203,7 @@ def test_float32_data_get_their_own_ruiz_passes(case):
         np.testing.assert_allclose(sol.x[i, trunk.N_VDOT:], x[trunk.N_VDOT:], atol=1.0, err_msg=f"element {b}")
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_warm_start_from_the_solution_converges_at_once(case):
     # TrunkParams.warm_start: the next leg step starts from the last [v̇; F] and multipliers; started
     # at the solution itself, the ADMM stops within two checks with the same torques. At a tight
@@ -227,6 +228,7 @@ def test_warm_start_from_the_solution_converges_at_once(case):
     assert again.fallback[5] and np.all(np.isfinite(again.tau))  # a NaN warm start or input stays contained
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_recording_iterations_hands_over_each_calls_counts(case):
     # the diagnostic hook of `jaxsmpc bench trunk --loop-seconds`: a program traced inside the
     # context reports every solve_batch call's iterations and statuses; one traced outside does not

@@ -81,6 +81,7 @@ def plant_run():
     return cfg, jax.tree.map(np.asarray, log), jax.tree.map(np.asarray, diag)
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_the_applied_grfs_lag_by_the_set_latency(plant_run):
     cfg, log, diag = plant_run
     valid = log.valid[0].astype(bool)
@@ -94,6 +95,7 @@ def test_the_applied_grfs_lag_by_the_set_latency(plant_run):
     np.testing.assert_array_equal(diag.leg_grf[2], np.repeat(diag.grf[2][:, None], cfg.leg_steps, axis=1))
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_the_measured_state_carries_the_set_error(plant_run):
     _, log, _ = plant_run
     valid = log.valid[0].astype(bool)
@@ -104,6 +106,7 @@ def test_the_measured_state_carries_the_set_error(plant_run):
     np.testing.assert_array_equal(log.omega_meas[1:], log.omega[1:])  # no noise set: ω itself
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_pushes_move_the_trunk(plant_run):
     _, log, _ = plant_run
     both = log.valid[1].astype(bool) & log.valid[2].astype(bool)

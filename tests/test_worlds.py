@@ -99,6 +99,7 @@ def test_friction_and_torque_limit_and_ranged_settings_in_a_study():
         parse_study({"course": {"goal_x": 5.0, "boxes": [{"x": 1.0, "top": {"uniform": [0.1, 3.0]}}]}})
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_a_batch_on_different_courses_and_robots_compiles_once():
     """Two batches of trials, each trial on its own drawn course with its own payload, friction
     and measurement noise: the second batch (other seeds, so other courses) reuses the compiled
