@@ -203,3 +203,27 @@ def test_wilson_interval_holds_the_estimate_at_zero_and_one():
     lo1, hi1 = jstats.wilson_interval(n, n)
     assert np.all(lo0 == 0.0) and np.all(hi0 > 0.0)
     assert np.all(hi1 == 1.0) and np.all(lo1 < 1.0)
+
+
+def test_estimate_from_the_rows_of_a_study(tmp_path, capsys):
+    # `jaxsmpc estimate-noise --from-results`: Σw from a study's MPC rows, no simulation
+    import numpy as np
+
+    from jaxsmpc import cli
+    from jaxsmpc.evaluator import noise, sweep
+    from test_sweep import STUDY, FakeRunner, quiet, study_from
+
+    out = tmp_path / "o"
+    sweep.run_study(study_from(STUDY), out, runner=FakeRunner(), progress=quiet)
+    df = results.load(out)
+    est = noise.estimate_from_rows(df)
+    mpc = df[df["preset"] == "MPC"]
+    w = mpc["n_ticks"] - 2
+    assert est["trials_pooled"] == len(mpc) == 6
+    assert np.allclose(est["sigma_w"], [(mpc[f"pred_err_var_{a}"] * w).sum() / w.sum() for a in "xyz"])
+    f = tmp_path / "sw.toml"
+    assert cli.main(["estimate-noise", "--from-results", str(out), "--where", "p=0.05", "--out", str(f)]) == 0
+    got = results.read_noise_estimate(f)
+    assert got["trials_pooled"] == 3 and "p=0.05" in got["source"]
+    assert cli.main(["estimate-noise", "--from-results", str(out), "--where", "nope=1", "--out", str(f)]) == 2
+    assert "nope" in capsys.readouterr().err

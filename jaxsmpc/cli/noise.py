@@ -17,6 +17,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--include-falls", action="store_true",
                         help="pool the trials that fell too (default: only those that walked: goal or time limit)")
     parser.add_argument("--out", default="results/noise/sigma_w.toml", help="where to write the estimate")
+    parser.add_argument("--from-results", metavar="DIR",
+                        help="no simulation: estimate from a study folder's MPC rows (their pred_err_* columns)")
+    parser.add_argument("--where", action="append", default=[], metavar="COLUMN=VALUE",
+                        help="with --from-results: only the rows with this setting (TOML value); repeatable")
+
+
+def _from_results(args: argparse.Namespace) -> int:
+    from jaxsmpc.evaluator import results
+    from jaxsmpc.evaluator.noise import estimate_from_rows
+
+    try:
+        df = results.load(args.from_results)
+        for col, v in _kv(args.where, "--where").items():
+            if col not in df.columns:
+                raise ValueError(f"--where {col}: no such column in {args.from_results}")
+            df = df[(df[col] - v).abs() < 1e-12] if isinstance(v, (int, float)) else df[df[col] == v]
+        est = estimate_from_rows(df)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    est["source"] = " ".join([str(args.from_results), *args.where])
+    results.write_noise_estimate(args.out, est)
+    sw = ", ".join(f"{x:.4g}" for x in est["sigma_w"])
+    print(f"Σw = [{sw}] rad²/s² from {est['trials_pooled']} MPC trials of {args.from_results} -> {args.out}")
+    return 0
 
 
 def _kv(items: list[str], flag: str) -> dict[str, Any]:
@@ -37,6 +62,8 @@ def _kv(items: list[str], flag: str) -> dict[str, Any]:
 def main(args: argparse.Namespace) -> int:
     import numpy as np
 
+    if args.from_results:
+        return _from_results(args)
     from jaxsmpc.evaluator import results, sweep, study as st
     from jaxsmpc.evaluator.noise import estimate
     from jaxsmpc.evaluator.schema import StudyError

@@ -92,6 +92,33 @@ def estimate(log: TickLog, include_falls: bool = False) -> dict[str, Any]:
     }
 
 
+def estimate_from_rows(df, preset: str = "MPC") -> dict[str, Any]:
+    """A Σw estimate from a study's trial rows (their ``pred_err_*`` columns, `metrics`): the
+    ``preset`` trials that reached the goal, each trial's variance about its own mean pooled with
+    weight n − 1 (its ticks with an error less one); lag-1 autocorrelation and Δω slope weighted
+    the same. No simulation: ``jaxsmpc estimate-noise --from-results DIR``."""
+    rows = df[(df["preset"] == preset) & (df["outcome_name"] == "GOAL")]
+    if rows.empty:
+        raise ValueError(f"no {preset} trial reached the goal: nothing to estimate Σw from")
+    w = (rows["n_ticks"] - 2).clip(lower=1).to_numpy(float)
+    avg = lambda c: float(np.sum(rows[c].to_numpy(float) * w) / np.sum(w))  # noqa: E731
+    mine = df[df["preset"] == preset]
+    n = mine["n_viol_wx_max"].to_numpy(float)
+    return {
+        "sigma_w": [avg(f"pred_err_var_{a}") for a in "xyz"],
+        "n_samples": int(np.sum(w)),
+        "trials": int(len(mine)),
+        "trials_pooled": int(len(rows)),
+        "pooling": "within-trial variances weighted by ticks - 1",
+        "sigma_w_trial": rows[[f"pred_err_var_{a}" for a in "xyz"]].to_numpy().tolist(),
+        "lag1_autocorrelation": [avg(f"pred_err_lag1_{a}") for a in "xyz"],
+        "dw_slope": [avg(f"dw_slope_{a}") for a in "xyz"],
+        "n_viol_wx_max_mean": float(n.mean()),
+        "n_viol_wx_max_std": float(n.std(ddof=1)) if n.size > 1 else float("nan"),
+        "goals": int(len(rows)),
+    }
+
+
 def error_structure(log: TickLog, include) -> tuple[list[float], list[float]]:
     """Per axis, over the included trials: the lag-1 autocorrelation of e_k (consecutive valid ticks
     of a trial; 0 for a white error) and the slope of the actual Δω_k = ω_k − ω_{k−1} on the
