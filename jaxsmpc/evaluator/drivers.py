@@ -96,7 +96,6 @@ CONDITIONS = (
      {"latency": 0.0, "push_force": 0.0, "noise_theta": 0.0, "noise_omega": 0.0}),
     ("(b) (a) with the attitude reference low-passed (plane_tau 0.2 s; CPU)", "results/drivers/drivers_plane", {}),
     ("(c) (a) on the pallets with their tops halved", "results/drivers/drivers_courses", {"course": "pallets_half"}),
-    ("(d) (a) on five level steps (CPU)", "results/drivers/drivers_steps", {}),
     ("latency 6.8 ms alone", "results/drivers/plant_calibration",
      {"latency": 0.0068, "push_force": 0.0, "noise_theta": 0.0, "noise_omega": 0.0}),
     ("latency + pushes 240 N, 1/s", "results/drivers/plant_calibration",
@@ -121,6 +120,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             xs = sorted(fr["sigma_w_x"].unique())
             x = xs[-1] if sw == "measured" else xs[0]
             smpc = fr[np.isclose(fr["sigma_w_x"], x)]
+            goals = int((smpc["outcome_name"] == "GOAL").sum())
+            if goals < len(smpc) - 1:  # the counts of trials that fell early compare nothing
+                t = smpc["outcome_time"]
+                sw = ", ".join(f"{1e3 * smpc['sigma_w_' + a].iloc[0]:.2f}" for a in "xyz")
+                print(f"| {label} (Σw = [{sw}]e-3) | SMPC: {goals} of {len(smpc)} goals, falls at "
+                      f"{t.min():.1f}-{t.max():.1f} s | | | | |")
+                continue
             both = pd.concat([th[th["preset"] == "MPC-C"], smpc], ignore_index=True)
             c = stats.compare(both, "MPC-C", "SMPC", ["n_viol_wx_max"]).iloc[0]
             b = float(c["baseline"])
