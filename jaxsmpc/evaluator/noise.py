@@ -95,8 +95,9 @@ def estimate(log: TickLog, include_falls: bool = False) -> dict[str, Any]:
 def estimate_from_rows(df, preset: str = "MPC") -> dict[str, Any]:
     """A Σw estimate from a study's trial rows (their ``pred_err_*`` columns, `metrics`): the
     ``preset`` trials that reached the goal, each trial's variance about its own mean pooled with
-    weight n − 1 (its ticks with an error less one); lag-1 autocorrelation and Δω slope weighted
-    the same. No simulation: ``jaxsmpc estimate-noise --from-results DIR``."""
+    weight n − 1, n its errors (ticks − 1: the first tick has no prediction); lag-1
+    autocorrelation and Δω slope weighted the same. No simulation: ``jaxsmpc estimate-noise
+    --from-results DIR``."""
     rows = df[(df["preset"] == preset) & (df["outcome_name"] == "GOAL")]
     if rows.empty:
         raise ValueError(f"no {preset} trial reached the goal: nothing to estimate Σw from")
@@ -109,7 +110,7 @@ def estimate_from_rows(df, preset: str = "MPC") -> dict[str, Any]:
         "n_samples": int(np.sum(w)),
         "trials": int(len(mine)),
         "trials_pooled": int(len(rows)),
-        "pooling": "within-trial variances weighted by ticks - 1",
+        "pooling": "within-trial variances weighted by the trial's errors - 1 (ticks - 2)",
         "sigma_w_trial": rows[[f"pred_err_var_{a}" for a in "xyz"]].to_numpy().tolist(),
         "lag1_autocorrelation": [avg(f"pred_err_lag1_{a}") for a in "xyz"],
         "dw_slope": [avg(f"dw_slope_{a}") for a in "xyz"],
