@@ -257,6 +257,7 @@ def _down_terrain(xy, x0=0.0, height=0.16):
     return h, jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0]), xy.shape[:-1] + (3,))
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_rectangular_window_finds_a_foothold_off_the_edge_of_a_step_down():
     # a front foot whose nominal foothold is 8 cm past a step-down edge, the hip over the top: every
     # candidate of the ±0.12 m square is either within edge_radius of the edge or too far below
@@ -300,6 +301,7 @@ def test_bad_window_rejected():
         fh.FootholdParams(grid_ahead=0)
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_hip_over_candidate_keeps_a_hind_shin_off_pallet_1s_front_edge():
     # a hind foot (RH) before pallet 1 of the course, its nominal foothold just on the top: the
     # planner placed the hip 0.56 m + over the terrain at the nominal foothold (the top), so a

@@ -421,6 +421,7 @@ def test_solve_validates_hand_built_settings_before_compute():
         mpc.solve(PARAMS, good._replace(sigma_w=np.ones(2)), **sc)
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_input_weight_about_the_weight_share():
     # A large R pulls the standing robot's support below its weight when R weighs the forces
     # themselves (eq 75); weighing u − u_g instead keeps the support and the even split.
@@ -438,6 +439,7 @@ def test_input_weight_about_the_weight_share():
     np.testing.assert_allclose(fz[True], weight / 4, rtol=0.02)
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_internal_force_weight_keeps_the_wrench_and_picks_the_least_squares_split():
     """MPCParams.R_internal: ½R_int‖(I − G⁺G)u_k‖² per step. The projector annihilates the wrench
     map G = [Σ F; Σ p × F] for four-, two- and no-foot supports; the solution keeps the first step's

@@ -291,6 +291,7 @@ def test_refactor_fraction_moves_work_but_not_the_iterates():
     assert np.any(np.asarray(lazy.refactorizations) < np.asarray(full.refactorizations))
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_warm_rho_starts_from_the_given_rho():
     """Settings.warm_rho: a (x, y, z, ρ) warm start from a solve of a nearby problem starts at its
     ρ, so the re-solve changes ρ less often; without the option the 4th element is ignored."""
@@ -319,6 +320,7 @@ def hyq_batch():
     return hyq_like_batch(jax.random.key(1), 3)
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_block_rows_match_the_dense_path(hyq_batch):
     P, q, A, l, u = hyq_batch
     assert A.blocks.shape == (3, 48, 5, 3) and A.dense.shape == (3, 48, 144)
@@ -450,6 +452,7 @@ def test_chunk_follows_the_textbook_admm_step(hyq_batch, residual):
     np.testing.assert_allclose(dy, y - y_prev, atol=1e-9 * np.abs(y).max())
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_mpc_shaped_qp_in_float32_reaches_the_float64_objective(hyq_batch):
     P, q, A, l, u = hyq_batch
     ref = solve(P, q, A, l, u, settings=Settings(eps_abs=1e-6, eps_rel=1e-6))

@@ -109,6 +109,7 @@ def test_reset_stands_on_the_terrain(pallets, reset3):
         sim.reset(m, jax.random.split(jax.random.PRNGKey(0), 2), joint_jitter=1.0)
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_step_does_not_recompile_and_contacts_are_feet(pallets, reset3, jit_step, jit_observe):
     mj, m, _ = pallets
     tau = jnp.zeros((3, 12))

@@ -67,6 +67,7 @@ def test_smoke_sweep_rows(smoke_run):
     assert set(tr["setting_id"]) == set(range(len(study.settings)))
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_smoke_same_seeds_same_rows(smoke_run, tmp_path, capsys):
     """Run again with --quiet: the loop as one compiled scan instead of host-driven segments with
     progress lines between them (`control.loop.run_in_segments`); the rows are the same, bit for bit."""

@@ -138,6 +138,7 @@ def test_a_batch_on_different_courses_and_robots_compiles_once():
     assert not np.allclose(np.asarray(log0.omega[1]), np.asarray(log1.omega[1]))
 
 
+@pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_mpc_model_with_the_payload():
     """mpc_model = "drawn": the MPC's centroidal model is the composite of the robot and the point
     mass (the same inertia as the payload's body composite about the shared CoM), the controller
