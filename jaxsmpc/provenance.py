@@ -85,3 +85,12 @@ def same_code(a: dict[str, Any] | None, b: dict[str, Any] | None) -> bool:
         return False
     keys = ("jaxsmpc", "commit", "dirty", "jax", "jaxlib", "mujoco", "mujoco_mjx")
     return all(a.get(k) == b.get(k) for k in keys)
+
+
+def code_text(code: dict | None) -> str:
+    """A code identity in one line, for messages (resume refused, `jaxsmpc status`)."""
+    if not code:
+        return "unknown code"
+    commit = (code.get("commit") or "no git commit")[:12]
+    dirty = f" + uncommitted change {code['dirty']}" if code.get("dirty") else ""
+    return f"jaxsmpc {code.get('jaxsmpc')} at {commit}{dirty}, jax {code.get('jax')}, mujoco {code.get('mujoco')}"

@@ -60,12 +60,6 @@ def study_status(folder: str | Path) -> StudyStatus:
     return st
 
 
-def _code_text(code: dict) -> str:
-    commit = (code.get("commit") or "no commit")[:12]
-    dirty = f"+{code['dirty']}" if code.get("dirty") else ""
-    return f"jaxsmpc {code.get('jaxsmpc')} {commit}{dirty}, jax {code.get('jax')}, mujoco {code.get('mujoco')}"
-
-
 def describe(st: StudyStatus, verbose: bool = False) -> str:
     """A few lines for a terminal or a job log."""
     head = "complete" if st.complete else "INCOMPLETE"
@@ -78,9 +72,9 @@ def describe(st: StudyStatus, verbose: bool = False) -> str:
     for (host, device), k in sorted(hosts.items(), key=lambda x: str(x)):
         lines.append(f"  {k} chunk(s) by {host or 'unknown host'} on {device or 'unknown device'}")
     if st.mixed_code:
-        lines.append("  WARNING: the parts come from different code: " + "; ".join(_code_text(c) for c in st.codes))
+        lines.append("  WARNING: the parts come from different code: " + "; ".join(provenance.code_text(c) for c in st.codes))
     elif st.codes:
-        lines.append(f"  code: {_code_text(st.codes[0])}")
+        lines.append(f"  code: {provenance.code_text(st.codes[0])}")
     if st.missing:
         lines.append("  missing: " + ", ".join(st.missing[: None if verbose else 8])
                      + ("" if verbose or len(st.missing) <= 8 else f" … (+{len(st.missing) - 8})"))

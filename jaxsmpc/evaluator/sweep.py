@@ -208,14 +208,6 @@ def _ref_step(settings: Mapping[str, Any], n: int, pad_to: int) -> np.ndarray:
     return np.full(pad_to, schema.TRIAL_SETTINGS["ref_step"].default) if a is None else a.astype(np.float64)
 
 
-def _code_text(code: dict | None) -> str:
-    if not code:
-        return "unknown code"
-    commit = (code.get("commit") or "no git commit")[:12]
-    dirty = f" + uncommitted change {code['dirty']}" if code.get("dirty") else ""
-    return f"jaxsmpc {code.get('jaxsmpc')} at {commit}{dirty}, jax {code.get('jax')}, mujoco {code.get('mujoco')}"
-
-
 def parse_shard(text: str, env: Mapping[str, str] | None = None) -> tuple[int, int]:
     """'i/N' with 0 <= i < N -> (i, N); 'auto': the slice of a scheduler's array job (`shard_from_env`)."""
     if text.strip() == "auto":
@@ -322,8 +314,8 @@ def run_study(
         if results.completed_chunks(out) and not provenance.same_code(old_cfg.get("code"), code):
             if not allow_code_change:
                 raise StudyError(
-                    f"{out}: its chunks were computed by other code ({_code_text(old_cfg.get('code'))}; now "
-                    f"{_code_text(code)}); rows of two codes would mix. Choose another --out, or pass "
+                    f"{out}: its chunks were computed by other code ({provenance.code_text(old_cfg.get('code'))}; now "
+                    f"{provenance.code_text(code)}); rows of two codes would mix. Choose another --out, or pass "
                     "--allow-code-change to resume anyway (recorded in config.json)")
     names = {c.name for c in chunks}
     foreign = sorted(p.name for kind in (results.TRIALS_DIR, results.TRACES_DIR)
