@@ -200,6 +200,21 @@ def test_pallet_course_runs_without_nan(pallet_run):
     assert np.all(np.asarray(log.distance) > 0.1)
 
 
+def test_measured_ldot_follows_the_commanded(pallet_run):
+    """The L̇ of the plant's ground forces (TickLog.ldot_meas) is logged on every tick and follows
+    the L̇ the MPC asked for (eq 72) in roll and pitch: the legs deliver the commanded moment,
+    but not exactly (swing legs, the trunk controller, contact timing)."""
+    _, log = pallet_run
+    v = np.asarray(log.valid)
+    cmd, meas = np.asarray(log.ldot)[v], np.asarray(log.ldot_meas)[v]
+    assert np.all(np.isfinite(meas))
+    for i in (0, 1):
+        r = np.corrcoef(cmd[:, i], meas[:, i])[0, 1]
+        ratio = np.sqrt(np.mean(meas[:, i] ** 2) / np.mean(cmd[:, i] ** 2))
+        print(f"axis {i}: corr {r:.3f}, RMS measured / commanded {ratio:.3f}")
+        assert r > 0.8 and 0.7 < ratio < 1.4, (i, r, ratio)  # here 0.93-0.95 and 0.99-1.16
+
+
 def test_bad_settings_rejected():
     cfg = cl.LoopConfig(course="flat", duration=1.0)
     with pytest.raises(ValueError, match="start_phase"):

@@ -232,7 +232,8 @@ def test_mjx_step_matches_mujoco_c(pallets, reset3, jit_step):
 @pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_foot_forces_carry_the_weight(pallets):
     """Standing under a joint PD, the terrain's forces on the four feet sum to the robot's weight,
-    with no net horizontal force; feet lifted off the ground carry nothing."""
+    with no net horizontal force, and their moment about the CoM vanishes (a body at rest: L̇ = 0)
+    while about a point 0.1 m ahead of it it is the weight's lever; feet lifted off carry nothing."""
     mj, m, t = pallets
     d = sim.reset(m, jax.random.split(jax.random.PRNGKey(1), 1), terrain=t)
     q0 = jnp.asarray(C.STAND_JOINT_POSE)
@@ -244,14 +245,22 @@ def test_foot_forces_carry_the_weight(pallets):
             return jax.vmap(sim.step, in_axes=(None, 0, 0))(m, d, tau), None
 
         d, _ = jax.lax.scan(body, d, None, length=250)
-        return jax.vmap(sim.foot_forces, in_axes=(None, 0))(m, d)[0], d
+        com = sim.com_position(m, jax.tree.map(lambda x: x[0], d))
+        moments = [jax.vmap(sim.foot_moment, in_axes=(None, 0, None))(m, d, com + off)[0]
+                   for off in (jnp.zeros(3), jnp.array([0.1, 0.0, 0.0]))]
+        return jax.vmap(sim.foot_forces, in_axes=(None, 0))(m, d)[0], d, moments
 
-    f, d = settle(d)
+    f, d, (at_com, ahead) = settle(d)
     weight = mj.body_subtreemass[sim.trunk_body_id(mj)] * 9.81
     f = np.asarray(f)
     assert f.shape == (4, 3) and np.all(f[:, 2] > 0.1 * weight / 4)
     assert abs(f[:, 2].sum() - weight) < 0.03 * weight
     assert np.linalg.norm(f[:, :2].sum(axis=0)) < 0.03 * weight
+    # L̇ about the CoM of a robot at rest: under 1 % of the weight's moment over 1 m
+    assert np.linalg.norm(np.asarray(at_com)) < 0.01 * weight
+    # about a point 0.1 m ahead of the CoM, (p − a) × f adds −a × F = (0, 0.1 W, 0)
+    np.testing.assert_allclose(np.asarray(ahead) - np.asarray(at_com), [0.0, 0.1 * f[:, 2].sum(), 0.0],
+                               atol=0.01 * weight * 0.1)
 
     @jax.jit
     def lifted(d):  # one step 0.2 m higher (jitted: an eager MJX step dispatches hundreds of tiny programs)

@@ -56,6 +56,9 @@ class TickLog(NamedTuple):
     ref_now: jax.Array | None = None
     # (B, T, 3) the ω the controller measured: ω plus the estimator error, if any; None = ω itself
     omega_meas: jax.Array | None = None
+    # (B, T, 3) L̇ of the plant's ground forces: Σ (p_c − c) × f_c over the foot contacts about the
+    # whole-body CoM, at the end of each leg-control step of the tick, averaged over them; None = absent
+    ldot_meas: jax.Array | None = None
 
 
 

@@ -150,7 +150,7 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
             n_late = unc.latency_steps(pl.latency, cfg.leg_rate, first)
 
         def leg(state, j):
-            cc, n_fail, hit = state
+            cc, n_fail, hit, moment = state
             if n_late is not None:  # the leg steps before the latency has passed apply the previous GRFs
                 cc = cc._replace(grf=jnp.where((j < n_late)[:, None, None], carry.grf, grf))
             ctl = jax.vmap(lambda x, ph: leg_control(cfg, geom, m, x, ph))(cc, trial.start_phase)
@@ -172,11 +172,14 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
                 trace = dict(feet=jax.vmap(lambda dd: sim.observe(m, dd).feet)(cc.data),
                              force=jax.vmap(lambda dd: sim.foot_forces(m, dd))(cc.data), loaded=ctl.stance, tau=tau,
                              grf=cc.grf)
-            return (cc, n_fail + failed.astype(jnp.int32), hit | touched), trace
+            # the ground forces' moment about the CoM at the step's end, for the tick's measured L̇
+            moment = moment + jax.vmap(lambda dd: sim.foot_moment(m, dd, sim.com_position(m, dd)))(cc.data)
+            return (cc, n_fail + failed.astype(jnp.int32), hit | touched, moment), trace
 
-        start = (c, jnp.zeros(trial.wbc.shape, jnp.int32), jnp.zeros((*trial.wbc.shape, len(hyq.NON_FOOT_GEOMS)), bool))
+        start = (c, jnp.zeros(trial.wbc.shape, jnp.int32), jnp.zeros((*trial.wbc.shape, len(hyq.NON_FOOT_GEOMS)), bool),
+                 jnp.zeros((*trial.wbc.shape, 3), c.data.qpos.dtype))
         steps = None if pl is None else jnp.arange(cfg.leg_steps)
-        (c, tc_fail, nonfoot_geoms), trace = jax.lax.scan(leg, start, steps, length=cfg.leg_steps)
+        (c, tc_fail, nonfoot_geoms, moment), trace = jax.lax.scan(leg, start, steps, length=cfg.leg_steps)
         if pl is not None:
             c = c._replace(grf=grf)
         # a trunk/shin touch at any substep of the tick, or at its end pose (the tick's start pose
@@ -203,7 +206,7 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
         row = dict(
             valid=~carry.done, omega=plan.omega, omega_meas=plan.omega_meas, omega_pred=carry.omega_pred, omega_ref=jnp.zeros_like(plan.omega),
             theta=plan.theta, theta_ref=carry.ref_pred[:, 0:3], pos=plan.pos, pos_ref=carry.ref_pred[:, 3:6],
-            vel=plan.vel, vel_ref=carry.ref_pred[:, 9:12], ldot=ldot, cost=out.cost, qp_status=out.status,
+            vel=plan.vel, vel_ref=carry.ref_pred[:, 9:12], ldot=ldot, ldot_meas=moment / cfg.leg_steps, cost=out.cost, qp_status=out.status,
             qp_iters=out.iterations, qp_path=out.path, tc_fallback=tc_fail, shin_contact=nonfoot_geoms[:, 1:],
             ref_now=plan.ref_now,
         )

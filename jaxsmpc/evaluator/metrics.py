@@ -12,7 +12,9 @@ Definitions (index k runs over the valid MPC ticks of one trial, n = their numbe
   tick and the bounds of the trial (``TickLog.omega_lo/omega_hi``, eq 65-66, 83-84). Counted for
   every controller, also those that do not impose the bounds (MPC, MPC-L), as in the thesis.
 - Table 3, ``rms_ldot_{x,y,z} = sqrt(mean_k L̇_k²)`` per axis, L̇ of the applied GRFs (eq 72); the
-  thesis's φ, θ, ψ columns are x, y, z here.
+  thesis's φ, θ, ψ columns are x, y, z here. ``rms_ldot_meas_{x,y,z}`` the same of the plant's
+  ground forces (`TickLog.ldot_meas`: their moment about the whole-body CoM, averaged over the
+  tick's leg-control steps; NaN when not logged): what the robot got, beside what the MPC asked.
 - Tables 4-5, RMS tracking errors ``rms_<q>_{x,y,z} = sqrt(mean_k (q_k − q_d,k)²)`` for q = omega
   (ω vs ω_d), theta (Θ vs Θ_d; x, y, z = roll φ, pitch θ, yaw ψ; the difference is wrapped to
   (−π, π]), vel (ṙ vs ṙ_d) and pos (r vs r_d). The reference of tick k is the one the controller
@@ -151,8 +153,10 @@ def _one_trial(log: TickLog, ref_step=REF_STEP) -> dict[str, jax.Array]:
     out.update(_prediction_error(log, valid))
 
     # Tables 3-5: RMS of L̇ and of the tracking errors.
+    nan3 = jnp.full_like(log.ldot, jnp.nan)
     errors = {
         "ldot": log.ldot,
+        "ldot_meas": nan3 if log.ldot_meas is None else log.ldot_meas,
         "omega": log.omega - log.omega_ref,
         "theta": _wrap_angle(log.theta - log.theta_ref),
         "vel": log.vel - log.vel_ref,
@@ -217,7 +221,7 @@ trial_metrics_jit = jax.jit(trial_metrics)
 def metric_columns() -> tuple[str, ...]:
     """Names of the columns `trial_metrics` returns, in order (without running it)."""
     cols = list(VIOLATION_COLUMNS) + list(ATTRIBUTION_COLUMNS)
-    for q in ("ldot", "omega", "theta", "vel", "pos", "theta_now", "vel_now", "pos_now"):
+    for q in ("ldot", "ldot_meas", "omega", "theta", "vel", "pos", "theta_now", "vel_now", "pos_now"):
         cols += [f"rms_{q}_{ax}" for ax in AXES]
     cols += ["cost_mean", "cost_sum", "n_cost_nonfinite", "qp_iters_mean", "qp_iters_max"]
     cols += [f"qp_status_{s.name}" for s in QP_STATUS]

@@ -23,6 +23,7 @@ METRIC_LABELS = {
     "n_viol_wx_min": "ω_x < ω_x,min [ticks]", "n_viol_wy_max": "ω_y > ω_y,max [ticks]",
     "n_viol_wy_min": "ω_y < ω_y,min [ticks]", "cost_mean": "J_c, mean QP objective [–]",
     "rms_ldot_x": "RMS L̇_φ [N·m]", "rms_ldot_y": "RMS L̇_θ [N·m]", "rms_ldot_z": "RMS L̇_ψ [N·m]",
+    "rms_ldot_meas_x": "RMS L̇_φ, ground forces [N·m]", "rms_ldot_meas_y": "RMS L̇_θ, ground forces [N·m]",
     "goal": "reached the goal [fraction]", "fall": "fall rate [fraction of trials]", "qp_not_solved": "ticks with QP not solved",
 }  # fmt: skip
 

@@ -33,8 +33,11 @@ TABLES: list[tuple[str, str, list[tuple[str, str, float]]]] = [
         ("n_viol_wx_max", "n ω_x,max", 1.0), ("n_viol_wx_min", "n ω_x,min", 1.0),
         ("n_viol_wy_max", "n ω_y,max", 1.0), ("n_viol_wy_min", "n ω_y,min", 1.0),
     ]),
-    ("table3", "Table 3 – RMS of the angular momentum rate L̇ [N·m]", [
+    ("table3", "Table 3 – RMS of the angular momentum rate L̇ [N·m]: of the MPC's first-step forces (eq 72), "
+               "and (measured) of the plant's ground forces about the CoM", [
         ("rms_ldot_x", "RMS L̇_φ", 1.0), ("rms_ldot_y", "RMS L̇_θ", 1.0), ("rms_ldot_z", "RMS L̇_ψ", 1.0),
+        ("rms_ldot_meas_x", "RMS L̇_φ (measured)", 1.0), ("rms_ldot_meas_y", "RMS L̇_θ (measured)", 1.0),
+        ("rms_ldot_meas_z", "RMS L̇_ψ (measured)", 1.0),
     ]),
     ("table4", "Table 4 – RMS error of the angular trajectory (×10⁻³; rad/s, rad); Θ against the reference "
                "in use at the tick (the thesis's), and (1-step) against the one set a tick before", [

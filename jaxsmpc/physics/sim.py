@@ -368,9 +368,9 @@ def foot_contacts(m: mjx.Model, d: mjx.Data) -> jax.Array:
     return _geom_in_contact(m, d, foot_geom_ids(m))
 
 
-def foot_forces(m: mjx.Model, d: mjx.Data) -> jax.Array:
-    """(4, 3) world-frame contact force the terrain applies to each foot, from the constraint
-    forces of the last step (summed over the foot's contacts; zero in the air).
+def _foot_contact_forces(m: mjx.Model, d: mjx.Data) -> tuple[jax.Array, jax.Array]:
+    """((ncon, 3) world-frame force of each contact on its foot, (4, ncon) which foot it acts on,
+    0 for contacts of no foot or without a constraint row), from the last step's constraint forces.
 
     Foot contacts have condim 3: a pyramidal cone stores four edge forces per contact (normal =
     their sum, tangent j = μ_j (f_2j - f_2j+1)); an elliptic cone stores (normal, t1, t2).
@@ -387,7 +387,24 @@ def foot_forces(m: mjx.Model, d: mjx.Data) -> jax.Array:
     world = jnp.einsum("ci,cij->cj", local, c.frame)  # force of geom1 on geom2
     valid = (c.efc_address >= 0) & (c.dim == 3)
     on_foot = (c.geom2[None, :] == feet[:, None]).astype(world.dtype) - (c.geom1[None, :] == feet[:, None])
-    return jnp.einsum("fc,cj->fj", on_foot * valid[None, :], world)
+    return world, on_foot * valid[None, :]
+
+
+def foot_forces(m: mjx.Model, d: mjx.Data) -> jax.Array:
+    """(4, 3) world-frame contact force the terrain applies to each foot, from the constraint
+    forces of the last step (summed over the foot's contacts; zero in the air)."""
+    world, on_foot = _foot_contact_forces(m, d)
+    return jnp.einsum("fc,cj->fj", on_foot, world)
+
+
+def foot_moment(m: mjx.Model, d: mjx.Data, about: jax.Array) -> jax.Array:
+    """(3,) moment about the point `about` (world) of the terrain's forces on the feet,
+    Σ_c (p_c − about) × f_c over the foot contacts at their contact points, from the last step's
+    constraint forces: about the CoM, the rate of the centroidal angular momentum that the ground
+    forces produce (the measured counterpart of eq 72's L̇)."""
+    world, on_foot = _foot_contact_forces(m, d)
+    lever = d._impl.contact.pos - about  # (ncon, 3)
+    return jnp.sum(jnp.sum(on_foot, axis=0)[:, None] * jnp.cross(lever, world), axis=0)
 
 
 # golden-section steps of the search along a capsule's axis: the bracket shrinks to 0.618^24 ≈
