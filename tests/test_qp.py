@@ -626,6 +626,25 @@ def test_non_convex_p_is_its_own_outcome():
     assert Status.NON_CONVEX not in np.asarray(r.status).tolist()
 
 
+def test_convexity_is_judged_on_the_given_p_at_its_own_scale():
+    """A P that is PSD to round-off at its own scale (BᵀB of rank 4 with columns over six decades,
+    plus a symmetric error of 1e-12·‖P‖: λ_min = −2.3e-12·‖P‖) is convex, although equilibration
+    (Ruiz) blows its small block's round-off up beyond the scaled test's τ (the test on the scaled
+    P called it NON_CONVEX); a negative eigenvalue of 1e-3·‖P‖ still is NON_CONVEX (float64)."""
+    rng = np.random.default_rng(0)
+    n = 8
+    B = rng.normal(size=(4, n)) * np.logspace(-3, 3, n)[None, :]
+    P = B.T @ B
+    E = rng.normal(size=(n, n))
+    P_round = P + 1e-12 * np.abs(P).max() * 0.5 * (E + E.T)
+    assert np.linalg.eigvalsh(P_round).min() < 0.0
+    P_neg = P.copy()
+    P_neg[0, 0] -= 1e-3 * np.abs(P).max()
+    A, l, u, q = np.eye(n), -np.ones(n), np.ones(n), rng.normal(size=n)
+    r = solve(np.stack([P_round, P_neg]), q, A, l, u)
+    assert np.asarray(r.status).tolist() == [Status.SOLVED, Status.NON_CONVEX]
+
+
 # Every field of the closed loop's QP settings as they were before the gap check, polishing and the
 # convexity check existed (LOOP_QP; the others as differences from it): the loop's numbers depend on
 # them, so they must not move with the solver's general-purpose defaults.

@@ -51,6 +51,10 @@ CANDIDATES: dict[str, sim.SimConfig] = {
     # the default model (shins collide) against feet-only collisions: the cost of the shin contacts
     "default": sim.SimConfig(),
     "default feet only": sim.SimConfig(shin_collisions=False),
+    # the thesis preset's plant (Coulomb's elliptic cone, colliding shins) and what each part costs
+    "thesis plant": sim.SimConfig(cone="elliptic"),
+    "thesis plant feet only": sim.SimConfig(cone="elliptic", shin_collisions=False),
+    "thesis plant N2/4": sim.SimConfig(cone="elliptic", iterations=2, ls_iterations=4),
 }
 
 

@@ -96,6 +96,7 @@ CONDITIONS = (
      {"latency": 0.0, "push_force": 0.0, "noise_theta": 0.0, "noise_omega": 0.0}),
     ("(b) (a) with the attitude reference low-passed (plane_tau 0.2 s; CPU)", "results/drivers/drivers_plane", {}),
     ("(c) (a) on the pallets with their tops halved", "results/drivers/drivers_courses", {"course": "pallets_half"}),
+    ("(d) (a) on five level steps (sweeps/courses/level_steps.toml; CPU)", "results/drivers/drivers_steps", {}),
     ("latency 6.8 ms alone", "results/drivers/plant_calibration",
      {"latency": 0.0068, "push_force": 0.0, "noise_theta": 0.0, "noise_omega": 0.0}),
     ("latency + pushes 240 N, 1/s", "results/drivers/plant_calibration",

@@ -20,7 +20,7 @@ class Status(enum.IntEnum):
     PRIMAL_INFEASIBLE = 3  #: certificate y with Aᵀy ≈ 0, uᵀy₊ + lᵀy₋ < 0 (or some l > u)
     DUAL_INFEASIBLE = 4  #: certificate x with Px ≈ 0, qᵀx < 0, Ax in the recession cone
     NON_FINITE = 5  #: NaN/inf in P, q, A, NaN in l, u, or a non-finite iterate
-    NON_CONVEX = 6  #: P has a negative eigenvalue (below −``sigma``, relative to the scaled P)
+    NON_CONVEX = 6  #: P has a negative eigenvalue below −max(``sigma``, 10nε)·‖P‖∞ (P as given, unscaled)
 
 
 class BlockRows(NamedTuple):
@@ -142,8 +142,8 @@ class Settings:
     are no worse; it makes an element SOLVED as soon as it meets the tolerances, so 1e-6 and
     1e-9 are reached from iterates of modest accuracy (``jaxsmpc.qp.polish``).
 
-    ``check_convexity``: factor the scaled P + τI once per problem (τ = max(σ, 10·n·ε)·‖P‖,
-    ε the working precision's rounding unit) and report Status.NON_CONVEX where that fails,
+    ``check_convexity``: factor P + τI once per problem (P as given, before equilibration; τ =
+    max(σ, 10·n·ε)·‖P‖∞, ε the working precision's rounding unit) and report Status.NON_CONVEX where that fails,
     instead of letting the ADMM run on a non-convex problem.
 
     ``merge_parallel_rows``: rows of the dense part of A that are multiples of each other

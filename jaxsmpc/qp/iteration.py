@@ -76,13 +76,17 @@ def setup_problem(P, q, Ab, Ad, l, u, s: Settings):
 
 
 def is_convex(prob, s: Settings):
-    """Whether the scaled P is positive semidefinite up to τ = max(σ, 10·n·ε)·‖P‖ (ε: the dtype's
-    rounding unit): its Cholesky factor of P + τI is finite. D P D (the scaling) has P's inertia,
-    so this is P's convexity; τ keeps rank-deficient P (LP-like problems) convex in float32 too."""
-    P = prob["P"]
+    """Whether P, as given (unscaled), is positive semidefinite up to τ = max(σ, 10·n·ε)·‖P‖∞ (ε: the
+    dtype's rounding unit): the Cholesky factor of P + τI is finite. Tested on the original P, not
+    the equilibrated one: scaling keeps the inertia but not the size of a round-off eigenvalue
+    relative to the matrix, so a P that is PSD to its data's precision could fail after scaling;
+    τ keeps rank-deficient P (LP-like problems) convex in float32 too."""
+    D, c = prob["D"], prob["c"]
+    P = prob["P"] / (c * D[:, None] * D[None, :])
     n = P.shape[0]
     eps = jnp.finfo(P.dtype).eps
-    tau = jnp.maximum(s.sigma, 10.0 * n * eps) * jnp.maximum(inf_norm(P), 1.0)
+    scale = inf_norm(P)
+    tau = jnp.maximum(s.sigma, 10.0 * n * eps) * jnp.where(scale > 0, scale, 1.0)
     L = linalg.cholesky(P + tau * jnp.eye(n, dtype=P.dtype))
     return jnp.all(jnp.isfinite(L))
 
