@@ -626,6 +626,40 @@ def test_non_convex_p_is_its_own_outcome():
     assert Status.NON_CONVEX not in np.asarray(r.status).tolist()
 
 
+def _primalc_like(x1_coef: float):
+    """min −x1 + ½Σ_{j>=2} x_j² over 9 dense rows a_i x <= b_i (a_i1 = x1_coef, the others integers
+    up to 2,000, as in Maros-Meszaros PRIMALC1), x >= 0 except 15 free columns of mixed sign."""
+    rng = np.random.default_rng(0)
+    n, m = 230, 9
+    A = (rng.integers(-50, 2000, size=n)[None, :]
+         + rng.integers(-40, 40, size=(m, n)) * (rng.random((m, n)) < 0.5)).astype(float)
+    free = rng.choice(np.arange(1, n), 15, replace=False)
+    A[:, free] = rng.integers(-500, 500, size=(m, free.size))
+    A[:, 0] = x1_coef
+    b = A @ (np.abs(rng.normal(size=n)) * 1e-2) + np.abs(rng.normal(size=m)) * 1e3
+    P = np.diag(np.r_[0.0, np.ones(n - 1)])
+    q = np.zeros(n)
+    q[0] = -1.0
+    lb = np.zeros(n)
+    lb[free] = -np.inf
+    return P, q, np.vstack([A, np.eye(n)]), np.r_[np.full(m, -np.inf), lb], np.r_[b, np.full(n, np.inf)]
+
+
+def test_bounds_crossed_within_tolerance_make_no_dual_certificate():
+    """A bounded PRIMALC-like QP (optimum −86,746 by an interior-point solver) has a δx that meets
+    eq 26 to ε = 1e-5 only by crossing its x >= 0 bounds by −4.6e-6‖δx‖ each, which the rows' entries
+    in the thousands turn into Aδx <= 0; OSQP's test took it (DUAL_INFEASIBLE at 200 iterations).
+    Clipped to the bounds' cone it no longer descends: not DUAL_INFEASIBLE. With x1's coefficient −1
+    the problem is unbounded along e1 (an exact certificate): DUAL_INFEASIBLE (float64)."""
+    s = Settings(eps_abs=1e-6, eps_rel=0.0, max_iter=600)
+    r = solve(*_primalc_like(1.0), settings=s)
+    assert int(r.status) in (Status.SOLVED, Status.MAX_ITER), Status(int(r.status)).name
+    r = solve(*_primalc_like(-1.0), settings=s)
+    assert int(r.status) == Status.DUAL_INFEASIBLE, Status(int(r.status)).name
+    d = np.asarray(r.x) / np.abs(np.asarray(r.x)).max()
+    assert d[0] == pytest.approx(1.0) and np.abs(d[1:]).max() < 1e-4  # along e1
+
+
 def test_convexity_is_judged_on_the_given_p_at_its_own_scale():
     """A P that is PSD to round-off at its own scale (BᵀB of rank 4 with columns over six decades,
     plus a symmetric error of 1e-12·‖P‖: λ_min = −2.3e-12·‖P‖) is convex, although equilibration
@@ -722,3 +756,30 @@ def test_parallel_rows_are_solved_as_one_and_their_multipliers_split_back():
     # the active side of the slab holds the multiplier, on its own row
     y0, y1 = np.asarray(sol.y[0]), np.asarray(sol.y[1])
     assert y0[0] > 0 and y0[1] == 0.0 and y1[0] == 0.0 and y1[1] > 0
+
+
+def test_padded_problems_share_one_program_and_keep_their_solutions():
+    """Three QPs of different shapes pad into one power-of-two bucket (8 × 16): one batch, one
+    program; each padded solution's own block is its solution (against the unpadded solve, float64),
+    the padding variables stay 0, and a problem larger than the bucket is refused by name."""
+    from jaxsmpc import qp
+
+    rng = np.random.default_rng(3)
+    problems = []
+    for n, m in ((3, 10), (5, 12), (8, 16)):
+        M = rng.normal(size=(n, n))
+        A = rng.normal(size=(m, n))
+        problems.append((M @ M.T + np.eye(n), rng.normal(size=n), A, -rng.random(m), rng.random(m)))
+    assert {qp.bucket(p[1].size, p[3].size) for p in problems} == {(8, 16)}
+    s = Settings(eps_abs=1e-8, eps_rel=0.0)
+    padded = qp.solve_padded(problems, settings=s)
+    for prob, sol in zip(problems, padded):
+        alone = solve(*prob, settings=s)
+        assert int(sol.status) == int(alone.status) == Status.SOLVED
+        assert sol.x.shape == prob[1].shape and sol.y.shape == prob[3].shape
+        np.testing.assert_allclose(sol.x, alone.x, atol=1e-6)
+        np.testing.assert_allclose(sol.y, alone.y, atol=1e-6)
+    full = solve(*(np.stack([qp.pad(*p, 8, 16)[j] for p in problems]) for j in range(5)), settings=s)
+    assert np.abs(np.asarray(full.x)[0, 3:]).max() < 1e-8  # the padding variables of the smallest
+    with pytest.raises(ValueError, match=r"pad_to \(n, m\) = \(4, 16\)"):
+        qp.pad(*problems[1], 4, 16)

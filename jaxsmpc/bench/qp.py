@@ -47,12 +47,16 @@ MPC_TUNED = dict(scaling=1, rho=0.01, **PLAIN)
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--parts", nargs="+", choices=["accuracy", "cpu", "gpu", "profile"], default=None,
                         help="what to run (default: accuracy and cpu on a CPU backend, gpu otherwise)")
-    parser.add_argument("--suite", default=None, metavar="DIR|dev",
+    parser.add_argument("--suite", default=None, metavar="DIR|dev|fresh",
                         help="accuracy part: a folder of .npz QPs in mpc_qpbenchmark form (with its "
-                             "reference_results.csv, if any, also scored as before), or 'dev' for the generated "
-                             "development set (jaxsmpc.qp.hard_problems); each is also solved side by side with "
+                             "reference_results.csv, if any, also scored as before), 'dev' for the generated "
+                             "development set (jaxsmpc.qp.hard_problems) or 'fresh' for the measurement set "
+                             "(jaxsmpc.qp.benchmark_problems: OSQP's benchmark classes and certificates); each is also solved side by side with "
                              "OSQP and Clarabel at 1e-3 and 1e-6 (default: ../shared/qpbench relative to the "
                              "repository root)")
+    parser.add_argument("--pad", action="store_true",
+                        help="accuracy part: solve the suite padded to power-of-two shape buckets (jaxsmpc.qp.pad), "
+                             "one compiled program per bucket instead of per shape")
     parser.add_argument("--qp-settings", default=None, metavar="FIELD=VALUE,...",
                         help="accuracy part, side-by-side table: jaxsmpc.qp.Settings fields over its defaults, "
                              "e.g. polish=false,merge_parallel_rows=false")
@@ -397,11 +401,12 @@ def main(args: argparse.Namespace) -> int:
     suite = None
     parse_settings(args.qp_settings)  # a bad field fails before anything runs
     if "accuracy" in parts:
-        suite = args.suite if args.suite == "dev" else Path(args.suite) if args.suite else default_suite()
+        generated = args.suite in ("dev", "fresh")
+        suite = args.suite if generated else Path(args.suite) if args.suite else default_suite()
         if suite is None:
             raise SystemExit("no QP test set found at ../shared/qpbench; pass --suite DIR "
-                             "(a folder of mpc_qpbenchmark .npz problems) or --suite dev")  # fmt: skip
-        if suite != "dev" and not suite.is_dir():
+                             "(a folder of mpc_qpbenchmark .npz problems), --suite dev or --suite fresh")  # fmt: skip
+        if not generated and not suite.is_dir():
             raise SystemExit(f"--suite {suite}: not a folder")
     if any(b < 1 for b in args.batches) or args.repeat < 1 or args.latency_qps < 1:
         raise SystemExit("--batches, --repeat and --latency-qps must be >= 1")
@@ -424,10 +429,10 @@ def main(args: argparse.Namespace) -> int:
                 json.dump(out, fh, indent=2, default=float)
 
     if "accuracy" in parts:
-        if suite != "dev" and (suite / "reference_results.csv").exists():
+        if suite not in ("dev", "fresh") and (suite / "reference_results.csv").exists():
             out["accuracy"] = run_accuracy(suite, info)
             save()
-        out["compare"] = run_compare(suite, overrides=parse_settings(args.qp_settings))
+        out["compare"] = run_compare(suite, overrides=parse_settings(args.qp_settings), pad=args.pad)
         save()
     if "cpu" in parts:
         out["cpu"] = run_cpu(args, info)

@@ -114,7 +114,8 @@ def run_accuracy(suite: Path, repeat_info: dict) -> dict:
     problems = [load_suite_problem(f) for f in files]
     groups: dict[tuple, list[int]] = {}
     for i, (_, (P, q, A, l, u)) in enumerate(problems):
-        groups.setdefault((q.size, A.shape[0]), []).append(i)
+        shape = (q.size, A.shape[0])
+        groups.setdefault(qp.bucket(*shape) if pad else shape, []).append(i)
     dtypes = [jnp.float64, jnp.float32] if jax.config.jax_enable_x64 else [jnp.float32]
     results = {}
     print(f"\n(a) accuracy on {suite} ({len(files)} problems, solved in {len(groups)} batches by shape)")
@@ -159,16 +160,19 @@ def run_accuracy(suite: Path, repeat_info: dict) -> dict:
 # ------------------------------------------------------------------ side by side with OSQP, Clarabel
 
 COMPARE_TOLS = (1e-3, 1e-6)
+# Clarabel's status for a problem whose answer is a certificate -> the jaxsmpc.qp.Status name
+_CERTIFICATES = {"PrimalInfeasible": "PRIMAL_INFEASIBLE", "DualInfeasible": "DUAL_INFEASIBLE"}
 
 
 def suite_problems(suite: str | Path):
     """(names, problems) of ``suite``: 'dev' (the generated development set,
     `jaxsmpc.qp.hard_problems`) or a folder of mpc_qpbenchmark .npz files; each problem is
     (parts, (P, q, A, l, u)) as `load_suite_problem` gives it."""
-    if str(suite) == "dev":
+    if str(suite) in ("dev", "fresh"):
+        from jaxsmpc.qp.benchmark_problems import fresh_set
         from jaxsmpc.qp.hard_problems import dev_set, rows_form
 
-        named = dev_set()
+        named = dev_set() if str(suite) == "dev" else fresh_set()
         return [n for n, _ in named], [(p, rows_form(p)) for _, p in named]
     files = sorted(glob.glob(str(Path(suite) / "*.npz")))
     if not files:
@@ -255,7 +259,7 @@ def parse_settings(spec: str | None) -> dict:
     return out
 
 
-def run_compare(suite, max_iter: int = 10000, overrides: dict | None = None) -> dict:
+def run_compare(suite, max_iter: int = 10000, overrides: dict | None = None, pad: bool = False) -> dict:
     """Success rates (qpbenchmark's: primal residual, dual residual, duality gap all <= tol) of
     jaxsmpc.qp at its defaults (eps_abs = tol, eps_rel = 0, ``max_iter``; ``overrides``: other
     `Settings` fields), float64, OSQP and
@@ -268,35 +272,60 @@ def run_compare(suite, max_iter: int = 10000, overrides: dict | None = None) -> 
     names, problems = suite_problems(suite)
     groups: dict[tuple, list[int]] = {}
     for i, (_, (P, q, A, l, u)) in enumerate(problems):
-        groups.setdefault((q.size, A.shape[0]), []).append(i)
-    ref_obj = [clarabel_solve(p, 1e-10)[3] for p, _ in problems]
-    out: dict = dict(suite=str(suite), problems=len(names), rates={}, failed={}, wall_s={}, dishonest={})
+        shape = (q.size, A.shape[0])
+        groups.setdefault(qp.bucket(*shape) if pad else shape, []).append(i)
+    ref = [clarabel_solve(p, 1e-10) for p, _ in problems]
+    ref_obj = [r[3] for r in ref]
+    # a problem whose reference ends in a certificate is scored by the status each solver gives it
+    expect = [_CERTIFICATES.get(r[2]) for r in ref]
+    out: dict = dict(suite=str(suite), problems=len(names), rates={}, failed={}, wall_s={}, dishonest={},
+                     false_certificates={}, certificates=int(sum(e is not None for e in expect)))
     print(f"\n(b) {suite}: {len(names)} problems, side by side in this run, float64, eps_rel = 0, "
-          f"max_iter = {max_iter}{', ' + str(overrides) if overrides else ''}")  # fmt: skip
+          f"max_iter = {max_iter}{', ' + str(overrides) if overrides else ''}"
+          f"{f', padded to {len(groups)} power-of-two buckets' if pad else f', {len(groups)} shapes'}")  # fmt: skip
+    out["programs"] = len(groups)
     for tol in COMPARE_TOLS:
         ok = {k: np.zeros(len(names), bool) for k in ("jaxsmpc.qp", "OSQP", "Clarabel")}
         status = np.zeros(len(names), int)
         t0 = time.perf_counter()
         s = qp.Settings(**{**dict(eps_abs=tol, eps_rel=0.0, max_iter=max_iter), **(overrides or {})})
-        for idx in groups.values():
-            stack = [np.stack([problems[i][1][j] for i in idx]) for j in range(5)]
+        for key, idx in groups.items():
+            forms = [problems[i][1] for i in idx]
+            if pad:
+                forms = [qp.pad(*f, *key) for f in forms]
+            stack = [np.stack([f[j] for f in forms]) for j in range(5)]
             sol = qp.solve(*[jnp.asarray(a, jnp.float64) for a in stack], settings=s)
             x, y = np.asarray(sol.x, float), np.asarray(sol.y, float)
+            if pad:  # each problem's own block of the padded solution
+                x = [x[k, :problems[i][1][1].size] for k, i in enumerate(idx)]
+                y = [y[k, :problems[i][1][3].size] for k, i in enumerate(idx)]
             for k, i in enumerate(idx):
-                ok["jaxsmpc.qp"][i] = max(qpbenchmark_metrics(problems[i][0], x[k], y[k])) <= tol
                 status[i] = int(sol.status[k])
+                if expect[i] is not None:
+                    ok["jaxsmpc.qp"][i] = qp.Status(status[i]).name == expect[i]
+                else:
+                    ok["jaxsmpc.qp"][i] = max(qpbenchmark_metrics(problems[i][0], x[k], y[k])) <= tol
         out["wall_s"][f"jaxsmpc.qp@{tol:g}"] = time.perf_counter() - t0
         solved = status == int(qp.Status.SOLVED)
         out["dishonest"][f"{tol:g}"] = [names[i] for i in np.flatnonzero(solved & ~ok["jaxsmpc.qp"])]
+        cert = np.isin(status, [int(qp.Status.PRIMAL_INFEASIBLE), int(qp.Status.DUAL_INFEASIBLE)])
+        out["false_certificates"][f"{tol:g}"] = [
+            names[i] for i in np.flatnonzero(cert) if qp.Status(status[i]).name != expect[i]]
         t0 = time.perf_counter()
         for i, (parts, form) in enumerate(problems):
-            x, y, _ = osqp_solve(*form, tol, max_iter)
-            ok["OSQP"][i] = np.all(np.isfinite(x)) and max(qpbenchmark_metrics(parts, x, y)) <= tol
+            x, y, st = osqp_solve(*form, tol, max_iter)
+            if expect[i] is not None:
+                ok["OSQP"][i] = st.replace("_", " ").lower() == expect[i].replace("_", " ").lower()
+            else:
+                ok["OSQP"][i] = np.all(np.isfinite(x)) and max(qpbenchmark_metrics(parts, x, y)) <= tol
         out["wall_s"][f"OSQP@{tol:g}"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         for i, (parts, _) in enumerate(problems):
-            x, y, _, _ = clarabel_solve(parts, tol)
-            ok["Clarabel"][i] = np.all(np.isfinite(x)) and max(qpbenchmark_metrics(parts, x, y)) <= tol
+            x, y, st, _ = clarabel_solve(parts, tol)
+            if expect[i] is not None:
+                ok["Clarabel"][i] = _CERTIFICATES.get(st) == expect[i]
+            else:
+                ok["Clarabel"][i] = np.all(np.isfinite(x)) and max(qpbenchmark_metrics(parts, x, y)) <= tol
         out["wall_s"][f"Clarabel@{tol:g}"] = time.perf_counter() - t0
         for k, v in ok.items():
             out["rates"].setdefault(k, {})[f"{tol:g}"] = float(100 * v.mean())
@@ -312,4 +341,9 @@ def run_compare(suite, max_iter: int = 10000, overrides: dict | None = None) -> 
             print(f"  {key} fails: {', '.join(f[:16])}{' …' if len(f) > 16 else ''}")
     for tol, d in out["dishonest"].items():
         print(f"  jaxsmpc.qp SOLVED but outside tolerance {tol}: {len(d)}{': ' + ', '.join(d) if d else ''}")
+    for tol, d in out["false_certificates"].items():
+        print(f"  jaxsmpc.qp certificates the reference contradicts at {tol}: {len(d)}{': ' + ', '.join(d) if d else ''}")
+    if out["certificates"]:
+        print(f"  ({out['certificates']} problems with an infeasibility certificate as the reference's answer, "
+              f"scored by the status each solver reports)")
     return out

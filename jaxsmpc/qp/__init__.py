@@ -12,9 +12,13 @@ does not floor the residuals near ε·1e3·ρ‖z‖. For 1e-6 and tighter use f
 set at 1e-6 and 1e-9). See ``jaxsmpc bench qp`` for the figures. Every contraction runs at
 ``lax.Precision.HIGHEST``, so float32 means float32 on a GPU too, where JAX's default for float32
 products is TF32 (about 5e-4 relative rounding, the size of a 1e-3 tolerance).
+
+Each problem shape compiles its own program; ``solve_padded`` (or ``pad``/``unpad`` by hand) pads a
+set of problems to power-of-two buckets so that it compiles once per bucket (docs/qp.md).
 """
 
 from jaxsmpc.qp.admm import solve
 from jaxsmpc.qp._types import BlockRows, Settings, Solution, Status
+from jaxsmpc.qp.padding import bucket, pad, solve_padded, unpad
 
-__all__ = ["BlockRows", "Settings", "Solution", "Status", "solve"]
+__all__ = ["BlockRows", "Settings", "Solution", "Status", "bucket", "pad", "solve", "solve_padded", "unpad"]

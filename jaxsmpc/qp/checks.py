@@ -112,9 +112,16 @@ def _dual_infeasible_cheap(prob, dx, s: Settings):
 
 
 def _dual_infeasible_product(prob, dx, s: Settings):
-    """The dual certificate's costliest condition (eq. 26), one product with P: ‖Pδx‖ <= ε‖δx‖."""
+    """The dual certificate's costliest conditions (eq. 26), on δx clipped to the variable bounds'
+    recession cone (`iteration._bound_recession`): one product with P, ‖Pδx‖ <= ε‖δx‖, and the
+    cheap conditions again (δx ≠ 0, qᵀδx < -ε‖δx‖, Aδx in the cone). A δx that crosses many bounds
+    by less than the tolerance each can, through rows with entries in the thousands, fake a
+    recession direction of a bounded problem (Maros-Meszaros PRIMALC1: x >= 0, 230 columns, rows of
+    ~1,000 against x1's 1); clipped, it no longer descends. An exact certificate clips to itself."""
     D, c = prob["D"], prob["c"]
-    return inf_norm(dot("ij,j->i", prob["P"], dx) / D) / c <= s.eps_dual_inf * inf_norm(D * dx)
+    dx = jnp.clip(dx, prob["rec_lo"], prob["rec_hi"])
+    small = inf_norm(dot("ij,j->i", prob["P"], dx) / D) / c <= s.eps_dual_inf * inf_norm(D * dx)
+    return small & _dual_infeasible_cheap(prob, dx, s)
 
 
 def dual_infeasible(prob, dx, s: Settings):

@@ -69,10 +69,30 @@ def setup_problem(P, q, Ab, Ad, l, u, s: Settings):
     ls, us = E * l, E * u
     is_free = jnp.isinf(ls) & jnp.isinf(us)
     is_eq = (us - ls) < RHO_EQ_TOL
-    prob = dict(P=Ps, q=qs, Ab=Abs, Ad=Ads, l=ls, u=us, D=D, E=E, c=c, free=is_free, eq=is_eq)
+    rec_lo, rec_hi = _bound_recession(Ads, ls[g * r:], us[g * r:])
+    prob = dict(P=Ps, q=qs, Ab=Abs, Ad=Ads, l=ls, u=us, D=D, E=E, c=c, free=is_free, eq=is_eq,
+                rec_lo=rec_lo, rec_hi=rec_hi)
     if merge is not None:
         prob["merge"] = merge
     return prob, finite, bounds_ok
+
+
+def _bound_recession(Ad, l, u):
+    """The recession cone of the variable bounds among the dense rows (rows with one nonzero, a_ij x_j
+    within [l_i, u_i]), as per-variable sign limits (lo, hi) on a direction δx: 0 where a finite
+    bound forbids moving that way, ∓inf elsewhere. The dual certificate is checked on δx clipped to
+    them (`jaxsmpc.qp.checks`), so a bound is never crossed "within tolerance"."""
+    n = Ad.shape[1]
+    single = jnp.sum(Ad != 0, axis=1) == 1
+    col = jnp.argmax(jnp.abs(Ad), axis=1)
+    coef = jnp.take_along_axis(Ad, col[:, None], axis=1)[:, 0]
+    up, lo = jnp.isfinite(u), jnp.isfinite(l)
+    no_up = single & ((up & (coef > 0)) | (lo & (coef < 0)))  # δx_j <= 0
+    no_down = single & ((lo & (coef > 0)) | (up & (coef < 0)))  # δx_j >= 0
+    inf = jnp.asarray(jnp.inf, Ad.dtype)
+    hi = jnp.full(n, inf).at[col].min(jnp.where(no_up, 0.0, inf))
+    lo_ = jnp.full(n, -inf).at[col].max(jnp.where(no_down, 0.0, -inf))
+    return lo_, hi
 
 
 def is_convex(prob, s: Settings):
