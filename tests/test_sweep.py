@@ -269,7 +269,8 @@ def test_shipped_sweep_files_validate():
     assert smoke.n_trials <= 8
     assert [x["preset"] for x in thesis.settings] == list(PRESETS) and thesis.trials == 30
     assert {x["course"] for x in thesis.settings} == {"pallets"}
-    assert {x["preset"] for x in sp.settings} == {"SMPC", "SMPC-L"} and sp.trials == 30
+    assert {x["preset"] for x in sp.settings} == {"SMPC", "SMPC-L"} and sp.trials == 10
+    assert all({k: x[k] for k in plant} == plant for x in sp.settings)  # the thesis study's plant
     ps = sorted({x["p"] for x in sp.settings})
     scales = sorted({x["sigma_w_scale"] for x in sp.settings})
     assert ps[0] == 0.005 and ps[-1] == 0.2 and scales[0] == 0.25 and scales[-1] == 4.0 and 1.0 in scales
@@ -277,8 +278,9 @@ def test_shipped_sweep_files_validate():
     from jaxsmpc.control.trunk import TrunkParams
 
     assert {x["stance_mapping"] for x in sp.settings} == {"wbc"} and sp.loop.get("preset") == "thesis"
-    cpu = st.load_study(root / "sigma_p_cpu.toml")  # the same surface at the CPU's 10 trials per point
-    assert cpu.settings == sp.settings and cpu.loop == sp.loop and cpu.trials == 10
+    cpu = st.load_study(root / "sigma_p_cpu.toml")  # the same surface on the deterministic plant, CPU
+    assert [dict(x, **{k: 0.0 for k in ("latency", "push_force", "push_rate")}, push_duration=0.1)
+            for x in sp.settings] == list(cpu.settings) and cpu.loop == sp.loop and cpu.trials == 10
     tm = st.load_study(root / "thesis_measured.toml")
     cases = {(x["preset"], x["truncation"], x["infeasible"]) for x in tm.settings}
     assert cases == {(c, t, m) for c in ("SMPC", "SMPC-L") for t, m in ((4, "soften"), (1, "truncate"), (4, "truncate"))}
