@@ -187,8 +187,8 @@ class LoopConfig:
 
 
 
-# Eq 86's state weights, Q = diag(200, 200, 50, 1, 1, 50, 1, 1, 1, 1, 1, 50), x = [Θ, r, ω, ṙ].
-Q_EQ86 = (200.0, 200.0, 50.0, 1.0, 1.0, 50.0, 1.0, 1.0, 1.0, 1.0, 1.0, 50.0)
+# Eq 86's state weights, Q = diag(200, 200, 50, 1, 1, 50, 1, 1, 1, 1, 1, 50), x = [Θ, r, ω, ṙ]: MPCParams'.
+Q_EQ86 = mpc.settings.Q_EQ86
 
 
 def _thesis(cfg: LoopConfig) -> dict:

@@ -42,6 +42,7 @@ import pandas as pd
 from sims import scenes
 
 from jaxsmpc import provenance
+from jaxsmpc.mpc.settings import MPCParams
 from jaxsmpc.control import exported
 from jaxsmpc.control.batch import with_trunk_controller
 from jaxsmpc.control.logs import Outcome, TickLog
@@ -52,7 +53,7 @@ from jaxsmpc.evaluator.study import (Chunk, Study, count_option, loop_config, pl
 
 Runner = Callable[[dict[str, np.ndarray]], TickLog]
 TRACE_FIELDS = ("omega", "omega_pred", "omega_ref", "theta", "theta_ref", "ldot", "pos")
-TS = 0.04  # MPC sampling time, s (thesis: 25 Hz), unless the study's [loop.mpc] sets ts
+TS = MPCParams.ts  # MPC sampling time, s (thesis: 25 Hz), unless the study's [loop.mpc] sets ts
 
 
 def study_worlds(study: Study) -> dict[str, bool]:
