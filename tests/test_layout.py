@@ -109,3 +109,67 @@ def test_no_command_prints_mjx_warp_import_messages():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert "Failed to import" not in out.stdout + out.stderr
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """module -> the project modules it imports (nested imports included). ``from pkg import name``
+    counts as importing ``pkg.name`` where that is a module, else ``pkg``; an import of one's own
+    enclosing package (a package re-exporting its parts) is not an edge."""
+    names = {module_name(p): p for p in SOURCES}
+    graph = {}
+    for me, path in names.items():
+        out = set()
+        for mod, imported, _ in imports(ast.parse(path.read_text())):
+            for target in [f"{mod}.{n}" for n in imported if f"{mod}.{n}" in names] or [mod]:
+                if target in names and target != me and not me.startswith(target + "."):
+                    out.add(target)
+        graph[me] = out
+    return graph
+
+
+def test_no_import_cycles():
+    """No two modules import each other, directly or through others, also not from inside a
+    function (Tarjan's strongly connected components of the import graph are single modules)."""
+    graph = _import_graph()
+    index, low, stack, on, cycles = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                cycles.append(sorted(comp))
+
+    for v in graph:
+        if v not in index:
+            visit(v)
+    assert not cycles, f"import cycles: {cycles}"
+
+
+def test_reading_a_study_or_a_report_loads_no_simulator():
+    """The settings schema, the results, the statistics and the report (tables and figures) import
+    neither MuJoCo nor the closed loop (`jaxsmpc report` and study validation stay light)."""
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "import jaxsmpc.evaluator.schema, jaxsmpc.evaluator.results, jaxsmpc.evaluator.stats\n"
+            "import jaxsmpc.evaluator.report, jaxsmpc.evaluator.plots, jaxsmpc.cli.report\n"
+            "print(sorted(m for m in sys.modules if m == 'mujoco' or m.startswith(('mujoco.', 'jaxsmpc.control', "
+            "'jaxsmpc.physics'))))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    assert out.stdout.strip() == "[]", out.stdout

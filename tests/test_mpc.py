@@ -11,7 +11,7 @@ import scipy.sparse as sp
 
 from jaxsmpc import mpc, qp
 from jaxsmpc.mpc import model as mdl
-from jaxsmpc.evaluator import schema
+from jaxsmpc.evaluator import schema, trials
 
 N = 12
 # Eq 90 as printed: [λ_x, λ_y] per step for Σw of eq 89 and p = 1 %.
@@ -368,14 +368,14 @@ def test_settings_from_sweep_columns():
         infeasible=["truncate", "soften", "fallback"], omega_max=np.tile([0.5, 0.4], (3, 1)),
         speed=np.full(3, 0.15), seed=np.arange(3),
     )  # fmt: skip
-    s = schema.settings_from_columns(cols)
+    s = trials.settings_from_columns(cols)
     np.testing.assert_array_equal(s.omega_bounds, [False, True, True])
     np.testing.assert_array_equal(s.chance, [False, True, False])
     np.testing.assert_allclose(s.R_L, [0.0, 2e-4, 2e-4])
     np.testing.assert_allclose(s.sigma_w[1], [5e-3, 2.5e-3, 0.37e-3])
     np.testing.assert_array_equal(s.infeasible, [0, 1, 2])
     assert s.p.shape == (3,) and s.omega_hi.shape == (3, 2)
-    default = schema.settings_from_columns({"preset": np.array(["SMPC"])})
+    default = trials.settings_from_columns({"preset": np.array(["SMPC"])})
     np.testing.assert_allclose(default.sigma_w[0], [10e-3, 5e-3, 0.74e-3])
 
 
@@ -398,8 +398,8 @@ def test_settings_from_sweep_columns():
         (lambda: mpc.preset("SMPC", omega=1.0), "unknown override"),
         (lambda: mpc.preset("SMPC-X"), "unknown name"),
         (lambda: mpc.make_settings(omega_bounds=False, chance=True, R_L=0.0), "chance"),
-        (lambda: schema.settings_from_columns({"preset": ["MPC"], "sigmaw": [1.0]}), "unknown column"),
-        (lambda: schema.settings_from_columns({"preset": ["MPC", "SMPC"], "p": [0.01]}), "p"),
+        (lambda: trials.settings_from_columns({"preset": ["MPC"], "sigmaw": [1.0]}), "unknown column"),
+        (lambda: trials.settings_from_columns({"preset": ["MPC", "SMPC"], "p": [0.01]}), "p"),
         (lambda: mpc.MPCParams(horizon=0), "horizon"),
         (lambda: mpc.MPCParams(mu=-1.0), "mu"),
         (lambda: mpc.MPCParams(f_max=5.0), "f_max"),

@@ -283,7 +283,7 @@ def main(args: argparse.Namespace) -> int:
     import jax.numpy as jnp
 
     from jaxsmpc import control as cl
-    from jaxsmpc.evaluator.schema import trial_inputs
+    from jaxsmpc.evaluator.trials import trial_inputs
     from jaxsmpc.physics import sim
 
     if any(b < 1 for b in args.batch) or args.duration <= 0:

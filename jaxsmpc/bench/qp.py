@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from jaxsmpc.bench import median_time
-from jaxsmpc.bench.qp_profile import check_bytes, iteration_bytes, peak_bandwidth, run_profile  # noqa: F401
+from jaxsmpc.bench.qp_profile import (check_bytes, headline_qps, iteration_bytes, peak_bandwidth,  # noqa: F401
+                                      run_profile)
 from jaxsmpc.bench.qp_suite import TOLS, default_suite, parse_settings, run_accuracy, run_compare  # noqa: F401
 
 # Settings for the HyQ MPC QP (its forces are already in O(1) units): one Ruiz pass and a smaller
@@ -77,37 +78,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 # ------------------------------------------------------------------------------- MPC QPs
-
-
-def headline_qps(kind: str, batch: int, seed: int, dtype):
-    """A batch of HyQ MPC QPs (P, q, BlockRows, l, u) and a one-line description."""
-    import jax
-    import jax.numpy as jnp
-
-    if kind == "mpc":
-        try:
-            from jaxsmpc import mpc
-            from jaxsmpc.bench.mpc import scenes
-            from jaxsmpc.presets import PRESETS
-        except ImportError:
-            kind = "synthetic"
-    if kind == "mpc":
-        params = mpc.MPCParams()
-        sc = scenes(batch, seed)
-        settings = mpc.stack_settings([mpc.preset(list(PRESETS)[i % 6]) for i in range(batch)])
-        inputs = [jnp.asarray(sc[k], dtype if k != "contact" else bool)
-                  for k in ("x0", "x_ref", "theta_ref", "contact", "feet")]  # fmt: skip
-        build = jax.jit(jax.vmap(lambda s, *a: mpc.build_qp(params, s, *a)))
-        Q = build(settings, *inputs)
-        desc = "HyQ MPC QP (jaxsmpc.mpc.build_qp, six controllers cycled)"
-        out = (Q.P, Q.q, Q.A, Q.l, Q.u)
-    else:
-        from jaxsmpc.qp.problems import hyq_like_batch
-
-        out = hyq_like_batch(jax.random.key(seed), batch, dtype)
-        desc = "synthetic HyQ-shaped MPC QP (jaxsmpc.qp.problems)"
-    out = jax.tree.map(lambda a: jnp.asarray(a, dtype), out)
-    return jax.block_until_ready(out), desc
 
 
 def quadprog_form(P, q, A, l, u):

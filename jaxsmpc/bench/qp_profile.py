@@ -42,9 +42,38 @@ def check_bytes(n: int, g: int, r: int, k: int, m_d: int, itemsize: int, residua
                              + (3 + int(residual) + int(certificates)) * a))
 
 
-def run_profile(args, info) -> dict:
-    from jaxsmpc.bench.qp import headline_qps
+def headline_qps(kind: str, batch: int, seed: int, dtype):
+    """A batch of HyQ MPC QPs (P, q, BlockRows, l, u) and a one-line description."""
+    import jax
+    import jax.numpy as jnp
 
+    if kind == "mpc":
+        try:
+            from jaxsmpc import mpc
+            from jaxsmpc.bench.mpc import scenes
+            from jaxsmpc.presets import PRESETS
+        except ImportError:
+            kind = "synthetic"
+    if kind == "mpc":
+        params = mpc.MPCParams()
+        sc = scenes(batch, seed)
+        settings = mpc.stack_settings([mpc.preset(list(PRESETS)[i % 6]) for i in range(batch)])
+        inputs = [jnp.asarray(sc[k], dtype if k != "contact" else bool)
+                  for k in ("x0", "x_ref", "theta_ref", "contact", "feet")]  # fmt: skip
+        build = jax.jit(jax.vmap(lambda s, *a: mpc.build_qp(params, s, *a)))
+        Q = build(settings, *inputs)
+        desc = "HyQ MPC QP (jaxsmpc.mpc.build_qp, six controllers cycled)"
+        out = (Q.P, Q.q, Q.A, Q.l, Q.u)
+    else:
+        from jaxsmpc.qp.problems import hyq_like_batch
+
+        out = hyq_like_batch(jax.random.key(seed), batch, dtype)
+        desc = "synthetic HyQ-shaped MPC QP (jaxsmpc.qp.problems)"
+    out = jax.tree.map(lambda a: jnp.asarray(a, dtype), out)
+    return jax.block_until_ready(out), desc
+
+
+def run_profile(args, info) -> dict:
     """Time the parts of a batched solve (float32, the GPU's working precision) at each batch."""
     import dataclasses
 

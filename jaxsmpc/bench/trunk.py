@@ -127,7 +127,7 @@ def _loop_iterations(args, variants) -> None:
     import dataclasses
 
     from jaxsmpc import control as cl
-    from jaxsmpc.evaluator.schema import trial_inputs
+    from jaxsmpc.evaluator.trials import trial_inputs
 
     b = args.loop_batch
     print(f"closed loop: thesis preset, pallets, {b} trials, {args.loop_seconds:g} s, trunk QP iterations per call:")

@@ -367,7 +367,7 @@ def stance_torque_wbc(params: TrunkParams, m: mjx.Model, d: mjx.Data, grf, stanc
     return out.tau.reshape(4, 3), out.status, out.iterations
 
 
-STANCE_MAPPINGS = ("jt", "wbc")
+from jaxsmpc.presets import STANCE_MAPPINGS  # noqa: E402  (the names, shared with the schema)
 
 
 def stance_mapping_code(names) -> np.ndarray:

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 
 # the per-trial settings of this module (`jaxsmpc.evaluator.schema.TRIAL_SETTINGS` documents them)
-PLANT_SETTINGS = ("noise_tau", "latency", "push_force", "push_duration", "push_rate")
+from jaxsmpc.presets import PLANT_SETTINGS  # noqa: E402,F401  (the names, shared with the schema)
 
 
 class Plant(NamedTuple):

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import importlib
 
-_LAZY = {"run_trials": "schema", "trial_inputs": "schema", "TRIAL_SETTINGS": "schema", "StudyError": "schema"}
+_LAZY = {"run_trials": "trials", "trial_inputs": "trials", "TRIAL_SETTINGS": "schema", "StudyError": "schema"}
 
 
 def __getattr__(name: str):

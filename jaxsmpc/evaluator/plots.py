@@ -12,6 +12,7 @@ import numpy as np
 import pandas as pd
 
 from jaxsmpc.evaluator import results, stats
+from jaxsmpc.evaluator.labels import PROPORTIONS, comparison_labels, fmt, numeric_swept, ordered, row_label
 
 COLUMN_IN, PAGE_IN = 3.5, 7.1
 FONT = {"font.size": 8, "axes.titlesize": 8, "axes.labelsize": 8, "xtick.labelsize": 7.5, "ytick.labelsize": 7.5,
@@ -81,7 +82,6 @@ def _xticks(ax, x: str, xs) -> None:
 
 def plot_against(df: pd.DataFrame, keys: list[str], metric: str, path: Path) -> bool:
     """metric (mean and 95 % CI) against each numeric swept key; one line per value of the other."""
-    from jaxsmpc.evaluator.report import numeric_swept, row_label
     from jaxsmpc.evaluator.schema import label
 
     swept = numeric_swept(df, keys)
@@ -147,7 +147,6 @@ def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path,
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch, Rectangle
 
-    from jaxsmpc.evaluator.report import PROPORTIONS, fmt
     from jaxsmpc.evaluator.schema import label
 
     plt = _plt()
@@ -208,7 +207,6 @@ def _err(mean, lo, hi) -> np.ndarray:
 
 def plot_bars(df: pd.DataFrame, by: list[str], metrics: list[str], path: Path) -> None:
     """Per group, the mean of each metric with its 95 % confidence interval."""
-    from jaxsmpc.evaluator.report import ordered, row_label
 
     plt = _plt()
     s = stats.summary(ordered(df, by), by=by, metrics=metrics)
@@ -238,7 +236,6 @@ def plot_comparisons(c: pd.DataFrame, path: Path, rate_metrics: set[str]) -> Non
     baseline's mean (the rates in ``rate_metrics``: in percentage points) with its 95 % interval."""
     from matplotlib.lines import Line2D
 
-    from jaxsmpc.evaluator.report import comparison_labels
 
     plt = _plt()
     metrics = list(dict.fromkeys(c["metric"]))
@@ -324,7 +321,6 @@ def binned_rates(df: pd.DataFrame, by: list[str], x: str, bins: int = 4) -> pd.D
 def plot_binned(df: pd.DataFrame, by: list[str], xs: list[str], path: Path, bins: int = 4) -> bool:
     """Goal rate and ω violations against each drawn quantity (quantile bins), one line per group:
     where each controller stops coping."""
-    from jaxsmpc.evaluator.report import row_label
     from jaxsmpc.evaluator.schema import label
 
     xs = [x for x in xs if x in df and df[x].nunique() > 1]

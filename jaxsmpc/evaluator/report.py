@@ -12,7 +12,6 @@ written to DIR/report/ (markdown, CSV, PNG).
 
 from __future__ import annotations
 
-import math
 import sys
 import warnings
 from pathlib import Path
@@ -21,6 +20,7 @@ import numpy as np
 import pandas as pd
 
 from jaxsmpc.evaluator import plots, results, stats
+from jaxsmpc.evaluator.labels import PROPORTIONS, comparison_labels, fmt, numeric_swept, ordered, row_label  # noqa: F401
 from jaxsmpc.presets import PRESETS
 
 MAX_TABLE_COLUMNS = 12  # more groups than this: thesis tables go to CSV only
@@ -79,7 +79,6 @@ TABLES: list[tuple[str, str, list[tuple[str, str, float]]]] = [
 ]  # fmt: skip
 
 
-PROPORTIONS = ("goal", "fall")  # 0/1 per trial: Wilson intervals, exact tests
 
 # (baseline, candidate) controller pairs of the comparisons table: the chance constraints alone
 # (MPC → SMPC), against hard constraints (MPC-C → SMPC), the same with the L̇ weighting, and the
@@ -122,29 +121,6 @@ def group_keys(df: pd.DataFrame, swept: list[str]) -> list[str]:
     vec = [c for c in df.columns if any(c.startswith(f"{k}_") for k in swept if k not in df.columns)]
     keys += [c for c in vec if c not in keys and df[c].nunique() > 1 and not c.startswith("sigma_w_eff_")]
     return keys or ["preset"]
-
-
-def row_label(row_key) -> str:
-    return " ".join(str(x) for x in row_key) if isinstance(row_key, tuple) else str(row_key)
-
-
-def ordered(df: pd.DataFrame, by: list[str]) -> pd.DataFrame:
-    if "preset" in by:
-        df = df.assign(_p=df["preset"].map({p: i for i, p in enumerate(PRESETS)}).fillna(99))
-        return df.sort_values(["_p"] + [b for b in by if b != "preset"]).drop(columns="_p")
-    return df.sort_values(by)
-
-
-def fmt(x: float) -> str:
-    if x is None or not np.isfinite(x):
-        return "–"
-    a = abs(x)
-    if a == 0:
-        return "0"
-    if a >= 1000:
-        return f"{x:.1f}"
-    digits = max(0, 3 - int(math.floor(math.log10(a))) - 1)
-    return f"{x:.{min(digits, 6)}f}"
 
 
 def thesis_table(df: pd.DataFrame, by: list[str], rows: list[tuple[str, str, float]]) -> pd.DataFrame:
@@ -193,12 +169,6 @@ def comparisons(df: pd.DataFrame, by: list[str]) -> pd.DataFrame:
     out = pd.concat(parts, ignore_index=True)
     out.insert(out.columns.get_loc("p_value") + 1, "p_adjusted", stats.adjust_p(out["p_value"]))  # the family
     return out
-
-
-def comparison_labels(c: pd.DataFrame) -> list[str]:
-    """Each row's comparison with the other grouping keys before it ("1.0 0.05 SMPC → SMPC-L")."""
-    keys = [k for k in c.columns if k not in stats.COMPARE_COLUMNS and k not in ("metric", "p_adjusted")]
-    return [row_label(tuple(r)) for r in c[keys].itertuples(index=False)]
 
 
 def comparisons_text(c: pd.DataFrame) -> pd.DataFrame:
@@ -251,10 +221,6 @@ def markdown(df: pd.DataFrame) -> str:
     for idx, row in df.iterrows():
         lines.append("| " + " | ".join([str(idx)] + [v if isinstance(v, str) else fmt(v) for v in row]) + " |")
     return "\n".join(lines)
-
-
-def numeric_swept(df: pd.DataFrame, keys: list[str]) -> list[str]:
-    return [k for k in keys if pd.api.types.is_numeric_dtype(df[k]) and df[k].nunique() > 1]
 
 
 def empty_cells(pvs: dict[str, pd.DataFrame]) -> dict[str, pd.DataFrame]:

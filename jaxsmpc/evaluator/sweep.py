@@ -46,7 +46,7 @@ from jaxsmpc.mpc.settings import MPCParams
 from jaxsmpc.control import exported
 from jaxsmpc.control.batch import with_trunk_controller
 from jaxsmpc.control.logs import Outcome, TickLog
-from jaxsmpc.evaluator import draws, metrics, results, schema
+from jaxsmpc.evaluator import draws, metrics, results, schema, trials
 from jaxsmpc.evaluator.schema import StudyError
 from jaxsmpc.evaluator.study import (Chunk, Study, count_option, loop_config, plan_chunks, settings_batch,
                                      trial_settings)
@@ -68,9 +68,9 @@ def study_worlds(study: Study) -> dict[str, bool]:
 
 def study_plants(study: Study) -> dict[str, bool]:
     """Per course of the study: whether its trials carry the plant's uncertainty
-    (`schema.uses_plant`), decided for the whole study as `study_worlds`."""
+    (`trials.uses_plant`), decided for the whole study as `study_worlds`."""
     keys = dict.fromkeys(s["course"] for s in study.settings)
-    return {k: schema.uses_plant([s for s in study.settings if s["course"] == k]) for k in keys}
+    return {k: trials.uses_plant([s for s in study.settings if s["course"] == k]) for k in keys}
 
 
 def default_runner(loop: Mapping[str, Any], progress_every: int = 0, world: Mapping[str, bool] | None = None,
@@ -97,7 +97,7 @@ def default_runner(loop: Mapping[str, Any], progress_every: int = 0, world: Mapp
         cfg = configs[course]
         sharding = getattr(settings.get("p"), "sharding", None)
         mesh = sharding.mesh if sharding is not None and len(sharding.device_set) > 1 else None
-        return schema.run_trials(cfg, settings, mesh=mesh, saved_programs=saved, world=(world or {}).get(course),
+        return trials.run_trials(cfg, settings, mesh=mesh, saved_programs=saved, world=(world or {}).get(course),
                                  plant=(plant or {}).get(course))
 
     return run

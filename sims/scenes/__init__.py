@@ -28,6 +28,7 @@ from sims.scenes.course_file import (
     parse_course,
     read_course_file,
     spec_table,
+    terrain,
 )
 from sims.scenes.courses import (
     Box,
@@ -35,7 +36,6 @@ from sims.scenes.courses import (
     Terrain,
     dilate,
     scene_xml,
-    terrain,
     terrain_arrays,
     terrain_height,
     terrain_height_normal,

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from sims.scenes.courses import Box, Course
+from sims.scenes.courses import Box, Course, Terrain, course_terrain
 
 _DEG = math.pi / 180.0
 BUILTIN_DIR = Path(__file__).parent
@@ -326,3 +326,9 @@ def course(c: str | Path | Mapping | CourseSpec | Course) -> Course:
     if spec.is_random:
         raise CourseError(f"course {spec.name!r}: has ranges; draw a course per trial (CourseSpec.draw)")
     return spec.nominal()
+
+
+def terrain(c: Course | str, dtype=None) -> Terrain:
+    """Arrays of a course, or of a built-in course's name or a course file, for
+    `terrain_height_normal` (dtype: JAX's default float unless given)."""
+    return course_terrain(c if isinstance(c, Course) else course(c), dtype)

@@ -1,7 +1,7 @@
 """A course as data (boxes, goal line, friction), its exact terrain height/normal, and its MJCF.
 
 One source of truth: a `Course` (read from a course file, `sims.scenes.course_file`; the built-in
-ones are ``sims/scenes/<name>.toml``); `terrain(course)` turns it into arrays for
+ones are ``sims/scenes/<name>.toml``); `course_terrain(course)` turns it into arrays for
 `terrain_height_normal`, and `scene_xml(course)` writes the scene MJCF the simulator loads (a test
 checks that ray casts on the MuJoCo model agree with `terrain_height_normal`).
 
@@ -106,13 +106,9 @@ class Terrain(NamedTuple):
     offsets: jnp.ndarray
 
 
-def terrain(c: Course | str, dtype=None) -> Terrain:
-    """Arrays of a course (or a built-in course's name) for `terrain_height_normal` (dtype: JAX's
-    default float unless given)."""
-    if not isinstance(c, Course):
-        from sims.scenes.course_file import course
-
-        c = course(c)
+def course_terrain(c: Course, dtype=None) -> Terrain:
+    """Arrays of a course for `terrain_height_normal` (dtype: JAX's default float unless given);
+    `sims.scenes.terrain` takes a course's name too."""
     faces = terrain_arrays(c)
     return Terrain(jnp.asarray(faces[0], dtype=dtype), jnp.asarray(faces[1], dtype=dtype))
 
