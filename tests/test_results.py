@@ -227,3 +227,6 @@ def test_estimate_from_the_rows_of_a_study(tmp_path, capsys):
     assert got["trials_pooled"] == 3 and "p=0.05" in got["source"]
     assert cli.main(["estimate-noise", "--from-results", str(out), "--where", "nope=1", "--out", str(f)]) == 2
     assert "nope" in capsys.readouterr().err
+    # without --out the estimate goes beside the study it comes from, never over results/noise/
+    assert cli.main(["estimate-noise", "--from-results", str(out)]) == 0
+    assert results.read_noise_estimate(out / "sigma_w.toml")["trials_pooled"] == 6

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 import sys
 from typing import Any
 
@@ -16,7 +17,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="closed-loop option of LoopConfig, TOML value (e.g. duration=20.0); repeatable")
     parser.add_argument("--include-falls", action="store_true",
                         help="pool the trials that fell too (default: only those that walked: goal or time limit)")
-    parser.add_argument("--out", default="results/noise/sigma_w.toml", help="where to write the estimate")
+    parser.add_argument("--out", default=None,
+                        help="where to write the estimate (default: results/noise/sigma_w.toml; with "
+                             "--from-results DIR, DIR/sigma_w.toml, beside the study it comes from)")
     parser.add_argument("--from-results", metavar="DIR",
                         help="no simulation: estimate from a study folder's MPC rows (their pred_err_* columns)")
     parser.add_argument("--where", action="append", default=[], metavar="COLUMN=VALUE",
@@ -38,6 +41,8 @@ def _from_results(args: argparse.Namespace) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     est["source"] = " ".join([str(args.from_results), *args.where])
+    if args.out is None:
+        args.out = str(Path(args.from_results) / "sigma_w.toml")
     results.write_noise_estimate(args.out, est)
     sw = ", ".join(f"{x:.4g}" for x in est["sigma_w"])
     print(f"Σw = [{sw}] rad²/s² from {est['trials_pooled']} MPC trials of {args.from_results} -> {args.out}")
@@ -64,6 +69,8 @@ def main(args: argparse.Namespace) -> int:
 
     if args.from_results:
         return _from_results(args)
+    if args.out is None:
+        args.out = "results/noise/sigma_w.toml"
     from jaxsmpc.evaluator import results, sweep, study as st
     from jaxsmpc.evaluator.noise import estimate
     from jaxsmpc.evaluator.schema import StudyError
