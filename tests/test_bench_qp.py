@@ -49,7 +49,6 @@ def test_dev_suite_and_the_reference_solvers_are_scored_as_qpbenchmark_scores():
     """`--suite dev`: 48 deterministic problems of six classes; OSQP's and Clarabel's multipliers,
     mapped to the rows [G; A; box], satisfy qpbenchmark's three conditions on a problem with all
     three kinds of rows, and a perturbed multiplier does not."""
-    import numpy as np
 
     from jaxsmpc.bench import qp_suite
 

@@ -11,7 +11,7 @@ import scipy.sparse as sp
 
 from jaxsmpc import mpc, qp
 from jaxsmpc.mpc import model as mdl
-from jaxsmpc.evaluator import schema, trials
+from jaxsmpc.evaluator import trials
 
 N = 12
 # Eq 90 as printed: [λ_x, λ_y] per step for Σw of eq 89 and p = 1 %.

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from sims import scenes
-from sims.hyq import constants as C
 
 PALLETS = scenes.course("pallets")
 

@@ -114,8 +114,7 @@ def run_accuracy(suite: Path, repeat_info: dict) -> dict:
     problems = [load_suite_problem(f) for f in files]
     groups: dict[tuple, list[int]] = {}
     for i, (_, (P, q, A, l, u)) in enumerate(problems):
-        shape = (q.size, A.shape[0])
-        groups.setdefault(qp.bucket(*shape) if pad else shape, []).append(i)
+        groups.setdefault((q.size, A.shape[0]), []).append(i)
     dtypes = [jnp.float64, jnp.float32] if jax.config.jax_enable_x64 else [jnp.float32]
     results = {}
     print(f"\n(a) accuracy on {suite} ({len(files)} problems, solved in {len(groups)} batches by shape)")

@@ -31,6 +31,7 @@ from jaxsmpc import linalg, mpc, qp
 from jaxsmpc.control import com_reference as rf
 from jaxsmpc.control import gait as gt
 from jaxsmpc.control import legs as lg
+from jaxsmpc.control import trunk as tc
 from jaxsmpc.control import uncertainty as unc
 from jaxsmpc.control.config import LoopConfig
 from jaxsmpc.control.logs import Outcome, TickLog
@@ -263,6 +264,7 @@ def initial_carry(cfg: LoopConfig, m, trial: Trial, data0: mjx.Data) -> Carry:
     b = trial.speed.shape[0]
     dt = data0.qpos.dtype
     obs = jax.vmap(lambda dd: sim.observe(m, dd))(data0)
+    trunk_u, trunk_y = tc.cold_start((b,), dt)
     return Carry(
         data=data0,
         t=jnp.zeros(b, dt),
@@ -282,8 +284,8 @@ def initial_carry(cfg: LoopConfig, m, trial: Trial, data0: mjx.Data) -> Carry:
         ref_pred=jnp.full((b, 12), jnp.nan, dt),
         ref_base=jnp.zeros((b, 3), dt),
         ref_t=jnp.zeros(b, dt),
-        trunk_u=jnp.zeros((b, 30), dt),
-        trunk_y=jnp.zeros((b, 62), dt),
+        trunk_u=trunk_u,
+        trunk_y=trunk_y,
         done=jnp.zeros(b, bool),
         outcome=jnp.full(b, int(Outcome.TIMEOUT), jnp.int32),
         outcome_time=jnp.full(b, cfg.ticks * cfg.mpc.ts, dt),

@@ -191,12 +191,12 @@ def leg_control(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_ph
     d = carry.data
     hold = gt.start_hold(g, start_phase) if cfg.start_hold else None
     _, stance, s, _ = gt.schedule(g, carry.t, start_phase, hold)
-    q = d.qpos[7:19].reshape(4, 3)
-    dq = d.qvel[6:18].reshape(4, 3)
-    base = d.qpos[0:3]
-    rot = sim.quat_to_rotation(d.qpos[3:7])
-    v_base = d.qvel[0:3]
-    w = rot @ d.qvel[3:6]
+    q = sim.joint_positions(d).reshape(4, 3)
+    dq = sim.joint_velocities(d).reshape(4, 3)
+    base = sim.base_position(d)
+    rot = sim.base_rotation(d)
+    v_base = sim.base_linear_velocity(d)
+    w = rot @ d.qvel[3:6]  # = sim.base_angular_velocity(d), with this rot
     feet = base + lg.forward_kinematics(geom, q) @ rot.T
     jac = lg.jacobian(geom, q)
     jac_w = jnp.einsum("ij,ljk->lik", rot, jac)
@@ -249,7 +249,7 @@ def stance_wbc(cfg: LoopConfig, m, data, grf, ctl: LegCommand, wbc, warm):
     Returns (τ (B, 12), failed (B,) bool, warm): swing legs keep the swing controller's torques; a
     trial whose trunk QP failed keeps the Jacobian-transpose torques (`jaxsmpc.control.trunk.solve`'s
     fallback) and is flagged. Trials without ``wbc`` are returned unchanged (flag False). ``warm`` =
-    (U (B, 30), y (B, 62)), the last solutions (`TrunkParams.warm_start`), returned updated.
+    (U (B, trunk.N_VAR), y (B, trunk.N_ROWS), `trunk.cold_start`), the last solutions (`TrunkParams.warm_start`), returned updated.
     """
     out = tc.solve_batch(cfg.trunk, m, data, grf, ctl.stance, ctl.ddq_d, leg_wrench=cfg.leg_inertia, warm=warm)
     use = wbc[:, None] & jnp.repeat(ctl.stance, 3, axis=1)

@@ -69,6 +69,13 @@ ROWS_FRIC = slice(42, 62)  # per foot: F_x ∓ μ F_z, F_y ∓ μ F_z, F_z (eq 5
 N_ROWS = 62
 
 
+def cold_start(batch: tuple[int, ...] = (), dtype=None) -> tuple[jax.Array, jax.Array]:
+    """The trunk QP's warm start of zeros, which is the solver's cold start: U (*batch, N_VAR) and
+    y (*batch, N_ROWS); the loop carries it from the first leg step (`mpc.cold_start`'s analogue)."""
+    dtype = jnp.zeros(()).dtype if dtype is None else dtype
+    return jnp.zeros((*batch, N_VAR), dtype), jnp.zeros((*batch, N_ROWS), dtype)
+
+
 def _default_qp_settings() -> qpsolve.Settings:
     # the plain ADMM test, as the loop's presets (docs/design.md#the-loops-qp-settings-keep-the-plain-admm);
     # explicit KKT inverse and a check every 25 iterations (docs/design.md#trunk-controller-qp-checked-every-25-iterations);
@@ -204,7 +211,7 @@ def dynamics(m: mjx.Model, d: mjx.Data, refresh: bool = True) -> Dynamics:
     h = d.qfrc_bias + m.dof_damping * d.qvel  # qfrc_passive = −b q̇ (no springs in hyq.xml)
     return Dynamics(
         M=mjx.full_m(m, d), h=h, Jc=jp.reshape(12, -1), Jdv=(jd @ d.qvel).reshape(12), feet=feet,
-        com=sim.com_position(m, d), base=d.qpos[0:3], rot=sim.quat_to_rotation(d.qpos[3:7]), v=d.qvel,
+        com=sim.com_position(m, d), base=sim.base_position(d), rot=sim.base_rotation(d), v=d.qvel,
     )
 
 

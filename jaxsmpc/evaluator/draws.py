@@ -81,7 +81,7 @@ def world_of_columns(config, columns: Mapping[str, Any], force: bool | None = No
     """The batched `World` of a batch's columns (named as in `TRIAL_SETTINGS`, leading axis B), or
     None where every trial walks the config's course with the nominal robot (``force``: True or
     False decides instead, e.g. for a whole study so that all its batches compile one program)."""
-    from jaxsmpc.physics import sim, world
+    from jaxsmpc.physics import world
 
     b = len(np.asarray(columns["preset"], dtype=object).ravel())
     spec = scenes.load_spec(config.course)

@@ -21,7 +21,6 @@ import pandas as pd
 
 from jaxsmpc.evaluator import plots, results, stats
 from jaxsmpc.evaluator.labels import PROPORTIONS, comparison_labels, fmt, numeric_swept, ordered, row_label  # noqa: F401
-from jaxsmpc.presets import PRESETS
 
 MAX_TABLE_COLUMNS = 12  # more groups than this: thesis tables go to CSV only
 MAX_COMPARISON_ROWS = 60  # more rows than this: the comparisons go to CSV only

@@ -22,7 +22,7 @@ import numpy as np
 
 from jaxsmpc import mpc
 from jaxsmpc.mpc.settings import OMEGA_MAX_EQ83, R_L_EQ86, SIGMA_W_EQ89
-from jaxsmpc.presets import PLANT_SETTINGS, PRESETS, STANCE_MAPPINGS
+from jaxsmpc.presets import PRESETS, STANCE_MAPPINGS
 from jaxsmpc.validation import is_finite_number
 from sims import scenes
 

@@ -29,7 +29,6 @@ def render_model(course: str):
     package data)."""
     import mujoco
 
-    from jaxsmpc.physics import sim
 
     from sims import scenes
 

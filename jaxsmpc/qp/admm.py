@@ -89,7 +89,6 @@ def _solve_flat(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0=None):
         return (st["it"] < s.max_iter) & ~jnp.all(st["done"])
 
     def body(prob, st):
-        B = st["rho"].shape[0]  # the whole batch or its compacted tail
         done = st["done"]
         carried = (st["ax"], st["r"]) if residual else None
         x1, z1, y1, dx, dy = vm(lambda pr, F_, rv, x_, z_, y_, c_: iterate_chunk(pr, F_, rv, x_, z_, y_, s, c_))(
