@@ -59,6 +59,7 @@ def pallet_run(loop_run):
     return cfg, _part(log, PALLETS)
 
 
+@pytest.mark.slow  # the 10 s batch: the slow lane (README)
 def test_flat_trials_start_on_flat_ground(flat_run):
     _, log, diag = flat_run
     feet = np.asarray(diag.feet)[np.asarray(log.valid)]  # (n, 4, 3)
@@ -73,6 +74,7 @@ def test_flat_trials_start_on_flat_ground(flat_run):
     assert np.all(feet[..., 2][contact] < 0.05)
 
 
+@pytest.mark.slow  # the 10 s batch: the slow lane (README)
 def test_flat_trot_no_fall_and_speed(flat_run):
     cfg, log, _ = flat_run
     assert log.valid.shape == (4, cfg.ticks)
@@ -88,6 +90,7 @@ def test_flat_trot_no_fall_and_speed(flat_run):
     assert np.all(np.isfinite(np.asarray(log.cost)))
 
 
+@pytest.mark.slow  # the 10 s batch: the slow lane (README)
 def test_flat_roll_rate_predicted(flat_run):
     # the MPC's one-tick prediction of ω matches the simulator: with moment arms about the wrong
     # CoM (the anchored reference) the ω_x error rms was 0.4-1.1 rad/s and the trot fell sideways
@@ -111,6 +114,7 @@ def _touchdown_errors(log, diag, before_end: float = 1.0):
     return np.linalg.norm(feet[b, k + 1, leg, :2] - target[b, k, leg, :2], axis=-1)
 
 
+@pytest.mark.slow  # the 10 s batch: the slow lane (README)
 def test_flat_swing_feet_land_on_footholds_for_ten_seconds(flat_run):
     _, log, diag = flat_run
     err = _touchdown_errors(log, diag, before_end=0.0)
@@ -118,6 +122,7 @@ def test_flat_swing_feet_land_on_footholds_for_ten_seconds(flat_run):
     assert err.max() < 0.03, f"touchdown error max {err.max():.3f} m, mean {err.mean():.3f} m"
 
 
+@pytest.mark.slow  # the 10 s batch: the slow lane (README)
 def test_flat_swing_feet_land_on_footholds_while_walking(flat_run):
     # touchdowns up to 1 s before a trial ended: 90 % within 3 cm, median within 1 cm (the last
     # steps before a fall, when the trunk already slides sideways, miss by more)
@@ -128,6 +133,7 @@ def test_flat_swing_feet_land_on_footholds_while_walking(flat_run):
     assert np.percentile(err, 90) < 0.03 and np.median(err) < 0.01, msg
 
 
+@pytest.mark.slow  # the 10 s batch: the slow lane (README)
 def test_flat_log_contract(flat_run):
     cfg, log, _ = flat_run
     b, t = log.valid.shape
@@ -171,6 +177,7 @@ def _stance_slides(diag):
     return np.array(slides), np.array(spikes)
 
 
+@pytest.mark.slow  # the 10 s batch: the slow lane (README)
 def test_stance_feet_hold_on_flat_ground_and_pallets(loop_run):
     """Stance torques go only to feet touching the terrain (LegControlParams.touchdown_speed):
     a foot that lands late is not thrown sideways, so no stance foot slides more than 3 cm, on
@@ -190,6 +197,7 @@ def test_stance_feet_hold_on_flat_ground_and_pallets(loop_run):
     assert not spikes.any(), f"{spikes.sum()} of {spikes.size} stances with a foot force over {SPIKE_N:g} N"
 
 
+@pytest.mark.slow  # the 10 s batch: the slow lane (README)
 def test_pallet_course_runs_without_nan(pallet_run):
     cfg, log = pallet_run
     assert not np.any(np.asarray(log.outcome) == int(Outcome.NON_FINITE))
@@ -200,6 +208,7 @@ def test_pallet_course_runs_without_nan(pallet_run):
     assert np.all(np.asarray(log.distance) > 0.1)
 
 
+@pytest.mark.slow  # the 10 s batch: the slow lane (README)
 def test_measured_ldot_follows_the_commanded(pallet_run):
     """The L̇ of the plant's ground forces (TickLog.ldot_meas) is logged on every tick and follows
     the L̇ the MPC asked for (eq 72) in roll and pitch: the legs deliver the commanded moment,

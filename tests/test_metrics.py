@@ -3,6 +3,7 @@
 import math
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -148,6 +149,45 @@ def test_columns_listed_match_computed():
     assert sorted(m) == sorted(metrics.metric_columns())
     assert len(set(metrics.metric_columns())) == len(metrics.metric_columns())
     assert all(v.shape == (1,) for v in m.values())
+
+
+def test_registry_is_the_one_home_of_a_column():
+    """Every column the report shows or compares, and every figure label, comes from the registry;
+    docs/walking.md's column table is the registry's (`metrics.column_table`), row for row."""
+    from pathlib import Path
+
+    from jaxsmpc.evaluator import plots, report
+
+    shown = {c for _, _, rows in report.TABLES for c, _, _ in rows} | {c for c, _ in report.COMPARE_METRICS}
+    assert shown <= set(metrics.METRICS)
+    assert set(plots.METRIC_LABELS) == set(metrics.METRICS)
+    for name, _, rows in report.TABLES:
+        for c, label, scale in rows:
+            assert (label, scale) == (metrics.METRICS[c].label, metrics.METRICS[c].scale), (name, c)
+    # each group lists its own columns (or a pattern of them) in the docs
+    for g in metrics.REGISTRY:
+        assert g.metrics and g.doc and g.source in ("trial", "sweep", "report")
+        assert (g.compute is not None) == (g.source == "trial")
+    walking = (Path(__file__).resolve().parents[1] / "docs" / "walking.md").read_text()
+    assert metrics.column_table() in walking, "docs/walking.md's column table differs from metrics.column_table()"
+
+
+def test_a_registered_metric_is_computed_and_listed(monkeypatch):
+    """A new metric is one registry entry: its group's function is computed into the batch's
+    columns, listed by metric_columns and in the docs' table, without touching anything else."""
+    reg = list(metrics.REGISTRY)
+    monkeypatch.setattr(metrics, "REGISTRY", reg)
+
+    @metrics.metric_group(metrics.Metric("max_abs_omega_x", "max |ω_x|", "rad/s"), doc="largest |ω_x| of a trial")
+    def _max_abs(log, ctx):
+        return {"max_abs_omega_x": jnp.max(jnp.where(ctx.valid, jnp.abs(log.omega[:, 0]), 0.0))}
+
+    om = np.zeros((1, 3, 3))
+    om[0, :, 0] = [0.1, -0.7, 0.3]
+    m = metrics.trial_metrics(make_log(1, 3, omega=om))
+    np.testing.assert_allclose(m["max_abs_omega_x"], [0.7])
+    assert "max_abs_omega_x" in metrics.metric_columns()
+    assert "`max_abs_omega_x` | largest |ω_x| of a trial |" in metrics.column_table()
 
 
 def test_vmap_is_per_trial_independent():

@@ -351,10 +351,10 @@ def test_check_restarts_the_residual_from_its_own_products_at_any_rho(hyq_batch)
     l[7] = u[7] = 0.5 * (l[7] + u[7]) if np.isfinite(l[7] + u[7]) else 0.0  # an equality row
     s = Settings(kkt_solver="inverse", residual_rhs=True)
     prob, _, _ = iteration.setup_problem(P[0], q[0], A.blocks[0], A.dense[0], jnp.asarray(l), jnp.asarray(u), s)
-    assert bool(prob["free"][3]) and bool(prob["eq"][7])
+    assert bool(prob.free[3]) and bool(prob.eq[7])
     rng = np.random.default_rng(5)
     x, dx = (jnp.asarray(rng.normal(size=q.shape[1:])) for _ in range(2))
-    z = jnp.clip(jnp.asarray(rng.normal(size=l.shape)), prob["l"], prob["u"])
+    z = jnp.clip(jnp.asarray(rng.normal(size=l.shape)), prob.l, prob.u)
     y, dy = (jnp.asarray(rng.normal(size=l.shape)) for _ in range(2))
     res, pinf, dinf, restart = checks.check_termination(prob, x, z, y, dx, dy, s)
     alone = checks.residuals_of(prob, x, z, y)
@@ -425,14 +425,14 @@ def test_chunk_follows_the_textbook_admm_step(hyq_batch, residual):
     F = iteration.factorize(prob, rv, s)
     rng = np.random.default_rng(3)
     x = rng.normal(size=q.shape[1:]) * 0.1
-    z = np.clip(rng.normal(size=l.shape[1:]), prob["l"], prob["u"])
+    z = np.clip(rng.normal(size=l.shape[1:]), prob.l, prob.u)
     y = rng.normal(size=l.shape[1:]) * 0.1
     x1, z1, y1, dx, dy = iteration.iterate_chunk(prob, F, rv, jnp.asarray(x), jnp.asarray(z), jnp.asarray(y), s)
     rho = np.asarray(rv)
-    Pn, qn = np.asarray(prob["P"]), np.asarray(prob["q"])
-    An = np.asarray(BlockRows(prob["Ab"], prob["Ad"]).todense())
+    Pn, qn = np.asarray(prob.P), np.asarray(prob.q)
+    An = np.asarray(BlockRows(prob.Ab, prob.Ad).todense())
     K = Pn + s.sigma * np.eye(len(qn)) + An.T @ (rho[:, None] * An)
-    lo, hi = np.asarray(prob["l"]), np.asarray(prob["u"])
+    lo, hi = np.asarray(prob.l), np.asarray(prob.u)
     for _ in range(s.check_every):
         x_prev, y_prev = x, y
         if residual:

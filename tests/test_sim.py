@@ -300,3 +300,64 @@ def test_the_friction_cone_of_the_plant_against_the_controllers_pyramid(cone, an
         assert moved > 0.05, moved  # μ/√2 < 0.85: about 0.17 m in 0.5 s
     else:
         assert moved < 0.015, moved  # held: the soft contact's deflection and creep, 2-10 mm
+
+
+# MJX's culling as the thesis preset uses it on the pallet course (SimConfig.max_geom_pairs / max_contact_points)
+from jaxsmpc.control.config import CULLING_PALLETS as CULLED  # noqa: E402
+
+
+def _poses_near_the_pallets(m, n=48, seed=0):
+    """n standing poses spread over the pallet course (on the ground, astride edges, on tops) with
+    jittered joints, sunk 20-100 mm into the terrain so that feet and some shins penetrate."""
+    rng = np.random.default_rng(seed)
+    t = scenes.terrain("pallets")
+    x = rng.uniform(0.3, 5.0, n)
+    y = rng.uniform(-0.25, 0.25, n)
+    yaw = rng.uniform(-0.4, 0.4, n)
+    joints = np.asarray(C.STAND_JOINT_POSE)[None] + rng.uniform(-0.2, 0.2, (n, 12))
+    sink = rng.uniform(0.02, 0.10, n)
+    qpos = jax.vmap(lambda j, xy, w: sim.standing_qpos(m, t, j, xy, w))(
+        jnp.asarray(joints), jnp.asarray(np.stack([x, y], 1)), jnp.asarray(yaw))
+    return qpos.at[:, 2].add(-jnp.asarray(sink))
+
+
+def test_contact_culling_keeps_every_contact_of_the_pallet_course():
+    """With the culling settings every pose near the pallets steps to the same state as without
+    (float64, to round-off: the kept contacts are the same, in another order), with a third of
+    the contacts; the poses include feet and shins that penetrate boxes and the ground."""
+    cfg = sim.SimConfig(cone="elliptic")
+    mj_ref, ref = sim.load("pallets", cfg)
+    mj_cul, cul = sim.load("pallets", sim.SimConfig(cone="elliptic", **CULLED))
+    assert mj_cul.nnumeric == 2 and mj_ref.nnumeric == 0
+    qpos = _poses_near_the_pallets(ref)
+
+    def one_step(m):
+        def f(q):
+            d = mjx.make_data(m).replace(qpos=q)
+            d = sim.step(m, d, jnp.zeros(12))
+            return d.qvel, jnp.sum(d._impl.contact.dist < 0), d._impl.contact.dist.shape[0]
+        return jax.jit(jax.vmap(f))
+
+    v_ref, n_ref, ncon_ref = one_step(ref)(qpos)
+    v_cul, n_cul, ncon_cul = one_step(cul)(qpos)
+    assert int(ncon_ref[0]) == 48 and int(ncon_cul[0]) == 16
+    np.testing.assert_array_equal(n_cul, n_ref)  # every penetrating contact kept
+    assert 6 <= int(np.max(n_ref)) <= 16  # some poses have many contacts, none more than are kept
+    shins = jax.vmap(lambda q: sim.non_foot_contacts(ref, sim.refresh(ref, mjx.make_data(ref).replace(qpos=q))))(qpos)
+    assert int(np.sum(np.asarray(shins)[:, 1:])) >= 3  # and some a shin in the terrain
+    np.testing.assert_allclose(np.asarray(v_cul), np.asarray(v_ref), rtol=1e-7, atol=1e-7)
+
+
+def test_the_thesis_preset_culls_on_the_pallet_course_only():
+    from jaxsmpc import control
+
+    on = control.loop_preset("thesis", course="pallets").sim
+    assert (on.max_geom_pairs, on.max_contact_points) == (CULLED["max_geom_pairs"], CULLED["max_contact_points"])
+    from pathlib import Path
+
+    drawn = str(Path(__file__).resolve().parents[1] / "sweeps" / "courses" / "random_pallets.toml")
+    for course in ("flat", drawn):
+        off = control.loop_preset("thesis", course=course).sim
+        assert (off.max_geom_pairs, off.max_contact_points) == (0, 0)
+    with pytest.raises(ValueError, match="SimConfig.max_geom_pairs"):
+        sim.SimConfig(max_geom_pairs=-1)

@@ -55,6 +55,11 @@ CANDIDATES: dict[str, sim.SimConfig] = {
     "thesis plant": sim.SimConfig(cone="elliptic"),
     "thesis plant feet only": sim.SimConfig(cone="elliptic", shin_collisions=False),
     "thesis plant N2/4": sim.SimConfig(cone="elliptic", iterations=2, ls_iterations=4),
+    # MJX's culling (SimConfig.max_geom_pairs / max_contact_points) on the thesis plant
+    **{f"thesis plant pairs {k}": sim.SimConfig(cone="elliptic", max_geom_pairs=k) for k in (4, 6)},
+    **{f"thesis plant contacts {k}": sim.SimConfig(cone="elliptic", max_contact_points=k) for k in (12, 16)},
+    **{f"thesis plant pairs {k} contacts {c}": sim.SimConfig(cone="elliptic", max_geom_pairs=k, max_contact_points=c)
+       for k, c in ((4, 12), (4, 16), (6, 16))},
 }
 
 

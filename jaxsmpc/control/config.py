@@ -191,6 +191,11 @@ class LoopConfig:
 Q_EQ86 = mpc.settings.Q_EQ86
 
 
+# MJX's culling on the built-in pallet course (boxes 1.6 m apart: a leg is near one box at a time):
+# the 4 nearest geom pairs per collision function, the 16 deepest contacts (of 48 without).
+CULLING_PALLETS = dict(max_geom_pairs=4, max_contact_points=16)
+
+
 def _thesis(cfg: LoopConfig) -> dict:
     """The thesis's controller (§3.4, Table 1, eq 86): eq 86's Q, μ = 0.7 and Table 1's force bounds
     in the MPC, the legs' wrench added to the MPC wrench (eq 55-56), the CoM reference built at the
@@ -198,10 +203,12 @@ def _thesis(cfg: LoopConfig) -> dict:
     Trials take the trunk controller (eq 59) with the trial setting ``stance_mapping = "wbc"``.
     Footholds by eq 26 alone, without the default's velocity feedback (``raibert_gain`` 0). The
     plant's friction is Coulomb's cone (elliptic), the cone that eq 48's pyramid approximates
-    (why: docs/design.md#thesis-preset-elliptic-friction-cone)."""
+    (why: docs/design.md#thesis-preset-elliptic-friction-cone). On the built-in pallet course MJX
+    culls the contacts that cannot occur (`CULLING_PALLETS`; docs/design.md#contact-culling-on-the-pallet-course)."""
+    culling = CULLING_PALLETS if cfg.course == "pallets" else {}
     return dict(mpc=dataclasses.replace(cfg.mpc, Q=Q_EQ86, mu=0.7, f_min=10.0, f_max=1000.0),
                 footholds=dataclasses.replace(cfg.footholds, raibert_gain=0.0),
-                sim=dataclasses.replace(cfg.sim, shin_collisions=True, cone="elliptic"),
+                sim=dataclasses.replace(cfg.sim, shin_collisions=True, cone="elliptic", **culling),
                 leg_inertia=True, reference_hold=True, lateral_anchor=False, plane_tau=0.0)
 
 

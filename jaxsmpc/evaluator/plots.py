@@ -11,22 +11,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from jaxsmpc.evaluator import results, stats
+from jaxsmpc.evaluator import metrics, results, stats
 from jaxsmpc.evaluator.labels import PROPORTIONS, comparison_labels, fmt, numeric_swept, ordered, row_label
 
 COLUMN_IN, PAGE_IN = 3.5, 7.1
 FONT = {"font.size": 8, "axes.titlesize": 8, "axes.labelsize": 8, "xtick.labelsize": 7.5, "ytick.labelsize": 7.5,
         "legend.fontsize": 7.5, "axes.formatter.useoffset": False}  # fmt: skip
 
-# axis label (with its unit) of each metric a figure draws
-METRIC_LABELS = {
-    "n_viol_total": "ω violations per trial [ticks]", "n_viol_wx_max": "ω_x > ω_x,max [ticks]",
-    "n_viol_wx_min": "ω_x < ω_x,min [ticks]", "n_viol_wy_max": "ω_y > ω_y,max [ticks]",
-    "n_viol_wy_min": "ω_y < ω_y,min [ticks]", "cost_mean": "J_c, mean QP objective [–]",
-    "rms_ldot_x": "RMS L̇_φ [N·m]", "rms_ldot_y": "RMS L̇_θ [N·m]", "rms_ldot_z": "RMS L̇_ψ [N·m]",
-    "rms_ldot_meas_x": "RMS L̇_φ, ground forces [N·m]", "rms_ldot_meas_y": "RMS L̇_θ, ground forces [N·m]",
-    "goal": "reached the goal [fraction]", "fall": "fall rate [fraction of trials]", "qp_not_solved": "ticks with QP not solved",
-}  # fmt: skip
+# axis label (with its unit) of each metric a figure draws, from the metric registry
+METRIC_LABELS = {name: m.axis_label for name, m in metrics.METRICS.items()}
 
 
 def metric_label(m: str) -> str:

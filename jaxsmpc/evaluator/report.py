@@ -19,63 +19,18 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from jaxsmpc.evaluator import plots, results, stats
+from jaxsmpc.evaluator import metrics, plots, results, stats
 from jaxsmpc.evaluator.labels import PROPORTIONS, comparison_labels, fmt, numeric_swept, ordered, row_label  # noqa: F401
 
 MAX_TABLE_COLUMNS = 12  # more groups than this: thesis tables go to CSV only
 MAX_COMPARISON_ROWS = 60  # more rows than this: the comparisons go to CSV only
 
 
-# (table title, [(column, label, scale)]) in the thesis's row order.
+# (table id, title, [(column, label, scale)]) in the thesis's row order, from the metric registry
 TABLES: list[tuple[str, str, list[tuple[str, str, float]]]] = [
-    ("table2", "Table 2 – number of ω constraint violations (MPC ticks)", [
-        ("n_viol_wx_max", "n ω_x,max", 1.0), ("n_viol_wx_min", "n ω_x,min", 1.0),
-        ("n_viol_wy_max", "n ω_y,max", 1.0), ("n_viol_wy_min", "n ω_y,min", 1.0),
-    ]),
-    ("table3", "Table 3 – RMS of the angular momentum rate L̇ [N·m]: of the MPC's first-step forces (eq 72), "
-               "and (measured) of the plant's ground forces about the CoM", [
-        ("rms_ldot_x", "RMS L̇_φ", 1.0), ("rms_ldot_y", "RMS L̇_θ", 1.0), ("rms_ldot_z", "RMS L̇_ψ", 1.0),
-        ("rms_ldot_meas_x", "RMS L̇_φ (measured)", 1.0), ("rms_ldot_meas_y", "RMS L̇_θ (measured)", 1.0),
-        ("rms_ldot_meas_z", "RMS L̇_ψ (measured)", 1.0),
-    ]),
-    ("table4", "Table 4 – RMS error of the angular trajectory (×10⁻³; rad/s, rad); Θ against the reference "
-               "in use at the tick (the thesis's), and (1-step) against the one set a tick before", [
-        ("rms_omega_x", "RMS ω_x", 1e3), ("rms_omega_y", "RMS ω_y", 1e3), ("rms_omega_z", "RMS ω_z", 1e3),
-        ("rms_theta_now_x", "RMS φ", 1e3), ("rms_theta_now_y", "RMS θ", 1e3), ("rms_theta_now_z", "RMS ψ", 1e3),
-        ("rms_theta_x", "RMS φ (1-step)", 1e3), ("rms_theta_y", "RMS θ (1-step)", 1e3),
-        ("rms_theta_z", "RMS ψ (1-step)", 1e3),
-    ]),
-    ("table5", "Table 5 – RMS error of the linear trajectory (×10⁻³; m/s, m), against the reference in use at "
-               "the tick (the thesis's), and (1-step) against the one set a tick before", [
-        ("rms_vel_now_x", "RMS ẋ", 1e3), ("rms_vel_now_y", "RMS ẏ", 1e3), ("rms_vel_now_z", "RMS ż", 1e3),
-        ("rms_pos_now_x", "RMS x", 1e3), ("rms_pos_now_y", "RMS y", 1e3), ("rms_pos_now_z", "RMS z", 1e3),
-        ("rms_pos_x", "RMS x (1-step)", 1e3), ("rms_pos_y", "RMS y (1-step)", 1e3), ("rms_pos_z", "RMS z (1-step)", 1e3),
-    ]),
-    ("table6", "Table 6 – cost J_c (mean QP objective per tick) and the loop's wall time per MPC tick [ms] "
-               "(physics, trunk controller and planner included, and the compile where includes_compile; "
-               "the thesis's t_c, one MPC solve, is `jaxsmpc bench mpc`)", [
-        ("cost_mean", "J_c", 1.0), ("tc_ms", "wall time per tick, batch [ms]", 1.0),
-        ("tc_trial_ms", "wall time per tick, per trial [ms]", 1.0),
-    ]),
-    ("attribution", "What the violations answer: steps of the attitude reference (|Δφ_d| or |Δθ_d| above the "
-                    "trial's ref_step per tick) and the violations within 0.2 s after one", [
-        ("n_ref_steps", "reference steps", 1.0), ("ticks_after_step", "ticks within 0.2 s after a step", 1.0),
-        ("n_viol_wx_max_after_step", "n ω_x,max after a step", 1.0),
-        ("share_viol_after_step", "share of the violations after a step", 1.0),
-    ]),
-    ("prediction", "The prediction error of eq 87 per trial: variance (eq 88, ×10⁻³ rad²/s²), lag-1 "
-                   "autocorrelation, actual-on-predicted Δω slope", [
-        ("pred_err_var_x", "Σw_x", 1e3), ("pred_err_var_y", "Σw_y", 1e3), ("pred_err_var_z", "Σw_z", 1e3),
-        ("pred_err_lag1_x", "lag-1 ω_x", 1.0), ("pred_err_lag1_y", "lag-1 ω_y", 1.0),
-        ("dw_slope_x", "Δω slope x", 1.0), ("dw_slope_y", "Δω slope y", 1.0),
-    ]),
-    ("outcomes", "Outcomes and QP statistics", [
-        ("goal", "reached goal (fraction)", 1.0), ("fall", "fell (fraction)", 1.0),
-        ("distance", "distance [m]", 1.0), ("outcome_time", "outcome time [s]", 1.0),
-        ("qp_iters_mean", "QP iterations, mean", 1.0), ("qp_iters_max", "QP iterations, max", 1.0),
-        ("qp_not_solved", "ticks with QP not SOLVED", 1.0), ("n_shin_strikes", "shin strikes", 1.0),
-    ]),
-]  # fmt: skip
+    (name, title, [(c, metrics.METRICS[c].label, metrics.METRICS[c].scale) for c in cols])
+    for name, (title, cols) in metrics.TABLES.items()
+]
 
 
 
@@ -84,10 +39,7 @@ TABLES: list[tuple[str, str, list[tuple[str, str, float]]]] = [
 # L̇ weighting alone (thesis Section 5).
 PAIRS = [("MPC", "SMPC"), ("MPC-C", "SMPC"), ("MPC-L", "SMPC-L"), ("MPC-CL", "SMPC-L"),
          ("MPC", "MPC-L"), ("SMPC", "SMPC-L")]  # fmt: skip
-COMPARE_METRICS = [
-    ("n_viol_total", "ω violations"), ("n_viol_wx_max", "n ω_x,max"), ("rms_ldot_x", "RMS L̇_φ [N·m]"),
-    ("rms_ldot_y", "RMS L̇_θ [N·m]"), ("cost_mean", "J_c"), ("goal", "reached goal"), ("fall", "fell"),
-]  # fmt: skip
+COMPARE_METRICS = [(c, metrics.METRICS[c].compare_label) for c in metrics.COMPARED]
 
 
 def add_derived(df: pd.DataFrame) -> pd.DataFrame:
@@ -150,14 +102,14 @@ def comparisons(df: pd.DataFrame, by: list[str]) -> pd.DataFrame:
         return pd.DataFrame()
     rest = [k for k in by if k != "preset"]
     labels = dict(COMPARE_METRICS)
-    metrics = [c for c, _ in COMPARE_METRICS if c in df.columns]
+    compared = [c for c, _ in COMPARE_METRICS if c in df.columns]
     parts = []
     for gk, g in (df.groupby(rest, sort=False) if rest else [((), df)]):
         present = set(g["preset"])
         for a, b in PAIRS:
             if a not in present or b not in present:
                 continue
-            c = stats.compare(g, a, b, metrics, proportions=PROPORTIONS)
+            c = stats.compare(g, a, b, compared, proportions=PROPORTIONS)
             c.insert(0, "comparison", f"{a} → {b}")
             for i, (k, v) in enumerate(zip(rest, gk if isinstance(gk, tuple) else (gk,), strict=True)):
                 c.insert(i, k, v)
@@ -384,8 +336,8 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
         else:
             print(f"\n{len(cmp)} comparison rows -> {rep}/comparisons.csv", file=stream)
 
-    metrics = [c for _, _, rows in TABLES for c, _, _ in rows if c in df.columns] + ["n_viol_total"]
-    results.write_csv(rep / "summary.csv", stats.summary(ordered(df, by), by=by, metrics=metrics,
+    shown = [c for _, _, rows in TABLES for c, _, _ in rows if c in df.columns] + ["n_viol_total"]
+    results.write_csv(rep / "summary.csv", stats.summary(ordered(df, by), by=by, metrics=shown,
                                                           proportions=PROPORTIONS))
 
     pvs = {**pivots(walk, by, ["n_viol_total", "n_viol_wx_max", "cost_mean"], grid=df),

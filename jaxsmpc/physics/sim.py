@@ -69,6 +69,11 @@ class SimConfig:
     shin_collisions: the shin capsules (knee to foot) collide with the terrain, as the legs do in
     the thesis's Gazebo, so a shin strike is a physical disturbance; False: only the feet collide
     and a shin touch is a fall (the earlier model; why: docs/design.md#physical-shin-contacts).
+    max_geom_pairs / max_contact_points: MJX's broad-phase culling (0: off), written into the
+    model as its numerics of those names: per collision function only the k geom pairs whose
+    bounding spheres are nearest go to the narrow phase, and of all contacts only the k deepest
+    become constraint rows. Exact while no more pairs (contacts) than k can touch at once
+    (docs/design.md#contact-culling-on-the-pallet-course).
     """
 
     timestep: float = 0.002
@@ -81,6 +86,8 @@ class SimConfig:
     contact_solimp: tuple[float, float, float, float, float] = (0.9, 0.99, 0.01, 0.5, 2.0)
     integrator: str = "euler"
     shin_collisions: bool = True
+    max_geom_pairs: int = 0
+    max_contact_points: int = 0
 
     def __post_init__(self):
         def bad(field, allowed):
@@ -109,26 +116,34 @@ class SimConfig:
             bad("integrator", " or ".join(_INTEGRATORS))
         if not isinstance(self.shin_collisions, bool):
             bad("shin_collisions", "True or False")
+        for f in ("max_geom_pairs", "max_contact_points"):
+            k = getattr(self, f)
+            if not (isinstance(k, int) and not isinstance(k, bool) and 0 <= k <= 10_000):
+                bad(f, "an integer 0..10000 (0: off)")
 
 
 SCENES = tuple(COURSES)  # the built-in courses of sims.scenes
 
 
-def scene_model(course, shin_collisions: bool = False) -> mujoco.MjModel:
+def scene_model(course, shin_collisions: bool = False, culling: dict[str, int] | None = None) -> mujoco.MjModel:
     """The MuJoCo model of a course (a `sims.scenes.Course`, a built-in name, a course file, or
     'hyq' for the robot alone), compiled from the MJCF that `sims.scenes.scene_xml` writes for it;
     with ``shin_collisions`` the shin capsules are compiled to collide with the terrain like the
-    feet (contype 1, conaffinity 0, condim 3)."""
+    feet (contype 1, conaffinity 0, condim 3); ``culling`` ({"max_geom_pairs": k, ...}) adds
+    MJX's culling numerics (see `SimConfig`)."""
     if isinstance(course, str) and course == "hyq":
         return mujoco.MjModel.from_xml_path(str(C.model_path("hyq")))
     c = scenes.course(course)
     robot = {"hyq.xml": C.model_path("hyq").read_bytes()}
-    if not shin_collisions:
+    if not shin_collisions and not culling:
         return mujoco.MjModel.from_xml_string(scenes.scene_xml(c), robot)
     spec = mujoco.MjSpec.from_string(scenes.scene_xml(c), include=robot)
-    for name in C.SHIN_GEOMS:
-        g = spec.geom(name)
-        g.contype, g.conaffinity, g.condim = 1, 0, 3
+    if shin_collisions:
+        for name in C.SHIN_GEOMS:
+            g = spec.geom(name)
+            g.contype, g.conaffinity, g.condim = 1, 0, 3
+    for name, k in (culling or {}).items():
+        spec.add_numeric(name=name, data=[float(k)])
     return spec.compile()
 
 
@@ -141,7 +156,8 @@ def load(scene, config: SimConfig = SimConfig()) -> tuple[mujoco.MjModel, mjx.Mo
     """
     if not isinstance(config, SimConfig):
         raise TypeError(f"config: expected SimConfig, got {type(config).__name__}")
-    mj_model = configure(scene_model(scene, config.shin_collisions), config)
+    culling = {f: getattr(config, f) for f in ("max_geom_pairs", "max_contact_points") if getattr(config, f)}
+    mj_model = configure(scene_model(scene, config.shin_collisions, culling), config)
     return mj_model, mjx.put_model(mj_model, impl="jax")
 
 

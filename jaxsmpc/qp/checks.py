@@ -21,7 +21,7 @@ _CERTIFICATE_FRACTION = 0.125
 def residuals_of(prob, x, z, y, products=None):
     """Unscaled and scaled residuals and their normalisers (eq. 24); ``products``: (Ax, Px, Aᵀy)
     if already computed."""
-    P, q, Ab, Ad, D, E, c = (prob[k] for k in ("P", "q", "Ab", "Ad", "D", "E", "c"))
+    P, q, Ab, Ad, D, E, c = prob.P, prob.q, prob.Ab, prob.Ad, prob.D, prob.E, prob.c
     if products is None:
         products = (mv(Ab, Ad, x), dot("ij,j->i", P, x), rmv(Ab, Ad, y))
     Ax, Px, Aty = products
@@ -45,7 +45,7 @@ def residuals_of(prob, x, z, y, products=None):
     # still rounds at about ε·|x|ᵀ|Px| (the dual residual's own rounding); the support terms no
     # longer round at ε·|uᵀy|. On the peer set in float32 this moved 1e-3 from 95.2 % to 98.4 %
     # with the direct step (docs/qp.md).
-    l, u = prob["l"], prob["u"]
+    l, u = prob.l, prob.u
     lf, uf = jnp.where(jnp.isfinite(l), l, 0.0), jnp.where(jnp.isfinite(u), u, 0.0)
     xPx, qx = dot("i,i->", x, Px) / c, dot("i,i->", q, x) / c
     supp = (dot("i,i->", uf, jnp.maximum(y, 0.0)) + dot("i,i->", lf, jnp.minimum(y, 0.0))) / c
@@ -75,7 +75,7 @@ def meets_tolerance(res, s: Settings):
 def _primal_infeasible_cheap(prob, dy, s: Settings):
     """The vector conditions of the primal certificate (eq. 25), O(m): δy ≠ 0, its support
     uᵀδy₊ + lᵀδy₋ < -ε‖δy‖∞ and its signs on one-sided rows (unscaled)."""
-    E, l, u = prob["E"], prob["l"], prob["u"]
+    E, l, u = prob.E, prob.l, prob.u
     dyu = E * dy
     nrm = inf_norm(dyu)
     support = jnp.sum(jnp.where(jnp.isfinite(u), u * jnp.maximum(dy, 0.0), 0.0)) + jnp.sum(
@@ -88,8 +88,8 @@ def _primal_infeasible_cheap(prob, dy, s: Settings):
 
 def _primal_infeasible_product(prob, dy, s: Settings):
     """The primal certificate's matrix condition (eq. 25), one product with Aᵀ: ‖Aᵀδy‖∞ <= ε‖δy‖∞."""
-    tol = s.eps_prim_inf * inf_norm(prob["E"] * dy)
-    return inf_norm(rmv(prob["Ab"], prob["Ad"], dy) / prob["D"]) <= tol
+    tol = s.eps_prim_inf * inf_norm(prob.E * dy)
+    return inf_norm(rmv(prob.Ab, prob.Ad, dy) / prob.D) <= tol
 
 
 def primal_infeasible(prob, dy, s: Settings):
@@ -100,11 +100,11 @@ def primal_infeasible(prob, dy, s: Settings):
 def _dual_infeasible_cheap(prob, dx, s: Settings):
     """The conditions of the dual certificate (eq. 26) other than ‖Pδx‖ <= ε‖δx‖: δx ≠ 0,
     qᵀδx < -ε‖δx‖ and Aδx in the recession cone of [l, u] (one product with A, unscaled)."""
-    D, E, c, l, u = prob["D"], prob["E"], prob["c"], prob["l"], prob["u"]
+    D, E, c, l, u = prob.D, prob.E, prob.c, prob.l, prob.u
     nrm = inf_norm(D * dx)
     tol = s.eps_dual_inf * nrm
-    qdx = dot("i,i->", prob["q"], dx) / c
-    adx = mv(prob["Ab"], prob["Ad"], dx) / E
+    qdx = dot("i,i->", prob.q, dx) / c
+    adx = mv(prob.Ab, prob.Ad, dx) / E
     cone = jnp.all(
         jnp.where(jnp.isfinite(u), adx <= tol, True) & jnp.where(jnp.isfinite(l), adx >= -tol, True)
     )
@@ -118,9 +118,9 @@ def _dual_infeasible_product(prob, dx, s: Settings):
     by less than the tolerance each can, through rows with entries in the thousands, fake a
     recession direction of a bounded problem (Maros-Meszaros PRIMALC1: x >= 0, 230 columns, rows of
     ~1,000 against x1's 1); clipped, it no longer descends. An exact certificate clips to itself."""
-    D, c = prob["D"], prob["c"]
-    dx = jnp.clip(dx, prob["rec_lo"], prob["rec_hi"])
-    small = inf_norm(dot("ij,j->i", prob["P"], dx) / D) / c <= s.eps_dual_inf * inf_norm(D * dx)
+    D, c = prob.D, prob.c
+    dx = jnp.clip(dx, prob.rec_lo, prob.rec_hi)
+    small = inf_norm(dot("ij,j->i", prob.P, dx) / D) / c <= s.eps_dual_inf * inf_norm(D * dx)
     return small & _dual_infeasible_cheap(prob, dx, s)
 
 
@@ -141,10 +141,10 @@ def _check_residuals(prob, x1, z1, y1, s: Settings):
     what the next chunk's exact r = −(Px + q + Aᵀy) + Aᵀρ(z − Ax) needs from the check's own
     products, (Ax, Px + q + Aᵀy, z − Ax), so that only Aᵀρ(z − Ax) remains to compute once ρ is
     known (``restart_from_check``); None for the plain step."""
-    Ab, Ad = prob["Ab"], prob["Ad"]
-    ax, px, aty = mv(Ab, Ad, x1), dot("ij,j->i", prob["P"], x1), rmv(Ab, Ad, y1)
+    Ab, Ad = prob.Ab, prob.Ad
+    ax, px, aty = mv(Ab, Ad, x1), dot("ij,j->i", prob.P, x1), rmv(Ab, Ad, y1)
     res = residuals_of(prob, x1, z1, y1, (ax, px, aty))
-    restart = (ax, px + prob["q"] + aty, z1 - ax) if uses_residual_rhs(s, x1.dtype) else None
+    restart = (ax, px + prob.q + aty, z1 - ax) if uses_residual_rhs(s, x1.dtype) else None
     return res, restart
 
 
@@ -177,4 +177,4 @@ def restart_from_check(prob, restart, rho_vec):
     """The residual form's carried (Ax, r) for the next chunk, from ``check_termination``'s restart at the
     ρ the check chose: one product with Aᵀ instead of ``exact_restart``'s P and two A."""
     ax, grad, w = restart
-    return ax, rmv(prob["Ab"], prob["Ad"], rho_vec * w) - grad
+    return ax, rmv(prob.Ab, prob.Ad, rho_vec * w) - grad

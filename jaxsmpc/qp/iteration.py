@@ -4,6 +4,9 @@ step (direct or in residual form), and a chunk of ``check_every`` iterations."""
 from __future__ import annotations
 
 
+from typing import Any, NamedTuple
+
+import jax
 import jax.numpy as jnp
 from jax import lax
 
@@ -14,6 +17,29 @@ from jaxsmpc.qp.operators import RHO_EQ_TOL, dot, gram, inf_norm, limit, mv, rmv
 
 
 # ----------------------------------------------------------------------------- per problem
+
+
+class ScaledProblem(NamedTuple):
+    """One problem as the ADMM iterates on it (OSQP §5.1): c·DPD, c·Dq, EAD (block rows Ab and
+    dense rows Ad), El, Eu, with the scalings D (n,), E (m,), c (); rows that are free (both
+    bounds infinite) or equalities (for ρ, §5.2); the variable bounds' recession cone [rec_lo,
+    rec_hi] (n,) for the dual certificate; ``merge``: the classes of parallel dense rows merged
+    into one (`presolve.merge_parallel_rows`), or None."""
+
+    P: jax.Array
+    q: jax.Array
+    Ab: jax.Array
+    Ad: jax.Array
+    l: jax.Array
+    u: jax.Array
+    D: jax.Array
+    E: jax.Array
+    c: jax.Array
+    free: jax.Array
+    eq: jax.Array
+    rec_lo: jax.Array
+    rec_hi: jax.Array
+    merge: Any = None
 
 
 def setup_problem(P, q, Ab, Ad, l, u, s: Settings):
@@ -70,10 +96,8 @@ def setup_problem(P, q, Ab, Ad, l, u, s: Settings):
     is_free = jnp.isinf(ls) & jnp.isinf(us)
     is_eq = (us - ls) < RHO_EQ_TOL
     rec_lo, rec_hi = _bound_recession(Ads, ls[g * r:], us[g * r:])
-    prob = dict(P=Ps, q=qs, Ab=Abs, Ad=Ads, l=ls, u=us, D=D, E=E, c=c, free=is_free, eq=is_eq,
-                rec_lo=rec_lo, rec_hi=rec_hi)
-    if merge is not None:
-        prob["merge"] = merge
+    prob = ScaledProblem(P=Ps, q=qs, Ab=Abs, Ad=Ads, l=ls, u=us, D=D, E=E, c=c, free=is_free, eq=is_eq,
+                         rec_lo=rec_lo, rec_hi=rec_hi, merge=merge)
     return prob, finite, bounds_ok
 
 
@@ -101,8 +125,8 @@ def is_convex(prob, s: Settings):
     the equilibrated one: scaling keeps the inertia but not the size of a round-off eigenvalue
     relative to the matrix, so a P that is PSD to its data's precision could fail after scaling;
     τ keeps rank-deficient P (LP-like problems) convex in float32 too."""
-    D, c = prob["D"], prob["c"]
-    P = prob["P"] / (c * D[:, None] * D[None, :])
+    D, c = prob.D, prob.c
+    P = prob.P / (c * D[:, None] * D[None, :])
     n = P.shape[0]
     eps = jnp.finfo(P.dtype).eps
     scale = inf_norm(P)
@@ -113,14 +137,14 @@ def is_convex(prob, s: Settings):
 
 def rho_vector(prob, rho, s: Settings):
     return jnp.where(
-        prob["free"], s.rho_min, jnp.where(prob["eq"], s.rho_eq_scale * rho, rho)
-    ).astype(prob["q"].dtype)
+        prob.free, s.rho_min, jnp.where(prob.eq, s.rho_eq_scale * rho, rho)
+    ).astype(prob.q.dtype)
 
 
 def factorize(prob, rho_vec, s: Settings):
     """Cholesky factor (or inverse) of P + σI + Aᵀdiag(ρ)A; the KKT system of step 3, reduced."""
-    n = prob["q"].shape[0]
-    K = prob["P"] + s.sigma * jnp.eye(n, dtype=prob["q"].dtype) + gram(prob["Ab"], prob["Ad"], rho_vec)
+    n = prob.q.shape[0]
+    K = prob.P + s.sigma * jnp.eye(n, dtype=prob.q.dtype) + gram(prob.Ab, prob.Ad, rho_vec)
     L = linalg.cholesky(K)
     if s.kkt_solver == "inverse":
         return linalg.cho_solve(L, jnp.eye(n, dtype=K.dtype))
@@ -139,13 +163,13 @@ def uses_residual_rhs(s: Settings, dtype) -> bool:
 
 def _admm_step(prob, F, rho_vec, x, z, y, s: Settings):
     """Algorithm 1, steps 3-6, for the reduced (x-only) form of the linear system (plain form)."""
-    Ab, Ad = prob["Ab"], prob["Ad"]
-    rhs = s.sigma * x - prob["q"] + rmv(Ab, Ad, rho_vec * z - y)
+    Ab, Ad = prob.Ab, prob.Ad
+    rhs = s.sigma * x - prob.q + rmv(Ab, Ad, rho_vec * z - y)
     xt = _kkt_solve(F, rhs, s)
     zt = mv(Ab, Ad, xt)
     x_new = s.alpha * xt + (1.0 - s.alpha) * x
     zr = s.alpha * zt + (1.0 - s.alpha) * z
-    z_new = jnp.clip(zr + y / rho_vec, prob["l"], prob["u"])
+    z_new = jnp.clip(zr + y / rho_vec, prob.l, prob.u)
     y_new = y + rho_vec * (zr - z_new)
     return x_new, z_new, y_new
 
@@ -161,12 +185,12 @@ def _residual_step(prob, F, rho_vec, x, z, y, ax, r, s: Settings):
     float32); the recursion is exact up to K d = r, and ``iterate_chunk`` restarts it from the exact r
     each chunk.
     """
-    Ab, Ad = prob["Ab"], prob["Ad"]
+    Ab, Ad = prob.Ab, prob.Ad
     d = _kkt_solve(F, r, s)
     ad = mv(Ab, Ad, d)
     x_new = x + s.alpha * d
     zr = s.alpha * (ax + ad) + (1.0 - s.alpha) * z
-    z_new = jnp.clip(zr + y / rho_vec, prob["l"], prob["u"])
+    z_new = jnp.clip(zr + y / rho_vec, prob.l, prob.u)
     y_new = y + rho_vec * (zr - z_new)
     r_new = (1.0 - s.alpha) * r + (s.alpha * s.sigma) * d + rmv(
         Ab, Ad, rho_vec * (z_new - z) - (y_new - y)
@@ -176,9 +200,9 @@ def _residual_step(prob, F, rho_vec, x, z, y, ax, r, s: Settings):
 
 def exact_restart(prob, rho_vec, x, z, y):
     """(Ax, r) at (x, z, y): the residual form's carried quantities, computed from scratch."""
-    Ab, Ad = prob["Ab"], prob["Ad"]
+    Ab, Ad = prob.Ab, prob.Ad
     ax = mv(Ab, Ad, x)
-    r = rmv(Ab, Ad, rho_vec * (z - ax) - y) - (dot("ij,j->i", prob["P"], x) + prob["q"])
+    r = rmv(Ab, Ad, rho_vec * (z - ax) - y) - (dot("ij,j->i", prob.P, x) + prob.q)
     return ax, r
 
 

@@ -44,7 +44,7 @@ def dense_rows(Ab, Ad):
 
 def _reduced_solve(prob, A, x0, y0, zg, yg, s: Settings):
     """One reduced KKT solve on the active set guessed from (zg, yg), refined from (x0, y0)."""
-    P, q, l, u, eq = prob["P"], prob["q"], prob["l"], prob["u"], prob["eq"]
+    P, q, l, u, eq = prob.P, prob.q, prob.l, prob.u, prob.eq
     n = q.shape[0]
     dt = q.dtype
     lower = ~eq & (zg - l < -yg)
@@ -68,8 +68,8 @@ def polish(prob, x, z, y, s: Settings):
     ``residuals_of``: the best (`_score`) of ``POLISH_ROUNDS`` active-set guesses, the first from
     the iterate (OSQP's rule), each next one by the same rule from the previous solve's Ax and raw
     multipliers (a primal-dual active-set step, which corrects rows the first guess got wrong)."""
-    A = dense_rows(prob["Ab"], prob["Ad"])
-    l, u = prob["l"], prob["u"]
+    A = dense_rows(prob.Ab, prob.Ad)
+    l, u = prob.l, prob.u
 
     def round_(_, c):
         x0, y0, zg, yg, best = c
@@ -77,7 +77,7 @@ def polish(prob, x, z, y, s: Settings):
         ok = jnp.all(jnp.isfinite(xr)) & jnp.all(jnp.isfinite(yr))
         xr, yr = jnp.where(ok, xr, x), jnp.where(ok, yr, y)
         yc = jnp.where(lower, jnp.minimum(yr, 0.0), jnp.where(upper, jnp.maximum(yr, 0.0), yr))
-        ax = mv(prob["Ab"], prob["Ad"], xr)
+        ax = mv(prob.Ab, prob.Ad, xr)
         zc = jnp.clip(ax, l, u)
         res = residuals_of(prob, xr, zc, yc)
         sc = jnp.where(ok, _score(res, s), jnp.inf)
