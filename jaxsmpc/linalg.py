@@ -67,7 +67,7 @@ def _batched(fn, *args):
     lead = args[0].shape[:-2]
     if not lead:
         return fn(*args)
-    flat = [a.reshape((-1,) + a.shape[len(lead):]) for a in args]
+    flat = [a.reshape((-1,) + a.shape[len(lead) :]) for a in args]
     out = jax.vmap(fn)(*flat)
     return out.reshape(lead + out.shape[1:])
 

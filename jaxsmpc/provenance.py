@@ -56,8 +56,14 @@ def git_state() -> dict[str, Any]:
 
 def code_identity() -> dict[str, Any]:
     """The part of the provenance that decides whether two runs ran the same code."""
-    return {"jaxsmpc": package_version(), **git_state(), "jax": _version("jax"), "jaxlib": _version("jaxlib"),
-            "mujoco": _version("mujoco"), "mujoco_mjx": _version("mujoco-mjx")}  # fmt: skip
+    return {
+        "jaxsmpc": package_version(),
+        **git_state(),
+        "jax": _version("jax"),
+        "jaxlib": _version("jaxlib"),
+        "mujoco": _version("mujoco"),
+        "mujoco_mjx": _version("mujoco-mjx"),
+    }
 
 
 def provenance() -> dict[str, Any]:

@@ -36,5 +36,11 @@ class SlowRunner(FakeRunner):
 if __name__ == "__main__":
     out, resume = sys.argv[1], "--resume" in sys.argv
     shard = sweep.parse_shard(sys.argv[2] if len(sys.argv) > 2 and sys.argv[2] != "--resume" else "auto")
-    sweep.run_study(study_from(STUDY, "cluster"), out, runner=SlowRunner(), shard=shard, resume=resume,
-                    progress=lambda s: print(s, flush=True))
+    sweep.run_study(
+        study_from(STUDY, "cluster"),
+        out,
+        runner=SlowRunner(),
+        shard=shard,
+        resume=resume,
+        progress=lambda s: print(s, flush=True),
+    )

@@ -14,11 +14,15 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_bench_all_records_every_part_and_the_provenance(tmp_path, monkeypatch):
     monkeypatch.chdir(ROOT)
-    monkeypatch.setitem(suite.PROFILES, "cpu", [
-        ("check", ["sweep", "sweeps/smoke.toml", "--check"], 120),  # finishes
-        ("broken", ["sweep", "sweeps/no-such-study.toml"], 120),    # fails: recorded, the rest still runs
-        ("slow", ["bench", "qp", "--parts", "cpu", "--latency-qps", "500", "--json", "{json}"], 3),  # cut at 3 s
-    ])  # fmt: skip
+    monkeypatch.setitem(
+        suite.PROFILES,
+        "cpu",
+        [
+            ("check", ["sweep", "sweeps/smoke.toml", "--check"], 120),  # finishes
+            ("broken", ["sweep", "sweeps/no-such-study.toml"], 120),  # fails: recorded, the rest still runs
+            ("slow", ["bench", "qp", "--parts", "cpu", "--latency-qps", "500", "--json", "{json}"], 3),  # cut at 3 s
+        ],
+    )
     out = tmp_path / "all.json"
     rc = suite.main(argparse.Namespace(profile="cpu", parts=None, deadline=60.0, json=str(out)))
     doc = json.loads(out.read_text())

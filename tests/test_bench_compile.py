@@ -10,8 +10,27 @@ from jaxsmpc import cli
 @pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_bench_compile_reports_each_part(tmp_path, capsys):
     out = tmp_path / "c.json"
-    assert cli.main(["bench", "compile", "--loop-preset", "default", "--course", "flat", "--batch", "1",
-                     "--stance-mapping", "jt", "--parts", "legs", "--json", str(out)]) == 0
+    assert (
+        cli.main(
+            [
+                "bench",
+                "compile",
+                "--loop-config",
+                "default",
+                "--course",
+                "flat",
+                "--batch",
+                "1",
+                "--stance-mapping",
+                "jt",
+                "--parts",
+                "legs",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     doc = json.loads(out.read_text())
     legs = doc["parts"]["legs"]
     assert set(doc["parts"]) == {"legs"} and doc["provenance"]["backend"] == "cpu"

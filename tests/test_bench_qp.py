@@ -32,8 +32,15 @@ def test_profile_rows_hold_every_part_and_the_bandwidth_they_imply():
     out = bq.run_profile(args, dict(device="cpu", backend="cpu"))
     (row,) = out["rows"]
     assert out["peak_bandwidth"] is None and row["bandwidth_fraction"] is None
-    for key in ("setup_ms", "factor_chol_ms", "factor_inv_ms", "chunk_chol_ms", "chunk_inv_ms", "chunk_plain_ms",
-                "check_ms"):
+    for key in (
+        "setup_ms",
+        "factor_chol_ms",
+        "factor_inv_ms",
+        "chunk_chol_ms",
+        "chunk_inv_ms",
+        "chunk_plain_ms",
+        "check_ms",
+    ):
         assert row[key] > 0.0, key
     # synthetic QP: n = 144, 48 groups of 5 rows on 3 variables, 48 dense rows
     assert row["iteration_bytes_per_qp"] == bq.iteration_bytes(144, 48, 5, 3, 48, 4)
@@ -71,8 +78,9 @@ def test_dev_suite_and_the_reference_solvers_are_scored_as_qpbenchmark_scores():
 def test_qp_settings_overrides_are_checked_before_anything_runs():
     from jaxsmpc.bench import qp_suite
 
-    assert qp_suite.parse_settings("polish=false,max_iter=20,eps_gap=none") == dict(polish=False, max_iter=20,
-                                                                                    eps_gap=None)
+    assert qp_suite.parse_settings("polish=false,max_iter=20,eps_gap=none") == dict(
+        polish=False, max_iter=20, eps_gap=None
+    )
     for bad in ("polsh=false", "polish=maybe", "max_iter=0"):
         with pytest.raises(SystemExit, match="--qp-settings"):
             qp_suite.parse_settings(bad)

@@ -147,8 +147,12 @@ def test_flat_log_contract(flat_run):
     assert np.all(np.isnan(np.asarray(log.vel_ref)[:, 0])) and np.all(np.isnan(np.asarray(log.theta_ref)[:, 0]))
     ramp = np.minimum(np.arange(t - 1) * cfg.mpc.ts / cfg.speed_ramp, 1.0)
     vv = v[:, 1:]
-    np.testing.assert_allclose(np.asarray(log.vel_ref)[:, 1:, 0][vv], np.broadcast_to(SPEED * ramp, (b, t - 1))[vv], atol=1e-12)
-    np.testing.assert_allclose(np.asarray(log.theta_ref)[:, 1:, 2][vv], np.asarray(log.theta)[:, :-1, 2][vv], atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(log.vel_ref)[:, 1:, 0][vv], np.broadcast_to(SPEED * ramp, (b, t - 1))[vv], atol=1e-12
+    )
+    np.testing.assert_allclose(
+        np.asarray(log.theta_ref)[:, 1:, 2][vv], np.asarray(log.theta)[:, :-1, 2][vv], atol=1e-12
+    )
     np.testing.assert_allclose(np.asarray(log.omega_hi), [[0.5, 0.4]] * b)
     assert np.asarray(log.qp_status).dtype.kind == "i"
 
@@ -171,7 +175,7 @@ def _stance_slides(diag):
             starts, ends = np.nonzero(np.diff(on) == 1)[0], np.nonzero(np.diff(on) == -1)[0]
             for t0, t1 in zip(starts, ends):
                 if t1 - t0 >= 3:
-                    xy = feet[b, t0 + 1:t1, leg, :2]
+                    xy = feet[b, t0 + 1 : t1, leg, :2]
                     slides.append(np.linalg.norm(xy - xy[0], axis=1).max())
                     spikes.append(fz[b, t0:t1].max() > SPIKE_N)
     return np.array(slides), np.array(spikes)

@@ -20,8 +20,15 @@ TIMING = ["batch_wall_s", "batch_compile_s", "tc_ms", "tc_trial_ms", "includes_c
 
 
 def _start(out, task, sleep, resume=False):
-    env = dict(os.environ, SLURM_ARRAY_TASK_ID=str(task), SLURM_ARRAY_TASK_MIN="0", SLURM_ARRAY_TASK_MAX="2",
-               SLURM_ARRAY_TASK_COUNT="3", WORKER_SLEEP=str(sleep), JAX_PLATFORMS="cpu")
+    env = dict(
+        os.environ,
+        SLURM_ARRAY_TASK_ID=str(task),
+        SLURM_ARRAY_TASK_MIN="0",
+        SLURM_ARRAY_TASK_MAX="2",
+        SLURM_ARRAY_TASK_COUNT="3",
+        WORKER_SLEEP=str(sleep),
+        JAX_PLATFORMS="cpu",
+    )
     env.pop("JAXSMPC_SHARD", None)
     args = [sys.executable, str(WORKER), str(out)] + (["--resume"] if resume else [])
     return subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -35,16 +42,34 @@ def _status_cli(out):
 
 def test_shard_auto_reads_the_job_array():
     assert sweep.parse_shard("auto", {"SLURM_ARRAY_TASK_ID": "2", "SLURM_ARRAY_TASK_COUNT": "4"}) == (2, 4)
-    assert sweep.parse_shard("auto", {"SLURM_ARRAY_TASK_ID": "7", "SLURM_ARRAY_TASK_MIN": "5",
-                                      "SLURM_ARRAY_TASK_MAX": "9"}) == (2, 5)
-    assert sweep.parse_shard("auto", {"SLURM_ARRAY_TASK_ID": "4", "SLURM_ARRAY_TASK_MIN": "0",
-                                      "SLURM_ARRAY_TASK_MAX": "6", "SLURM_ARRAY_TASK_STEP": "2"}) == (2, 4)
+    assert sweep.parse_shard(
+        "auto", {"SLURM_ARRAY_TASK_ID": "7", "SLURM_ARRAY_TASK_MIN": "5", "SLURM_ARRAY_TASK_MAX": "9"}
+    ) == (2, 5)
+    assert sweep.parse_shard(
+        "auto",
+        {
+            "SLURM_ARRAY_TASK_ID": "4",
+            "SLURM_ARRAY_TASK_MIN": "0",
+            "SLURM_ARRAY_TASK_MAX": "6",
+            "SLURM_ARRAY_TASK_STEP": "2",
+        },
+    ) == (2, 4)
     assert sweep.parse_shard("auto", {"JAXSMPC_SHARD": "1/3", "SLURM_ARRAY_TASK_ID": "0"}) == (1, 3)
-    for env, needle in (({}, "not in a job array"), ({"JAXSMPC_SHARD": "3/3"}, "JAXSMPC_SHARD"),
-                        ({"SLURM_ARRAY_TASK_ID": "4", "SLURM_ARRAY_TASK_COUNT": "4"}, "outside 0..3"),
-                        ({"SLURM_ARRAY_TASK_ID": "1", "SLURM_ARRAY_TASK_MIN": "0", "SLURM_ARRAY_TASK_MAX": "3",
-                          "SLURM_ARRAY_TASK_COUNT": "2"}, "disagrees"),
-                        ({"SLURM_ARRAY_TASK_ID": "x", "SLURM_ARRAY_TASK_COUNT": "2"}, "SLURM_ARRAY_TASK_ID")):
+    for env, needle in (
+        ({}, "not in a job array"),
+        ({"JAXSMPC_SHARD": "3/3"}, "JAXSMPC_SHARD"),
+        ({"SLURM_ARRAY_TASK_ID": "4", "SLURM_ARRAY_TASK_COUNT": "4"}, "outside 0..3"),
+        (
+            {
+                "SLURM_ARRAY_TASK_ID": "1",
+                "SLURM_ARRAY_TASK_MIN": "0",
+                "SLURM_ARRAY_TASK_MAX": "3",
+                "SLURM_ARRAY_TASK_COUNT": "2",
+            },
+            "disagrees",
+        ),
+        ({"SLURM_ARRAY_TASK_ID": "x", "SLURM_ARRAY_TASK_COUNT": "2"}, "SLURM_ARRAY_TASK_ID"),
+    ):
         with pytest.raises(StudyError, match=needle):
             sweep.parse_shard("auto", env)
 
@@ -52,8 +77,13 @@ def test_shard_auto_reads_the_job_array():
 @pytest.mark.slow  # the slow lane: pytest -m slow (README)
 def test_a_job_array_with_a_killed_task_resumes_to_the_one_process_result(tmp_path, capsys):
     one, out = tmp_path / "one", tmp_path / "array"
-    ref = subprocess.run([sys.executable, str(WORKER), str(one), "0/1"], capture_output=True, text=True, timeout=600,
-                         env=dict(os.environ, JAX_PLATFORMS="cpu"))
+    ref = subprocess.run(
+        [sys.executable, str(WORKER), str(one), "0/1"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=dict(os.environ, JAX_PLATFORMS="cpu"),
+    )
     assert ref.returncode == 0, ref.stdout + ref.stderr
     # the array's three tasks at once; task 1 is killed while it computes its second chunk
     procs = {k: _start(out, k, sleep=0.3 if k != 1 else 3.0) for k in range(3)}

@@ -30,7 +30,9 @@ def make_run():
 
 def args(b=3):
     rng = np.random.default_rng(0)
-    return {"a": jnp.asarray(rng.normal(size=(b, 4))), "b": jnp.asarray(rng.normal(size=b))}, jnp.asarray(rng.normal(size=(4, 2)))
+    return {"a": jnp.asarray(rng.normal(size=(b, 4))), "b": jnp.asarray(rng.normal(size=b))}, jnp.asarray(
+        rng.normal(size=(4, 2))
+    )
 
 
 @pytest.fixture(autouse=True)

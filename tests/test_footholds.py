@@ -79,7 +79,11 @@ def test_front_radius_keeps_a_foothold_off_the_foot_of_a_face_ahead():
     x = float(front[0, 0])
     assert 0.5 - x >= base.front_radius - 1e-9 or x >= 0.5 + base.edge_radius - 1e-9
     back = run(base, -heading)  # walking away from the face: the rings alone decide
-    np.testing.assert_allclose(np.asarray(back), np.asarray(run(dataclasses.replace(base, front_radius=base.edge_radius), -heading)), atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(back),
+        np.asarray(run(dataclasses.replace(base, front_radius=base.edge_radius), -heading)),
+        atol=1e-12,
+    )
     with pytest.raises(ValueError, match="front_radius"):
         fh.FootholdParams(front_radius=0.04)
 
@@ -88,7 +92,12 @@ def test_reach_limit_moves_foothold_towards_hip():
     params = fh.FootholdParams(w_distance=1.0)
     hip = jnp.array([[0.0, 0.0, 0.6]] * 4)
     nominal = jnp.array([[0.45, 0.0]] * 4)  # 0.75 m from the hip: beyond reach_max
-    out = fh.adapt_footholds(params, lambda xy: (jnp.zeros(xy.shape[:-1]), jnp.broadcast_to(jnp.array([0.0, 0, 1]), xy.shape[:-1] + (3,))), nominal, hip)
+    out = fh.adapt_footholds(
+        params,
+        lambda xy: (jnp.zeros(xy.shape[:-1]), jnp.broadcast_to(jnp.array([0.0, 0, 1]), xy.shape[:-1] + (3,))),
+        nominal,
+        hip,
+    )
     reach = jnp.linalg.norm(out - hip, axis=1)
     assert bool(jnp.all(reach <= params.reach_max + 0.01))
     assert bool(jnp.all(out[:, 0] < 0.45))
@@ -222,8 +231,12 @@ def test_keep_previous_keeps_a_foothold_that_the_moving_window_lost():
     box = lambda xy: _box_terrain(xy, x0=0.5, height=0.16)  # noqa: E731
     nominal = jnp.array([[0.421, 0.0]] * 4)
     hip = jnp.array([[0.376, 0.0, 0.593]] * 4)
-    kw = dict(heading=jnp.array([1.0, 0.0]), hip_liftoff=hip.at[:, 0].add(0.07),
-              previous=jnp.array([[0.553, 0.0, 0.16]] * 4), hold=jnp.array([True, True, True, False]))
+    kw = dict(
+        heading=jnp.array([1.0, 0.0]),
+        hip_liftoff=hip.at[:, 0].add(0.07),
+        previous=jnp.array([[0.553, 0.0, 0.16]] * 4),
+        hold=jnp.array([True, True, True, False]),
+    )
     one_ring = fh.adapt_footholds(fh.FootholdParams(keep_previous=False, edge_rings=1), box, nominal, hip, **kw)
     grid_only = fh.adapt_footholds(fh.FootholdParams(keep_previous=False), box, nominal, hip, **kw)
     out = fh.adapt_footholds(fh.FootholdParams(keep_previous=True), box, nominal, hip, **kw)
@@ -235,9 +248,11 @@ def test_keep_previous_keeps_a_foothold_that_the_moving_window_lost():
     np.testing.assert_allclose(out[:2], grid_only[:2], atol=1e-12)  # front legs: the ground is clear
     # on flat ground the nominal foothold (cost 0) stays the choice whatever the previous one was
     flat = lambda xy: _box_terrain(xy, x0=10.0)  # noqa: E731
-    np.testing.assert_allclose(fh.adapt_footholds(fh.FootholdParams(keep_previous=True), flat, nominal, hip, **kw),
-                               fh.adapt_footholds(fh.FootholdParams(keep_previous=False), flat, nominal, hip, **kw),
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        fh.adapt_footholds(fh.FootholdParams(keep_previous=True), flat, nominal, hip, **kw),
+        fh.adapt_footholds(fh.FootholdParams(keep_previous=False), flat, nominal, hip, **kw),
+        atol=1e-6,
+    )
     with pytest.raises(ValueError, match="keep_previous"):
         fh.FootholdParams(keep_previous=1)
 
@@ -275,8 +290,11 @@ def test_rectangular_window_finds_a_foothold_off_the_edge_of_a_step_down():
     assert float(out_rect[0, 0]) <= -rect.edge_radius + 1e-9 and float(out_rect[0, 2]) == 0.16
 
     def cost(p, xy):
-        return float(fh.foothold_cost(p, _down_terrain, xy[None, :2], nominal[0], hip[0], heading, -1.0,
-                                      kw["hip_liftoff"][0])[0][0])  # fmt: skip
+        return float(
+            fh.foothold_cost(p, _down_terrain, xy[None, :2], nominal[0], hip[0], heading, -1.0, kw["hip_liftoff"][0])[
+                0
+            ][0]
+        )
 
     assert cost(rect, out_rect[0]) < 0.1 * cost(square, out_sq[0])
     # the window turns with the heading: the same scene rotated by 90° gives the rotated foothold
@@ -285,9 +303,14 @@ def test_rectangular_window_finds_a_foothold_off_the_edge_of_a_step_down():
     def rotated(xy):
         return _down_terrain(xy @ rot)  # local = rotᵀ world
 
-    out_r = fh.adapt_footholds(rect, rotated, nominal @ rot.T, jnp.concatenate([hip[:, :2] @ rot.T, hip[:, 2:]], 1),
-                               heading=rot @ heading,
-                               hip_liftoff=jnp.concatenate([kw["hip_liftoff"][:, :2] @ rot.T, hip[:, 2:]], 1))  # fmt: skip
+    out_r = fh.adapt_footholds(
+        rect,
+        rotated,
+        nominal @ rot.T,
+        jnp.concatenate([hip[:, :2] @ rot.T, hip[:, 2:]], 1),
+        heading=rot @ heading,
+        hip_liftoff=jnp.concatenate([kw["hip_liftoff"][:, :2] @ rot.T, hip[:, 2:]], 1),
+    )
     np.testing.assert_allclose(out_r[:, :2], out_rect[:, :2] @ rot.T, atol=1e-9)
     np.testing.assert_allclose(out_r[:, 2], out_rect[:, 2], atol=1e-12)
 
@@ -322,8 +345,10 @@ def test_hip_over_candidate_keeps_a_hind_shin_off_pallet_1s_front_edge():
 
     def dip_at_true_hip(p, foot):  # the shin with the hip 0.692 - h_nom above the foot's terrain
         real = hip[3].at[2].add(foot[2] - h_nom)
-        return max(float(fh.shin_dip(p, hn, foot[None], real, heading, 1.0)[0]),
-                   float(fh.shin_dip(p, hn, foot[None], real.at[0].add(0.069), heading, 1.0)[0]))  # fmt: skip
+        return max(
+            float(fh.shin_dip(p, hn, foot[None], real, heading, 1.0)[0]),
+            float(fh.shin_dip(p, hn, foot[None], real.at[0].add(0.069), heading, 1.0)[0]),
+        )
 
     old = fh.FootholdParams(hip_over_candidate=False)
     new = fh.FootholdParams()  # the default
@@ -336,4 +361,5 @@ def test_hip_over_candidate_keeps_a_hind_shin_off_pallet_1s_front_edge():
     flat_hip = jnp.array([[2.0, -0.2, 0.6]] * 4)
     np.testing.assert_array_equal(
         fh.adapt_footholds(new, hn, flat_nom, flat_hip, heading=heading, hip_liftoff=flat_hip.at[:, 0].add(0.07)),
-        fh.adapt_footholds(old, hn, flat_nom, flat_hip, heading=heading, hip_liftoff=flat_hip.at[:, 0].add(0.07)))
+        fh.adapt_footholds(old, hn, flat_nom, flat_hip, heading=heading, hip_liftoff=flat_hip.at[:, 0].add(0.07)),
+    )

@@ -23,7 +23,10 @@ from test_sweep import STUDY, FakeRunner, quiet, study_from
         ("[loop]\nleg_inertia = 'yes'", "loop.leg_inertia: expected true or false, got 'yes'"),
         ("[loop]\nduration = -1.0", "LoopConfig.duration = -1.0 is out of range"),
         ("[loop.mpc]\nhorizon = 2.5", "loop.mpc.horizon: expected an integer"),
-        ("[loop.mpc]\nhorizon = 8\n[fixed]\ntruncation = 10", "fixed.truncation: 10 out of range, allowed an integer in [1, 8]"),
+        (
+            "[loop.mpc]\nhorizon = 8\n[fixed]\ntruncation = 10",
+            "fixed.truncation: 10 out of range, allowed an integer in [1, 8]",
+        ),
         ("[study]\nname = '..'", "study.name: '..' must be"),
         ("[study]\nname = '../x'", "study.name"),
         ("[study]\ntrials = 2\n[fixed]\nseed = 2147483647", "use a seed <= 2147483646"),
@@ -112,7 +115,11 @@ def test_a_torn_part_is_named_by_load_and_run_again_by_resume(tmp_path):
     assert len(pd.read_parquet(out / results.TRIALS_DIR)) == study.n_trials
     with pytest.warns(UserWarning, match="torn part"):
         again = results.load(out)
-    cols = [c for c in full.columns if c not in ("batch_wall_s", "batch_compile_s", "tc_ms", "tc_trial_ms", "includes_compile")]
+    cols = [
+        c
+        for c in full.columns
+        if c not in ("batch_wall_s", "batch_compile_s", "tc_ms", "tc_trial_ms", "includes_compile")
+    ]
     assert again[cols].equals(full[cols])
 
 
@@ -169,7 +176,11 @@ def test_a_foreign_part_is_reported_by_name(tmp_path):
     study = study_from(STUDY)
     sweep.run_study(study, out, runner=FakeRunner(), progress=quiet)
     stray = out / results.TRIALS_DIR / "part-00099-000000000000.parquet"
-    stray.write_bytes((out / results.TRIALS_DIR / sorted(p.name for p in (out / results.TRIALS_DIR).glob("*.parquet"))[0]).read_bytes())
+    stray.write_bytes(
+        (
+            out / results.TRIALS_DIR / sorted(p.name for p in (out / results.TRIALS_DIR).glob("*.parquet"))[0]
+        ).read_bytes()
+    )
     with pytest.raises(st.StudyError, match="part-00099"):
         sweep.run_study(study, out, runner=FakeRunner(), resume=True, progress=quiet)
 
@@ -261,7 +272,10 @@ def test_a_row_bounded_at_minus_infinity_on_both_sides_is_primal_infeasible():
     u = np.array([[-np.inf, 1.0], [1.0, 1.0], [1.0, np.inf]])
     sol = qp.solve(jnp.asarray(P), jnp.asarray(q), jnp.asarray(A), jnp.asarray(l), jnp.asarray(u))
     assert [qp.Status(int(s)) for s in np.asarray(sol.status)] == [
-        qp.Status.PRIMAL_INFEASIBLE, qp.Status.SOLVED, qp.Status.PRIMAL_INFEASIBLE]
+        qp.Status.PRIMAL_INFEASIBLE,
+        qp.Status.SOLVED,
+        qp.Status.PRIMAL_INFEASIBLE,
+    ]
 
 
 def test_report_writes_numeric_tables_latex_and_pdf_figures(tmp_path):
@@ -305,8 +319,17 @@ def test_progress_lines_say_how_far_a_batch_is(capsys):
         return Carry(n, n >= 6), {"valid": ~c.done, "omega_pred": jnp.zeros((2, 3)) + n[:, None]}
 
     start = Carry(jnp.zeros(2, jnp.int32), jnp.zeros(2, bool))
-    prog = Program(None, None, None, None, tick, start=lambda trial, d0: start, segment=segment_program(tick, 10, 4),
-                   finish=lambda trial, final, rows: (final, rows))
+    prog = Program(
+        None,
+        None,
+        None,
+        None,
+        tick,
+        start=lambda trial, d0: start,
+        segment=segment_program(tick, 10, 4),
+        finish=lambda trial, final, rows: (final, rows),
+    )
+
     class Trial(NamedTuple):
         speed: jax.Array
 

@@ -52,7 +52,9 @@ def _link_inertial(name):
 def urdf_foot_fk(leg: str, q: np.ndarray) -> np.ndarray:
     """Foot centre in the trunk frame from the URDF joint chain (an independent FK)."""
     T = np.eye(4)
-    for name, angle in zip([f"{leg}_haa_joint", f"{leg}_hfe_joint", f"{leg}_kfe_joint", f"{leg}_foot_joint"], [*q, 0.0]):
+    for name, angle in zip(
+        [f"{leg}_haa_joint", f"{leg}_hfe_joint", f"{leg}_kfe_joint", f"{leg}_foot_joint"], [*q, 0.0]
+    ):
         j, xyz, rpy = _joint(name)
         A = np.eye(4)
         A[:3, :3], A[:3, 3] = _rpy(rpy), xyz
@@ -80,7 +82,9 @@ def _body_inertia_matrix(m, b):
 
 
 def test_total_mass(model):
-    urdf_total = sum(float(l.find("inertial/mass").get("value")) for l in URDF.findall("link") if l.find("inertial") is not None)
+    urdf_total = sum(
+        float(l.find("inertial/mass").get("value")) for l in URDF.findall("link") if l.find("inertial") is not None
+    )
     assert abs(model.body_mass.sum() - 86.77) < 0.02
     assert abs(model.body_mass.sum() - urdf_total) < 1e-4
     assert abs(C.TOTAL_MASS - model.body_mass.sum()) < 1e-9

@@ -1,6 +1,6 @@
 """The package's architecture as rules a change can break: layers import one way, no module uses
-another module's underscore names, no source file grows past about 500 lines, and the sweep
-format's settings table is the schema's."""
+another module's underscore names, no source file grows past about 500 lines nor a solver or loop
+function past 80, and the sweep format's settings table is the schema's."""
 
 from __future__ import annotations
 
@@ -93,6 +93,19 @@ def test_source_files_stay_small(path):
     assert n <= 520, f"{path.relative_to(ROOT)} has {n} lines; split it by what its parts are"
 
 
+def test_solver_and_loop_functions_stay_short():
+    """No function of the QP solver or the closed loop is longer than 80 lines: a longer one is
+    several steps that read better as functions of their own."""
+    long = []
+    for path in [*(ROOT / "jaxsmpc" / "qp").rglob("*.py"), *(ROOT / "jaxsmpc" / "control").rglob("*.py")]:
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno - node.lineno + 1 > 80:
+                long.append(
+                    f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({node.end_lineno - node.lineno + 1} lines)"
+                )
+    assert not long, long
+
+
 def test_sweep_format_lists_the_schemas_settings():
     from jaxsmpc.evaluator.schema import markdown_table
 
@@ -166,10 +179,12 @@ def test_reading_a_study_or_a_report_loads_no_simulator():
     import subprocess
     import sys
 
-    code = ("import sys\n"
-            "import jaxsmpc.evaluator.schema, jaxsmpc.evaluator.results, jaxsmpc.evaluator.stats\n"
-            "import jaxsmpc.evaluator.report, jaxsmpc.evaluator.plots, jaxsmpc.cli.report\n"
-            "print(sorted(m for m in sys.modules if m == 'mujoco' or m.startswith(('mujoco.', 'jaxsmpc.control', "
-            "'jaxsmpc.physics'))))\n")
+    code = (
+        "import sys\n"
+        "import jaxsmpc.evaluator.schema, jaxsmpc.evaluator.results, jaxsmpc.evaluator.stats\n"
+        "import jaxsmpc.evaluator.report, jaxsmpc.evaluator.plots, jaxsmpc.cli.report\n"
+        "print(sorted(m for m in sys.modules if m == 'mujoco' or m.startswith(('mujoco.', 'jaxsmpc.control', "
+        "'jaxsmpc.physics'))))\n"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
     assert out.stdout.strip() == "[]", out.stdout

@@ -195,7 +195,9 @@ def test_swing_plan_clears_the_face_it_steps_up_to_and_the_edge_it_steps_down_fr
     assert _collisions(p0, pf, apex, xy, 0.84, top, True)[0] > 0
     hits, pos = _collisions(p0, pf, apex, d, 0.84, top, True)
     assert hits == 0
-    first = np.argmax(pos[:, 0] >= 0.84 - r)  # where the foot reaches the face: `clearance` above the top (grid-sampled)
+    first = np.argmax(
+        pos[:, 0] >= 0.84 - r
+    )  # where the foot reaches the face: `clearance` above the top (grid-sampled)
     assert pos[first, 2] >= top + r + c - 0.01
     # step down: edge at 0.78
     p0, pf = jnp.array([0.61, 0.0, top + r]), jnp.array([0.826, 0.0, r])
@@ -217,7 +219,6 @@ def test_swing_plan_clears_the_face_it_steps_up_to_and_the_edge_it_steps_down_fr
         legs.LegControlParams(swing_clearance=-0.01)
     with pytest.raises(ValueError, match="touchdown_gain"):
         legs.LegControlParams(touchdown_gain=-1.0)
-
 
 
 def test_swing_plan_keeps_a_hind_leg_stepping_down_inside_its_joint_range():

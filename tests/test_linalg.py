@@ -44,8 +44,9 @@ def test_cholesky_and_cho_solve_match_numpy_batched_and_under_vmap():
     np.testing.assert_allclose(nested, ref, rtol=1e-12, atol=1e-12)
     L = linalg.cholesky(jnp.asarray(k))
     b = rng.normal(size=(3, 5, 10))
-    np.testing.assert_allclose(linalg.cho_solve(L, jnp.asarray(b)), np.linalg.solve(k, b[..., None])[..., 0],
-                               rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(
+        linalg.cho_solve(L, jnp.asarray(b)), np.linalg.solve(k, b[..., None])[..., 0], rtol=1e-9, atol=1e-12
+    )
     # an unbatched right-hand side under vmap (the KKT inverse: cho_solve(L, I))
     inv = jax.jit(jax.vmap(lambda l_: linalg.cho_solve(l_, jnp.eye(10))))(L.reshape(15, 10, 10))
     np.testing.assert_allclose(inv, np.linalg.inv(k).reshape(15, 10, 10), rtol=1e-9, atol=1e-12)

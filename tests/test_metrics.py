@@ -175,8 +175,11 @@ def test_registry_is_the_one_home_of_a_column():
 def test_a_registered_metric_is_computed_and_listed(monkeypatch):
     """A new metric is one registry entry: its group's function is computed into the batch's
     columns, listed by metric_columns and in the docs' table, without touching anything else."""
+    from jaxsmpc.evaluator import columns
+
     reg = list(metrics.REGISTRY)
-    monkeypatch.setattr(metrics, "REGISTRY", reg)
+    monkeypatch.setattr(columns, "REGISTRY", reg)  # where metric_group registers
+    monkeypatch.setattr(metrics, "REGISTRY", reg)  # what the columns are made from
 
     @metrics.metric_group(metrics.Metric("max_abs_omega_x", "max |ω_x|", "rad/s"), doc="largest |ω_x| of a trial")
     def _max_abs(log, ctx):
@@ -257,8 +260,10 @@ def test_violations_are_attributed_to_attitude_reference_steps():
     assert m["n_viol_wx_max"][0] == 2 and m["n_viol_wx_max_after_step"][0] == 1
     assert m["n_viol_after_step"][0] == 2 and m["share_viol_after_step"][0] == pytest.approx(2 / 3)
     # a lower threshold makes the 0.04 change a step too; without violations the share is NaN
-    low = {k: np.asarray(v) for k, v in metrics.trial_metrics_jit(make_log(B=1, T=T, theta_ref=th, omega=om),
-                                                                   np.array([0.03])).items()}
+    low = {
+        k: np.asarray(v)
+        for k, v in metrics.trial_metrics_jit(make_log(B=1, T=T, theta_ref=th, omega=om), np.array([0.03])).items()
+    }
     assert low["n_ref_steps"][0] == 3 and low["n_viol_after_step"][0] == 2
     assert np.isnan(run(make_log(B=1, T=T, theta_ref=th))["share_viol_after_step"][0])
 

@@ -15,8 +15,34 @@ from jaxsmpc.evaluator import trials
 
 N = 12
 # Eq 90 as printed: [λ_x, λ_y] per step for Σw of eq 89 and p = 1 %.
-EQ90 = np.array([0.233, 0.165, 0.329, 0.233, 0.403, 0.285, 0.465, 0.329, 0.520, 0.368, 0.570, 0.402,
-                 0.616, 0.435, 0.658, 0.465, 0.698, 0.494, 0.736, 0.520, 0.772, 0.546, 0.806, 0.570]).reshape(N, 2)  # fmt: skip
+EQ90 = np.array(
+    [
+        0.233,
+        0.165,
+        0.329,
+        0.233,
+        0.403,
+        0.285,
+        0.465,
+        0.329,
+        0.520,
+        0.368,
+        0.570,
+        0.402,
+        0.616,
+        0.435,
+        0.658,
+        0.465,
+        0.698,
+        0.494,
+        0.736,
+        0.520,
+        0.772,
+        0.546,
+        0.806,
+        0.570,
+    ]
+).reshape(N, 2)
 FEET0 = np.array([[0.37, 0.21, -0.58], [0.37, -0.21, -0.58], [-0.37, 0.21, -0.58], [-0.37, -0.21, -0.58]])
 PARAMS = mpc.MPCParams(qp_settings=qp.Settings(eps_abs=1e-6, eps_rel=1e-6, max_iter=20000))
 
@@ -25,9 +51,12 @@ def standing():
     x0 = np.zeros(12)
     x0[5] = 0.58
     return dict(
-        x0=x0, x_ref=np.tile(x0, (N, 1)), theta_ref=np.zeros((N, 3)),
-        contact=np.ones((N, 4), bool), feet=np.tile(FEET0, (N, 1, 1)),
-    )  # fmt: skip
+        x0=x0,
+        x_ref=np.tile(x0, (N, 1)),
+        theta_ref=np.zeros((N, 3)),
+        contact=np.ones((N, 4), bool),
+        feet=np.tile(FEET0, (N, 1, 1)),
+    )
 
 
 def trotting(k=0):
@@ -117,8 +146,15 @@ def element(tree, i):
 
 def test_tightening_matches_eq90_and_truncation_eq91():
     sc = standing()
-    m = mdl.discretise(jnp.asarray(sc["theta_ref"]), jnp.asarray(sc["feet"]), jnp.asarray(sc["contact"]),
-                       ts=0.04, mass=86.77, inertia_body=jnp.asarray(mpc.MPCParams().inertia), gravity=-9.81)  # fmt: skip
+    m = mdl.discretise(
+        jnp.asarray(sc["theta_ref"]),
+        jnp.asarray(sc["feet"]),
+        jnp.asarray(sc["contact"]),
+        ts=0.04,
+        mass=86.77,
+        inertia_body=jnp.asarray(mpc.MPCParams().inertia),
+        gravity=-9.81,
+    )
     sw = mdl.condense(m).Sw
     c_omega = np.zeros((4, 12))
     c_omega[0, 6], c_omega[1, 7], c_omega[2, 6], c_omega[3, 7] = 1, 1, -1, -1  # eq 68
@@ -170,8 +206,15 @@ def test_condensed_prediction_equals_rollout():
     theta = rng.normal(0, 0.2, (N, 3))
     feet = np.tile(FEET0, (N, 1, 1)) + rng.normal(0, 0.05, (N, 4, 3))
     contact = rng.random((N, 4)) < 0.7
-    m = mdl.discretise(jnp.asarray(theta), jnp.asarray(feet), jnp.asarray(contact), ts=0.04, mass=86.77,
-                       inertia_body=jnp.asarray(mpc.MPCParams().inertia), gravity=-9.81)  # fmt: skip
+    m = mdl.discretise(
+        jnp.asarray(theta),
+        jnp.asarray(feet),
+        jnp.asarray(contact),
+        ts=0.04,
+        mass=86.77,
+        inertia_body=jnp.asarray(mpc.MPCParams().inertia),
+        gravity=-9.81,
+    )
     assert not np.allclose(np.asarray(m.A[0]), np.asarray(m.A[1]))  # really time-varying
     c = mdl.condense(m)
     x0 = rng.normal(0, 1, 12)
@@ -207,8 +250,14 @@ def test_one_compiled_program_serves_all_presets(batch):
     out = batch["out"]
     assert len(batch["traces"]) == 1
     paths = np.asarray(out.path)
-    expect = {"MPC": mpc.SolvePath.NOMINAL, "MPC-L": mpc.SolvePath.NOMINAL, "MPC-C": mpc.SolvePath.CONSTRAINED,
-              "MPC-CL": mpc.SolvePath.CONSTRAINED, "SMPC": mpc.SolvePath.TIGHTENED, "SMPC-L": mpc.SolvePath.TIGHTENED}  # fmt: skip
+    expect = {
+        "MPC": mpc.SolvePath.NOMINAL,
+        "MPC-L": mpc.SolvePath.NOMINAL,
+        "MPC-C": mpc.SolvePath.CONSTRAINED,
+        "MPC-CL": mpc.SolvePath.CONSTRAINED,
+        "SMPC": mpc.SolvePath.TIGHTENED,
+        "SMPC-L": mpc.SolvePath.TIGHTENED,
+    }
     for name, path in expect.items():
         for scene in ("trot", "stand"):
             i = idx(f"{name}/{scene}")
@@ -362,12 +411,18 @@ def test_presets_map_to_switches():
 
 def test_settings_from_sweep_columns():
     cols = dict(
-        preset=["MPC", "SMPC-L", "MPC-CL"], sigma_w=np.tile([10e-3, 5e-3, 0.74e-3], (3, 1)),
-        sigma_w_scale=np.array([1.0, 0.5, 1.0]), p=np.array([0.01, 0.05, 0.01]), R_L=np.full(3, 2e-4),
-        tightening=["gaussian", "chebyshev", "gaussian"], truncation=np.array([4, 12, 4]),
-        infeasible=["truncate", "soften", "fallback"], omega_max=np.tile([0.5, 0.4], (3, 1)),
-        speed=np.full(3, 0.15), seed=np.arange(3),
-    )  # fmt: skip
+        preset=["MPC", "SMPC-L", "MPC-CL"],
+        sigma_w=np.tile([10e-3, 5e-3, 0.74e-3], (3, 1)),
+        sigma_w_scale=np.array([1.0, 0.5, 1.0]),
+        p=np.array([0.01, 0.05, 0.01]),
+        R_L=np.full(3, 2e-4),
+        tightening=["gaussian", "chebyshev", "gaussian"],
+        truncation=np.array([4, 12, 4]),
+        infeasible=["truncate", "soften", "fallback"],
+        omega_max=np.tile([0.5, 0.4], (3, 1)),
+        speed=np.full(3, 0.15),
+        seed=np.arange(3),
+    )
     s = trials.settings_from_columns(cols)
     np.testing.assert_array_equal(s.omega_bounds, [False, True, True])
     np.testing.assert_array_equal(s.chance, [False, True, False])

@@ -103,8 +103,7 @@ def test_float32_inputs_solve_in_float32(random_batch, random_solution):
 
 def test_numpy_reference_takes_the_same_path(random_batch, random_solution):
     P, q, A, l, u, _, _ = random_batch
-    x, y, z, iters, ok = reference.solve(P[0], q[0], A[0], l[0], u[0], eps_abs=1e-9, eps_rel=1e-9,
-                                         max_iter=20000)
+    x, y, z, iters, ok = reference.solve(P[0], q[0], A[0], l[0], u[0], eps_abs=1e-9, eps_rel=1e-9, max_iter=20000)
     assert ok
     assert iters == int(random_solution.iterations[0])
     np.testing.assert_allclose(x, random_solution.x[0], atol=1e-8)
@@ -142,7 +141,8 @@ def test_infeasible_and_unbounded_are_flagged():
     yc = np.asarray(r.y) / np.abs(np.asarray(r.y)).max()
     assert np.abs(A.T @ yc).max() < 1e-4
     support = np.sum(np.where(np.isfinite(up), up, 0) * np.maximum(yc, 0)) + np.sum(
-        np.where(np.isfinite(lo), lo, 0) * np.minimum(yc, 0))
+        np.where(np.isfinite(lo), lo, 0) * np.minimum(yc, 0)
+    )
     assert support < -0.1
     r = solve(*dinf, settings=s)
     assert int(r.status) == Status.DUAL_INFEASIBLE
@@ -164,8 +164,15 @@ def test_mixed_batch_keeps_each_problem_its_own_outcome():
     batch = [feas[0], pinf, feas[1], dinf, nan, empty, inf_P]
     stacked = [np.stack(a) for a in zip(*batch)]
     r = solve(*stacked, settings=TIGHT)
-    expect = [Status.SOLVED, Status.PRIMAL_INFEASIBLE, Status.SOLVED, Status.DUAL_INFEASIBLE,
-              Status.NON_FINITE, Status.PRIMAL_INFEASIBLE, Status.NON_FINITE]
+    expect = [
+        Status.SOLVED,
+        Status.PRIMAL_INFEASIBLE,
+        Status.SOLVED,
+        Status.DUAL_INFEASIBLE,
+        Status.NON_FINITE,
+        Status.PRIMAL_INFEASIBLE,
+        Status.NON_FINITE,
+    ]
     assert list(np.asarray(r.status)) == expect
     for i in (0, 2):
         alone = solve(*batch[i], settings=TIGHT)
@@ -189,17 +196,24 @@ def test_compacted_tail_gives_the_same_iterates():
     assert len(set(np.asarray(full.iterations).tolist())) > 2  # a tail to compact
     sc = dataclasses.replace(s, compact_fraction=0.25)
     jaxpr = str(jax.make_jaxpr(lambda *a: solve(*a, settings=sc))(P, q, A, l, u))
-    assert jaxpr.count(" while[") == str(jax.make_jaxpr(lambda *a: solve(*a, settings=s))(P, q, A, l, u)).count(" while[") + 1
+    assert (
+        jaxpr.count(" while[")
+        == str(jax.make_jaxpr(lambda *a: solve(*a, settings=s))(P, q, A, l, u)).count(" while[") + 1
+    )
     for a, b in zip(solve(P, q, A, l, u, settings=sc), full):
         np.testing.assert_array_equal(a, b)
     # three levels: batches of 8, 4, 2 and 1
     s3 = dataclasses.replace(s, compact_fraction=0.5, compact_levels=3)
-    assert str(jax.make_jaxpr(lambda *a: solve(*a, settings=s3))(P, q, A, l, u)).count(" while[") == jaxpr.count(" while[") + 2
+    assert (
+        str(jax.make_jaxpr(lambda *a: solve(*a, settings=s3))(P, q, A, l, u)).count(" while[")
+        == jaxpr.count(" while[") + 2
+    )
     for a, b in zip(solve(P, q, A, l, u, settings=s3), full):
         np.testing.assert_array_equal(a, b)
     sr = dataclasses.replace(s, refactor_fraction=0.25)
-    for a, b in zip(solve(P, q, A, l, u, settings=dataclasses.replace(sr, compact_fraction=0.25)),
-                    solve(P, q, A, l, u, settings=sr)):
+    for a, b in zip(
+        solve(P, q, A, l, u, settings=dataclasses.replace(sr, compact_fraction=0.25)), solve(P, q, A, l, u, settings=sr)
+    ):
         np.testing.assert_array_equal(a, b)
 
 
@@ -222,6 +236,7 @@ def test_groups_give_the_same_iterates():
         np.testing.assert_array_equal(r.refactorizations, whole.refactorizations)
         for a, b in ((r.x, whole.x), (r.y, whole.y), (r.z, whole.z), (r.rho, whole.rho)):
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+
     def scans(k):
         sk = dataclasses.replace(s, group_size=k)
         return str(jax.make_jaxpr(lambda *a: solve(*a, settings=sk, warm_start=ws))(P, q2, A, l, u)).count(" scan[")
@@ -280,8 +295,10 @@ def test_refactor_fraction_moves_work_but_not_the_iterates():
             np.testing.assert_array_equal(a, b)
     # the same with a compacted tail (each loop's own cap), as in control.FAST_QP
     sc = dataclasses.replace(s, compact_fraction=0.5, compact_levels=2)
-    for a, b in zip(solve(P, q, A, l, u, settings=dataclasses.replace(sc, refactor_fraction=1 / 4)),
-                    solve(P, q, A, l, u, settings=sc)):
+    for a, b in zip(
+        solve(P, q, A, l, u, settings=dataclasses.replace(sc, refactor_fraction=1 / 4)),
+        solve(P, q, A, l, u, settings=sc),
+    ):
         np.testing.assert_array_equal(a, b)
     # adaptive_rho_interval: ρ changes only at multiples of it, so per element at most one a period
     lazy = solve(P, q, A, l, u, settings=Settings(eps_abs=1e-6, eps_rel=1e-6, adaptive_rho_interval=100, polish=False))
@@ -310,8 +327,9 @@ def test_warm_rho_starts_from_the_given_rho():
     np.testing.assert_allclose(warm.objective, plain.objective, rtol=1e-5)
     assert np.sum(warm.refactorizations) < np.sum(plain.refactorizations)
     # a bad ρ falls back to Settings.rho (the same start as without a ρ)
-    bad = solve(P, q2, A, l, u, settings=dataclasses.replace(s, warm_rho=True),
-                warm_start=ws3 + (jnp.full(8, jnp.nan),))
+    bad = solve(
+        P, q2, A, l, u, settings=dataclasses.replace(s, warm_rho=True), warm_start=ws3 + (jnp.full(8, jnp.nan),)
+    )
     np.testing.assert_array_equal(bad.x, plain.x)
 
 
@@ -328,8 +346,8 @@ def test_block_rows_match_the_dense_path(hyq_batch):
     assert dense.shape == (3, 288, 144) == A.shape
     # group g's rows touch only its 3 variables
     g = 7
-    np.testing.assert_array_equal(dense[0, 5 * g:5 * g + 5, 3 * g:3 * g + 3], A.blocks[0, g])
-    assert np.all(np.asarray(dense[0, 5 * g:5 * g + 5, :3 * g]) == 0)
+    np.testing.assert_array_equal(dense[0, 5 * g : 5 * g + 5, 3 * g : 3 * g + 3], A.blocks[0, g])
+    assert np.all(np.asarray(dense[0, 5 * g : 5 * g + 5, : 3 * g]) == 0)
     s = Settings(eps_abs=1e-6, eps_rel=1e-6)
     rb = solve(P, q, A, l, u, settings=s)
     rd = solve(P, q, dense, l, u, settings=s)
@@ -401,8 +419,9 @@ def test_batch_check_gives_every_certificate_the_full_test_gives(n_cert):
     for Am, lo, hi in ((A, l, u), (Ap, lp, up)):
         setup = jax.vmap(lambda *a: iteration.setup_problem(*a, s)[0])
         prob = setup(*(jnp.asarray(v) for v in (P, q, np.zeros((B, 1, 0, 2)), Am, lo, hi)))
-        _, pinf, dinf, _ = checks.batch_check(prob, z0, z0, z0, jnp.asarray(dx), jnp.asarray(dy),
-                                              jnp.asarray(active), s)
+        _, pinf, dinf, _ = checks.batch_check(
+            prob, z0, z0, z0, jnp.asarray(dx), jnp.asarray(dy), jnp.asarray(active), s
+        )
         full_p = jax.vmap(lambda p, d: checks.primal_infeasible(p, d, s))(prob, jnp.asarray(dy))
         full_d = jax.vmap(lambda p, d: checks.dual_infeasible(p, d, s))(prob, jnp.asarray(dx))
         np.testing.assert_array_equal(pinf, np.asarray(full_p) & active)
@@ -513,8 +532,9 @@ def test_float32_solved_status_holds_in_float64_for_a_gpu_built_mpc_qp():
     R = np.random.default_rng(0).uniform(-1.0, 1.0, P.shape)
     P = (P + 2.0**-12 * np.abs(P).max() * 0.5 * (R - np.swapaxes(R, 1, 2))).astype(np.float32)
     eps = 1e-3
-    sol = solve(jnp.asarray(P), q, A, l, u, settings=Settings(kkt_solver="inverse", eps_abs=eps, eps_rel=eps,
-                                                               **MPC_TUNED))
+    sol = solve(
+        jnp.asarray(P), q, A, l, u, settings=Settings(kkt_solver="inverse", eps_abs=eps, eps_rel=eps, **MPC_TUNED)
+    )
     assert np.all(np.asarray(sol.status) == Status.SOLVED)
     P64 = P.astype(np.float64)
     Ps = 0.5 * (P64 + np.swapaxes(P64, 1, 2))
@@ -565,8 +585,15 @@ def _padded_batch(forms):
     out = []
     for P, q, A, l, u in forms:
         k = m - A.shape[0]
-        out.append((P, q, np.vstack([A, np.zeros((k, q.size))]), np.concatenate([l, np.full(k, -np.inf)]),
-                    np.concatenate([u, np.full(k, np.inf)])))
+        out.append(
+            (
+                P,
+                q,
+                np.vstack([A, np.zeros((k, q.size))]),
+                np.concatenate([l, np.full(k, -np.inf)]),
+                np.concatenate([u, np.full(k, np.inf)]),
+            )
+        )
     return [np.stack(a) for a in zip(*out)]
 
 
@@ -617,7 +644,9 @@ def test_non_convex_p_is_its_own_outcome():
     M = np.random.default_rng(0).standard_normal((n, 2))
     Ps = [np.diag([1.0, -1e-3, 2.0, 1.0]), np.eye(n), np.zeros((n, n)), M @ M.T, -np.eye(n)]
     for dt in (np.float64, np.float32):
-        r = solve(*(np.asarray(a, dt) for a in (np.stack(Ps), q, A, l, u)), settings=Settings(eps_abs=1e-4, polish=False))
+        r = solve(
+            *(np.asarray(a, dt) for a in (np.stack(Ps), q, A, l, u)), settings=Settings(eps_abs=1e-4, polish=False)
+        )
         st = np.asarray(r.status).tolist()
         assert st == [Status.NON_CONVEX, Status.SOLVED, Status.SOLVED, Status.SOLVED, Status.NON_CONVEX], st
         assert np.all(np.isnan(np.asarray(r.x)[[0, 4]])) and np.all(np.isfinite(np.asarray(r.x)[1:4]))
@@ -631,8 +660,9 @@ def _primalc_like(x1_coef: float):
     up to 2,000, as in Maros-Meszaros PRIMALC1), x >= 0 except 15 free columns of mixed sign."""
     rng = np.random.default_rng(0)
     n, m = 230, 9
-    A = (rng.integers(-50, 2000, size=n)[None, :]
-         + rng.integers(-40, 40, size=(m, n)) * (rng.random((m, n)) < 0.5)).astype(float)
+    A = (
+        rng.integers(-50, 2000, size=n)[None, :] + rng.integers(-40, 40, size=(m, n)) * (rng.random((m, n)) < 0.5)
+    ).astype(float)
     free = rng.choice(np.arange(1, n), 15, replace=False)
     A[:, free] = rng.integers(-500, 500, size=(m, free.size))
     A[:, 0] = x1_coef
@@ -683,17 +713,40 @@ def test_convexity_is_judged_on_the_given_p_at_its_own_scale():
 # convexity check existed (LOOP_QP; the others as differences from it): the loop's numbers depend on
 # them, so they must not move with the solver's general-purpose defaults.
 _LOOP_QP_FIELDS = dict(
-    max_iter=1000, check_every=10, eps_abs=1e-4, eps_rel=1e-4, eps_prim_inf=1e-5, eps_dual_inf=1e-5, rho=0.1,
-    sigma=1e-6, alpha=1.6, scaling=0, adaptive_rho=True, adaptive_rho_tolerance=5.0, adaptive_rho_interval=0,
-    rho_eq_scale=1e3, rho_min=1e-6, rho_max=1e6, infinity=1e20, kkt_solver="cholesky", residual_rhs=None,
-    eps_gap=None, certificate_checks=1, refactor_fraction=1.0, warm_rho=False, compact_fraction=0.25, compact_levels=1, group_size=0,
+    max_iter=1000,
+    check_every=10,
+    eps_abs=1e-4,
+    eps_rel=1e-4,
+    eps_prim_inf=1e-5,
+    eps_dual_inf=1e-5,
+    rho=0.1,
+    sigma=1e-6,
+    alpha=1.6,
+    scaling=0,
+    adaptive_rho=True,
+    adaptive_rho_tolerance=5.0,
+    adaptive_rho_interval=0,
+    rho_eq_scale=1e3,
+    rho_min=1e-6,
+    rho_max=1e6,
+    infinity=1e20,
+    kkt_solver="cholesky",
+    residual_rhs=None,
+    eps_gap=None,
+    certificate_checks=1,
+    refactor_fraction=1.0,
+    warm_rho=False,
+    compact_fraction=0.25,
+    compact_levels=1,
+    group_size=0,
 )
 _FAST = dict(_LOOP_QP_FIELDS, kkt_solver="inverse", warm_rho=True, compact_levels=2, refactor_fraction=0.125)
 _MPC = dict(_LOOP_QP_FIELDS, max_iter=4000, scaling=10, compact_fraction=1.0)
 # the trunk controller's: since then also an explicit KKT inverse and a check every 25 iterations
 # (docs/design.md#trunk-controller-qp-checked-every-25-iterations)
-_TRUNK = dict(_LOOP_QP_FIELDS, eps_abs=1e-4, eps_rel=1e-4, scaling=0, compact_fraction=1.0, kkt_solver="inverse",
-              check_every=25)
+_TRUNK = dict(
+    _LOOP_QP_FIELDS, eps_abs=1e-4, eps_rel=1e-4, scaling=0, compact_fraction=1.0, kkt_solver="inverse", check_every=25
+)
 
 
 def test_loop_presets_keep_the_plain_admm():
@@ -709,12 +762,22 @@ def test_loop_presets_keep_the_plain_admm():
 
     assert Settings().check_gap and Settings().polish and Settings().check_convexity and Settings().merge_parallel_rows
     loop = control.LoopConfig(course="flat")
-    cases = [(control.LOOP_QP, _LOOP_QP_FIELDS), (control.FAST_QP, _FAST), (loop.mpc.qp_settings, _LOOP_QP_FIELDS),
-             (mpc.MPCParams().qp_settings, _MPC), (trunk.TrunkParams().qp, _TRUNK), (loop.trunk.qp, _TRUNK)]
+    cases = [
+        (control.LOOP_QP, _LOOP_QP_FIELDS),
+        (control.FAST_QP, _FAST),
+        (loop.mpc.qp_settings, _LOOP_QP_FIELDS),
+        (mpc.MPCParams().qp_settings, _MPC),
+        (trunk.TrunkParams().qp, _TRUNK),
+        (loop.trunk.qp, _TRUNK),
+    ]
     for path in sorted((Path(__file__).resolve().parents[1] / "sweeps").glob("*.toml")):
         table = tomllib.loads(path.read_text()).get("loop", {})
-        cases.append((loop_config(table, "flat").mpc.qp_settings,
-                      dict(_LOOP_QP_FIELDS, **table.get("mpc", {}).get("qp_settings", {}))))
+        cases.append(
+            (
+                loop_config(table, "flat").mpc.qp_settings,
+                dict(_LOOP_QP_FIELDS, **table.get("mpc", {}).get("qp_settings", {})),
+            )
+        )
     for got, want in cases:
         assert not (got.check_gap or got.polish or got.check_convexity or got.merge_parallel_rows)
         assert {k: getattr(got, k) for k in want} == want

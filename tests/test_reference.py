@@ -23,9 +23,15 @@ def test_reference_on_tilted_plane():
     feet3 = jnp.concatenate([feet, plane(feet)[:, None]], axis=1)
     N = 12
     x_ref, theta = ref.com_reference(
-        pos=jnp.array([0.0, 0.05, 0.7]), yaw=jnp.array(0.0), vel_cmd=jnp.array([0.15, 0.0]),
-        yaw_rate_cmd=jnp.array(0.0), feet_horizon=jnp.broadcast_to(feet3, (N, 4, 3)),
-        com_height=0.55, horizon=N, ts=0.04)
+        pos=jnp.array([0.0, 0.05, 0.7]),
+        yaw=jnp.array(0.0),
+        vel_cmd=jnp.array([0.15, 0.0]),
+        yaw_rate_cmd=jnp.array(0.0),
+        feet_horizon=jnp.broadcast_to(feet3, (N, 4, 3)),
+        com_height=0.55,
+        horizon=N,
+        ts=0.04,
+    )
     assert x_ref.shape == (N, 12) and theta.shape == (N, 3)
     np.testing.assert_allclose(theta[:, 1], -np.arctan(0.2), atol=1e-6)
     np.testing.assert_allclose(theta[:, 0], 0.0, atol=1e-6)
@@ -40,8 +46,16 @@ def test_reference_on_tilted_plane():
 def test_reference_roll_and_yaw():
     feet = jnp.array([[0.4, 0.3], [0.4, -0.3], [-0.4, 0.3], [-0.4, -0.3]])
     feet3 = jnp.concatenate([feet, (0.1 * feet[:, 1])[:, None]], axis=1)  # left side higher
-    x_ref, theta = ref.com_reference(jnp.zeros(3), jnp.array(0.3), jnp.array([0.15, 0.0]), jnp.array(0.5),
-                                     jnp.broadcast_to(feet3, (3, 4, 3)), 0.55, 3, 0.04)
+    x_ref, theta = ref.com_reference(
+        jnp.zeros(3),
+        jnp.array(0.3),
+        jnp.array([0.15, 0.0]),
+        jnp.array(0.5),
+        jnp.broadcast_to(feet3, (3, 4, 3)),
+        0.55,
+        3,
+        0.04,
+    )
     assert bool(jnp.all(theta[:, 0] > 0.05))
     np.testing.assert_allclose(theta[:, 2], 0.3 + 0.5 * 0.04 * np.arange(1, 4), atol=1e-12)  # eq 29
 
@@ -98,7 +112,7 @@ def test_supervisor_steers_back_to_the_line_and_heading_within_its_limits():
     import dataclasses
 
     from jaxsmpc.control import LoopConfig
-    from jaxsmpc.control.tick import supervisor
+    from jaxsmpc.control.plan import supervisor
 
     cfg = dataclasses.replace(LoopConfig(course="flat"), steer_lateral=0.5, steer_yaw=1.0)
     vy, wz = supervisor(cfg, jnp.array(0.1), jnp.array(0.1))
@@ -110,8 +124,15 @@ def test_supervisor_steers_back_to_the_line_and_heading_within_its_limits():
     feet = jnp.array([[0.4, 0.3, 0.0], [0.4, -0.3, 0.0], [-0.4, 0.3, 0.0], [-0.4, -0.3, 0.0]])
     vy, wz = supervisor(cfg, jnp.array(0.1), jnp.array(0.1))
     x_ref, theta = ref.com_reference(
-        pos=jnp.array([0.0, 0.1, 0.6]), yaw=jnp.array(0.1), vel_cmd=jnp.stack([jnp.array(0.15), vy]),
-        yaw_rate_cmd=wz, feet_horizon=jnp.broadcast_to(feet, (12, 4, 3)), com_height=0.55, horizon=12, ts=0.04)
+        pos=jnp.array([0.0, 0.1, 0.6]),
+        yaw=jnp.array(0.1),
+        vel_cmd=jnp.stack([jnp.array(0.15), vy]),
+        yaw_rate_cmd=wz,
+        feet_horizon=jnp.broadcast_to(feet, (12, 4, 3)),
+        com_height=0.55,
+        horizon=12,
+        ts=0.04,
+    )
     assert np.all(np.diff(np.asarray(x_ref[:, 4])) < 0)  # y moves back towards the line
     assert np.all(np.diff(np.asarray(theta[:, 2])) < 0)  # the yaw turns back
     with pytest.raises(ValueError, match="steer_yaw"):
@@ -119,12 +140,12 @@ def test_supervisor_steers_back_to_the_line_and_heading_within_its_limits():
 
 
 def test_foothold_velocity_filter_damps_a_tick_to_tick_oscillation_and_follows_a_step():
-    """`tick.filter_velocity` (LoopConfig.foothold_vel_tau): a measured velocity that alternates
+    """`plan.filter_velocity` (LoopConfig.foothold_vel_tau): a measured velocity that alternates
     0.15 ± 0.2 m/s from tick to tick (a trunk vibration at half the MPC rate) leaves at most
     a/(2 - a) of its amplitude in the footholds' velocity; a step is followed with the filter's
     time constant (63 % after about tau); tau = 0 and the first tick pass the measurement."""
     from jaxsmpc.control import LoopConfig
-    from jaxsmpc.control.tick import filter_velocity
+    from jaxsmpc.control.plan import filter_velocity
 
     ts, tau = 0.04, 0.1
     a = ts / (tau + ts)

@@ -72,8 +72,10 @@ def test_meshes_sit_on_their_links_as_the_simulation_model_moves(models):
     rm, sm = models
     rng = np.random.default_rng(3)
     rd, sd = mujoco.MjData(rm), mujoco.MjData(sm)
-    stl = {n: np.unique(visual.read_stl(visual.mesh_path(n)).reshape(-1, 3).astype(np.float32), axis=0)
-           for n in visual.MESHES}  # fmt: skip
+    stl = {
+        n: np.unique(visual.read_stl(visual.mesh_path(n)).reshape(-1, 3).astype(np.float32), axis=0)
+        for n in visual.MESHES
+    }
     for _ in range(3):
         q = sm.qpos0.copy()
         q[:3] = rng.uniform([-1, -1, 0.4], [1, 1, 0.7])
@@ -87,7 +89,7 @@ def test_meshes_sit_on_their_links_as_the_simulation_model_moves(models):
             g = rm.geom(f"{body}_mesh")
             mid = int(g.dataid[0])
             a, n = rm.mesh_vertadr[mid], rm.mesh_vertnum[mid]
-            got = rm.mesh_vert[a:a + n] @ rd.geom_xmat[g.id].reshape(3, 3).T + rd.geom_xpos[g.id]
+            got = rm.mesh_vert[a : a + n] @ rd.geom_xmat[g.id].reshape(3, 3).T + rd.geom_xpos[g.id]
             b = sm.body(body).id
             r_vis = np.array([[1, 0, 0], [0, np.cos(roll), -np.sin(roll)], [0, np.sin(roll), np.cos(roll)]])
             want = stl[name] @ (sd.xmat[b].reshape(3, 3) @ r_vis).T + sd.xpos[b]
@@ -105,7 +107,7 @@ def test_lower_leg_meshes_reach_the_feet(models):
     for leg, site in zip(C.LEGS, C.FOOT_SITES, strict=True):
         g = rm.geom(f"{C.LEG_BODIES[leg][2]}_mesh")
         mid = int(g.dataid[0])
-        v = rm.mesh_vert[rm.mesh_vertadr[mid]:rm.mesh_vertadr[mid] + rm.mesh_vertnum[mid]]
+        v = rm.mesh_vert[rm.mesh_vertadr[mid] : rm.mesh_vertadr[mid] + rm.mesh_vertnum[mid]]
         world = v @ d.geom_xmat[g.id].reshape(3, 3).T + d.geom_xpos[g.id]
         lowest = world[np.argmin(world[:, 2])]
         assert np.linalg.norm(lowest - d.site_xpos[rm.site(site).id]) < 1.5 * C.FOOT_RADIUS, leg

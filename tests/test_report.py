@@ -98,8 +98,12 @@ def test_grid_pivots_and_heatmaps(grid):
     assert pv.shape == (3, 2)
     exp = df[(df.preset == "SMPC-L") & (df.sigma_w_scale == 2.0) & (df.p == 0.1)]["cost_mean"].mean()
     assert pv.loc[2.0, "0.1"] == pytest.approx(exp)
-    for f in ("heatmap_n_viol_total__SMPC.png", "heatmap_cost_mean__SMPC-L.png", "n_viol_total_vs_settings.png",
-              "cost_mean_vs_settings.png"):
+    for f in (
+        "heatmap_n_viol_total__SMPC.png",
+        "heatmap_cost_mean__SMPC-L.png",
+        "n_viol_total_vs_settings.png",
+        "cost_mean_vs_settings.png",
+    ):
         assert (rep / f).stat().st_size > 5000, f
     t2 = pd.read_csv(rep / "table2.csv", index_col=0)
     assert len(t2.columns) == 12  # one column per grid point
@@ -108,13 +112,26 @@ def test_grid_pivots_and_heatmaps(grid):
 def test_pivots_span_every_setting_that_ran():
     """A row where no trial walked, and a cell one group did not run (a sweep stopped early), stay
     in every group's pivot, empty, so that the heatmap says "all fell" or "not run" there."""
-    cells = [("SMPC", 1.0, 0.01), ("SMPC", 1.0, 0.1), ("SMPC", 2.0, 0.01), ("SMPC", 2.0, 0.1),
-             ("SMPC-L", 1.0, 0.01), ("SMPC-L", 1.0, 0.1), ("SMPC-L", 2.0, 0.01)]
-    df = pd.DataFrame([{"preset": c, "sigma_w_scale": s, "p": p, "n_viol_total": 10 * s + p,
-                        "fall": float(s == 2.0 and p == 0.01)} for c, s, p in cells])
+    cells = [
+        ("SMPC", 1.0, 0.01),
+        ("SMPC", 1.0, 0.1),
+        ("SMPC", 2.0, 0.01),
+        ("SMPC", 2.0, 0.1),
+        ("SMPC-L", 1.0, 0.01),
+        ("SMPC-L", 1.0, 0.1),
+        ("SMPC-L", 2.0, 0.01),
+    ]
+    df = pd.DataFrame(
+        [
+            {"preset": c, "sigma_w_scale": s, "p": p, "n_viol_total": 10 * s + p, "fall": float(s == 2.0 and p == 0.01)}
+            for c, s, p in cells
+        ]
+    )
     walk = df[df.fall == 0]
-    pvs = {**report.pivots(walk, ["preset", "sigma_w_scale", "p"], ["n_viol_total"], grid=df),
-           **report.pivots(df, ["preset", "sigma_w_scale", "p"], ["fall"])}
+    pvs = {
+        **report.pivots(walk, ["preset", "sigma_w_scale", "p"], ["n_viol_total"], grid=df),
+        **report.pivots(df, ["preset", "sigma_w_scale", "p"], ["fall"]),
+    }
     v = pvs["n_viol_total__SMPC-L"]
     assert v.shape == (2, 2) and v.loc[1.0, 0.1] == pytest.approx(10.1) and v.loc[2.0].isna().all()
     assert pvs["n_viol_total__SMPC"].loc[2.0, 0.1] == pytest.approx(20.1)
@@ -129,16 +146,31 @@ def test_cli_report(thesis_like, capsys):
 
 
 def test_group_keys_for_vector_settings():
-    df = pd.DataFrame({"preset": ["SMPC"] * 4, "sigma_w_x": [0.01, 0.01, 0.05, 0.05], "sigma_w_y": [0.005] * 4,
-                       "sigma_w_scale": [1.0, 2.0, 1.0, 2.0], "sigma_w_eff_x": [0.01, 0.02, 0.05, 0.1]})
+    df = pd.DataFrame(
+        {
+            "preset": ["SMPC"] * 4,
+            "sigma_w_x": [0.01, 0.01, 0.05, 0.05],
+            "sigma_w_y": [0.005] * 4,
+            "sigma_w_scale": [1.0, 2.0, 1.0, 2.0],
+            "sigma_w_eff_x": [0.01, 0.02, 0.05, 0.1],
+        }
+    )
     assert report.group_keys(df, ["sigma_w", "sigma_w_scale"]) == ["sigma_w_scale", "sigma_w_x"]
     assert report.group_keys(df, []) == ["preset"]
 
 
 def test_fallen_trials_are_reported_apart():
-    df = pd.DataFrame({"preset": ["MPC"] * 3, "outcome_name": ["GOAL", "FALL", "TIMEOUT"],
-                       "n_viol_wx_max": [2.0, 40.0, 4.0], "rms_pos_now_x": [0.02, 0.5, 0.02],
-                       "distance": [5.5, 2.0, 4.0], "seed": [0, 1, 2], "start_phase": [0.0, 0.3, 0.6]})
+    df = pd.DataFrame(
+        {
+            "preset": ["MPC"] * 3,
+            "outcome_name": ["GOAL", "FALL", "TIMEOUT"],
+            "n_viol_wx_max": [2.0, 40.0, 4.0],
+            "rms_pos_now_x": [0.02, 0.5, 0.02],
+            "distance": [5.5, 2.0, 4.0],
+            "seed": [0, 1, 2],
+            "start_phase": [0.0, 0.3, 0.6],
+        }
+    )
     df = report.add_derived(df)
     walk = report.without_falls(df)
     assert walk["n_viol_wx_max"].mean() == pytest.approx(3.0)  # the fall's 40 is not in the mean
@@ -226,8 +258,12 @@ def test_heatmap_cells_without_a_value_say_why(tmp_path):
     figs, real_save = [], plots.save
     plots.save = lambda fig, path: figs.append(fig)
     try:  # the marks are named in a legend (a framed row, a dashed line between rows), not over the cells
-        plots.heatmaps({"n_viol_total__SMPC": viol}, tmp_path,
-                       [("sigma_w_scale", 1.0, "eq 89"), ("sigma_w_scale", 0.75, "between")], why)
+        plots.heatmaps(
+            {"n_viol_total__SMPC": viol},
+            tmp_path,
+            [("sigma_w_scale", 1.0, "eq 89"), ("sigma_w_scale", 0.75, "between")],
+            why,
+        )
     finally:
         plots.save = real_save
     ax = figs[0].axes[0]
@@ -247,8 +283,15 @@ def test_swept_values_are_labelled_short_and_exact_on_ticks_and_legends(tmp_path
     assert [plots._tick(v, "p") for v in (0.005, 0.01, 0.15)] == ["0.5", "1", "15"]
     assert plots._tick("pallets") == "pallets"
     rng = np.random.default_rng(0)
-    df = pd.DataFrame([{"preset": pr, "sigma_w_scale": s, "p": p, "n_viol_total": float(rng.integers(5, 30))}
-                       for pr in ("SMPC", "SMPC-L") for s in (0.5, 1.0) for p in (0.01, 0.1) for _ in range(3)])
+    df = pd.DataFrame(
+        [
+            {"preset": pr, "sigma_w_scale": s, "p": p, "n_viol_total": float(rng.integers(5, 30))}
+            for pr in ("SMPC", "SMPC-L")
+            for s in (0.5, 1.0)
+            for p in (0.01, 0.1)
+            for _ in range(3)
+        ]
+    )
     plt = plots._plt()
     figs = []
     real_save = plots.save
@@ -273,8 +316,13 @@ def test_a_setting_with_one_value_per_line_is_not_drawn_and_its_old_figure_goes(
     another) makes no line plot; a report rerun removes such a figure left by an earlier run."""
     from jaxsmpc.evaluator import plots
 
-    df = pd.DataFrame([{"preset": pr, "truncation": t, "n_viol_total": float(v)}
-                       for pr, t in (("SMPC", 1), ("SMPC-L", 4)) for v in (3, 4, 5)])
+    df = pd.DataFrame(
+        [
+            {"preset": pr, "truncation": t, "n_viol_total": float(v)}
+            for pr, t in (("SMPC", 1), ("SMPC-L", 4))
+            for v in (3, 4, 5)
+        ]
+    )
     assert not plots.plot_against(df, ["preset", "truncation"], "n_viol_total", tmp_path / "x.png")
     assert not (tmp_path / "x.png").exists()
     df2 = pd.concat([df, df.assign(truncation=2)])  # now each preset has two points

@@ -71,11 +71,14 @@ def test_wilson_interval_known_values_and_summary_proportions():
     assert (round(float(lo), 4), round(float(hi), 4)) == (0.6644, 0.9266)
     lo, hi = jstats.wilson_interval(30, 30)  # all reached the goal: an interval with width, inside [0, 1]
     assert hi == pytest.approx(1.0, abs=1e-12) and lo == pytest.approx(30 / (30 + z**2))
-    df = pd.DataFrame({"preset": ["A"] * 30 + ["B"] * 4, "goal": [1.0] * 25 + [0.0] * 5 + [1.0] * 4,
-                       "x": np.arange(34.0)})  # fmt: skip
+    df = pd.DataFrame(
+        {"preset": ["A"] * 30 + ["B"] * 4, "goal": [1.0] * 25 + [0.0] * 5 + [1.0] * 4, "x": np.arange(34.0)}
+    )
     s = jstats.summary(df, metrics=["goal", "x"], proportions=["goal"])
     assert s.loc["A", ("goal", "ci_lo")] == pytest.approx(0.6644, abs=1e-4)
-    assert s.loc["B", ("goal", "ci_lo")] == pytest.approx(4 / (4 + z**2)) and s.loc["B", ("goal", "ci_hi")] == pytest.approx(1.0)
+    assert s.loc["B", ("goal", "ci_lo")] == pytest.approx(4 / (4 + z**2)) and s.loc[
+        "B", ("goal", "ci_hi")
+    ] == pytest.approx(1.0)
     half = stats.t.ppf(0.975, 29) * np.std(np.arange(30.0), ddof=1) / np.sqrt(30)  # x keeps the t interval
     assert s.loc["A", ("x", "ci_hi")] == pytest.approx(14.5 + half)
     with pytest.raises(ValueError, match="proportions.*x"):
@@ -84,10 +87,14 @@ def test_wilson_interval_known_values_and_summary_proportions():
 
 def _paired_frame(rng, n=30, shift=-2.0):
     base = rng.normal(10.0, 3.0, n)  # a trial's difficulty, shared by both controllers (same seed)
-    return pd.DataFrame({
-        "preset": ["MPC"] * n + ["SMPC"] * n, "seed": np.tile(np.arange(n), 2), "start_phase": np.tile(np.arange(n) / n, 2),
-        "v": np.concatenate([base, base + shift + rng.normal(0, 0.5, n)]),
-    })  # fmt: skip
+    return pd.DataFrame(
+        {
+            "preset": ["MPC"] * n + ["SMPC"] * n,
+            "seed": np.tile(np.arange(n), 2),
+            "start_phase": np.tile(np.arange(n) / n, 2),
+            "v": np.concatenate([base, base + shift + rng.normal(0, 0.5, n)]),
+        }
+    )
 
 
 def test_compare_paired_recovers_the_shift_and_pairing_matters():
@@ -119,8 +126,14 @@ def test_compare_rates_exact_mcnemar_and_fisher():
     b = np.ones(n)
     a[:8] = 0.0  # 8 trials fall with the baseline only, none with the candidate only
     b[8:9] = 0.0  # ... and one falls with the candidate only
-    df = pd.DataFrame({"preset": ["MPC"] * n + ["SMPC"] * n, "seed": np.tile(np.arange(n), 2),
-                       "start_phase": 0.0, "goal": np.concatenate([a, b])})  # fmt: skip
+    df = pd.DataFrame(
+        {
+            "preset": ["MPC"] * n + ["SMPC"] * n,
+            "seed": np.tile(np.arange(n), 2),
+            "start_phase": 0.0,
+            "goal": np.concatenate([a, b]),
+        }
+    )
     c = jstats.compare(df, "MPC", "SMPC", ["goal"], proportions=["goal"]).iloc[0]
     assert c["paired"] and c["change"] == pytest.approx(7 / 30)
     assert c["p_value"] == pytest.approx(2 * sum(stats.binom.pmf(k, 9, 0.5) for k in (0, 1)))  # 0.039
@@ -160,8 +173,24 @@ def test_estimate_noise_cli(tmp_path, monkeypatch, capsys):
 
     monkeypatch.setattr(sweep, "default_runner", fake_default_runner)
     out = tmp_path / "sigma_w.toml"
-    assert cli.main(["estimate-noise", "--trials", "3", "--course", "flat", "--loop", "duration=2.0",
-                     "--set", "speed=0.2", "--out", str(out)]) == 0
+    assert (
+        cli.main(
+            [
+                "estimate-noise",
+                "--trials",
+                "3",
+                "--course",
+                "flat",
+                "--loop",
+                "duration=2.0",
+                "--set",
+                "speed=0.2",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert seen == [{"duration": 2.0}, ["MPC"]]
     est = results.read_noise_estimate(out)
     assert len(est["sigma_w"]) == 3 and all(v > 0 for v in est["sigma_w"]) and est["trials"] == 3

@@ -24,10 +24,15 @@ def test_builtin_courses_are_the_course_files_of_the_pallet_and_flat_courses():
     deg = math.pi / 180.0
     assert scenes.builtin_names() == ("flat", "pallets")
     assert scenes.COURSES["flat"] == scenes.Course("flat", (), goal_x=5.5)
-    assert PALLETS == scenes.Course("pallets", (
-        scenes.Box(x=1.3, y=0.0, top=0.08, yaw=8 * deg),
-        scenes.Box(x=2.9, y=0.05, top=0.12, yaw=-12 * deg, roll=3.5 * deg),
-        scenes.Box(x=4.5, y=-0.05, top=0.16, yaw=5 * deg)), goal_x=5.5)  # fmt: skip
+    assert PALLETS == scenes.Course(
+        "pallets",
+        (
+            scenes.Box(x=1.3, y=0.0, top=0.08, yaw=8 * deg),
+            scenes.Box(x=2.9, y=0.05, top=0.12, yaw=-12 * deg, roll=3.5 * deg),
+            scenes.Box(x=4.5, y=-0.05, top=0.16, yaw=5 * deg),
+        ),
+        goal_x=5.5,
+    )
 
 
 def test_pallet_course_matches_spec():
@@ -72,7 +77,9 @@ def test_heights_and_normals_at_chosen_points():
         xy = [b1.x - math.sin(yaw) * s, b1.y + math.cos(yaw) * s]
         h, n = _hn("pallets", [xy])
         np.testing.assert_allclose(h[0], b1.top + s * math.tan(r), atol=1e-12)
-        np.testing.assert_allclose(n[0], [math.sin(yaw) * math.sin(r), -math.cos(yaw) * math.sin(r), math.cos(r)], atol=1e-12)
+        np.testing.assert_allclose(
+            n[0], [math.sin(yaw) * math.sin(r), -math.cos(yaw) * math.sin(r), math.cos(r)], atol=1e-12
+        )
     # past the high edge, the leaning side face (not the top plane) bounds the solid
     s_edge, z_edge, delta = 0.6 * math.cos(r), b1.top + 0.6 * math.sin(r), 0.002
     s = s_edge + delta
@@ -147,8 +154,13 @@ def test_dilated_terrain_is_the_highest_terrain_within_the_radius():
     assert np.all(grown >= dense - 1e-12)  # never below any terrain in the disc
     # above it only by 2·r·tan(3.5°) near the tilted pallet's edges, or at the boxes' vertical
     # corners (a square, not a round, corner: within √2·r of one)
-    corners = np.array([b.center[:2] + b.rotation[:2, :2] @ (b.half_size[:2] * s)
-                        for b in PALLETS.boxes for s in ([1, 1], [1, -1], [-1, 1], [-1, -1])])
+    corners = np.array(
+        [
+            b.center[:2] + b.rotation[:2, :2] @ (b.half_size[:2] * s)
+            for b in PALLETS.boxes
+            for s in ([1, 1], [1, -1], [-1, 1], [-1, -1])
+        ]
+    )
     near_corner = np.min(np.linalg.norm(xy[:, None] - corners[None], axis=-1), axis=1) < math.sqrt(2) * r
     excess = grown - dense
     assert np.max(excess[~near_corner]) <= 2 * r * math.tan(3.5 * math.pi / 180) + 1e-4
@@ -203,7 +215,10 @@ def _probe_points(course, n=300):
     pts = [rng.uniform([0.0, -1.0], [6.0, 1.0], (n, 2))]
     for b in course.boxes:
         x = np.linspace(b.x - 0.7, b.x + 0.7, 141)
-        pts += [np.stack([x, np.full_like(x, b.y + 0.2)], -1), np.stack([np.full_like(x, b.x + 0.1), x - b.x + b.y], -1)]
+        pts += [
+            np.stack([x, np.full_like(x, b.y + 0.2)], -1),
+            np.stack([np.full_like(x, b.x + 0.1), x - b.x + b.y], -1),
+        ]
     return np.concatenate(pts)
 
 
@@ -231,8 +246,11 @@ def test_mujoco_ray_casts_on_the_generated_model_match_terrain_function(source, 
     np.testing.assert_allclose(_ray_heights(m, pts), h, atol=1e-9 if source == "pallets" else 2e-8)
     assert (h > 0).sum() > 100 and (h == 0).sum() > 100
     if source == "file":  # frictions: the ground's, the course's, a box's own
-        fr = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g): m.geom_friction[g, 0]
-              for g in range(m.ngeom) if m.geom_conaffinity[g]}  # fmt: skip
+        fr = {
+            mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g): m.geom_friction[g, 0]
+            for g in range(m.ngeom)
+            if m.geom_conaffinity[g]
+        }
         assert fr == {"ground": 0.9, "pallet0": 0.8, "pallet1": 0.6, "pallet2": 0.8}
 
 
@@ -243,7 +261,10 @@ def test_course_file_errors_name_the_field_and_range(tmp_path):
         with pytest.raises(scenes.CourseError, match=match):
             scenes.load_spec(str(path))
 
-    bad("goal_x = 5\n[[boxes]]\nx = 1\ntop = 1.5\n", r"boxes\[0\]\.top: 1\.5 out of range, allowed a number in \[0\.005, 1\] m")
+    bad(
+        "goal_x = 5\n[[boxes]]\nx = 1\ntop = 1.5\n",
+        r"boxes\[0\]\.top: 1\.5 out of range, allowed a number in \[0\.005, 1\] m",
+    )
     bad("goal_x = 5\n[[boxes]]\nx = 1\ntop = 0.1\nyaw = {uniform = [0, 200]}\n", r"boxes\[0\]\.yaw\.uniform\[1\]: 200")
     bad("goal_x = 5\n[[boxes]]\nx = 1\ntop = 0.1\ncolour = 1\n", r"boxes\[0\]\.colour: unknown key")
     bad("goal_x = 5\n[[boxes]]\nspacing = 1\ntop = 0.1\n", r"boxes\[0\]: give exactly one of x and spacing")
@@ -257,10 +278,16 @@ def test_course_file_errors_name_the_field_and_range(tmp_path):
 
 
 def test_ranges_are_drawn_per_seed_within_their_bounds():
-    spec = scenes.parse_course({
-        "name": "random", "goal_after_last": 1.0,
-        "boxes": [{"x": {"uniform": [1.2, 1.4]}, "top": {"uniform": [0.05, 0.18]}, "yaw": {"uniform": [-15, 15]}},
-                  {"spacing": {"uniform": [1.4, 1.8]}, "top": 0.1, "roll": {"uniform": [-5, 5]}}]})  # fmt: skip
+    spec = scenes.parse_course(
+        {
+            "name": "random",
+            "goal_after_last": 1.0,
+            "boxes": [
+                {"x": {"uniform": [1.2, 1.4]}, "top": {"uniform": [0.05, 0.18]}, "yaw": {"uniform": [-15, 15]}},
+                {"spacing": {"uniform": [1.4, 1.8]}, "top": 0.1, "roll": {"uniform": [-5, 5]}},
+            ],
+        }
+    )
     assert spec.is_random
     c0, cols0 = spec.draw(7)
     assert spec.draw(7) == (c0, cols0) and spec.draw(8)[0] != c0
@@ -272,6 +299,7 @@ def test_ranges_are_drawn_per_seed_within_their_bounds():
         assert cols["course_top_max"] == max(c.boxes[0].top, 0.1) and cols["course_spacing_min"] >= 1.4
     assert scenes.parse_course(scenes.spec_table(spec)) == spec  # the table form reads back
     np.testing.assert_allclose(spec.nominal().boxes[0].top, 0.115)
+
 
 def test_unknown_course_is_a_clear_error():
     with pytest.raises(ValueError, match="course 'rocks': unknown"):

@@ -134,8 +134,10 @@ def test_non_foot_clearance_is_mujocos_capsule_distance(pallets):
     reports the distance of every nearby pair: random trunk poses and joint angles over the
     pallets, touching or not."""
     mj, m, _ = pallets
-    spec = mujoco.MjSpec.from_string(scenes.scene_xml(scenes.course("pallets")),  # compiled anew: the broad
-                                     include={"hyq.xml": C.model_path("hyq").read_bytes()})
+    spec = mujoco.MjSpec.from_string(
+        scenes.scene_xml(scenes.course("pallets")),  # compiled anew: the broad
+        include={"hyq.xml": C.model_path("hyq").read_bytes()},
+    )
     for n in C.NON_FOOT_GEOMS:  # phase's bounding volumes only hold the geoms that collide
         spec.geom(n).contype, spec.geom(n).margin = 1, 0.3
     for n in C.FOOT_GEOMS:
@@ -154,7 +156,8 @@ def test_non_foot_clearance_is_mujocos_capsule_distance(pallets):
     qs = np.array(qs)
     dtype = m.opt.timestep.dtype
     ours = jax.jit(jax.vmap(lambda q: sim.non_foot_clearance(m, sim.refresh(m, mjx_data(m).replace(qpos=q)))))(
-        jnp.asarray(qs, dtype))
+        jnp.asarray(qs, dtype)
+    )
     ours = np.asarray(ours)
     theirs = np.full(ours.shape, np.inf)
     for i, q in enumerate(qs):
@@ -246,8 +249,10 @@ def test_foot_forces_carry_the_weight(pallets):
 
         d, _ = jax.lax.scan(body, d, None, length=250)
         com = sim.com_position(m, jax.tree.map(lambda x: x[0], d))
-        moments = [jax.vmap(sim.foot_moment, in_axes=(None, 0, None))(m, d, com + off)[0]
-                   for off in (jnp.zeros(3), jnp.array([0.1, 0.0, 0.0]))]
+        moments = [
+            jax.vmap(sim.foot_moment, in_axes=(None, 0, None))(m, d, com + off)[0]
+            for off in (jnp.zeros(3), jnp.array([0.1, 0.0, 0.0]))
+        ]
         return jax.vmap(sim.foot_forces, in_axes=(None, 0))(m, d)[0], d, moments
 
     f, d, (at_com, ahead) = settle(d)
@@ -259,8 +264,9 @@ def test_foot_forces_carry_the_weight(pallets):
     # L̇ about the CoM of a robot at rest: under 1 % of the weight's moment over 1 m
     assert np.linalg.norm(np.asarray(at_com)) < 0.01 * weight
     # about a point 0.1 m ahead of the CoM, (p − a) × f adds −a × F = (0, 0.1 W, 0)
-    np.testing.assert_allclose(np.asarray(ahead) - np.asarray(at_com), [0.0, 0.1 * f[:, 2].sum(), 0.0],
-                               atol=0.01 * weight * 0.1)
+    np.testing.assert_allclose(
+        np.asarray(ahead) - np.asarray(at_com), [0.0, 0.1 * f[:, 2].sum(), 0.0], atol=0.01 * weight * 0.1
+    )
 
     @jax.jit
     def lifted(d):  # one step 0.2 m higher (jitted: an eager MJX step dispatches hundreds of tiny programs)
@@ -276,10 +282,15 @@ _FOOT_ON_PLANE = """<mujoco><worldbody><geom type="plane" size="1 1 0.1" frictio
 <geom type="sphere" size="0.02" mass="2" friction="1 0.005 0.0001"/></body></worldbody></mujoco>"""
 
 
-@pytest.mark.parametrize("cone, angle, slides", [
-    ("pyramidal", 0.0, False), ("pyramidal", 45.0, True),    # MuJoCo's pyramid: |f_x| + |f_y| <= μ f_z
-    ("elliptic", 0.0, False), ("elliptic", 45.0, False),     # Coulomb's cone: |f_t| <= μ f_z
-])
+@pytest.mark.parametrize(
+    "cone, angle, slides",
+    [
+        ("pyramidal", 0.0, False),
+        ("pyramidal", 45.0, True),  # MuJoCo's pyramid: |f_x| + |f_y| <= μ f_z
+        ("elliptic", 0.0, False),
+        ("elliptic", 45.0, False),  # Coulomb's cone: |f_t| <= μ f_z
+    ],
+)
 def test_the_friction_cone_of_the_plant_against_the_controllers_pyramid(cone, angle, slides):
     """A foot-sized point mass on a μ = 1 plane, pushed with 0.85 of its weight (the corner of the
     thesis's pyramid, eq 48, at 0.6 per axis): the elliptic cone holds it in every direction;
@@ -317,7 +328,8 @@ def _poses_near_the_pallets(m, n=48, seed=0):
     joints = np.asarray(C.STAND_JOINT_POSE)[None] + rng.uniform(-0.2, 0.2, (n, 12))
     sink = rng.uniform(0.02, 0.10, n)
     qpos = jax.vmap(lambda j, xy, w: sim.standing_qpos(m, t, j, xy, w))(
-        jnp.asarray(joints), jnp.asarray(np.stack([x, y], 1)), jnp.asarray(yaw))
+        jnp.asarray(joints), jnp.asarray(np.stack([x, y], 1)), jnp.asarray(yaw)
+    )
     return qpos.at[:, 2].add(-jnp.asarray(sink))
 
 
@@ -336,6 +348,7 @@ def test_contact_culling_keeps_every_contact_of_the_pallet_course():
             d = mjx.make_data(m).replace(qpos=q)
             d = sim.step(m, d, jnp.zeros(12))
             return d.qvel, jnp.sum(d._impl.contact.dist < 0), d._impl.contact.dist.shape[0]
+
         return jax.jit(jax.vmap(f))
 
     v_ref, n_ref, ncon_ref = one_step(ref)(qpos)
@@ -351,13 +364,13 @@ def test_contact_culling_keeps_every_contact_of_the_pallet_course():
 def test_the_thesis_preset_culls_on_the_pallet_course_only():
     from jaxsmpc import control
 
-    on = control.loop_preset("thesis", course="pallets").sim
+    on = control.named_loop("thesis", course="pallets").sim
     assert (on.max_geom_pairs, on.max_contact_points) == (CULLED["max_geom_pairs"], CULLED["max_contact_points"])
     from pathlib import Path
 
     drawn = str(Path(__file__).resolve().parents[1] / "sweeps" / "courses" / "random_pallets.toml")
     for course in ("flat", drawn):
-        off = control.loop_preset("thesis", course=course).sim
+        off = control.named_loop("thesis", course=course).sim
         assert (off.max_geom_pairs, off.max_contact_points) == (0, 0)
     with pytest.raises(ValueError, match="SimConfig.max_geom_pairs"):
         sim.SimConfig(max_geom_pairs=-1)

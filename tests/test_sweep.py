@@ -106,7 +106,16 @@ METRIC_COLS = None
 
 
 def _compare_cols(df):
-    drop = {"batch_wall_s", "batch_compile_s", "tc_ms", "tc_trial_ms", "includes_compile", "chunk", "batch_size", "n_devices"}
+    drop = {
+        "batch_wall_s",
+        "batch_compile_s",
+        "tc_ms",
+        "tc_trial_ms",
+        "includes_compile",
+        "chunk",
+        "batch_size",
+        "n_devices",
+    }
     return [c for c in df.columns if c not in drop]
 
 
@@ -261,8 +270,9 @@ def test_shipped_sweep_files_validate():
     plant = {"latency": 0.0068, "push_force": 200.0, "push_duration": 0.1, "push_rate": 1.6}
     th, det = st.load_study(root / "thesis.toml"), st.load_study(root / "thesis_deterministic.toml")
     assert all({k: x[k] for k in plant} == plant for x in th.settings)
-    assert [dict(x, **{k: 0.0 for k in ("latency", "push_force", "push_rate")}, push_duration=0.1)
-            for x in th.settings] == list(det.settings) and th.loop == det.loop
+    assert [
+        dict(x, **{k: 0.0 for k in ("latency", "push_force", "push_rate")}, push_duration=0.1) for x in th.settings
+    ] == list(det.settings) and th.loop == det.loop
     smoke = st.load_study(root / "smoke.toml")
     thesis = st.load_study(root / "thesis.toml")
     sp = st.load_study(root / "sigma_p.toml")
@@ -279,11 +289,17 @@ def test_shipped_sweep_files_validate():
 
     assert {x["stance_mapping"] for x in sp.settings} == {"wbc"} and sp.loop.get("preset") == "thesis"
     cpu = st.load_study(root / "sigma_p_cpu.toml")  # the same surface on the deterministic plant, CPU
-    assert [dict(x, **{k: 0.0 for k in ("latency", "push_force", "push_rate")}, push_duration=0.1)
-            for x in sp.settings] == list(cpu.settings) and cpu.loop == sp.loop and cpu.trials == 10
+    assert (
+        [dict(x, **{k: 0.0 for k in ("latency", "push_force", "push_rate")}, push_duration=0.1) for x in sp.settings]
+        == list(cpu.settings)
+        and cpu.loop == sp.loop
+        and cpu.trials == 10
+    )
     tm = st.load_study(root / "thesis_measured.toml")
     cases = {(x["preset"], x["truncation"], x["infeasible"]) for x in tm.settings}
-    assert cases == {(c, t, m) for c in ("SMPC", "SMPC-L") for t, m in ((4, "soften"), (1, "truncate"), (4, "truncate"))}
+    assert cases == {
+        (c, t, m) for c in ("SMPC", "SMPC-L") for t, m in ((4, "soften"), (1, "truncate"), (4, "truncate"))
+    }
     seeds = st.load_study(root / "thesis_seeds.toml")
     assert seeds.trials == 100 and seeds.loop == thesis.loop
     for study in (thesis, seeds, tm, sp):  # the thesis's footholds (eq 26 alone), the trunk QP's defaults
@@ -313,9 +329,26 @@ def reference(tmp_path_factory):
 def test_rows_columns_and_metrics(reference):
     s, out, df, ran, runner = reference
     assert len(df) == 12 and len(ran) == 3 and runner.calls == 3
-    for c in ("study", "setting_id", "trial", "preset", "p", "sigma_w_x", "sigma_w_eff_z", "omega_max_y",
-              "seed", "course", "n_viol_wx_max", "rms_ldot_x", "cost_mean", "qp_status_SOLVED", "outcome_name",
-              "tc_ms", "batch_wall_s", "includes_compile"):
+    for c in (
+        "study",
+        "setting_id",
+        "trial",
+        "preset",
+        "p",
+        "sigma_w_x",
+        "sigma_w_eff_z",
+        "omega_max_y",
+        "seed",
+        "course",
+        "n_viol_wx_max",
+        "rms_ldot_x",
+        "cost_mean",
+        "qp_status_SOLVED",
+        "outcome_name",
+        "tc_ms",
+        "batch_wall_s",
+        "includes_compile",
+    ):
         assert c in df.columns, c
     assert (df.groupby(["preset", "p"]).size() == 3).all()
     assert list(df["includes_compile"]) == [True] * 4 + [False] * 8
@@ -345,7 +378,8 @@ def test_traces_keep_every_fall(tmp_path):
     fell = df[df["outcome_name"] == "FALL"]
     assert len(fell) == 4 and set(fell["trial"]) == {1}  # seed i is trial i of each setting
     assert set(map(tuple, tr[["setting_id", "trial"]].drop_duplicates().to_numpy())) == {
-        (sid, t) for sid in range(4) for t in (0, 1)}
+        (sid, t) for sid in range(4) for t in (0, 1)
+    }
     one = tr[(tr["setting_id"] == 2) & (tr["trial"] == 1)]
     assert len(one) == sweep_fake_ticks([1])[0] and {"pos_x", "pos_y", "pos_z"} <= set(tr.columns)
 
@@ -465,3 +499,21 @@ def test_compile_time_is_split_out_of_the_batch_wall_time(tmp_path):
     first, later = per_chunk.iloc[0], per_chunk.iloc[1:]
     assert first["batch_compile_s"] > 1e-3  # the new program's trace + lowering + XLA compile
     assert (later["batch_compile_s"] < first["batch_compile_s"]).all()
+
+
+def test_loop_config_names_the_loop_and_the_old_preset_key_still_reads():
+    """``[loop] config = "thesis"`` picks the named loop configuration; the old key ``preset`` gives
+    the same study with a deprecation message, stored under the new key; both at once are refused."""
+    import warnings
+
+    new = st.parse_study({"loop": {"config": "thesis", "duration": 1.0}}, default_name="a")
+    with pytest.warns(FutureWarning, match=r"\[loop\] preset = \.\.\. is deprecated"):
+        old = st.parse_study({"loop": {"preset": "thesis", "duration": 1.0}}, default_name="a")
+    assert old.loop == new.loop == {"config": "thesis", "duration": 1.0}
+    assert st.loop_config(new.loop, "pallets").sim.cone == "elliptic"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        with pytest.raises(st.StudyError, match="both preset and config"):
+            st.parse_study({"loop": {"preset": "thesis", "config": "tuned"}}, default_name="a")
+    with pytest.raises(st.StudyError, match="loop.config = 'fast'"):
+        st.parse_study({"loop": {"config": "fast"}}, default_name="a")

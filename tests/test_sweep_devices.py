@@ -50,7 +50,9 @@ def test_four_devices_equal_one(tmp_path):
     info = run_forced(tmp_path / "four", 4)
     assert info["devices"] == 4 and info["sharded_over"] == [4, 4, 4, 4]
     one = tmp_path / "one"
-    sweep.run_study(study_from(STUDY), one, runner=FakeRunner(), batch_size=3, devices=jax.devices()[:1], progress=quiet)
+    sweep.run_study(
+        study_from(STUDY), one, runner=FakeRunner(), batch_size=3, devices=jax.devices()[:1], progress=quiet
+    )
     a, b = results.load(tmp_path / "four"), results.load(one)
     assert set(a["n_devices"]) == {4} and set(a["batch_size"]) == {4}  # 3 trials padded to 4 devices
     assert set(b["n_devices"]) == {1} and set(b["batch_size"]) == {3}

@@ -87,8 +87,11 @@ def test_smoke_report(smoke_run, capsys):
     assert (smoke_run / "report" / "omega_trace.png").stat().st_size > 5000
 
 
-@pytest.mark.skipif(not os.environ.get("JAXSMPC_SLOW_TESTS"), reason="compiles the closed loop a second time "
-                    "(4 host devices, minutes on 2 cores); set JAXSMPC_SLOW_TESTS=1 to run it")
+@pytest.mark.skipif(
+    not os.environ.get("JAXSMPC_SLOW_TESTS"),
+    reason="compiles the closed loop a second time "
+    "(4 host devices, minutes on 2 cores); set JAXSMPC_SLOW_TESTS=1 to run it",
+)
 def test_smoke_on_four_devices_equals_one(smoke_run, tmp_path):
     """Issue 8, CPU part: the same study sharded over 4 forced host devices gives the same trials.
 
@@ -99,8 +102,13 @@ def test_smoke_on_four_devices_equals_one(smoke_run, tmp_path):
     machinery for exact equality with a deterministic element-wise runner.
     """
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
-    p = subprocess.run([sys.executable, "-m", "jaxsmpc.cli", "sweep", str(SMOKE), "--out", str(tmp_path)],
-                       env=env, capture_output=True, text=True, timeout=1800)
+    p = subprocess.run(
+        [sys.executable, "-m", "jaxsmpc.cli", "sweep", str(SMOKE), "--out", str(tmp_path)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=1800,
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     a, b = results.load(tmp_path), results.load(smoke_run)
     assert set(a["n_devices"]) == {4} and set(b["n_devices"]) == {1}

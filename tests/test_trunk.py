@@ -61,9 +61,17 @@ def case():
     grf[4] *= 4.0  # four times the weight: the knees cannot hold it within 150 N·m
     grf[5, 0, 0] = np.nan  # a bad element must not poison the others
     out, dyn, prob = run(d, jnp.asarray(grf), jnp.asarray(stance), jnp.asarray(ddq))
-    return dict(mj_model=mj_model, m=m, d=d, grf=grf, stance=stance, ddq=ddq,
-                out=jax.tree.map(np.asarray, out), dyn=jax.tree.map(np.asarray, dyn),
-                prob=jax.tree.map(np.asarray, prob))
+    return dict(
+        mj_model=mj_model,
+        m=m,
+        d=d,
+        grf=grf,
+        stance=stance,
+        ddq=ddq,
+        out=jax.tree.map(np.asarray, out),
+        dyn=jax.tree.map(np.asarray, dyn),
+        prob=jax.tree.map(np.asarray, prob),
+    )
 
 
 GOOD = [0, 1, 2, 3, 4]
@@ -140,10 +148,10 @@ def test_dynamics_match_mujoco_c(case):
         for i, s in enumerate(sites):
             jp, jr = np.zeros((3, mjm.nv)), np.zeros((3, mjm.nv))
             mujoco.mj_jacSite(mjm, dc, jp, jr, int(s))
-            np.testing.assert_allclose(dyn.Jc[b, 3 * i:3 * i + 3], jp, atol=1e-9)
+            np.testing.assert_allclose(dyn.Jc[b, 3 * i : 3 * i + 3], jp, atol=1e-9)
             jdp, jdr = np.zeros((3, mjm.nv)), np.zeros((3, mjm.nv))
             mujoco.mj_jacDot(mjm, dc, jdp, jdr, dc.site_xpos[s], int(mjm.site_bodyid[s]))
-            np.testing.assert_allclose(dyn.Jdv[b, 3 * i:3 * i + 3], jdp @ dc.qvel, atol=1e-8)
+            np.testing.assert_allclose(dyn.Jdv[b, 3 * i : 3 * i + 3], jdp @ dc.qvel, atol=1e-8)
     # the free joint's generalised force of a foot force: world force, trunk-frame torque about the
     # trunk origin (MuJoCo's convention, which the wrench conversions rely on)
     f = np.array([3.0, -2.0, 7.0])
@@ -167,11 +175,11 @@ def test_reference_solver_agrees(case):
     for b in GOOD:
         x = _quadprog(prob.P[b], prob.q[b], prob.A[b], prob.l[b], prob.u[b])
         x = x + prob.shift[b]
-        f_ref = x[trunk.N_VDOT:]
+        f_ref = x[trunk.N_VDOT :]
         np.testing.assert_allclose(out.force[b].reshape(12), f_ref, atol=1.0, err_msg=f"element {b}")
         np.testing.assert_allclose(out.wrench[b], prob.G[b] @ f_ref, atol=1.0)
         dyn = jax.tree.map(lambda a: a[b], case["dyn"])
-        tau_ref = trunk.joint_torques(dyn, jnp.asarray(x[:trunk.N_VDOT]), jnp.asarray(f_ref))
+        tau_ref = trunk.joint_torques(dyn, jnp.asarray(x[: trunk.N_VDOT]), jnp.asarray(f_ref))
         np.testing.assert_allclose(out.tau[b], np.asarray(tau_ref), atol=1.0)
 
 
@@ -200,7 +208,7 @@ def test_float32_data_get_their_own_ruiz_passes(case):
     assert sol.x.dtype == np.float32 and np.all(sol.status == qpsolve.Status.SOLVED)
     for i, b in enumerate(GOOD):  # the same forces as quadprog's float64 solution, to the ADMM's tolerance
         x = _quadprog(prob.P[b], prob.q[b], prob.A[b], prob.l[b], prob.u[b])
-        np.testing.assert_allclose(sol.x[i, trunk.N_VDOT:], x[trunk.N_VDOT:], atol=1.0, err_msg=f"element {b}")
+        np.testing.assert_allclose(sol.x[i, trunk.N_VDOT :], x[trunk.N_VDOT :], atol=1.0, err_msg=f"element {b}")
 
 
 @pytest.mark.slow  # the slow lane: pytest -m slow (README)

@@ -49,8 +49,13 @@ def test_latency_steps_and_pushes():
     # one push at a time, none at rate 0
     again = unc.next_push(jax.random.PRNGKey(2), push, plant, push.start + 0.01, TS)
     assert float(again.start) == float(push.start)
-    calm = unc.next_push(jax.random.PRNGKey(1), unc.no_push(jnp.float32), plant._replace(push_rate=jnp.asarray(0.0)),
-                         jnp.asarray(1.0), TS)
+    calm = unc.next_push(
+        jax.random.PRNGKey(1),
+        unc.no_push(jnp.float32),
+        plant._replace(push_rate=jnp.asarray(0.0)),
+        jnp.asarray(1.0),
+        TS,
+    )
     assert not np.any(np.asarray(calm.force))
 
 
@@ -60,8 +65,12 @@ def test_plant_settings_are_validated_and_zero_is_the_deterministic_plant():
     with pytest.raises(StudyError, match="noise_tau"):
         validate_setting("noise_tau", -1.0)
     cfg = cl.LoopConfig(course="flat", duration=1.0)
-    cols = {"preset": np.array(["MPC", "SMPC"]), "course": np.array(["flat"] * 2), "latency": np.zeros(2),
-            "push_rate": np.zeros(2)}
+    cols = {
+        "preset": np.array(["MPC", "SMPC"]),
+        "course": np.array(["flat"] * 2),
+        "latency": np.zeros(2),
+        "push_rate": np.zeros(2),
+    }
     assert trial_inputs(cfg, cols)[1].plant is None  # all at zero: the program without the module
     cols["latency"] = np.array([0.0, 0.0068])
     plant = trial_inputs(cfg, cols)[1].plant
@@ -73,10 +82,17 @@ def test_plant_settings_are_validated_and_zero_is_the_deterministic_plant():
 @pytest.fixture(scope="module")
 def plant_run():
     cfg = cl.LoopConfig(course="flat", duration=2.0)
-    cols = {"preset": np.array(["MPC"] * 3), "course": np.array(["flat"] * 3), "seed": np.array([0, 1, 1]), "start_phase": np.array([0.0, 0.5, 0.5]),
-            "latency": np.array([0.0068, 0.0, 0.0]), "noise_omega": np.array([0.05, 0.0, 0.0]),
-            "noise_tau": np.array([0.2, 0.0, 0.0]), "push_force": np.array([0.0, 150.0, 0.0]),
-            "push_rate": np.array([0.0, 5.0, 0.0])}
+    cols = {
+        "preset": np.array(["MPC"] * 3),
+        "course": np.array(["flat"] * 3),
+        "seed": np.array([0, 1, 1]),
+        "start_phase": np.array([0.0, 0.5, 0.5]),
+        "latency": np.array([0.0068, 0.0, 0.0]),
+        "noise_omega": np.array([0.05, 0.0, 0.0]),
+        "noise_tau": np.array([0.2, 0.0, 0.0]),
+        "push_force": np.array([0.0, 150.0, 0.0]),
+        "push_rate": np.array([0.0, 5.0, 0.0]),
+    }
     log, diag = run_trials(cfg, cols, diagnostics=True)
     return cfg, jax.tree.map(np.asarray, log), jax.tree.map(np.asarray, diag)
 
@@ -88,8 +104,9 @@ def test_the_applied_grfs_lag_by_the_set_latency(plant_run):
     k = np.nonzero(valid)[0][1:]  # every tick after the first
     steps = int(np.ceil(0.0068 * cfg.leg_rate))  # 2 leg steps at 250 Hz: the GRFs arrive at 8 ms
     np.testing.assert_array_equal(diag.leg_grf[0, k, :steps], np.repeat(diag.grf[0, k - 1, None], steps, axis=1))
-    np.testing.assert_array_equal(diag.leg_grf[0, k, steps:],
-                                  np.repeat(diag.grf[0, k, None], cfg.leg_steps - steps, axis=1))
+    np.testing.assert_array_equal(
+        diag.leg_grf[0, k, steps:], np.repeat(diag.grf[0, k, None], cfg.leg_steps - steps, axis=1)
+    )
     assert np.any(diag.grf[0, k] != diag.grf[0, k - 1])  # so the lag is visible
     # without a latency every leg step applies the tick's own GRFs
     np.testing.assert_array_equal(diag.leg_grf[2], np.repeat(diag.grf[2][:, None], cfg.leg_steps, axis=1))

@@ -17,11 +17,18 @@ from sims import scenes
 from sims.hyq import constants as C
 
 RANDOM = {
-    "name": "random3", "goal_after_last": 1.0,
-    "boxes": [{"x": {"uniform": [1.2, 1.4]}, "top": {"uniform": [0.05, 0.18]}, "yaw": {"uniform": [-15, 15]},
-               "roll": {"uniform": [-5, 5]}},
-              {"spacing": {"uniform": [1.4, 1.6]}, "top": {"uniform": [0.05, 0.18]}, "pitch": {"uniform": [-4, 4]}}],
-}  # fmt: skip
+    "name": "random3",
+    "goal_after_last": 1.0,
+    "boxes": [
+        {
+            "x": {"uniform": [1.2, 1.4]},
+            "top": {"uniform": [0.05, 0.18]},
+            "yaw": {"uniform": [-15, 15]},
+            "roll": {"uniform": [-5, 5]},
+        },
+        {"spacing": {"uniform": [1.4, 1.6]}, "top": {"uniform": [0.05, 0.18]}, "pitch": {"uniform": [-4, 4]}},
+    ],
+}
 
 
 @pytest.fixture(scope="module")
@@ -54,8 +61,9 @@ def test_payload_is_a_point_mass_rigidly_fixed_to_the_trunk(nominal):
     _, mj, _ = nominal
     m_p, off = 8.0, np.array([0.1, -0.05, 0.08])
     ours = world.host_model(mj, scenes.parse_course(RANDOM).nominal(), payload_mass=m_p, payload_com=off)
-    spec = mujoco.MjSpec.from_string(scenes.scene_xml(scenes.parse_course(RANDOM).nominal()),
-                                     include={"hyq.xml": C.model_path("hyq").read_bytes()})  # fmt: skip
+    spec = mujoco.MjSpec.from_string(
+        scenes.scene_xml(scenes.parse_course(RANDOM).nominal()), include={"hyq.xml": C.model_path("hyq").read_bytes()}
+    )
     trunk = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, C.TRUNK_BODY)
     body = spec.body(C.TRUNK_BODY).add_body(name="payload", pos=mj.body_ipos[trunk] + off)
     body.mass, body.ipos, body.inertia, body.explicitinertial = m_p, [0.0, 0.0, 0.0], [1e-12] * 3, True
@@ -79,9 +87,16 @@ def test_payload_is_a_point_mass_rigidly_fixed_to_the_trunk(nominal):
 
 
 def test_friction_and_torque_limit_and_ranged_settings_in_a_study():
-    doc = {"study": {"trials": 3}, "course": RANDOM,
-           "fixed": {"payload_mass": {"uniform": [0.0, 10.0]}, "foot_friction": 0.6, "torque_limit": 120.0,
-                     "noise_omega": {"uniform": [0.0, 0.05]}}}  # fmt: skip
+    doc = {
+        "study": {"trials": 3},
+        "course": RANDOM,
+        "fixed": {
+            "payload_mass": {"uniform": [0.0, 10.0]},
+            "foot_friction": 0.6,
+            "torque_limit": 120.0,
+            "noise_omega": {"uniform": [0.0, 0.05]},
+        },
+    }
     st = parse_study(doc)
     row = st.settings[0]
     assert row["payload_mass"] == "uniform(0.0, 10.0)" and row["foot_friction"] == 0.6
@@ -117,9 +132,15 @@ def test_a_batch_on_different_courses_and_robots_compiles_once():
     key = course_key("course", RANDOM)
     logs, worlds = [], []
     for seeds in ([0, 1], [2, 3]):
-        c = dict(preset=np.array(["MPC", "SMPC"]), course=np.array([key, key]), seed=np.array(seeds),
-                 payload_mass=np.array([0.0, 6.0]), foot_friction=np.array([0.8, 1.0]),
-                 noise_omega=np.array([0.0, 0.02]), mpc_model=np.array(["nominal", "drawn"]))  # fmt: skip
+        c = dict(
+            preset=np.array(["MPC", "SMPC"]),
+            course=np.array([key, key]),
+            seed=np.array(seeds),
+            payload_mass=np.array([0.0, 6.0]),
+            foot_friction=np.array([0.8, 1.0]),
+            noise_omega=np.array([0.0, 0.02]),
+            mpc_model=np.array(["nominal", "drawn"]),
+        )
         worlds.append(draws.world_of_columns(cfg, c))
         n0 = len(compiles)
         log = jax.block_until_ready(run_trials(cfg, c))
@@ -162,8 +183,10 @@ def test_mpc_model_with_the_payload():
 
     spec = scenes.parse_course(RANDOM)
     mj, m = sim.load(spec.nominal())
-    items = [{"course": spec.nominal(), "payload_mass": m_p, "payload_com": tuple(r), "mpc_model": k}
-             for k in ("nominal", "drawn")]  # fmt: skip
+    items = [
+        {"course": spec.nominal(), "payload_mass": m_p, "payload_com": tuple(r), "mpc_model": k}
+        for k in ("nominal", "drawn")
+    ]
     w = world.world_batch(mj, m, items, mpc_nominal=(params.mass, params.inertia))
     np.testing.assert_allclose(np.asarray(w.mpc_model[0]), [params.mass, mass])
     np.testing.assert_allclose(np.asarray(w.mpc_model[1][1]), ib, atol=1e-12)
@@ -177,8 +200,9 @@ def test_mpc_model_with_the_payload():
     # one standing robot, four feet down: the planned vertical forces carry the model's weight
     n = params.horizon
     x0 = jnp.zeros(12).at[5].set(0.56)
-    feet = jnp.tile(jnp.array([[0.37, 0.2, -0.56], [0.37, -0.2, -0.56], [-0.37, 0.2, -0.56], [-0.37, -0.2, -0.56]]),
-                    (n, 1, 1))  # fmt: skip
+    feet = jnp.tile(
+        jnp.array([[0.37, 0.2, -0.56], [0.37, -0.2, -0.56], [-0.37, 0.2, -0.56], [-0.37, -0.2, -0.56]]), (n, 1, 1)
+    )
     x_ref = jnp.tile(x0, (n, 1))
     args = [jnp.stack([a, a]) for a in (x0, x_ref, jnp.zeros((n, 3)), jnp.ones((n, 4), bool), feet)]
     st = mpc.stack_settings([mpc.preset("MPC")] * 2)

@@ -13,11 +13,20 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "mpc": ("jaxsmpc.bench.mpc", "MPC QPs: batched build vs solve time by batch size"),
     "qp": ("jaxsmpc.bench.qp", "QP solver: accuracy on a QP test set, CPU latency, batched throughput"),
     "physics": ("jaxsmpc.bench.physics", "physics timestep/solver/contact settings: stability, penetration, cost"),
-    "closed-loop": ("jaxsmpc.bench.closed_loop", "full closed loop by batch size: robot-seconds/s, physics steps/s, QP/s, split, memory"),
-    "trunk": ("jaxsmpc.bench.trunk", "trunk-controller QP (eq 59) vs Jacobian-transpose stance torques: cost per robot step"),
+    "closed-loop": (
+        "jaxsmpc.bench.closed_loop",
+        "full closed loop by batch size: robot-seconds/s, physics steps/s, QP/s, split, memory",
+    ),
+    "trunk": (
+        "jaxsmpc.bench.trunk",
+        "trunk-controller QP (eq 59) vs Jacobian-transpose stance torques: cost per robot step",
+    ),
     "compile": ("jaxsmpc.bench.compile", "lowering and compile seconds and HLO size of each part of the loop's tick"),
-    "all": ("jaxsmpc.bench.suite", "everything in one call into one JSON: the closed loop with its split, jt vs wbc, the "
-                                   "QP solver vs a plain ADMM, study wall times (--profile gpu: ~9 min on one GPU)"),
+    "all": (
+        "jaxsmpc.bench.suite",
+        "everything in one call into one JSON: the closed loop with its split, jt vs wbc, the "
+        "QP solver vs a plain ADMM, study wall times (--profile gpu: ~9 min on one GPU)",
+    ),
 }
 
 

@@ -5,7 +5,7 @@ its parts are measured where no GPU is needed: each part of one MPC tick is jitt
 batch of trials and timed through `jax.jit(...).lower(...)` (tracing + lowering to StableHLO)
 and `.compile()` (XLA), with the size of the lowered module and of the optimised HLO:
 
-- ``plan``: `tick.make_plan` (gait, footholds, reference, swing shape) for the batch;
+- ``plan``: `plan.make_plan` (gait, footholds, reference, swing shape) for the batch;
 - ``mpc``: `mpc.solve_batch` (condensed QP build + batched ADMM) on that plan;
 - ``legs``: one 250 Hz `tick.leg_control` step;
 - ``trunk``: the trunk controller's QP (`tick.stance_wbc`, eq 59), where the config has it;
@@ -28,7 +28,7 @@ PARTS = ("plan", "mpc", "legs", "trunk", "physics", "tick", "loop")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--loop-preset", default="thesis", choices=["default", "thesis", "tuned"])
+    parser.add_argument("--loop-config", "--loop-preset", default="thesis", choices=["default", "thesis", "tuned"])
     parser.add_argument("--course", default="pallets")
     parser.add_argument("--batch", type=int, default=8, help="trials in the batch")
     parser.add_argument("--duration", type=float, default=0.2, help="trial length of the 'loop' part [s]")
@@ -46,9 +46,13 @@ def _measure(fn, args) -> dict:
     compiled = lowered.compile()
     t2 = time.perf_counter()
     hlo = compiled.as_text() or ""
-    return {"lower_s": round(t1 - t0, 3), "compile_s": round(t2 - t1, 3),
-            "stablehlo_kb": round(len(lowered.as_text()) / 1024, 1), "hlo_kb": round(len(hlo) / 1024, 1),
-            "hlo_fusions": hlo.count(" fusion(")}
+    return {
+        "lower_s": round(t1 - t0, 3),
+        "compile_s": round(t2 - t1, 3),
+        "stablehlo_kb": round(len(lowered.as_text()) / 1024, 1),
+        "hlo_kb": round(len(hlo) / 1024, 1),
+        "hlo_fusions": hlo.count(" fusion("),
+    }
 
 
 def measure(cfg, batch: int, parts, stance_mapping: str = "wbc", say=print) -> dict:
@@ -61,12 +65,17 @@ def measure(cfg, batch: int, parts, stance_mapping: str = "wbc", say=print) -> d
     from jaxsmpc import mpc
     from jaxsmpc.control import legs as lg
     from jaxsmpc.control import loop, tick
+    from jaxsmpc.control.plan import make_plan
     from jaxsmpc.evaluator import trial_inputs
     from jaxsmpc.physics import sim
 
-    cols = {"preset": np.array(["MPC", "SMPC"] * ((batch + 1) // 2))[:batch], "seed": np.arange(batch),
-            "start_phase": np.arange(batch) / batch, "stance_mapping": np.array([stance_mapping] * batch),
-            "course": np.array([cfg.course if isinstance(cfg.course, str) else cfg.course.name] * batch)}
+    cols = {
+        "preset": np.array(["MPC", "SMPC"] * ((batch + 1) // 2))[:batch],
+        "seed": np.arange(batch),
+        "start_phase": np.arange(batch) / batch,
+        "stance_mapping": np.array([stance_mapping] * batch),
+        "course": np.array([cfg.course if isinstance(cfg.course, str) else cfg.course.name] * batch),
+    }
     cfg, trial, keys = trial_inputs(cfg, cols)
     prog = loop.program(cfg)
     m = prog.model
@@ -76,8 +85,9 @@ def measure(cfg, batch: int, parts, stance_mapping: str = "wbc", say=print) -> d
     static = tick.standing_static(geom, prog.mj_model)
 
     def plan_fn(c, tr):
-        return jax.vmap(lambda cc, sp, ph: tick.make_plan(cfg, geom, static, m, prog.terrain, cc, sp, ph))(
-            c, tr.speed, tr.start_phase)
+        return jax.vmap(lambda cc, sp, ph: make_plan(cfg, geom, static, m, prog.terrain, cc, sp, ph))(
+            c, tr.speed, tr.start_phase
+        )
 
     def mpc_fn(pl, tr, warm):
         return mpc.solve_batch(cfg.mpc, tr.settings, pl.x0, pl.x_ref, pl.theta_ref, pl.contact, pl.feet, warm)
@@ -111,12 +121,16 @@ def measure(cfg, batch: int, parts, stance_mapping: str = "wbc", say=print) -> d
         elif part == "tick":
             res = _measure(prog.tick, (carry, trial))
         else:  # loop
-            res = _measure(lambda tr, d0: prog.finish(tr, *loop.rollout(prog.tick, prog.start(tr, d0), tr, cfg.ticks)),
-                           (trial, data0))
+            res = _measure(
+                lambda tr, d0: prog.finish(tr, *loop.rollout(prog.tick, prog.start(tr, d0), tr, cfg.ticks)),
+                (trial, data0),
+            )
         if part in parts:
             out[part] = res
-            say(f"  {part:8s} lower {res['lower_s']:7.2f} s  compile {res['compile_s']:7.2f} s  "
-                f"StableHLO {res['stablehlo_kb']:8.1f} kB  HLO {res['hlo_kb']:8.1f} kB  fusions {res['hlo_fusions']}")
+            say(
+                f"  {part:8s} lower {res['lower_s']:7.2f} s  compile {res['compile_s']:7.2f} s  "
+                f"StableHLO {res['stablehlo_kb']:8.1f} kB  HLO {res['hlo_kb']:8.1f} kB  fusions {res['hlo_fusions']}"
+            )
     return out
 
 
@@ -129,15 +143,27 @@ def main(args: argparse.Namespace) -> int:
     if args.batch < 1 or not 0.04 <= args.duration <= 60:
         print("error: --batch >= 1 and --duration in [0.04, 60] s", file=sys.stderr)
         return 2
-    cfg = (cl.LoopConfig(course=args.course, duration=args.duration) if args.loop_preset == "default"
-           else cl.loop_preset(args.loop_preset, course=args.course, duration=args.duration))
-    print(f"bench compile: loop preset {args.loop_preset}, {args.course}, batch {args.batch}, "
-          f"{args.stance_mapping}, {jax.default_backend()} ({jax.devices()[0].device_kind})")
+    cfg = (
+        cl.LoopConfig(course=args.course, duration=args.duration)
+        if args.loop_config == "default"
+        else cl.named_loop(args.loop_config, course=args.course, duration=args.duration)
+    )
+    print(
+        f"bench compile: loop config {args.loop_config}, {args.course}, batch {args.batch}, "
+        f"{args.stance_mapping}, {jax.default_backend()} ({jax.devices()[0].device_kind})"
+    )
     res = measure(cfg, args.batch, args.parts, args.stance_mapping)
     if args.json:
         from jaxsmpc.evaluator import results
 
-        doc = {"bench": "compile", "loop_preset": args.loop_preset, "course": args.course, "batch": args.batch,
-               "stance_mapping": args.stance_mapping, "parts": res, "provenance": provenance.provenance()}
+        doc = {
+            "bench": "compile",
+            "loop_config": args.loop_config,
+            "course": args.course,
+            "batch": args.batch,
+            "stance_mapping": args.stance_mapping,
+            "parts": res,
+            "provenance": provenance.provenance(),
+        }
         results.write_text(args.json, json.dumps(doc, indent=1))
     return 0

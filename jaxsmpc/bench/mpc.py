@@ -25,21 +25,35 @@ N = 12
 FEET0 = np.array([[0.37, 0.21, -0.58], [0.37, -0.21, -0.58], [-0.37, 0.21, -0.58], [-0.37, -0.21, -0.58]])
 
 
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--batch", type=int, nargs="+", default=[1, 16, 256, 1024],
-                        help="batch sizes (robots per batch) to time")  # fmt: skip
+    parser.add_argument(
+        "--batch", type=int, nargs="+", default=[1, 16, 256, 1024], help="batch sizes (robots per batch) to time"
+    )
     parser.add_argument("--repeat", type=int, default=5, help="timed runs per batch size (median reported)")
     parser.add_argument("--eps", type=float, default=None, help="ADMM eps_abs = eps_rel (default: MPCParams')")
-    parser.add_argument("--kkt-solver", choices=["cholesky", "inverse"], default=None,
-                        help="ADMM linear-system method (default: MPCParams'; 'inverse' suits large GPU batches)")  # fmt: skip
-    parser.add_argument("--reference", type=int, default=8,
-                        help="QPs solved one by one by the reference solver (Clarabel); 0 = skip")  # fmt: skip
-    parser.add_argument("--loop-preset", default=None, choices=["thesis", "tuned"],
-                        help="the MPC of a closed-loop configuration (control.LOOP_PRESETS: its Q, R, μ, force bounds and "
-                             "QP settings; default: MPCParams' defaults)")
-    parser.add_argument("--qp", default=None, choices=["loop", "fast"],
-                        help="QP settings control.LOOP_QP or control.FAST_QP (default: those of the MPC parameters)")
+    parser.add_argument(
+        "--kkt-solver",
+        choices=["cholesky", "inverse"],
+        default=None,
+        help="ADMM linear-system method (default: MPCParams'; 'inverse' suits large GPU batches)",
+    )
+    parser.add_argument(
+        "--reference", type=int, default=8, help="QPs solved one by one by the reference solver (Clarabel); 0 = skip"
+    )
+    parser.add_argument(
+        "--loop-config",
+        "--loop-preset",
+        default=None,
+        choices=["thesis", "tuned"],
+        help="the MPC of a closed-loop configuration (control.LOOP_CONFIGS: its Q, R, μ, force bounds and "
+        "QP settings; default: MPCParams' defaults)",
+    )
+    parser.add_argument(
+        "--qp",
+        default=None,
+        choices=["loop", "fast"],
+        help="QP settings control.LOOP_QP or control.FAST_QP (default: those of the MPC parameters)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", metavar="FILE", default=None, help="also write the results as JSON")
 
@@ -95,10 +109,10 @@ def main(args: argparse.Namespace) -> int:
     if any(b < 1 for b in args.batch) or args.repeat < 1:
         raise SystemExit("--batch sizes and --repeat must be >= 1")
     params = mpc.MPCParams()
-    if args.loop_preset is not None:
-        from jaxsmpc.control import loop_preset
+    if args.loop_config is not None:
+        from jaxsmpc.control import named_loop
 
-        params = loop_preset(args.loop_preset).mpc
+        params = named_loop(args.loop_config).mpc
     if args.qp is not None:
         from jaxsmpc import control
 
@@ -114,22 +128,33 @@ def main(args: argparse.Namespace) -> int:
     dtype = jnp.zeros(()).dtype
     device = jax.devices()[0]
     info = dict(
-        backend=jax.default_backend(), device=str(device.device_kind), dtype=str(dtype),
-        jax=jax.__version__, cpu=platform.processor() or platform.machine(), cpu_count=os.cpu_count(),
-        eps=params.qp_settings.eps_abs, max_iter=params.qp_settings.max_iter,
-        kkt_solver=params.qp_settings.kkt_solver, presets="six mixed (cycled)", loop_preset=args.loop_preset,
+        backend=jax.default_backend(),
+        device=str(device.device_kind),
+        dtype=str(dtype),
+        jax=jax.__version__,
+        cpu=platform.processor() or platform.machine(),
+        cpu_count=os.cpu_count(),
+        eps=params.qp_settings.eps_abs,
+        max_iter=params.qp_settings.max_iter,
+        kkt_solver=params.qp_settings.kkt_solver,
+        presets="six mixed (cycled)",
+        loop_config=args.loop_config,
         qp=args.qp,
-    )  # fmt: skip
-    print(f"jaxsmpc bench mpc — {info['backend']} ({info['device']}), {info['dtype']}, "
-          f"eps {info['eps']:g}, jax {info['jax']}, {info['cpu_count']} CPU cores")  # fmt: skip
+    )
+    print(
+        f"jaxsmpc bench mpc — {info['backend']} ({info['device']}), {info['dtype']}, "
+        f"eps {info['eps']:g}, jax {info['jax']}, {info['cpu_count']} CPU cores"
+    )
 
     build = jax.jit(jax.vmap(lambda s, *a: mpc.build_qp(params, s, *a)))
     solve_qp = jax.jit(lambda Q: qp.solve(Q.P, Q.q, Q.A, Q.l, Q.u, settings=params.qp_settings))
     solve_all = jax.jit(lambda s, *a: mpc.solve_batch(params, s, *a))
 
     rows = []
-    header = (f"{'batch':>6} {'build ms':>17} {'solve ms':>19} {'total ms':>19} {'build/solve':>11} "
-              f"{'µs/robot':>9} {'iters mean/max':>15} {'solved':>7} {'compile s':>9}")  # fmt: skip
+    header = (
+        f"{'batch':>6} {'build ms':>17} {'solve ms':>19} {'total ms':>19} {'build/solve':>11} "
+        f"{'µs/robot':>9} {'iters mean/max':>15} {'solved':>7} {'compile s':>9}"
+    )
     print("times: median | best of --repeat runs (on a shared machine, best is the cleaner figure)")
     print(header)
     for b in args.batch:
@@ -142,24 +167,36 @@ def main(args: argparse.Namespace) -> int:
         iters = np.asarray(out.iterations)
         solved = float(np.mean(np.asarray(out.status) == qp.Status.SOLVED))
         row = dict(
-            batch=b, build_s=t_build, solve_s=t_solve, total_s=t_total,
-            build_min_s=m_build, solve_min_s=m_solve, total_min_s=m_total,
+            batch=b,
+            build_s=t_build,
+            solve_s=t_solve,
+            total_s=t_total,
+            build_min_s=m_build,
+            solve_min_s=m_solve,
+            total_min_s=m_total,
             build_fraction=m_build / (m_build + m_solve),
-            us_per_robot=1e6 * m_total / b, iters_mean=float(iters.mean()), iters_max=int(iters.max()),
-            solved_fraction=solved, compile_s=max(0.0, c_build - m_build + c_solve - m_solve + c_total - m_total),
-        )  # fmt: skip
+            us_per_robot=1e6 * m_total / b,
+            iters_mean=float(iters.mean()),
+            iters_max=int(iters.max()),
+            solved_fraction=solved,
+            compile_s=max(0.0, c_build - m_build + c_solve - m_solve + c_total - m_total),
+        )
         rows.append(row)
-        print(f"{b:>6} {1e3 * t_build:>8.2f} |{1e3 * m_build:>7.2f} {1e3 * t_solve:>9.2f} |{1e3 * m_solve:>8.2f} "
-              f"{1e3 * t_total:>9.2f} |{1e3 * m_total:>8.2f} {m_build / m_solve:>11.3f} "
-              f"{1e6 * m_total / b:>9.1f} {row['iters_mean']:>8.0f}/{row['iters_max']:<6d} {solved:>7.2f} "
-              f"{row['compile_s']:>9.1f}")  # fmt: skip
+        print(
+            f"{b:>6} {1e3 * t_build:>8.2f} |{1e3 * m_build:>7.2f} {1e3 * t_solve:>9.2f} |{1e3 * m_solve:>8.2f} "
+            f"{1e3 * t_total:>9.2f} |{1e3 * m_total:>8.2f} {m_build / m_solve:>11.3f} "
+            f"{1e6 * m_total / b:>9.1f} {row['iters_mean']:>8.0f}/{row['iters_max']:<6d} {solved:>7.2f} "
+            f"{row['compile_s']:>9.1f}"
+        )
 
     ref = None
     if args.reference > 0:
         ref = _reference(qps, min(args.reference, args.batch[-1]))
         if ref is not None:
-            print(f"reference (Clarabel, CPU, one QP at a time, float64): {1e3 * ref['s_per_qp']:.2f} ms per QP "
-                  f"over {ref['count']} QPs of the last batch")  # fmt: skip
+            print(
+                f"reference (Clarabel, CPU, one QP at a time, float64): {1e3 * ref['s_per_qp']:.2f} ms per QP "
+                f"over {ref['count']} QPs of the last batch"
+            )
     if args.json:
         with open(args.json, "w") as fh:
             from jaxsmpc.provenance import provenance

@@ -58,8 +58,10 @@ CANDIDATES: dict[str, sim.SimConfig] = {
     # MJX's culling (SimConfig.max_geom_pairs / max_contact_points) on the thesis plant
     **{f"thesis plant pairs {k}": sim.SimConfig(cone="elliptic", max_geom_pairs=k) for k in (4, 6)},
     **{f"thesis plant contacts {k}": sim.SimConfig(cone="elliptic", max_contact_points=k) for k in (12, 16)},
-    **{f"thesis plant pairs {k} contacts {c}": sim.SimConfig(cone="elliptic", max_geom_pairs=k, max_contact_points=c)
-       for k, c in ((4, 12), (4, 16), (6, 16))},
+    **{
+        f"thesis plant pairs {k} contacts {c}": sim.SimConfig(cone="elliptic", max_geom_pairs=k, max_contact_points=c)
+        for k, c in ((4, 12), (4, 16), (6, 16))
+    },
 }
 
 

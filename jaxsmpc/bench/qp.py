@@ -31,8 +31,13 @@ from pathlib import Path
 import numpy as np
 
 from jaxsmpc.bench import median_time
-from jaxsmpc.bench.qp_profile import (check_bytes, headline_qps, iteration_bytes, peak_bandwidth,  # noqa: F401
-                                      run_profile)
+from jaxsmpc.bench.qp_profile import (  # noqa: F401 (re-exported)
+    check_bytes,
+    headline_qps,
+    iteration_bytes,
+    peak_bandwidth,
+    run_profile,
+)
 from jaxsmpc.bench.qp_suite import TOLS, default_suite, parse_settings, run_accuracy, run_compare  # noqa: F401
 
 # Settings for the HyQ MPC QP (its forces are already in O(1) units): one Ruiz pass and a smaller
@@ -40,38 +45,62 @@ from jaxsmpc.bench.qp_suite import TOLS, default_suite, parse_settings, run_accu
 # this benchmark); OSQP's defaults (``Settings()``) are kept for the general test set. The speed
 # rows on the MPC QP run the plain ADMM test (``PLAIN``: no gap check, polishing or convexity
 # check), as the closed loop's presets do, so they time what the loop runs.
-PLAIN = dict(check_gap=False, polish=False, check_convexity=False, merge_parallel_rows=False,
-             certificate_checks=1)
+PLAIN = dict(check_gap=False, polish=False, check_convexity=False, merge_parallel_rows=False, certificate_checks=1)
 MPC_TUNED = dict(scaling=1, rho=0.01, **PLAIN)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--parts", nargs="+", choices=["accuracy", "cpu", "gpu", "profile"], default=None,
-                        help="what to run (default: accuracy and cpu on a CPU backend, gpu otherwise)")
-    parser.add_argument("--suite", default=None, metavar="DIR|dev|fresh",
-                        help="accuracy part: a folder of .npz QPs in mpc_qpbenchmark form (with its "
-                             "reference_results.csv, if any, also scored as before), 'dev' for the generated "
-                             "development set (jaxsmpc.qp.hard_problems) or 'fresh' for the measurement set "
-                             "(jaxsmpc.qp.benchmark_problems: OSQP's benchmark classes and certificates); each is also solved side by side with "
-                             "OSQP and Clarabel at 1e-3 and 1e-6 (default: ../shared/qpbench relative to the "
-                             "repository root)")
-    parser.add_argument("--pad", action="store_true",
-                        help="accuracy part: solve the suite padded to power-of-two shape buckets (jaxsmpc.qp.pad), "
-                             "one compiled program per bucket instead of per shape")
-    parser.add_argument("--qp-settings", default=None, metavar="FIELD=VALUE,...",
-                        help="accuracy part, side-by-side table: jaxsmpc.qp.Settings fields over its defaults, "
-                             "e.g. polish=false,merge_parallel_rows=false")
-    parser.add_argument("--problem", choices=["mpc", "synthetic"], default="mpc",
-                        help="headline QP: jaxsmpc.mpc.build_qp, or the synthetic stand-in")
-    parser.add_argument("--batches", type=int, nargs="+", default=[1, 256, 4096, 16384],
-                        help="batch sizes of the gpu and profile parts")
-    parser.add_argument("--solvers", nargs="+", default=None, metavar="TEXT",
-                        help="gpu part: run only the solvers whose name contains one of these (case-insensitive), "
-                             "e.g. 'BlockRows inverse MPC-tuned' plain jaxopt")
+    parser.add_argument(
+        "--parts",
+        nargs="+",
+        choices=["accuracy", "cpu", "gpu", "profile"],
+        default=None,
+        help="what to run (default: accuracy and cpu on a CPU backend, gpu otherwise)",
+    )
+    parser.add_argument(
+        "--suite",
+        default=None,
+        metavar="DIR|dev|fresh",
+        help="accuracy part: a folder of .npz QPs in mpc_qpbenchmark form (with its "
+        "reference_results.csv, if any, also scored as before), 'dev' for the generated "
+        "development set (jaxsmpc.qp.hard_problems) or 'fresh' for the measurement set "
+        "(jaxsmpc.qp.benchmark_problems: OSQP's benchmark classes and certificates); each is also solved side by side with "
+        "OSQP and Clarabel at 1e-3 and 1e-6 (default: ../shared/qpbench relative to the "
+        "repository root)",
+    )
+    parser.add_argument(
+        "--pad",
+        action="store_true",
+        help="accuracy part: solve the suite padded to power-of-two shape buckets (jaxsmpc.qp.pad), "
+        "one compiled program per bucket instead of per shape",
+    )
+    parser.add_argument(
+        "--qp-settings",
+        default=None,
+        metavar="FIELD=VALUE,...",
+        help="accuracy part, side-by-side table: jaxsmpc.qp.Settings fields over its defaults, "
+        "e.g. polish=false,merge_parallel_rows=false",
+    )
+    parser.add_argument(
+        "--problem",
+        choices=["mpc", "synthetic"],
+        default="mpc",
+        help="headline QP: jaxsmpc.mpc.build_qp, or the synthetic stand-in",
+    )
+    parser.add_argument(
+        "--batches", type=int, nargs="+", default=[1, 256, 4096, 16384], help="batch sizes of the gpu and profile parts"
+    )
+    parser.add_argument(
+        "--solvers",
+        nargs="+",
+        default=None,
+        metavar="TEXT",
+        help="gpu part: run only the solvers whose name contains one of these (case-insensitive), "
+        "e.g. 'BlockRows inverse MPC-tuned' plain jaxopt",
+    )
     parser.add_argument("--cpu-batch", type=int, default=256, help="batch size of the CPU throughput row")
     parser.add_argument("--latency-qps", type=int, default=20, help="QPs timed one by one in the cpu part")
-    parser.add_argument("--baseline-iters", type=int, default=200,
-                        help="iterations of the plain dense ADMM baseline")
+    parser.add_argument("--baseline-iters", type=int, default=200, help="iterations of the plain dense ADMM baseline")
     parser.add_argument("--repeat", type=int, default=5, help="timed runs per configuration (median)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", metavar="FILE", default=None, help="also write the figures as JSON")
@@ -124,8 +153,10 @@ def run_cpu(args, info) -> dict:
     (P, q, A, l, u), desc = headline_qps(args.problem, nq, args.seed, dt)
     Ad = np.asarray(A.todense(), float)
     Pn, qn, ln, un = (np.asarray(a, float) for a in (P, q, l, u))
-    print(f"\n(b) CPU speed on the {desc}: n = {qn.shape[1]}, m = {Ad.shape[1]} "
-          f"({A.blocks.shape[1]} groups × {A.blocks.shape[2]} rows + {A.dense.shape[1]} dense), {jnp.dtype(dt).name}")
+    print(
+        f"\n(b) CPU speed on the {desc}: n = {qn.shape[1]}, m = {Ad.shape[1]} "
+        f"({A.blocks.shape[1]} groups × {A.blocks.shape[2]} rows + {A.dense.shape[1]} dense), {jnp.dtype(dt).name}"
+    )
 
     rows = []
     # quadprog (Goldfarb-Idnani, compiled C): time the solve call only
@@ -142,8 +173,9 @@ def run_cpu(args, info) -> dict:
             qp_x.append(None)
             print(f"  quadprog failed on QP {i}: {e}")
     qp_obj = np.array(qp_obj)
-    rows.append(dict(solver="quadprog 0.1 (C, dual active set)", latency_ms=1e3 * np.median(qp_t),
-                     solved=f"{len(qp_t)}/{nq}"))  # fmt: skip
+    rows.append(
+        dict(solver="quadprog 0.1 (C, dual active set)", latency_ms=1e3 * np.median(qp_t), solved=f"{len(qp_t)}/{nq}")
+    )
 
     # OSQP (C): a fresh setup + solve per QP (every MPC tick has a new P, A), and solve only
     o_full, o_solve, o_obj = [], [], []
@@ -159,8 +191,13 @@ def run_cpu(args, info) -> dict:
         m, r = full()
         o_obj.append(r.info.obj_val)
         o_full.append(median_time(full, repeat=args.repeat, warmup=False))
-        o_solve.append(median_time(lambda: (m.warm_start(x=np.zeros(qn.shape[1]), y=np.zeros(Ad.shape[1])), m.solve()),
-                                   repeat=args.repeat, warmup=False))  # fmt: skip
+        o_solve.append(
+            median_time(
+                lambda: (m.warm_start(x=np.zeros(qn.shape[1]), y=np.zeros(Ad.shape[1])), m.solve()),
+                repeat=args.repeat,
+                warmup=False,
+            )
+        )
     rows.append(dict(solver="OSQP (C), setup + solve", latency_ms=1e3 * np.median(o_full)))
     rows.append(dict(solver="OSQP (C), solve only", latency_ms=1e3 * np.median(o_solve)))
 
@@ -179,34 +216,54 @@ def run_cpu(args, info) -> dict:
             obj.append(float(r.objective)), it.append(int(r.iterations)), st.append(int(r.status))
         obj = np.array(obj)
         rel = np.abs(obj - qp_obj) / np.maximum(1.0, np.abs(qp_obj))
-        ours[kkt] = dict(latency_ms=1e3 * float(np.median(ts)), iters_median=float(np.median(it)),
-                         solved=f"{sum(s_ == qp.Status.SOLVED for s_ in st)}/{nq}",
-                         objective_rel_err_vs_quadprog=float(np.nanmax(rel)))  # fmt: skip
+        ours[kkt] = dict(
+            latency_ms=1e3 * float(np.median(ts)),
+            iters_median=float(np.median(it)),
+            solved=f"{sum(s_ == qp.Status.SOLVED for s_ in st)}/{nq}",
+            objective_rel_err_vs_quadprog=float(np.nanmax(rel)),
+        )
         rows.append(dict(solver=f"jaxsmpc.qp, jit, one QP, kkt={kkt}", **ours[kkt]))
     print(f"{'solver':<56} {'latency ms':>10} {'iters':>6} {'solved':>7} {'|Δobj| vs quadprog':>18}")
     for r in rows:
-        print(f"{r['solver']:<56} {r['latency_ms']:>10.3f} {r.get('iters_median', float('nan')):>6.0f} "
-              f"{r.get('solved', ''):>7} {r.get('objective_rel_err_vs_quadprog', float('nan')):>18.1e}")  # fmt: skip
-    print(f"  (OSQP objective rel. diff. vs quadprog: {np.nanmax(np.abs(np.array(o_obj) - qp_obj) / np.maximum(1, np.abs(qp_obj))):.1e})")
+        print(
+            f"{r['solver']:<56} {r['latency_ms']:>10.3f} {r.get('iters_median', float('nan')):>6.0f} "
+            f"{r.get('solved', ''):>7} {r.get('objective_rel_err_vs_quadprog', float('nan')):>18.1e}"
+        )
+    print(
+        f"  (OSQP objective rel. diff. vs quadprog: {np.nanmax(np.abs(np.array(o_obj) - qp_obj) / np.maximum(1, np.abs(qp_obj))):.1e})"
+    )
 
     # batched throughput on the CPU
     bt = []
     b = args.cpu_batch
-    for dtb in ([jnp.float64, jnp.float32] if dt == jnp.float64 else [jnp.float32]):
+    for dtb in [jnp.float64, jnp.float32] if dt == jnp.float64 else [jnp.float32]:
         (Pb, qb, Ab, lb, ub), _ = headline_qps(args.problem, b, args.seed + 1, dtb)
         for kkt, group in (("cholesky", 0), ("inverse", 0), ("inverse", 1)):
             s = qp.Settings(kkt_solver=kkt, group_size=group, **MPC_TUNED)
             f = jax.jit(lambda *a: qp.solve(*a, settings=s))
             r = jax.block_until_ready(f(Pb, qb, Ab, lb, ub))
             t = median_time(f, Pb, qb, Ab, lb, ub, repeat=max(2, args.repeat // 2), warmup=False)
-            bt.append(dict(batch=b, dtype=jnp.dtype(dtb).name, kkt_solver=kkt, group_size=group, qp_per_s=b / t, wall_s=t,
-                           solved=float(np.mean(np.asarray(r.status) == qp.Status.SOLVED)),
-                           iters_max=int(np.max(r.iterations))))  # fmt: skip
-    print(f"batched on the CPU ({info['cpu_count']} cores): quadprog one by one {1e3 / (1e3 * np.median(qp_t)):.0f} QP/s")
+            bt.append(
+                dict(
+                    batch=b,
+                    dtype=jnp.dtype(dtb).name,
+                    kkt_solver=kkt,
+                    group_size=group,
+                    qp_per_s=b / t,
+                    wall_s=t,
+                    solved=float(np.mean(np.asarray(r.status) == qp.Status.SOLVED)),
+                    iters_max=int(np.max(r.iterations)),
+                )
+            )
+    print(
+        f"batched on the CPU ({info['cpu_count']} cores): quadprog one by one {1e3 / (1e3 * np.median(qp_t)):.0f} QP/s"
+    )
     for r in bt:
         groups = f", groups of {r['group_size']}" if r["group_size"] else ""
-        print(f"  jaxsmpc.qp batch {r['batch']} {r['dtype']} kkt={r['kkt_solver']}{groups}: {r['qp_per_s']:.0f} QP/s "
-              f"(solved {100 * r['solved']:.1f} %, max iters {r['iters_max']})")
+        print(
+            f"  jaxsmpc.qp batch {r['batch']} {r['dtype']} kkt={r['kkt_solver']}{groups}: {r['qp_per_s']:.0f} QP/s "
+            f"(solved {100 * r['solved']:.1f} %, max iters {r['iters_max']})"
+        )
     return dict(problem=desc, latency=rows, batched=bt, quadprog_qp_per_s=1.0 / float(np.median(qp_t)))
 
 
@@ -233,8 +290,9 @@ def plain_admm(P, q, A, l, u, iters: int, rho=0.1, sigma=1e-6, alpha=1.6):
 
     m = l.shape[-1]
     zero = jnp.zeros((), q.dtype)
-    x, z, y = jax.lax.scan(step, (jnp.zeros(n, q.dtype) + zero, jnp.zeros(m, q.dtype), jnp.zeros(m, q.dtype)),
-                           None, length=iters)[0]  # fmt: skip
+    x, z, y = jax.lax.scan(
+        step, (jnp.zeros(n, q.dtype) + zero, jnp.zeros(m, q.dtype), jnp.zeros(m, q.dtype)), None, length=iters
+    )[0]
     return x, y, z
 
 
@@ -299,30 +357,34 @@ def run_gpu(args, info, save_rows=lambda rows: None) -> dict:
     tuned_compact = qp.Settings(kkt_solver="inverse", compact_fraction=0.25, compact_levels=2, **MPC_TUNED)
     default = qp.Settings(kkt_solver="inverse", **PLAIN)
     solvers = {
-        "jaxsmpc.qp BlockRows inverse MPC-tuned":
-            lambda P, q, A, Ad, l, u: qp.solve(P, q, A, l, u, settings=tuned),
-        "jaxsmpc.qp BlockRows inverse MPC-tuned compact":
-            lambda P, q, A, Ad, l, u: qp.solve(P, q, A, l, u, settings=tuned_compact),
-        "jaxsmpc.qp BlockRows inverse MPC-tuned plain step":
-            lambda P, q, A, Ad, l, u: qp.solve(P, q, A, l, u, settings=tuned_plain),
-        "jaxsmpc.qp dense-A inverse MPC-tuned":
-            lambda P, q, A, Ad, l, u: qp.solve(P, q, Ad, l, u, settings=tuned),
-        "jaxsmpc.qp BlockRows cholesky MPC-tuned":
-            lambda P, q, A, Ad, l, u: qp.solve(P, q, A, l, u, settings=tuned_chol),
-        "jaxsmpc.qp BlockRows inverse defaults":
-            lambda P, q, A, Ad, l, u: qp.solve(P, q, A, l, u, settings=default),
-        f"plain dense ADMM ({args.baseline_iters} it, inverse)":
-            jax.vmap(lambda P, q, A, Ad, l, u: plain_admm(P, q, Ad, l, u, args.baseline_iters)),
-        "jaxopt BoxOSQP (vmap, maxiter 1000)":
-            jax.vmap(lambda P, q, A, Ad, l, u: jaxopt_solve(P, q, Ad, jnp.maximum(l, -1e20), jnp.minimum(u, 1e20))),
-    }  # fmt: skip
+        "jaxsmpc.qp BlockRows inverse MPC-tuned": lambda P, q, A, Ad, l, u: qp.solve(P, q, A, l, u, settings=tuned),
+        "jaxsmpc.qp BlockRows inverse MPC-tuned compact": lambda P, q, A, Ad, l, u: qp.solve(
+            P, q, A, l, u, settings=tuned_compact
+        ),
+        "jaxsmpc.qp BlockRows inverse MPC-tuned plain step": lambda P, q, A, Ad, l, u: qp.solve(
+            P, q, A, l, u, settings=tuned_plain
+        ),
+        "jaxsmpc.qp dense-A inverse MPC-tuned": lambda P, q, A, Ad, l, u: qp.solve(P, q, Ad, l, u, settings=tuned),
+        "jaxsmpc.qp BlockRows cholesky MPC-tuned": lambda P, q, A, Ad, l, u: qp.solve(
+            P, q, A, l, u, settings=tuned_chol
+        ),
+        "jaxsmpc.qp BlockRows inverse defaults": lambda P, q, A, Ad, l, u: qp.solve(P, q, A, l, u, settings=default),
+        f"plain dense ADMM ({args.baseline_iters} it, inverse)": jax.vmap(
+            lambda P, q, A, Ad, l, u: plain_admm(P, q, Ad, l, u, args.baseline_iters)
+        ),
+        "jaxopt BoxOSQP (vmap, maxiter 1000)": jax.vmap(
+            lambda P, q, A, Ad, l, u: jaxopt_solve(P, q, Ad, jnp.maximum(l, -1e20), jnp.minimum(u, 1e20))
+        ),
+    }
     if args.solvers:
         keep = [n for n in solvers if any(t.lower() in n.lower() for t in args.solvers)]
         if not keep:
             raise SystemExit(f"--solvers {args.solvers}: matches none of: {'; '.join(solvers)}")
         solvers = {n: solvers[n] for n in keep}
     print("  SOLVED: the solver's own status; check: OSQP eq. 24 at 1e-3 re-evaluated in float64 on the host")
-    print(f"{'solver':<48} {'batch':>6} {'QP/s':>12} {'ms/batch':>10} {'SOLVED':>7} {'check':>7} {'iters':>7} {'compile s':>9}")
+    print(
+        f"{'solver':<48} {'batch':>6} {'QP/s':>12} {'ms/batch':>10} {'SOLVED':>7} {'check':>7} {'iters':>7} {'compile s':>9}"
+    )
     for name, fn in solvers.items():
         f = jax.jit(fn)
         too_slow = False
@@ -346,18 +408,26 @@ def run_gpu(args, info, save_rows=lambda rows: None) -> dict:
                 conv = None
                 iters = args.baseline_iters if name.startswith("plain") else -1
             ok = converged_1e3(*(h[:b] for h in host), *xyz)
-            row = dict(solver=name, batch=b, qp_per_s=b / t, ms=1e3 * t, converged=float(ok.mean()),
-                       status_solved=None if conv is None else float(conv.mean()), iters_max=iters,
-                       solved_not_converged=None if conv is None else int(np.sum(conv & ~ok)),
-                       compile_s=first - t)  # fmt: skip
+            row = dict(
+                solver=name,
+                batch=b,
+                qp_per_s=b / t,
+                ms=1e3 * t,
+                converged=float(ok.mean()),
+                status_solved=None if conv is None else float(conv.mean()),
+                iters_max=iters,
+                solved_not_converged=None if conv is None else int(np.sum(conv & ~ok)),
+                compile_s=first - t,
+            )
             rows.append(row)
             solved = "–" if conv is None else f"{100 * row['status_solved']:.1f}%"
-            print(f"{name:<48} {b:>6} {row['qp_per_s']:>12,.0f} {row['ms']:>10.2f} {solved:>7} "
-                  f"{100 * row['converged']:>6.1f}% {iters:>7} {row['compile_s']:>9.1f}", flush=True)  # fmt: skip
+            print(
+                f"{name:<48} {b:>6} {row['qp_per_s']:>12,.0f} {row['ms']:>10.2f} {solved:>7} "
+                f"{100 * row['converged']:>6.1f}% {iters:>7} {row['compile_s']:>9.1f}",
+                flush=True,
+            )
             save_rows(dict(problem=desc, rows=rows))
     return dict(problem=desc, rows=rows)
-
-
 
 
 # ------------------------------------------------------------------------------- main
@@ -374,15 +444,22 @@ def main(args: argparse.Namespace) -> int:
         generated = args.suite in ("dev", "fresh")
         suite = args.suite if generated else Path(args.suite) if args.suite else default_suite()
         if suite is None:
-            raise SystemExit("no QP test set found at ../shared/qpbench; pass --suite DIR "
-                             "(a folder of mpc_qpbenchmark .npz problems), --suite dev or --suite fresh")  # fmt: skip
+            raise SystemExit(
+                "no QP test set found at ../shared/qpbench; pass --suite DIR "
+                "(a folder of mpc_qpbenchmark .npz problems), --suite dev or --suite fresh"
+            )
         if not generated and not suite.is_dir():
             raise SystemExit(f"--suite {suite}: not a folder")
     if any(b < 1 for b in args.batches) or args.repeat < 1 or args.latency_qps < 1:
         raise SystemExit("--batches, --repeat and --latency-qps must be >= 1")
-    info = dict(backend=backend, device=str(jax.devices()[0].device_kind), jax=jax.__version__,
-                x64=bool(jax.config.jax_enable_x64), cpu=platform.processor() or platform.machine(),
-                cpu_count=os.cpu_count())  # fmt: skip
+    info = dict(
+        backend=backend,
+        device=str(jax.devices()[0].device_kind),
+        jax=jax.__version__,
+        x64=bool(jax.config.jax_enable_x64),
+        cpu=platform.processor() or platform.machine(),
+        cpu_count=os.cpu_count(),
+    )
     try:
         with open("/proc/cpuinfo") as fh:
             info["cpu"] = next(ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name"))

@@ -3,21 +3,26 @@
 from __future__ import annotations
 
 
-
 from jaxsmpc.bench import median_time
 
 
 # Peak memory bandwidth [B/s] of cards by `device_kind` substring (vendor data sheets), first match.
-PEAK_BANDWIDTH = (("H100 PCIe", 2.0e12), ("H100", 3.35e12), ("H200", 4.8e12), ("A100-SXM4-80GB", 2.04e12),
-                  ("A100-PCIE-80GB", 1.94e12), ("A100", 1.56e12), ("L4", 0.3e12))
+PEAK_BANDWIDTH = (
+    ("H100 PCIe", 2.0e12),
+    ("H100", 3.35e12),
+    ("H200", 4.8e12),
+    ("A100-SXM4-80GB", 2.04e12),
+    ("A100-PCIE-80GB", 1.94e12),
+    ("A100", 1.56e12),
+    ("L4", 0.3e12),
+)
 
 
 def peak_bandwidth(device_kind: str) -> float | None:
     return next((bw for name, bw in PEAK_BANDWIDTH if name.lower() in device_kind.lower()), None)
 
 
-def iteration_bytes(n: int, g: int, r: int, k: int, m_d: int, itemsize: int,
-                    kkt_solver: str = "inverse") -> float:
+def iteration_bytes(n: int, g: int, r: int, k: int, m_d: int, itemsize: int, kkt_solver: str = "inverse") -> float:
     """Matrix bytes one ADMM iteration reads per QP (vectors left out: they are O(n + m)).
 
     Either form of the step reads A twice (A d or A x̃, and Aᵀ of a vector) and the KKT inverse
@@ -30,16 +35,16 @@ def iteration_bytes(n: int, g: int, r: int, k: int, m_d: int, itemsize: int,
     return float(itemsize * (2 * a + kkt))
 
 
-def check_bytes(n: int, g: int, r: int, k: int, m_d: int, itemsize: int, residual: bool = True,
-                certificates: bool = False) -> float:
+def check_bytes(
+    n: int, g: int, r: int, k: int, m_d: int, itemsize: int, residual: bool = True, certificates: bool = False
+) -> float:
     """Matrix bytes one termination check reads per QP (``jaxsmpc.qp.checks.batch_check``): P, A
     and Aᵀ at the iterate for the residuals, A at the last step's δx for the dual certificate's
     cone condition, and for the residual form one more Aᵀ product for the next chunk's r
     (``restart_from_check``). ``certificates``: also the products an element makes once its
     certificates' cheaper conditions hold (Pδx and Aᵀδy); on the HyQ MPC QPs that is rare."""
     a = g * r * k + m_d * n
-    return float(itemsize * ((2 if certificates else 1) * n * n
-                             + (3 + int(residual) + int(certificates)) * a))
+    return float(itemsize * ((2 if certificates else 1) * n * n + (3 + int(residual) + int(certificates)) * a))
 
 
 def headline_qps(kind: str, batch: int, seed: int, dtype):
@@ -58,8 +63,10 @@ def headline_qps(kind: str, batch: int, seed: int, dtype):
         params = mpc.MPCParams()
         sc = scenes(batch, seed)
         settings = mpc.stack_settings([mpc.preset(list(PRESETS)[i % 6]) for i in range(batch)])
-        inputs = [jnp.asarray(sc[k], dtype if k != "contact" else bool)
-                  for k in ("x0", "x_ref", "theta_ref", "contact", "feet")]  # fmt: skip
+        inputs = [
+            jnp.asarray(sc[k], dtype if k != "contact" else bool)
+            for k in ("x0", "x_ref", "theta_ref", "contact", "feet")
+        ]
         build = jax.jit(jax.vmap(lambda s, *a: mpc.build_qp(params, s, *a)))
         Q = build(settings, *inputs)
         desc = "HyQ MPC QP (jaxsmpc.mpc.build_qp, six controllers cycled)"
@@ -90,12 +97,16 @@ def run_profile(args, info) -> dict:
     peak = peak_bandwidth(info["device"])
     rows = []
     vm = jax.vmap
-    print(f"\n(profile) parts of a batched solve on {info['device']} ({info['backend']}), float32, "
-          f"{s_inv.check_every} iterations per check; peak bandwidth "
-          f"{'unknown' if peak is None else f'{peak / 1e12:.2f} TB/s'}")
-    print(f"{'batch':>6} {'setup ms':>9} {'chol ms':>8} {'inv ms':>8} {'it chol ms':>10} {'it inv ms':>10} "
-          f"{'kB/it':>6} {'GB/s inv':>9} {'of peak':>8} | {'it plain ms':>11} {'GB/s':>7} | {'check ms':>9} "
-          f"{'kB':>5} {'GB/s':>7}")
+    print(
+        f"\n(profile) parts of a batched solve on {info['device']} ({info['backend']}), float32, "
+        f"{s_inv.check_every} iterations per check; peak bandwidth "
+        f"{'unknown' if peak is None else f'{peak / 1e12:.2f} TB/s'}"
+    )
+    print(
+        f"{'batch':>6} {'setup ms':>9} {'chol ms':>8} {'inv ms':>8} {'it chol ms':>10} {'it inv ms':>10} "
+        f"{'kB/it':>6} {'GB/s inv':>9} {'of peak':>8} | {'it plain ms':>11} {'GB/s':>7} | {'check ms':>9} "
+        f"{'kB':>5} {'GB/s':>7}"
+    )
     for b in args.batches:
         (P, q, A, l, u), desc = headline_qps(args.problem, b, args.seed + 2, dt)
         Ab, Ad = A.blocks, A.dense
@@ -115,8 +126,19 @@ def run_profile(args, info) -> dict:
         carried = vm(iteration.exact_restart)(prob, rho, x, z, y)  # as the previous check leaves them
         for name, st in (("chol", s_chol), ("inv", s_inv)):
             F = timed(f"factor_{name}", lambda pr, rv, st=st: iteration.factorize(pr, rv, st), prob, rho)
-            timed(f"chunk_{name}", lambda *a, st=st: iteration.iterate_chunk(*a[:6], st, a[6]), prob, F, rho, x, z, y, carried)
+            timed(
+                f"chunk_{name}",
+                lambda *a, st=st: iteration.iterate_chunk(*a[:6], st, a[6]),
+                prob,
+                F,
+                rho,
+                x,
+                z,
+                y,
+                carried,
+            )
         timed("chunk_plain", lambda *a: iteration.iterate_chunk(*a, s_plain), prob, F, rho, x, z, y)  # F: the inverse
+
         def check(pr, x, z, y, rv):
             # at x = y = 0 (δx = δy = 0) no certificate qualifies: the usual check
             res, pinf, dinf, restart = checks.batch_check(pr, x, z, y, x, y, jnp.ones(x.shape[0], bool), s_inv)
@@ -130,20 +152,31 @@ def run_profile(args, info) -> dict:
         bw = b * nbytes / (t["chunk_inv"] / s_inv.check_every)
         bw_plain = b * nbytes / (t["chunk_plain"] / s_inv.check_every)
         bw_check = b * ncheck / t["check"]
-        row = dict(batch=b, problem=desc, **{f"{key}_ms": 1e3 * v for key, v in t.items()},
-                   iteration_bytes_per_qp=nbytes, bandwidth_inv=bw,
-                   bandwidth_fraction=None if peak is None else bw / peak,
-                   bandwidth_plain=bw_plain,
-                   bandwidth_fraction_plain=None if peak is None else bw_plain / peak,
-                   check_bytes_per_qp=ncheck, bandwidth_check=bw_check)  # fmt: skip
+        row = dict(
+            batch=b,
+            problem=desc,
+            **{f"{key}_ms": 1e3 * v for key, v in t.items()},
+            iteration_bytes_per_qp=nbytes,
+            bandwidth_inv=bw,
+            bandwidth_fraction=None if peak is None else bw / peak,
+            bandwidth_plain=bw_plain,
+            bandwidth_fraction_plain=None if peak is None else bw_plain / peak,
+            check_bytes_per_qp=ncheck,
+            bandwidth_check=bw_check,
+        )
         rows.append(row)
         frac = "–" if peak is None else f"{100 * bw / peak:.0f} %"
-        print(f"{b:>6} {row['setup_ms']:>9.2f} {row['factor_chol_ms']:>8.2f} {row['factor_inv_ms']:>8.2f} "
-              f"{row['chunk_chol_ms']:>10.2f} {row['chunk_inv_ms']:>10.2f} {nbytes / 1e3:>6.0f} {bw / 1e9:>9.1f} "
-              f"{frac:>8} | {row['chunk_plain_ms']:>11.2f} {bw_plain / 1e9:>7.1f} | {row['check_ms']:>9.2f} "
-              f"{ncheck / 1e3:>5.0f} {bw_check / 1e9:>7.1f}", flush=True)  # fmt: skip
-    print("  it: one chunk of check_every iterations; kB/it: matrix bytes an inverse-KKT iteration reads per QP "
-          "(iteration_bytes, either form); GB/s: those bytes over the batch's time per iteration; plain: the same "
-          "chunk without the residual-form step (residual_rhs=False); check: one termination check with the "
-          "residual form's restart, no certificate qualifying (check_bytes)")
+        print(
+            f"{b:>6} {row['setup_ms']:>9.2f} {row['factor_chol_ms']:>8.2f} {row['factor_inv_ms']:>8.2f} "
+            f"{row['chunk_chol_ms']:>10.2f} {row['chunk_inv_ms']:>10.2f} {nbytes / 1e3:>6.0f} {bw / 1e9:>9.1f} "
+            f"{frac:>8} | {row['chunk_plain_ms']:>11.2f} {bw_plain / 1e9:>7.1f} | {row['check_ms']:>9.2f} "
+            f"{ncheck / 1e3:>5.0f} {bw_check / 1e9:>7.1f}",
+            flush=True,
+        )
+    print(
+        "  it: one chunk of check_every iterations; kB/it: matrix bytes an inverse-KKT iteration reads per QP "
+        "(iteration_bytes, either form); GB/s: those bytes over the batch's time per iteration; plain: the same "
+        "chunk without the residual-form step (residual_rhs=False); check: one termination check with the "
+        "residual form's restart, no certificate qualifying (check_bytes)"
+    )
     return dict(peak_bandwidth=peak, rows=rows)

@@ -63,13 +63,13 @@ def qpbenchmark_metrics(parts, x, y):
     gap = x @ P @ x + q @ x
     i = 0
     if G is not None:
-        z = y[i:i + h.size]
+        z = y[i : i + h.size]
         i += h.size
         prim.append(np.max(G @ x - h))
         dual = dual + G.T @ z
         gap += h @ z
     if A is not None:
-        yy = y[i:i + b.size]
+        yy = y[i : i + b.size]
         i += b.size
         prim.append(np.max(np.abs(A @ x - b)))
         dual = dual + A.T @ yy
@@ -122,9 +122,14 @@ def run_accuracy(suite: Path, repeat_info: dict) -> dict:
         for tol in TOLS:
             # Termination on the same three conditions the benchmark checks: absolute primal and
             # dual residual and duality gap (eps_rel = 0), a factor 2 inside the tolerance.
-            s = qp.Settings(eps_abs=tol / 2, eps_rel=0.0, eps_gap=tol / 2,
-                            max_iter=40000 if dt == jnp.float64 else 10000,
-                            eps_prim_inf=1e-7, eps_dual_inf=1e-7)  # fmt: skip
+            s = qp.Settings(
+                eps_abs=tol / 2,
+                eps_rel=0.0,
+                eps_gap=tol / 2,
+                max_iter=40000 if dt == jnp.float64 else 10000,
+                eps_prim_inf=1e-7,
+                eps_dual_inf=1e-7,
+            )
             ok = np.zeros(len(files), bool)
             iters = np.zeros(len(files), int)
             t0 = time.perf_counter()
@@ -138,10 +143,14 @@ def run_accuracy(suite: Path, repeat_info: dict) -> dict:
                     iters[i] = int(sol.iterations[k])
             name = jnp.dtype(dt).name
             results[f"{name}@{tol:g}"] = dict(
-                dtype=name, tol=tol, success=float(100 * ok.mean()), solved=int(ok.sum()),
-                failed=[names[i] for i in np.flatnonzero(~ok)], median_iters=float(np.median(iters)),
+                dtype=name,
+                tol=tol,
+                success=float(100 * ok.mean()),
+                solved=int(ok.sum()),
+                failed=[names[i] for i in np.flatnonzero(~ok)],
+                median_iters=float(np.median(iters)),
                 wall_s=time.perf_counter() - t0,
-            )  # fmt: skip
+            )
     ref = reference_rates(suite / "reference_results.csv", names) if (suite / "reference_results.csv").exists() else {}
     print(f"{'solver':<22} {'1e-3':>7} {'1e-6':>7} {'1e-9':>7}")
     for dt in dtypes:
@@ -185,8 +194,17 @@ def osqp_solve(P, q, A, l, u, tol: float, max_iter: int):
     import scipy.sparse as sp
 
     s = osqp.OSQP()
-    s.setup(sp.csc_matrix(np.triu(P)), q, sp.csc_matrix(A), np.maximum(l, -1e30), np.minimum(u, 1e30),
-            eps_abs=tol, eps_rel=0.0, max_iter=max_iter, verbose=False)
+    s.setup(
+        sp.csc_matrix(np.triu(P)),
+        q,
+        sp.csc_matrix(A),
+        np.maximum(l, -1e30),
+        np.minimum(u, 1e30),
+        eps_abs=tol,
+        eps_rel=0.0,
+        max_iter=max_iter,
+        verbose=False,
+    )
     r = s.solve()
     return np.asarray(r.x, float), np.asarray(r.y, float), str(r.info.status)
 
@@ -209,15 +227,16 @@ def clarabel_solve(parts, tol: float):
     st.verbose = False
     st.tol_feas = st.tol_gap_abs = tol
     st.tol_gap_rel = 0.0
-    r = clarabel.DefaultSolver(sp.csc_matrix(np.triu(P)), q, sp.csc_matrix(np.vstack(Ms)), np.concatenate(bs),
-                               cones, st).solve()
+    r = clarabel.DefaultSolver(
+        sp.csc_matrix(np.triu(P)), q, sp.csc_matrix(np.vstack(Ms)), np.concatenate(bs), cones, st
+    ).solve()
     x, zc = np.asarray(r.x, float), np.asarray(r.z, float)
     ya, i = zc[:me], me
-    yg = zc[i:i + (0 if G is None else h.size)]
+    yg = zc[i : i + (0 if G is None else h.size)]
     i += yg.size
     zb = np.zeros(n)
-    zb[fu] += zc[i:i + fu.sum()]
-    zb[fl] -= zc[i + fu.sum():]
+    zb[fu] += zc[i : i + fu.sum()]
+    zb[fl] -= zc[i + fu.sum() :]
     y = np.concatenate([yg, ya] + ([zb] if lb is not None or ub is not None else []))
     return x, y, str(r.status), float(r.obj_val)
 
@@ -277,11 +296,21 @@ def run_compare(suite, max_iter: int = 10000, overrides: dict | None = None, pad
     ref_obj = [r[3] for r in ref]
     # a problem whose reference ends in a certificate is scored by the status each solver gives it
     expect = [_CERTIFICATES.get(r[2]) for r in ref]
-    out: dict = dict(suite=str(suite), problems=len(names), rates={}, failed={}, wall_s={}, dishonest={},
-                     false_certificates={}, certificates=int(sum(e is not None for e in expect)))
-    print(f"\n(b) {suite}: {len(names)} problems, side by side in this run, float64, eps_rel = 0, "
-          f"max_iter = {max_iter}{', ' + str(overrides) if overrides else ''}"
-          f"{f', padded to {len(groups)} power-of-two buckets' if pad else f', {len(groups)} shapes'}")  # fmt: skip
+    out: dict = dict(
+        suite=str(suite),
+        problems=len(names),
+        rates={},
+        failed={},
+        wall_s={},
+        dishonest={},
+        false_certificates={},
+        certificates=int(sum(e is not None for e in expect)),
+    )
+    print(
+        f"\n(b) {suite}: {len(names)} problems, side by side in this run, float64, eps_rel = 0, "
+        f"max_iter = {max_iter}{', ' + str(overrides) if overrides else ''}"
+        f"{f', padded to {len(groups)} power-of-two buckets' if pad else f', {len(groups)} shapes'}"
+    )
     out["programs"] = len(groups)
     for tol in COMPARE_TOLS:
         ok = {k: np.zeros(len(names), bool) for k in ("jaxsmpc.qp", "OSQP", "Clarabel")}
@@ -296,8 +325,8 @@ def run_compare(suite, max_iter: int = 10000, overrides: dict | None = None, pad
             sol = qp.solve(*[jnp.asarray(a, jnp.float64) for a in stack], settings=s)
             x, y = np.asarray(sol.x, float), np.asarray(sol.y, float)
             if pad:  # each problem's own block of the padded solution
-                x = [x[k, :problems[i][1][1].size] for k, i in enumerate(idx)]
-                y = [y[k, :problems[i][1][3].size] for k, i in enumerate(idx)]
+                x = [x[k, : problems[i][1][1].size] for k, i in enumerate(idx)]
+                y = [y[k, : problems[i][1][3].size] for k, i in enumerate(idx)]
             for k, i in enumerate(idx):
                 status[i] = int(sol.status[k])
                 if expect[i] is not None:
@@ -309,7 +338,8 @@ def run_compare(suite, max_iter: int = 10000, overrides: dict | None = None, pad
         out["dishonest"][f"{tol:g}"] = [names[i] for i in np.flatnonzero(solved & ~ok["jaxsmpc.qp"])]
         cert = np.isin(status, [int(qp.Status.PRIMAL_INFEASIBLE), int(qp.Status.DUAL_INFEASIBLE)])
         out["false_certificates"][f"{tol:g}"] = [
-            names[i] for i in np.flatnonzero(cert) if qp.Status(status[i]).name != expect[i]]
+            names[i] for i in np.flatnonzero(cert) if qp.Status(status[i]).name != expect[i]
+        ]
         t0 = time.perf_counter()
         for i, (parts, form) in enumerate(problems):
             x, y, st = osqp_solve(*form, tol, max_iter)
@@ -341,8 +371,12 @@ def run_compare(suite, max_iter: int = 10000, overrides: dict | None = None, pad
     for tol, d in out["dishonest"].items():
         print(f"  jaxsmpc.qp SOLVED but outside tolerance {tol}: {len(d)}{': ' + ', '.join(d) if d else ''}")
     for tol, d in out["false_certificates"].items():
-        print(f"  jaxsmpc.qp certificates the reference contradicts at {tol}: {len(d)}{': ' + ', '.join(d) if d else ''}")
+        print(
+            f"  jaxsmpc.qp certificates the reference contradicts at {tol}: {len(d)}{': ' + ', '.join(d) if d else ''}"
+        )
     if out["certificates"]:
-        print(f"  ({out['certificates']} problems with an infeasibility certificate as the reference's answer, "
-              f"scored by the status each solver reports)")
+        print(
+            f"  ({out['certificates']} problems with an infeasibility certificate as the reference's answer, "
+            f"scored by the status each solver reports)"
+        )
     return out

@@ -3,7 +3,7 @@
 One call runs, each as its own process with a time limit (so one part that runs long or fails
 does not cost the others), the closed loop by batch size with its split (physics, MPC QP, plan,
 legs, trunk/shin check; `jaxsmpc bench closed-loop`), the same with the trunk controller's stance
-torques (eq 59) beside the Jacobian transpose (both with the thesis configuration, loop preset
+torques (eq 59) beside the Jacobian transpose (both with the thesis configuration, loop configuration
 "thesis"), the QP solver alone against the plain dense ADMM baseline (`jaxsmpc bench qp`), and
 the wall time of whole studies with their compile time shown apart (`jaxsmpc sweep`).
 ``--profile gpu`` sizes it for one GPU and about nine minutes; ``--profile cpu`` for a 2-core CPU.
@@ -23,35 +23,43 @@ import time
 from pathlib import Path
 
 # part name -> (command after `python -m jaxsmpc`, time limit [s]); {json} is the part's JSON file
+_LOOP = "bench closed-loop --course pallets --qp fast --json {json}"
+_WBC = f"{_LOOP} --no-split --stance-mapping jt wbc --loop-config thesis --duration 0.4"
 PROFILES: dict[str, list[tuple[str, list[str], int]]] = {
     "gpu": [
-        ("loop", ["bench", "closed-loop", "--course", "pallets", "--duration", "1.0", "--batch", "1024", "4096",
-                  "16384", "--qp", "fast", "--json", "{json}"], 240),
-        ("loop-wbc", ["bench", "closed-loop", "--course", "pallets", "--duration", "0.4", "--batch", "4096",
-                      "--no-split", "--qp", "fast", "--stance-mapping", "jt", "wbc", "--loop-preset", "thesis",
-                      "--json", "{json}"], 90),
-        ("qp", ["bench", "qp", "--parts", "gpu", "profile", "--batches", "1", "1024", "4096", "16384",
-                "--json", "{json}"], 100),
-        ("sweep-thesis", ["sweep", "sweeps/thesis.toml", "--out", "{tmp}/thesis"], 120),
+        ("loop", f"{_LOOP} --duration 1.0 --batch 1024 4096 16384".split(), 240),
+        ("loop-wbc", f"{_WBC} --batch 4096".split(), 90),
+        ("qp", "bench qp --parts gpu profile --batches 1 1024 4096 16384 --json {json}".split(), 100),
+        ("sweep-thesis", "sweep sweeps/thesis.toml --out {tmp}/thesis".split(), 120),
     ],
     "cpu": [
-        ("loop", ["bench", "closed-loop", "--course", "pallets", "--duration", "0.4", "--batch", "8", "32",
-                  "--qp", "fast", "--json", "{json}"], 600),
-        ("loop-wbc", ["bench", "closed-loop", "--course", "pallets", "--duration", "0.4", "--batch", "32",
-                      "--no-split", "--qp", "fast", "--stance-mapping", "jt", "wbc", "--loop-preset", "thesis",
-                      "--json", "{json}"], 600),
-        ("qp", ["bench", "qp", "--parts", "cpu", "--json", "{json}"], 300),
+        ("loop", f"{_LOOP} --duration 0.4 --batch 8 32".split(), 600),
+        ("loop-wbc", f"{_WBC} --batch 32".split(), 600),
+        ("qp", "bench qp --parts cpu --json {json}".split(), 300),
     ],
 }
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--profile", choices=sorted(PROFILES), default=None,
-                        help="sizes for one GPU (about 9 minutes) or a 2-core CPU (default: by the JAX backend)")
-    parser.add_argument("--parts", nargs="+", default=None, metavar="PART",
-                        help="run only these parts (names as listed by the profile: loop, loop-wbc, qp, sweep-thesis)")
-    parser.add_argument("--deadline", type=float, default=540.0,
-                        help="stop starting parts, and cut the running one, after this many seconds (default 540)")
+    parser.add_argument(
+        "--profile",
+        choices=sorted(PROFILES),
+        default=None,
+        help="sizes for one GPU (about 9 minutes) or a 2-core CPU (default: by the JAX backend)",
+    )
+    parser.add_argument(
+        "--parts",
+        nargs="+",
+        default=None,
+        metavar="PART",
+        help="run only these parts (names as listed by the profile: loop, loop-wbc, qp, sweep-thesis)",
+    )
+    parser.add_argument(
+        "--deadline",
+        type=float,
+        default=540.0,
+        help="stop starting parts, and cut the running one, after this many seconds (default 540)",
+    )
     parser.add_argument("--json", metavar="FILE", required=True, help="where to write the combined JSON")
 
 
@@ -101,14 +109,24 @@ def main(args: argparse.Namespace) -> int:
             print(f"== {name} (limit {timeout:.0f} s): jaxsmpc {' '.join(argv)}", file=sys.stderr, flush=True)
             t1 = time.perf_counter()
             try:
-                proc = subprocess.run([sys.executable, "-m", "jaxsmpc", *argv], capture_output=True, text=True,
-                                      timeout=timeout, env=dict(os.environ, PYTHONUNBUFFERED="1"))  # fmt: skip
+                proc = subprocess.run(
+                    [sys.executable, "-m", "jaxsmpc", *argv],
+                    capture_output=True,
+                    text=True,
+                    timeout=timeout,
+                    env=dict(os.environ, PYTHONUNBUFFERED="1"),
+                )
                 rc, stdout, timed_out = proc.returncode, proc.stdout, False
             except subprocess.TimeoutExpired as e:
                 rc, timed_out = None, True
                 stdout = e.stdout.decode() if isinstance(e.stdout, bytes) else (e.stdout or "")
-            entry = {"command": ["jaxsmpc", *argv], "rc": rc, "timed_out": timed_out,
-                     "wall_s": time.perf_counter() - t1, "stdout_tail": stdout[-4000:]}  # fmt: skip
+            entry = {
+                "command": ["jaxsmpc", *argv],
+                "rc": rc,
+                "timed_out": timed_out,
+                "wall_s": time.perf_counter() - t1,
+                "stdout_tail": stdout[-4000:],
+            }
             if part_json.exists():
                 entry["result"] = json.loads(part_json.read_text())
             if name.startswith("sweep-") and rc == 0:
@@ -118,6 +136,8 @@ def main(args: argparse.Namespace) -> int:
             Path(args.json).parent.mkdir(parents=True, exist_ok=True)
             Path(args.json).write_text(json.dumps(out, indent=1, default=str) + "\n")
     done = [k for k, v in out["parts"].items() if v.get("rc") == 0]
-    print(f"bench all ({profile}): {len(done)} of {len(parts)} parts finished in {time.perf_counter() - t0:.0f} s "
-          f"-> {args.json}")  # fmt: skip
+    print(
+        f"bench all ({profile}): {len(done)} of {len(parts)} parts finished in {time.perf_counter() - t0:.0f} s "
+        f"-> {args.json}"
+    )
     return 0 if len(done) == len(parts) else 1

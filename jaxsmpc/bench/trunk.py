@@ -37,12 +37,21 @@ def add_arguments(parser) -> None:
     parser.add_argument("--repeats", type=int, default=20, help="timed calls per case (median reported)")
     parser.add_argument("--physics", action="store_true", help="also time the physics substeps of a leg step")
     parser.add_argument("--substeps", type=int, default=2, help="physics steps per leg step (2 at 250 Hz, 2 ms)")
-    parser.add_argument("--loop-seconds", type=float, default=0.0,
-                        help="also run the closed loop this long per variant and report its trunk QPs' iterations")
+    parser.add_argument(
+        "--loop-seconds",
+        type=float,
+        default=0.0,
+        help="also run the closed loop this long per variant and report its trunk QPs' iterations",
+    )
     parser.add_argument("--loop-batch", type=int, default=12, help="trials in that closed loop (default 12)")
-    parser.add_argument("--trunk", nargs="+", default=["default"], metavar="SPEC",
-                        help="trunk-controller variants side by side: 'default' or comma-separated key=value "
-                             "overrides of TrunkParams and its qp.* settings (e.g. qp.scaling=10,qp.eps_abs=1e-5)")
+    parser.add_argument(
+        "--trunk",
+        nargs="+",
+        default=["default"],
+        metavar="SPEC",
+        help="trunk-controller variants side by side: 'default' or comma-separated key=value "
+        "overrides of TrunkParams and its qp.* settings (e.g. qp.scaling=10,qp.eps_abs=1e-5)",
+    )
 
 
 def _inputs(m, b, seed=0):
@@ -99,12 +108,16 @@ def main(args) -> int:
     if args.physics:
         paths["physics"] = physics_one
     fns = {k: jax.jit(jax.vmap(f)) for k, f in paths.items()}
-    print(f"jaxsmpc bench trunk: {jax.default_backend()} ({jax.devices()[0].device_kind}), "
-          f"{jnp.zeros(1).dtype}; median of {args.repeats} calls, compile excluded")  # fmt: skip
+    print(
+        f"jaxsmpc bench trunk: {jax.default_backend()} ({jax.devices()[0].device_kind}), "
+        f"{jnp.zeros(1).dtype}; median of {args.repeats} calls, compile excluded"
+    )
     for w, (spec, p) in zip(wbcs, variants.items()):
         s = p.qp_settings(jnp.zeros(1).dtype)  # the settings this precision's solves use
-        print(f"  {w}: trunk {spec}: ADMM eps {s.eps_abs:g}, max_iter {s.max_iter}, Ruiz passes {s.scaling}, "
-              f"check every {s.check_every}")  # fmt: skip
+        print(
+            f"  {w}: trunk {spec}: ADMM eps {s.eps_abs:g}, max_iter {s.max_iter}, Ruiz passes {s.scaling}, "
+            f"check every {s.check_every}"
+        )
     head = f"{'batch':>6s} " + " ".join(f"{k + ' µs/robot':>17s}" for k in paths)
     print(head + "".join(f" {w + '/jt':>8s} {'QP iters mean/max':>18s} {'solved':>7s}" for w in wbcs))
     for b in sizes:
@@ -131,9 +144,11 @@ def _loop_iterations(args, variants) -> None:
 
     b = args.loop_batch
     print(f"closed loop: thesis preset, pallets, {b} trials, {args.loop_seconds:g} s, trunk QP iterations per call:")
-    print(f"  {'variant':<6} {'calls':>6} {'mean':>6} {'p99':>5} {'max':>5} {'at max_iter':>11} {'batch max, mean':>15}")
+    print(
+        f"  {'variant':<6} {'calls':>6} {'mean':>6} {'p99':>5} {'max':>5} {'at max_iter':>11} {'batch max, mean':>15}"
+    )
     for w, (spec, params) in zip((f"wbc{k}" for k in range(len(variants))), variants.items()):
-        base = cl.loop_preset("thesis", course="pallets", duration=args.loop_seconds)
+        base = cl.named_loop("thesis", course="pallets", duration=args.loop_seconds)
         cfg = dataclasses.replace(base, trunk_controller=True, trunk=params)
         _, trial, keys = trial_inputs(cfg, dict(preset_mix(b, "pallets"), stance_mapping=np.full(b, "wbc")))
         prog = cl.program(cfg)
@@ -144,5 +159,7 @@ def _loop_iterations(args, variants) -> None:
         if not rec:  # the config's program was traced earlier in this process, outside the context
             raise RuntimeError("bench trunk --loop-seconds: the closed loop ran without recording its trunk QPs")
         it = np.stack(rec)
-        print(f"  {w:<6} {it.shape[0]:>6d} {it.mean():>6.0f} {np.percentile(it, 99):>5.0f} {it.max():>5d} "
-              f"{np.mean(it >= params.qp.max_iter):>11.1%} {it.max(axis=1).mean():>15.0f}")
+        print(
+            f"  {w:<6} {it.shape[0]:>6d} {it.mean():>6.0f} {np.percentile(it, 99):>5.0f} {it.max():>5d} "
+            f"{np.mean(it >= params.qp.max_iter):>11.1%} {it.max(axis=1).mean():>15.0f}"
+        )

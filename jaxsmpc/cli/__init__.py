@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         metavar="DIR",
         default=None,
         help="persistent JAX compilation cache folder, or 'off' (default: $JAXSMPC_COMPILE_CACHE, else "
-             "~/.cache/jaxsmpc/jax)",
+        "~/.cache/jaxsmpc/jax)",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True

@@ -11,19 +11,43 @@ from typing import Any
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trials", type=int, default=1, help="nominal-MPC trials (the thesis used 1)")
     parser.add_argument("--course", default="pallets", help="pallets or flat")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="other trial setting, TOML value (e.g. speed=0.2); repeatable")
-    parser.add_argument("--loop", action="append", default=[], metavar="KEY=VALUE",
-                        help="closed-loop option of LoopConfig, TOML value (e.g. duration=20.0); repeatable")
-    parser.add_argument("--include-falls", action="store_true",
-                        help="pool the trials that fell too (default: only those that walked: goal or time limit)")
-    parser.add_argument("--out", default=None,
-                        help="where to write the estimate (default: results/noise/sigma_w.toml; with "
-                             "--from-results DIR, DIR/sigma_w.toml, beside the study it comes from)")
-    parser.add_argument("--from-results", metavar="DIR",
-                        help="no simulation: estimate from a study folder's MPC rows (their pred_err_* columns)")
-    parser.add_argument("--where", action="append", default=[], metavar="COLUMN=VALUE",
-                        help="with --from-results: only the rows with this setting (TOML value); repeatable")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="other trial setting, TOML value (e.g. speed=0.2); repeatable",
+    )
+    parser.add_argument(
+        "--loop",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="closed-loop option of LoopConfig, TOML value (e.g. duration=20.0); repeatable",
+    )
+    parser.add_argument(
+        "--include-falls",
+        action="store_true",
+        help="pool the trials that fell too (default: only those that walked: goal or time limit)",
+    )
+    parser.add_argument(
+        "--out",
+        default=None,
+        help="where to write the estimate (default: results/noise/sigma_w.toml; with "
+        "--from-results DIR, DIR/sigma_w.toml, beside the study it comes from)",
+    )
+    parser.add_argument(
+        "--from-results",
+        metavar="DIR",
+        help="no simulation: estimate from a study folder's MPC rows (their pred_err_* columns)",
+    )
+    parser.add_argument(
+        "--where",
+        action="append",
+        default=[],
+        metavar="COLUMN=VALUE",
+        help="with --from-results: only the rows with this setting (TOML value); repeatable",
+    )
 
 
 def _from_results(args: argparse.Namespace) -> int:
@@ -80,8 +104,11 @@ def main(args: argparse.Namespace) -> int:
         if "preset" in fixed and fixed["preset"] != "MPC":
             raise StudyError("--set preset: the estimate uses the nominal MPC (eq 87); leave preset out")
         fixed.update(course=args.course, preset="MPC", start_phase="spread")
-        doc = {"study": {"name": "noise", "trials": args.trials, "batch_size": args.trials, "store_traces": False},
-               "loop": _kv(args.loop, "--loop"), "fixed": fixed}
+        doc = {
+            "study": {"name": "noise", "trials": args.trials, "batch_size": args.trials, "store_traces": False},
+            "loop": _kv(args.loop, "--loop"),
+            "fixed": fixed,
+        }
         study = st.parse_study(doc, default_name="noise")
         runner = sweep.default_runner(study.loop)
     except ValueError as e:
@@ -108,10 +135,16 @@ def main(args: argparse.Namespace) -> int:
     sw = ", ".join(f"{x:.4g}" for x in est["sigma_w"])
     fell = est["trials"] - est["trials_pooled"]
     left = f" ({fell} that fell left out)" if fell and not args.include_falls else ""
-    print(f"Σw = [{sw}] rad²/s² from {est['n_samples']} ticks of {est['trials_pooled']} of {est['trials']} "
-          f"trial(s){left} -> {args.out}")
-    print("lag-1 autocorrelation of the error " + ", ".join(f"{x:.2f}" for x in est["lag1_autocorrelation"])
-          + "; actual/predicted Δω slope " + ", ".join(f"{x:.2f}" for x in est["dw_slope"])
-          + f"; n ω_x,max {est['n_viol_wx_max_mean']:.2f} ± {est['n_viol_wx_max_std']:.2f} (σ over trials)")
+    print(
+        f"Σw = [{sw}] rad²/s² from {est['n_samples']} ticks of {est['trials_pooled']} of {est['trials']} "
+        f"trial(s){left} -> {args.out}"
+    )
+    print(
+        "lag-1 autocorrelation of the error "
+        + ", ".join(f"{x:.2f}" for x in est["lag1_autocorrelation"])
+        + "; actual/predicted Δω slope "
+        + ", ".join(f"{x:.2f}" for x in est["dw_slope"])
+        + f"; n ω_x,max {est['n_viol_wx_max_mean']:.2f} ± {est['n_viol_wx_max_std']:.2f} (σ over trials)"
+    )
     print(f'use it in a sweep file:  sigma_w = "file:{args.out}"')
     return 0

@@ -7,23 +7,34 @@ from sims.scenes import COURSES, CourseError, load_spec
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--course", default="pallets",
-                        help=f"a built-in course ({', '.join(COURSES)}) or a course file *.toml (default pallets)")
+    parser.add_argument(
+        "--course",
+        default="pallets",
+        help=f"a built-in course ({', '.join(COURSES)}) or a course file *.toml (default pallets)",
+    )
     parser.add_argument("--preset", default="MPC", choices=list(PRESETS), help="controller preset")
     parser.add_argument("--start-phase", type=float, default=0.0, help="gait phase at the start, [0, 1)")
     parser.add_argument("--seed", type=int, default=0, help="trial seed")
     parser.add_argument("--duration", type=float, default=None, help="time limit [s] (default 45, or the study's)")
-    parser.add_argument("--from", dest="study", metavar="DIR", default=None,
-                        help="replay a trial of a sweep's results folder: its settings, seed, start phase and [loop] "
-                             "(with --setting and --trial; --course/--preset/--start-phase/--seed are then ignored)")
+    parser.add_argument(
+        "--from",
+        dest="study",
+        metavar="DIR",
+        default=None,
+        help="replay a trial of a sweep's results folder: its settings, seed, start phase and [loop] "
+        "(with --setting and --trial; --course/--preset/--start-phase/--seed are then ignored)",
+    )
     parser.add_argument("--setting", type=int, default=0, help="with --from: the trial row's setting_id")
     parser.add_argument("--trial", type=int, default=0, help="with --from: the trial row's trial")
     parser.add_argument("--out", default="results/trial.gif", help="output file (.gif, or .mp4 with imageio-ffmpeg)")
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=360)
     parser.add_argument("--fps", type=float, default=12.5, help="frames per second of the video")
-    parser.add_argument("--capsules", action="store_true",
-                        help="draw the simulation model (capsules and box) instead of HyQ's visual meshes")
+    parser.add_argument(
+        "--capsules",
+        action="store_true",
+        help="draw the simulation model (capsules and box) instead of HyQ's visual meshes",
+    )
 
 
 def main(args) -> int:
@@ -60,8 +71,12 @@ def main(args) -> int:
         what = f"{args.study} setting {args.setting} trial {args.trial}"
     else:
         cfg = control.LoopConfig(course=args.course, duration=args.duration or 45.0)
-        cols = {"preset": np.array([args.preset]), "start_phase": np.array([args.start_phase]),
-                "seed": np.array([args.seed]), "course": np.array([args.course])}  # fmt: skip
+        cols = {
+            "preset": np.array([args.preset]),
+            "start_phase": np.array([args.start_phase]),
+            "seed": np.array([args.seed]),
+            "course": np.array([args.course]),
+        }
         what = f"trial {args.preset} start phase {args.start_phase:g} seed {args.seed}"
     log, diag = run_trials(cfg, cols, diagnostics=True)
     jax.block_until_ready(log)
@@ -82,8 +97,10 @@ def main(args) -> int:
     pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     path = write_video(frames, args.out, fps=25.0 / every)
     out = Outcome(int(np.asarray(log.outcome)[0])).name
-    print(f"{path}: {len(frames)} frames, {what} ({cols['preset'][0]}): "
-          f"{out} at {float(np.asarray(log.outcome_time)[0]):.2f} s, distance {float(np.asarray(log.distance)[0]):.2f} m")
+    print(
+        f"{path}: {len(frames)} frames, {what} ({cols['preset'][0]}): "
+        f"{out} at {float(np.asarray(log.outcome_time)[0]):.2f} s, distance {float(np.asarray(log.distance)[0]):.2f} m"
+    )
     return 0
 
 

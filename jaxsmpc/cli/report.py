@@ -11,10 +11,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dir", help="a study folder written by jaxsmpc sweep (e.g. results/smoke)")
     parser.add_argument("--by", nargs="+", help="columns to group by (default: the swept settings)")
     parser.add_argument("--trace-start", type=float, help="start [s] of the ω trace window (default: whole trial)")
-    parser.add_argument("--trace-span", type=float, default=12.0, help="length [s] of the ω trace window (Figure 15: 12)")
-    parser.add_argument("--mark", action="append", default=[], metavar="SETTING=VALUE:LABEL",
-                        help="a dashed line on the heatmaps at this value of a swept setting, e.g. "
-                             "'sigma_w_scale=1:eq 89' (repeatable)")
+    parser.add_argument(
+        "--trace-span", type=float, default=12.0, help="length [s] of the ω trace window (Figure 15: 12)"
+    )
+    parser.add_argument(
+        "--mark",
+        action="append",
+        default=[],
+        metavar="SETTING=VALUE:LABEL",
+        help="a dashed line on the heatmaps at this value of a swept setting, e.g. "
+        "'sigma_w_scale=1:eq 89' (repeatable)",
+    )
 
 
 def parse_mark(text: str) -> tuple[str, float, str]:
@@ -26,8 +33,9 @@ def parse_mark(text: str) -> tuple[str, float, str]:
     except ValueError:
         v = None
     if not eq or not colon or not key.strip() or not label.strip() or v is None or not math.isfinite(v):
-        raise ValueError(f"--mark {text!r}: expected SETTING=VALUE:LABEL with a finite number VALUE, "
-                         "e.g. 'sigma_w_scale=1:eq 89'")
+        raise ValueError(
+            f"--mark {text!r}: expected SETTING=VALUE:LABEL with a finite number VALUE, e.g. 'sigma_w_scale=1:eq 89'"
+        )
     return key.strip(), v, label.strip()
 
 

@@ -28,7 +28,9 @@ def main(args: argparse.Namespace) -> int:
 
     stand = StandConfig(kp=args.kp, kd=args.kd)
     config = sim.SimConfig(timestep=args.timestep)
-    print(f"jaxsmpc stand: HyQ joint PD + gravity compensation, {args.trials} trials, {args.duration:g} s, {jax.default_backend()}")
+    print(
+        f"jaxsmpc stand: HyQ joint PD + gravity compensation, {args.trials} trials, {args.duration:g} s, {jax.default_backend()}"
+    )
     r = run(args.trials, args.duration, args.scene, args.seed, args.jitter, stand, config, progress=print)
     print(f"\nnominal trunk height {r['nominal']:.4f} m (feet touching the ground)")
     print(" trial  height [m]  error [cm]  min..max after 0.5 s [m]  feet  other contact")

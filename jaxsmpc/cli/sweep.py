@@ -13,13 +13,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", help="study file (TOML, see sweeps/README.md)")
     parser.add_argument("--out", help="output folder (default results/<study name>/)")
     parser.add_argument("--resume", action="store_true", help="skip chunks already written to the output folder")
-    parser.add_argument("--shard", default="0/1", help="run slice i of N of the study's chunks (0-based), e.g. 2/8; "
-                        "auto: from a job array (SLURM_ARRAY_TASK_ID/COUNT or MIN/MAX, or JAXSMPC_SHARD=i/N)")
+    parser.add_argument(
+        "--shard",
+        default="0/1",
+        help="run slice i of N of the study's chunks (0-based), e.g. 2/8; "
+        "auto: from a job array (SLURM_ARRAY_TASK_ID/COUNT or MIN/MAX, or JAXSMPC_SHARD=i/N)",
+    )
     parser.add_argument("--batch-size", type=int, help="trials per batch (overrides study.batch_size)")
     parser.add_argument("--check", action="store_true", help="validate the file, print the plan, run nothing")
     parser.add_argument("--quiet", action="store_true", help="no progress lines inside a batch (stderr)")
-    parser.add_argument("--allow-code-change", action="store_true",
-                        help="resume a folder whose chunks other code computed (recorded in config.json)")
+    parser.add_argument(
+        "--allow-code-change",
+        action="store_true",
+        help="resume a folder whose chunks other code computed (recorded in config.json)",
+    )
 
 
 def out_folder(out: Path) -> Path:
@@ -52,15 +59,19 @@ def main(args: argparse.Namespace) -> int:
         out = Path(args.out) if args.out else Path("results") / study.name
         if args.check:
             chunks = plan_chunks(study)
-            print(f"{study.name}: {len(study.settings)} setting(s) x {study.trials} trial(s) = {study.n_trials} trials, "
-                  f"{len(chunks)} chunk(s); swept: {', '.join(study.swept) or 'nothing'}")
+            print(
+                f"{study.name}: {len(study.settings)} setting(s) x {study.trials} trial(s) = {study.n_trials} trials, "
+                f"{len(chunks)} chunk(s); swept: {', '.join(study.swept) or 'nothing'}"
+            )
             return 0
         out_folder(out)
-        runner = default_runner(study.loop, progress_every=0 if args.quiet else 25, world=study_worlds(study),
-                                plant=study_plants(study))  # a progress line per simulated second
+        runner = default_runner(
+            study.loop, progress_every=0 if args.quiet else 25, world=study_worlds(study), plant=study_plants(study)
+        )  # a progress line per simulated second
         t0 = time.perf_counter()
-        ran = run_study(study, out, runner=runner, resume=args.resume, shard=shard,
-                        allow_code_change=args.allow_code_change)
+        ran = run_study(
+            study, out, runner=runner, resume=args.resume, shard=shard, allow_code_change=args.allow_code_change
+        )
     except StudyError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

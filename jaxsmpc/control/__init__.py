@@ -8,13 +8,31 @@ of many trials, on one device or a mesh), `config` (`LoopConfig` and the loop's 
 """
 
 from jaxsmpc.control.batch import make_trial, run_batch, with_trunk_controller
-from jaxsmpc.control.config import FAST_QP, LOOP_PRESETS, LOOP_QP, MU_WALK, Q_EQ86, Q_WALK, LoopConfig, loop_preset
+from jaxsmpc.control.config import FAST_QP, LOOP_CONFIGS, LOOP_QP, MU_WALK, Q_EQ86, Q_WALK, LoopConfig, named_loop
 from jaxsmpc.control.logs import Outcome, TickLog
 from jaxsmpc.control.loop import Diagnostics, MPCRecord, Program, initial_carry, program, rollout
 from jaxsmpc.control.tick import Carry, Trial
 
 __all__ = [
-    "FAST_QP", "LOOP_PRESETS", "LOOP_QP", "MU_WALK", "Q_EQ86", "Q_WALK", "Carry", "Diagnostics", "LoopConfig", "MPCRecord", "Outcome",
-    "Program", "TickLog", "Trial", "initial_carry", "make_trial", "program", "rollout", "run_batch",
-    "loop_preset", "with_trunk_controller",
-]  # fmt: skip
+    "FAST_QP",
+    "LOOP_CONFIGS",
+    "LOOP_QP",
+    "MU_WALK",
+    "Q_EQ86",
+    "Q_WALK",
+    "Carry",
+    "Diagnostics",
+    "LoopConfig",
+    "MPCRecord",
+    "Outcome",
+    "Program",
+    "TickLog",
+    "Trial",
+    "initial_carry",
+    "make_trial",
+    "program",
+    "rollout",
+    "run_batch",
+    "named_loop",
+    "with_trunk_controller",
+]

@@ -23,8 +23,9 @@ from jaxsmpc.control.tick import Trial
 from jaxsmpc.physics import sim
 
 
-def make_trial(settings: mpc.ControllerSettings, speed, start_phase, seed, wbc, world=None,
-               plant=None) -> tuple[Trial, jax.Array]:
+def make_trial(
+    settings: mpc.ControllerSettings, speed, start_phase, seed, wbc, world=None, plant=None
+) -> tuple[Trial, jax.Array]:
     """The loop's inputs for B trials: controller settings (batched), forward speed [m/s] (B,),
     start phase in [0, 1) (B,), integer seeds (B,), and (B,) bool: stance torques from the trunk
     controller (eq 59) instead of the Jacobian transpose. Returns (Trial, reset keys (B, 2)): trial
@@ -33,8 +34,15 @@ def make_trial(settings: mpc.ControllerSettings, speed, start_phase, seed, wbc, 
     ``plant``: a batched `jaxsmpc.control.uncertainty.Plant` (estimator, latency, pushes), or None."""
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seed, jnp.uint32))
     noise_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
-    trial = Trial(jax.tree.map(jnp.asarray, settings), jnp.asarray(speed), jnp.asarray(start_phase), noise_keys,
-                  jnp.asarray(wbc), world, None if plant is None else jax.tree.map(jnp.asarray, plant))  # fmt: skip
+    trial = Trial(
+        jax.tree.map(jnp.asarray, settings),
+        jnp.asarray(speed),
+        jnp.asarray(start_phase),
+        noise_keys,
+        jnp.asarray(wbc),
+        world,
+        None if plant is None else jax.tree.map(jnp.asarray, plant),
+    )
     return trial, keys
 
 
@@ -50,15 +58,26 @@ def _on_mesh(tree, mesh: jax.sharding.Mesh, batch: int):
 
     def put(a):
         a = jnp.asarray(a)
-        spec = (jax.sharding.PartitionSpec("batch", *([None] * (a.ndim - 1))) if a.ndim and a.shape[0] == batch
-                else jax.sharding.PartitionSpec())  # fmt: skip
+        spec = (
+            jax.sharding.PartitionSpec("batch", *([None] * (a.ndim - 1)))
+            if a.ndim and a.shape[0] == batch
+            else jax.sharding.PartitionSpec()
+        )
         return jax.device_put(a, jax.sharding.NamedSharding(mesh, spec))
 
     return jax.tree.map(put, tree)
 
 
-def run_batch(config: LoopConfig, trial: Trial, keys: jax.Array, *, start_xy=None, diagnostics: bool = False,
-              mesh: jax.sharding.Mesh | None = None, saved_programs: str | None = None):
+def run_batch(
+    config: LoopConfig,
+    trial: Trial,
+    keys: jax.Array,
+    *,
+    start_xy=None,
+    diagnostics: bool = False,
+    mesh: jax.sharding.Mesh | None = None,
+    saved_programs: str | None = None,
+):
     """Run B trials of ``config`` from `make_trial`'s (trial, keys); returns a `TickLog` (B, T), or
     ``(TickLog, Diagnostics)`` with ``diagnostics``.
 
@@ -75,8 +94,10 @@ def run_batch(config: LoopConfig, trial: Trial, keys: jax.Array, *, start_xy=Non
     if xy.shape != (b, 2) or not np.all(np.isfinite(xy)) or np.any(np.abs(xy) > 50.0):
         raise ValueError(f"start_xy: expected finite (B, 2) = ({b}, 2) positions within ±50 m, got {xy.tolist()}")
     if trial.wbc.shape != (b,) or (bool(jnp.any(trial.wbc)) and not config.trunk_controller):
-        raise ValueError("wbc: trials with the trunk controller need a LoopConfig with trunk_controller=True "
-                         "(see with_trunk_controller)")  # fmt: skip
+        raise ValueError(
+            "wbc: trials with the trunk controller need a LoopConfig with trunk_controller=True "
+            "(see with_trunk_controller)"
+        )
     prog = program(config, bool(diagnostics))
     m = prog.model
     if mesh is not None:
@@ -88,8 +109,15 @@ def run_batch(config: LoopConfig, trial: Trial, keys: jax.Array, *, start_xy=Non
         parts = [sim.reset(m, keys[r] if len(rows) > 1 else keys, terrain=prog.terrain, xy=xy[r[0]]) for r in rows]
     else:  # each trial stands on its own course
         terr = trial.world.terrain
-        parts = [sim.reset(m, keys[r] if len(rows) > 1 else keys, xy=xy[r[0]], per_trial_terrain=(
-            jax.tree.map(lambda a: a[r], terr) if len(rows) > 1 else terr)) for r in rows]  # fmt: skip
+        parts = [
+            sim.reset(
+                m,
+                keys[r] if len(rows) > 1 else keys,
+                xy=xy[r[0]],
+                per_trial_terrain=(jax.tree.map(lambda a: a[r], terr) if len(rows) > 1 else terr),
+            )
+            for r in rows
+        ]
     if len(parts) == 1:
         data0 = parts[0]
     else:

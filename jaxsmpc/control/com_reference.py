@@ -81,8 +81,19 @@ def held_times(change_dt, horizon: int, ts: float, offset=0.0, first: int = 1):
     return jnp.max(jnp.where(past, change_dt[None, :], 0.0), axis=1)
 
 
-def com_reference(pos, yaw, vel_cmd, yaw_rate_cmd, feet_horizon, com_height, horizon: int, ts: float,
-                  lateral_anchor=None, plane=None, dt=None):
+def com_reference(
+    pos,
+    yaw,
+    vel_cmd,
+    yaw_rate_cmd,
+    feet_horizon,
+    com_height,
+    horizon: int,
+    ts: float,
+    lateral_anchor=None,
+    plane=None,
+    dt=None,
+):
     """CoM reference x_d[k], k = 1..N (eq 29-33).
 
     pos: (3,) CoM position r; yaw: ψ; vel_cmd: (2,) V_f in the world frame (eq 30); yaw_rate_cmd:

@@ -30,15 +30,19 @@ Q_WALK = (200.0, 200.0, 50.0, 20.0, 20.0, 50.0, 1.0, 1.0, 1.0, 20.0, 20.0, 50.0)
 # The general-purpose checks (duality gap, polishing, convexity) stay off: the loop's QPs are
 # convex by construction and its results were measured with the residual test alone
 # (why: docs/design.md#the-loops-qp-settings-keep-the-plain-admm).
-LOOP_QP = qp.Settings(eps_abs=1e-4, eps_rel=1e-4, max_iter=1000, compact_fraction=0.25, scaling=0,
-                      check_gap=False, polish=False, check_convexity=False,
-                      merge_parallel_rows=False, certificate_checks=1)
+LOOP_QP = qp.Settings(
+    eps_abs=1e-4,
+    eps_rel=1e-4,
+    max_iter=1000,
+    compact_fraction=0.25,
+    scaling=0,
+    **qp.PLAIN_ADMM,
+)
 # LOOP_QP with the inverse KKT, a warm start of ρ (each tick starts from the previous tick's final
 # ρ), a two-level compacted tail and `refactor_fraction` 1/8 (a check where at most an eighth of the
 # batch changes ρ factorises only those elements; the same iterates): the fastest measured on a GPU.
 # (why: docs/design.md#fast_qp-the-gpu-settings)
-FAST_QP = dataclasses.replace(LOOP_QP, kkt_solver="inverse", warm_rho=True, compact_levels=2,
-                              refactor_fraction=0.125)
+FAST_QP = dataclasses.replace(LOOP_QP, kkt_solver="inverse", warm_rho=True, compact_levels=2, refactor_fraction=0.125)
 
 
 # Friction coefficient of the closed loop's MPC pyramid (eq 50): 0.4, below Table 1's μ = 0.7 and
@@ -108,7 +112,8 @@ class LoopConfig:
     duration: float = 45.0
     leg_rate: float = 250.0
     mpc: mpc.MPCParams = dataclasses.field(
-        default_factory=lambda: mpc.MPCParams(Q=Q_WALK, qp_settings=LOOP_QP, mu=MU_WALK))
+        default_factory=lambda: mpc.MPCParams(Q=Q_WALK, qp_settings=LOOP_QP, mu=MU_WALK)
+    )
     sim: sim.SimConfig = dataclasses.field(default_factory=sim.SimConfig)
     gait: gt.GaitParams = dataclasses.field(default_factory=gt.GaitParams)
     footholds: fh.FootholdParams = dataclasses.field(default_factory=fh.FootholdParams)
@@ -148,11 +153,17 @@ class LoopConfig:
             raise ValueError(f"LoopConfig.course: {e}") from None
         need(0.0 < self.duration <= 600.0, "duration", "in (0, 600] s")
         ts = self.mpc.ts
-        need(abs(ts * self.leg_rate - round(ts * self.leg_rate)) < 1e-9 and round(ts * self.leg_rate) >= 1,
-             "leg_rate", f"a rate with an integer number of leg steps per MPC step (Ts = {ts} s)")
+        need(
+            abs(ts * self.leg_rate - round(ts * self.leg_rate)) < 1e-9 and round(ts * self.leg_rate) >= 1,
+            "leg_rate",
+            f"a rate with an integer number of leg steps per MPC step (Ts = {ts} s)",
+        )
         sub = 1.0 / (self.leg_rate * self.sim.timestep)
-        need(abs(sub - round(sub)) < 1e-6 and round(sub) >= 1, "leg_rate",
-             f"a rate with an integer number of physics steps per leg step (timestep {self.sim.timestep} s)")
+        need(
+            abs(sub - round(sub)) < 1e-6 and round(sub) >= 1,
+            "leg_rate",
+            f"a rate with an integer number of physics steps per leg step (timestep {self.sim.timestep} s)",
+        )
         need(0.3 <= self.com_height <= 0.7, "com_height", "in [0.3, 0.7] m")
         need(0.0 <= self.step_height <= 0.3, "step_height", "in [0, 0.3] m")
         need(0.0 <= self.foothold_freeze <= 1.0, "foothold_freeze", "in [0, 1]")
@@ -167,8 +178,13 @@ class LoopConfig:
             need(0.0 <= getattr(self, f) <= 1.0, f, "in [0, 1]")
         need(0.0 < self.fall_height < 0.6, "fall_height", "in (0, 0.6) m")
         need(0.0 < self.fall_angle <= math.pi / 2, "fall_angle", "in (0, π/2] rad")
-        need(isinstance(self.progress_every, int) and not isinstance(self.progress_every, bool) and self.progress_every >= 0,
-             "progress_every", "an integer >= 0 (ticks; 0: no progress lines)")
+        need(
+            isinstance(self.progress_every, int)
+            and not isinstance(self.progress_every, bool)
+            and self.progress_every >= 0,
+            "progress_every",
+            "an integer >= 0 (ticks; 0: no progress lines)",
+        )
 
     @property
     def ticks(self) -> int:
@@ -184,7 +200,6 @@ class LoopConfig:
     def physics_substeps(self) -> int:
         """Physics steps per leg-control step."""
         return int(round(1.0 / (self.leg_rate * self.sim.timestep)))
-
 
 
 # Eq 86's state weights, Q = diag(200, 200, 50, 1, 1, 50, 1, 1, 1, 1, 1, 50), x = [Θ, r, ω, ṙ]: MPCParams'.
@@ -206,10 +221,15 @@ def _thesis(cfg: LoopConfig) -> dict:
     (why: docs/design.md#thesis-preset-elliptic-friction-cone). On the built-in pallet course MJX
     culls the contacts that cannot occur (`CULLING_PALLETS`; docs/design.md#contact-culling-on-the-pallet-course)."""
     culling = CULLING_PALLETS if cfg.course == "pallets" else {}
-    return dict(mpc=dataclasses.replace(cfg.mpc, Q=Q_EQ86, mu=0.7, f_min=10.0, f_max=1000.0),
-                footholds=dataclasses.replace(cfg.footholds, raibert_gain=0.0),
-                sim=dataclasses.replace(cfg.sim, shin_collisions=True, cone="elliptic", **culling),
-                leg_inertia=True, reference_hold=True, lateral_anchor=False, plane_tau=0.0)
+    return dict(
+        mpc=dataclasses.replace(cfg.mpc, Q=Q_EQ86, mu=0.7, f_min=10.0, f_max=1000.0),
+        footholds=dataclasses.replace(cfg.footholds, raibert_gain=0.0),
+        sim=dataclasses.replace(cfg.sim, shin_collisions=True, cone="elliptic", **culling),
+        leg_inertia=True,
+        reference_hold=True,
+        lateral_anchor=False,
+        plane_tau=0.0,
+    )
 
 
 def _tuned(cfg: LoopConfig) -> dict:
@@ -219,20 +239,27 @@ def _tuned(cfg: LoopConfig) -> dict:
     swings with fixed delays and apex and a constant late-touchdown speed, footholds without the
     frontal check and from each tick's own velocity (`legs.swing_plan`, ``swing_joint_check``,
     ``touchdown_gain``, ``front_radius``, ``foothold_vel_tau``). Trials used ``stance_mapping = "jt"``."""
-    return dict(mpc=dataclasses.replace(cfg.mpc, Q=Q_WALK, mu=MU_WALK),
-                legs=dataclasses.replace(cfg.legs, swing_max_delay=0.0, touchdown_gain=0.0, swing_joint_check=False),
-                footholds=dataclasses.replace(cfg.footholds, front_radius=cfg.footholds.edge_radius),
-                sim=dataclasses.replace(cfg.sim, shin_collisions=False), leg_inertia=False, reference_hold=False,
-                lateral_anchor=True, plane_tau=0.2, foothold_vel_tau=0.0)
+    return dict(
+        mpc=dataclasses.replace(cfg.mpc, Q=Q_WALK, mu=MU_WALK),
+        legs=dataclasses.replace(cfg.legs, swing_max_delay=0.0, touchdown_gain=0.0, swing_joint_check=False),
+        footholds=dataclasses.replace(cfg.footholds, front_radius=cfg.footholds.edge_radius),
+        sim=dataclasses.replace(cfg.sim, shin_collisions=False),
+        leg_inertia=False,
+        reference_hold=False,
+        lateral_anchor=True,
+        plane_tau=0.2,
+        foothold_vel_tau=0.0,
+    )
 
 
-# Named loop configurations (a study's ``[loop] preset = "..."``; its other [loop] keys override the preset's).
-LOOP_PRESETS = {"thesis": _thesis, "tuned": _tuned}
+# Named loop configurations (a study's ``[loop] config = "..."``; its other [loop] keys override the
+# configuration's). "Preset" names the six controllers only (`jaxsmpc.presets.PRESETS`).
+LOOP_CONFIGS = {"thesis": _thesis, "tuned": _tuned}
 
 
-def loop_preset(name: str, **kw) -> LoopConfig:
-    """The `LoopConfig` of a named preset (`LOOP_PRESETS`), with ``kw`` (course, duration, ...) set first."""
-    if name not in LOOP_PRESETS:
-        raise ValueError(f"loop preset {name!r}: unknown; allowed: {', '.join(LOOP_PRESETS)}")
+def named_loop(name: str, **kw) -> LoopConfig:
+    """The `LoopConfig` of a named loop configuration (`LOOP_CONFIGS`), with ``kw`` (course, duration, ...) set first."""
+    if name not in LOOP_CONFIGS:
+        raise ValueError(f"loop configuration {name!r}: unknown; allowed: {', '.join(LOOP_CONFIGS)}")
     base = LoopConfig(**kw)
-    return dataclasses.replace(base, **LOOP_PRESETS[name](base))
+    return dataclasses.replace(base, **LOOP_CONFIGS[name](base))

@@ -73,13 +73,17 @@ def key(config: LoopConfig, diagnostics: bool, leaves, in_tree, tag: str = "run"
     arguments, this code and this machine."""
     dev = jax.devices()[0]
     parts = [
-        f"format {FORMAT}", f"program {tag}", repr(config), f"diagnostics {bool(diagnostics)}", tree_text(in_tree),
+        f"format {FORMAT}",
+        f"program {tag}",
+        repr(config),
+        f"diagnostics {bool(diagnostics)}",
+        tree_text(in_tree),
         *(f"{a.shape} {a.dtype} {getattr(a, 'weak_type', False)}" for a in map(jax.typeof, leaves)),
         *(f"{k} {v!r}" for k, v in sorted(jax.config.values.items()) if not any(w in k for w in _UNKEYED)),
         f"{jax.default_backend()} {dev.platform} {dev.device_kind}",
         *(f"{d} {_version(d)}" for d in ("jax", "jaxlib", "mujoco", "mujoco-mjx")),
         source_digest(),
-    ]  # fmt: skip
+    ]
     if any(" at 0x" in p for p in parts):  # an object named by its address: no stable key
         raise ValueError("the loop's config or arguments have no stable description")
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:32]
@@ -103,19 +107,32 @@ def _static_text(x) -> str:
     if isinstance(x, (tuple, list)):
         return "(" + ", ".join(map(_static_text, x)) + ")"
     if isinstance(x, dict):
-        return "{" + ", ".join(f"{k!r}: {_static_text(v)}" for k, v in sorted(x.items(), key=lambda kv: repr(kv[0]))) + "}"
+        return (
+            "{" + ", ".join(f"{k!r}: {_static_text(v)}" for k, v in sorted(x.items(), key=lambda kv: repr(kv[0]))) + "}"
+        )
     return repr(x)
 
 
 def _say_once(what: str, e: Exception) -> None:
     if what not in _warned:
         _warned.add(what)
-        print(f"  (saved closed loop {what}: {type(e).__name__}: {str(e)[:200]}; tracing it instead)",
-              file=sys.stderr, flush=True)
+        print(
+            f"  (saved closed loop {what}: {type(e).__name__}: {str(e)[:200]}; tracing it instead)",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
-def run(prog_run, config: LoopConfig, args: tuple, folder: str | os.PathLike | None, *, diagnostics: bool = False,
-        tag: str = "run", out_tree=None):
+def run(
+    prog_run,
+    config: LoopConfig,
+    args: tuple,
+    folder: str | os.PathLike | None,
+    *,
+    diagnostics: bool = False,
+    tag: str = "run",
+    out_tree=None,
+):
     """``prog_run(*args)`` (a `Program.run` of ``config``, or the piece of it named ``tag`` whose
     output has the pytree structure ``out_tree``), through the saved program in ``folder`` where
     one matches, saving it first where none does. Falls back to ``prog_run(*args)`` when ``folder``

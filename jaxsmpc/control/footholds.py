@@ -143,8 +143,11 @@ class FootholdParams:
         back = self.search_radius if self.search_back is None else self.search_back
         ahead = self.search_radius if self.search_ahead is None else self.search_ahead
         n_ahead = self.grid if self.grid_ahead is None else self.grid_ahead
-        gx, gy = jnp.meshgrid(jnp.linspace(-back, ahead, n_ahead),
-                              jnp.linspace(-self.search_radius, self.search_radius, self.grid), indexing="ij")
+        gx, gy = jnp.meshgrid(
+            jnp.linspace(-back, ahead, n_ahead),
+            jnp.linspace(-self.search_radius, self.search_radius, self.grid),
+            indexing="ij",
+        )
         return jnp.stack([gx.ravel(), gy.ravel()], axis=-1)
 
 
@@ -213,8 +216,17 @@ def shin_dip(params: FootholdParams, height_normal, foot, hip, heading, knee_dir
     return jnp.max(jnp.maximum(dip, 0.0), axis=1)
 
 
-def foothold_cost(params: FootholdParams, height_normal, cand_xy, nominal_xy, hip_world, heading=None,
-                  knee_dir=None, hip_liftoff=None, height_within=None):
+def foothold_cost(
+    params: FootholdParams,
+    height_normal,
+    cand_xy,
+    nominal_xy,
+    hip_world,
+    heading=None,
+    knee_dir=None,
+    hip_liftoff=None,
+    height_within=None,
+):
     """Heuristic cost of candidate footholds (the VFA criteria of §3.4.3). Lower is better.
 
     cand_xy: (C, 2); nominal_xy: (2,); hip_world: (3,) predicted HAA position at touchdown;
@@ -261,8 +273,17 @@ def foothold_cost(params: FootholdParams, height_normal, cand_xy, nominal_xy, hi
 KNEE_DIR = (-1.0, -1.0, 1.0, 1.0)  # HyQ: front knees point backward, hind knees forward
 
 
-def adapt_footholds(params: FootholdParams, height_normal, nominal_xy, hip_world, heading=None,
-                    hip_liftoff=None, previous=None, hold=None, height_within=None):
+def adapt_footholds(
+    params: FootholdParams,
+    height_normal,
+    nominal_xy,
+    hip_world,
+    heading=None,
+    hip_liftoff=None,
+    previous=None,
+    hold=None,
+    height_within=None,
+):
     """Terrain-aware footholds: the cheapest candidate around each nominal foothold.
 
     nominal_xy: (4, 2); hip_world: (4, 3) predicted HAA positions at touchdown; heading: (2,)
@@ -287,8 +308,17 @@ def adapt_footholds(params: FootholdParams, height_normal, nominal_xy, hip_world
         cand = nom[None, :] + offsets
         if use_prev:  # the previous tick's foothold for this touchdown (else the nominal, again)
             cand = jnp.concatenate([cand, jnp.where(hd, prev[:2], nom)[None, :]], axis=0)
-        cost, h = foothold_cost(params, height_normal, cand, nom, hip, heading, kd if heading is not None else None,
-                                hip_lo if hip_liftoff is not None else None, height_within)
+        cost, h = foothold_cost(
+            params,
+            height_normal,
+            cand,
+            nom,
+            hip,
+            heading,
+            kd if heading is not None else None,
+            hip_lo if hip_liftoff is not None else None,
+            height_within,
+        )
         if use_hold:
             cost = cost + jnp.where(hd, params.w_hold, 0.0) * jnp.sum((cand - prev[None, :2]) ** 2, axis=1)
         if use_switch:

@@ -122,8 +122,9 @@ def schedule(gait: GaitParams, t, start_phase, hold=None):
     return phase, stance, s, td
 
 
-def contact_sequence(gait: GaitParams, t, start_phase, horizon: int, ts: float, whole_interval: bool = False,
-                     hold=None):
+def contact_sequence(
+    gait: GaitParams, t, start_phase, horizon: int, ts: float, whole_interval: bool = False, hold=None
+):
     """Contact sequence over the MPC horizon, sampled (ZOH) at ``t + k Ts``, k = 0..N-1 (eq 28, 52).
 
     Returns (horizon, 4) bool: True where leg i is scheduled in stance during interval k. With

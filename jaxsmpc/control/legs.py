@@ -151,8 +151,21 @@ def swing_trajectory(p0, pf, apex_z, s, swing_time, delay=0.0):
     return pos, vel, acc
 
 
-def swing_plan(path_top, p0, pf, apex_z, foot_radius, xy_delay, clearance, max_extra, apex_drops=(0.0,),
-               joint_excess=None, n_delay=9, n_s=61, n_joint=6):
+def swing_plan(
+    path_top,
+    p0,
+    pf,
+    apex_z,
+    foot_radius,
+    xy_delay,
+    clearance,
+    max_extra,
+    apex_drops=(0.0,),
+    joint_excess=None,
+    n_delay=9,
+    n_s=61,
+    n_joint=6,
+):
     """Delays (..., 2) of a swing's horizontal move and its apex height (...,): the plan that keeps
     the foot ``clearance`` above the terrain along its path (the frontal-collision criterion of the
     VFA, §3.4.3) and, given ``joint_excess``, the legs inside their joint ranges.
@@ -190,16 +203,24 @@ def swing_plan(path_top, p0, pf, apex_z, foot_radius, xy_delay, clearance, max_e
     lo, hi = jnp.floor(idx).astype(jnp.int32), jnp.ceil(idx).astype(jnp.int32)
     top = jnp.maximum(jnp.take(path_top, lo, axis=-1), jnp.take(path_top, hi, axis=-1))  # (..., P, S)
     level = jnp.where(s < 0.5, p0[..., 2, None, None], pf[..., 2, None, None]) - foot_radius + 0.02
-    dip = jnp.where(top[..., None, :, :] > level[..., None, :, :],
-                    top[..., None, :, :] + foot_radius + clearance - z[..., :, None, :], 0.0)  # (..., A, P, S)
+    dip = jnp.where(
+        top[..., None, :, :] > level[..., None, :, :],
+        top[..., None, :, :] + foot_radius + clearance - z[..., :, None, :],
+        0.0,
+    )  # (..., A, P, S)
     worst = jnp.max(jnp.maximum(dip, 0.0), axis=-1)  # (..., A, P)
     cost = jnp.where(worst > 1e-4, 100.0 + worst, 0.0) + a + e + jnp.arange(len(apex_drops), dtype=dt)[:, None]
     if joint_excess is not None:
         sj = jnp.linspace(0.25, 1.0, n_joint, dtype=dt)
         hj, zj = shape(sj)
         xy = p0[..., None, None, :2] + (pf - p0)[..., None, None, :2] * hj[..., None]  # (..., P, J, 2)
-        pos = jnp.concatenate([jnp.broadcast_to(xy[..., None, :, :, :], zj.shape[:-1] + hj.shape + (2,)),
-                               jnp.broadcast_to(zj[..., :, None, :, None], zj.shape[:-1] + hj.shape + (1,))], -1)
+        pos = jnp.concatenate(
+            [
+                jnp.broadcast_to(xy[..., None, :, :, :], zj.shape[:-1] + hj.shape + (2,)),
+                jnp.broadcast_to(zj[..., :, None, :, None], zj.shape[:-1] + hj.shape + (1,)),
+            ],
+            -1,
+        )
         jx = jnp.sum(joint_excess(pos, sj), axis=-1)  # (..., A, P)
         cost = cost + jnp.where(jx > 1e-4, 10.0 + 100.0 * jx, 0.0)
     flat = cost.reshape(cost.shape[:-2] + (-1,))
@@ -265,8 +286,10 @@ class LegControlParams:
         if not 0.0 <= self.swing_clearance <= 0.2:
             raise ValueError(f"swing_clearance must be in [0, 0.2] m, got {self.swing_clearance}")
         if not 0.0 <= self.swing_max_delay <= 0.45 - self.swing_xy_delay:
-            raise ValueError("swing_max_delay must be in [0, 0.45 - swing_xy_delay] (the horizontal move keeps "
-                             f"at least a tenth of the swing), got {self.swing_max_delay}")
+            raise ValueError(
+                "swing_max_delay must be in [0, 0.45 - swing_xy_delay] (the horizontal move keeps "
+                f"at least a tenth of the swing), got {self.swing_max_delay}"
+            )
         if not 0.0 <= self.touchdown_gain <= 50.0:
             raise ValueError(f"touchdown_gain must be in [0, 50] 1/s, got {self.touchdown_gain}")
         if not 0.0 <= self.touchdown_speed <= 2.0:

@@ -61,7 +61,8 @@ class TickLog(NamedTuple):
     ldot_meas: jax.Array | None = None
 
 
-
 # the fields of a tick's row (the loop's tick returns them as a dict); the others are set once per
 # trial when the batch ends
-ROW_FIELDS = tuple(f for f in TickLog._fields if f not in ("omega_lo", "omega_hi", "outcome", "outcome_time", "distance"))
+ROW_FIELDS = tuple(
+    f for f in TickLog._fields if f not in ("omega_lo", "omega_hi", "outcome", "outcome_time", "distance")
+)

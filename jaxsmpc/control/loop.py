@@ -21,10 +21,12 @@ batch that mixes controller presets, noise settings, start phases and seeds.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import mujoco
 from mujoco import mjx
 
 from jaxsmpc import linalg, mpc, qp
@@ -35,8 +37,17 @@ from jaxsmpc.control import trunk as tc
 from jaxsmpc.control import uncertainty as unc
 from jaxsmpc.control.config import LoopConfig
 from jaxsmpc.control.logs import Outcome, TickLog
-from jaxsmpc.control.tick import (Carry, Trial, leg_control, make_plan, physics_step, standing_static, stance_wbc,
-                                  trial_outcome)
+from jaxsmpc.control.tick import (
+    Carry,
+    Trial,
+    leg_control,
+    physics_step,
+    standing_static,
+    stance_wbc,
+    trial_outcome,
+)
+from jaxsmpc.control.plan import make_plan
+from jaxsmpc.control.segments import ProgressLine, rollout, run_in_segments, segment_program  # noqa: F401
 from jaxsmpc.physics import sim, world
 from sims import scenes
 from sims.hyq import constants as hyq
@@ -53,14 +64,14 @@ class Program(NamedTuple):
     ``cfg.progress_every`` ticks from tick k0 (ticks-first rows), ``finish(trial, final, rows)`` →
     `TickLog`."""
 
-    run: object
-    mj_model: object
-    model: object
-    terrain: object
-    tick: object
-    start: object = None
-    segment: object = None
-    finish: object = None
+    run: Callable
+    mj_model: mujoco.MjModel
+    model: mjx.Model
+    terrain: scenes.Terrain
+    tick: Callable
+    start: Callable | None = None
+    segment: Callable | None = None
+    finish: Callable | None = None
 
 
 class Diagnostics(NamedTuple):
@@ -97,6 +108,236 @@ class MPCRecord(NamedTuple):
     warm: mpc.WarmStart  # fields (B, T, ...)
 
 
+class _Loop(NamedTuple):
+    """The static parts of one config's closed loop, shared by the pieces of its tick."""
+
+    cfg: LoopConfig
+    geom: lg.LegGeometry
+    static: object
+    m: mjx.Model
+    terrain: scenes.Terrain
+    goal_x: float
+    diagnostics: bool
+    record_mpc: bool
+
+
+def _plan(lp: _Loop, carry: Carry, trial: Trial):
+    """The tick's plan of every trial (`make_plan`): measured state, contact sequence, footholds,
+    CoM reference and the MPC's inputs."""
+    cfg, geom, static, m, terrain = lp.cfg, lp.geom, lp.static, lp.m, lp.terrain
+    # a batch of worlds (`jaxsmpc.physics.world`): each trial's terrain, goal and simulated model
+    # (its model fields under the vmap); without one, every trial walks the config's course
+    w, pl = trial.world, trial.plant
+    tau = None if pl is None else pl.noise_tau
+    if w is None:
+        nzs = None if pl is None else pl.noise
+        plan = jax.vmap(
+            lambda c, sp, ph, nz, ta: make_plan(cfg, geom, static, m, terrain, c, sp, ph, noise=nz, noise_tau=ta)
+        )(carry, trial.speed, trial.start_phase, nzs, tau)
+    else:  # where some trial's controller knows its payload (ctl_fields), each measures with its own model
+        plan = jax.vmap(
+            lambda c, sp, ph, t, nz, f, ta: make_plan(
+                cfg, geom, static, world.model_of(m, f) if f else m, t, c, sp, ph, noise=nz, noise_tau=ta
+            )
+        )(carry, trial.speed, trial.start_phase, w.terrain, w.noise, w.ctl_fields or {}, tau)
+    return plan
+
+
+def _mpc(lp: _Loop, carry: Carry, trial: Trial, plan):
+    """The batched MPC solve and the GRFs it gives the tick: (carry with plan and warm start, the
+    solve's output, GRFs (B, 4, 3))."""
+    cfg, w = lp.cfg, trial.world
+    out = mpc.solve_batch(
+        cfg.mpc,
+        trial.settings,
+        plan.x0,
+        plan.x_ref,
+        plan.theta_ref,
+        plan.contact,
+        plan.feet,
+        carry.warm,
+        model=None if w is None else w.mpc_model,
+    )
+    # A QP that missed its iteration budget (MAX_ITER) applies the step of the latest converged
+    # plan that falls on this tick, as a real-time MPC does; its iterate still warm-starts the
+    # next tick. Failed QPs (infeasible, non-finite) keep the MPC's weight split.
+    solved = out.status == qp.Status.SOLVED
+    late = out.status == qp.Status.MAX_ITER
+    shifted = jnp.concatenate([carry.plan[:, 1:], carry.plan[:, -1:]], axis=1)
+    held = jnp.where(plan.contact[:, 0, :, None], shifted[:, 0], 0.0)
+    grf = jnp.where(late[:, None, None], held, out.grf)
+    grf = jnp.where(jnp.isfinite(grf), grf, 0.0)
+    u_plan = out.u_plan.reshape(shifted.shape)
+    keep = solved & jnp.all(jnp.isfinite(u_plan), axis=(1, 2, 3))
+    new_plan = jnp.where(keep[:, None, None, None], u_plan, shifted)
+    warm = jax.tree.map(_finite_or_zero, out.warm_start)
+    c = carry._replace(
+        target=plan.target,
+        plane=plan.plane,
+        ref_base=plan.ref_base,
+        ref_t=plan.ref_t,
+        apex=plan.apex,
+        swing_delay=plan.swing_delay,
+        vel_fh=plan.vel_fh,
+        grf=grf,
+        plan=new_plan,
+        warm=warm,
+        key=plan.key,
+    )
+    return c, out, grf
+
+
+def _leg_steps(lp: _Loop, carry: Carry, c: Carry, trial: Trial, plan, grf):
+    """The tick's 250 Hz leg-control steps with their physics substeps (and the plant's latency and
+    pushes): (carry, trunk-QP fallbacks (B,), trunk / shin touched (B, 5), the ground forces'
+    moment summed over the steps (B, 3), the steps' diagnostics or None)."""
+    cfg, geom, m, diagnostics = lp.cfg, lp.geom, lp.m, lp.diagnostics
+    w, pl = trial.world, trial.plant
+    n_late = None
+    if pl is not None:  # the plant's uncertainty (`jaxsmpc.control.uncertainty`)
+        first = carry.t < 0.5 * cfg.mpc.ts
+        push = jax.vmap(lambda k, ps, p, t: unc.next_push(jax.random.fold_in(k, 0x5055), ps, p, t, cfg.mpc.ts))(
+            carry.key, carry.push, pl, carry.t
+        )
+        c = c._replace(est_err=plan.est_err, push=push)
+        n_late = unc.latency_steps(pl.latency, cfg.leg_rate, first)
+
+    def leg(state, j):
+        cc, n_fail, hit, moment = state
+        if n_late is not None:  # the leg steps before the latency has passed apply the previous GRFs
+            cc = cc._replace(grf=jnp.where((j < n_late)[:, None, None], carry.grf, grf))
+        ctl = jax.vmap(lambda x, ph: leg_control(cfg, geom, m, x, ph))(cc, trial.start_phase)
+        tau, failed = ctl.tau, jnp.zeros_like(trial.wbc)
+        if cfg.trunk_controller:  # the QP runs only in leg steps where some trial uses it
+            warm = (cc.trunk_u, cc.trunk_y)
+            tau, failed, warm = jax.lax.cond(
+                jnp.any(trial.wbc),
+                lambda: stance_wbc(cfg, m, cc.data, cc.grf, ctl, trial.wbc, warm),
+                lambda: (tau, failed, warm),
+            )
+            cc = cc._replace(trunk_u=warm[0], trunk_y=warm[1])
+        pushed = pl is not None
+        if w is None:
+            cc, touched = linalg.chunked_vmap(lambda x, t, k: physics_step(cfg, m, x, t, k, pushed), cc, tau, ctl)
+        else:
+            cc, touched = linalg.chunked_vmap(
+                lambda x, t, k, f: physics_step(cfg, world.model_of(m, f), x, t, k, pushed), cc, tau, ctl, w.fields
+            )
+        trace = None
+        if diagnostics:
+            trace = dict(
+                feet=jax.vmap(lambda dd: sim.observe(m, dd).feet)(cc.data),
+                force=jax.vmap(lambda dd: sim.foot_forces(m, dd))(cc.data),
+                loaded=ctl.stance,
+                tau=tau,
+                grf=cc.grf,
+            )
+        # the ground forces' moment about the CoM at the step's end, for the tick's measured L̇
+        moment = moment + jax.vmap(lambda dd: sim.foot_moment(m, dd, sim.com_position(m, dd)))(cc.data)
+        return (cc, n_fail + failed.astype(jnp.int32), hit | touched, moment), trace
+
+    start = (
+        c,
+        jnp.zeros(trial.wbc.shape, jnp.int32),
+        jnp.zeros((*trial.wbc.shape, len(hyq.NON_FOOT_GEOMS)), bool),
+        jnp.zeros((*trial.wbc.shape, 3), c.data.qpos.dtype),
+    )
+    steps = None if pl is None else jnp.arange(cfg.leg_steps)
+    (c, tc_fail, nonfoot_geoms, moment), trace = jax.lax.scan(leg, start, steps, length=cfg.leg_steps)
+    return c, tc_fail, nonfoot_geoms, moment, trace
+
+
+def _end_of_tick(lp: _Loop, carry: Carry, c: Carry, trial: Trial, plan, out, grf, nonfoot_geoms):
+    """Outcomes at the tick's end (goal, fall, non-finite); a finished trial is frozen."""
+    cfg, m, terrain, goal_x = lp.cfg, lp.m, lp.terrain, lp.goal_x
+    w, pl = trial.world, trial.plant
+    if pl is not None:
+        c = c._replace(grf=grf)
+    # a trunk/shin touch at any substep of the tick, or at its end pose (the tick's start pose
+    # was the previous tick's end, and a trial's first pose is checked by its first substep)
+    if w is None:
+        nonfoot_geoms = nonfoot_geoms | jax.vmap(lambda dd: sim.non_foot_contacts(m, sim.refresh(m, dd)))(c.data)
+        fin, oc = jax.vmap(lambda cc, nf: trial_outcome(cfg, terrain, goal_x, cc, nf))(c, nonfoot_geoms)
+    else:
+
+        def touch(dd, f):
+            mw = world.model_of(m, f)
+            return sim.non_foot_contacts(mw, sim.refresh(mw, dd))
+
+        nonfoot_geoms = nonfoot_geoms | jax.vmap(touch)(c.data, w.fields)
+        fin, oc = jax.vmap(lambda cc, nf, t, g: trial_outcome(cfg, t, g, cc, nf))(c, nonfoot_geoms, w.terrain, w.goal_x)
+    c = c._replace(omega_pred=out.omega_pred, ref_pred=plan.x_ref[:, 0])
+    newly = fin & ~carry.done
+    c = c._replace(
+        done=carry.done | fin,
+        outcome=jnp.where(newly, oc, carry.outcome),
+        outcome_time=jnp.where(newly, c.t, carry.outcome_time),
+    )
+    c = linalg.tree_where(carry.done, carry, c)
+    return c, nonfoot_geoms
+
+
+def _row(lp: _Loop, carry: Carry, c: Carry, trial: Trial, plan, out, grf, tc_fail, nonfoot_geoms, moment, trace):
+    """The tick's log row: `TickLog`'s per-tick fields, with ``diag_`` (`Diagnostics`) and ``rec_``
+    (`MPCRecord`) fields where asked."""
+    cfg, m, diagnostics, record_mpc = lp.cfg, lp.m, lp.diagnostics, lp.record_mpc
+    feet_app = plan.feet[:, 0]
+    contact0 = plan.contact[:, 0]
+    ldot = jnp.sum(jnp.cross(jnp.where(contact0[..., None], feet_app, 0.0), grf), axis=1)
+    row = dict(
+        valid=~carry.done,
+        omega=plan.omega,
+        omega_meas=plan.omega_meas,
+        omega_pred=carry.omega_pred,
+        omega_ref=jnp.zeros_like(plan.omega),
+        theta=plan.theta,
+        theta_ref=carry.ref_pred[:, 0:3],
+        pos=plan.pos,
+        pos_ref=carry.ref_pred[:, 3:6],
+        vel=plan.vel,
+        vel_ref=carry.ref_pred[:, 9:12],
+        ldot=ldot,
+        ldot_meas=moment / cfg.leg_steps,
+        cost=out.cost,
+        qp_status=out.status,
+        qp_iters=out.iterations,
+        qp_path=out.path,
+        tc_fallback=tc_fail,
+        shin_contact=nonfoot_geoms[:, 1:],
+        ref_now=plan.ref_now,
+    )
+    if diagnostics:
+        obs = jax.vmap(lambda dd: sim.observe(m, dd))(carry.data)
+        row.update(
+            diag_feet=obs.feet,
+            diag_target=plan.target,
+            diag_grf=grf,
+            diag_stance=jax.vmap(
+                lambda t, ph: gt.schedule(cfg.gait, t, ph, gt.start_hold(cfg.gait, ph) if cfg.start_hold else None)[1]
+            )(carry.t, trial.start_phase),
+            diag_foot_contact=obs.foot_contact,
+            diag_qpos=carry.data.qpos,
+            diag_qvel=carry.data.qvel,
+            diag_nonfoot=nonfoot_geoms,
+            diag_qpos_end=c.data.qpos,
+            diag_foot_force_end=jax.vmap(lambda dd: sim.foot_forces(m, dd))(c.data),
+            **{f"diag_leg_{k}": jnp.swapaxes(v, 0, 1) for k, v in trace.items()},
+        )
+    if record_mpc:
+        row.update(
+            rec_x0=plan.x0,
+            rec_x_ref=plan.x_ref,
+            rec_theta_ref=plan.theta_ref,
+            rec_contact=plan.contact,
+            rec_feet=plan.feet,
+            rec_warm_x=carry.warm.x,
+            rec_warm_y=carry.warm.y,
+            rec_warm_z=carry.warm.z,
+            rec_warm_rho=carry.warm.rho,
+        )
+    return row
+
+
 @functools.lru_cache(maxsize=8)
 def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False):
     """The closed loop of one config as a `Program` (cached: one trace and compile per config).
@@ -112,120 +353,14 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
     static = standing_static(geom, mj_model)
     goal_x = course.goal_x
 
+    lp = _Loop(cfg, geom, static, m, terrain, goal_x, diagnostics, record_mpc)
+
     def tick(carry: Carry, trial: Trial):
-        # a batch of worlds (`jaxsmpc.physics.world`): each trial's terrain, goal and simulated model
-        # (its model fields under the vmap); without one, every trial walks the config's course
-        w, pl = trial.world, trial.plant
-        tau = None if pl is None else pl.noise_tau
-        if w is None:
-            nzs = None if pl is None else pl.noise
-            plan = jax.vmap(lambda c, sp, ph, nz, ta: make_plan(cfg, geom, static, m, terrain, c, sp, ph, noise=nz,
-                                                                noise_tau=ta))(
-                carry, trial.speed, trial.start_phase, nzs, tau)
-        else:  # where some trial's controller knows its payload (ctl_fields), each measures with its own model
-            plan = jax.vmap(lambda c, sp, ph, t, nz, f, ta: make_plan(
-                cfg, geom, static, world.model_of(m, f) if f else m, t, c, sp, ph, noise=nz, noise_tau=ta))(
-                carry, trial.speed, trial.start_phase, w.terrain, w.noise, w.ctl_fields or {}, tau)
-        out = mpc.solve_batch(cfg.mpc, trial.settings, plan.x0, plan.x_ref, plan.theta_ref, plan.contact,
-                              plan.feet, carry.warm, model=None if w is None else w.mpc_model)
-        # A QP that missed its iteration budget (MAX_ITER) applies the step of the latest converged
-        # plan that falls on this tick, as a real-time MPC does; its iterate still warm-starts the
-        # next tick. Failed QPs (infeasible, non-finite) keep the MPC's weight split.
-        solved = out.status == qp.Status.SOLVED
-        late = out.status == qp.Status.MAX_ITER
-        shifted = jnp.concatenate([carry.plan[:, 1:], carry.plan[:, -1:]], axis=1)
-        held = jnp.where(plan.contact[:, 0, :, None], shifted[:, 0], 0.0)
-        grf = jnp.where(late[:, None, None], held, out.grf)
-        grf = jnp.where(jnp.isfinite(grf), grf, 0.0)
-        u_plan = out.u_plan.reshape(shifted.shape)
-        keep = solved & jnp.all(jnp.isfinite(u_plan), axis=(1, 2, 3))
-        new_plan = jnp.where(keep[:, None, None, None], u_plan, shifted)
-        warm = jax.tree.map(_finite_or_zero, out.warm_start)
-        c = carry._replace(target=plan.target, plane=plan.plane, ref_base=plan.ref_base, ref_t=plan.ref_t, apex=plan.apex, swing_delay=plan.swing_delay, vel_fh=plan.vel_fh, grf=grf, plan=new_plan, warm=warm, key=plan.key)
-        n_late = None
-        if pl is not None:  # the plant's uncertainty (`jaxsmpc.control.uncertainty`)
-            first = carry.t < 0.5 * cfg.mpc.ts
-            push = jax.vmap(lambda k, ps, p, t: unc.next_push(jax.random.fold_in(k, 0x5055), ps, p, t, cfg.mpc.ts))(
-                carry.key, carry.push, pl, carry.t)
-            c = c._replace(est_err=plan.est_err, push=push)
-            n_late = unc.latency_steps(pl.latency, cfg.leg_rate, first)
-
-        def leg(state, j):
-            cc, n_fail, hit, moment = state
-            if n_late is not None:  # the leg steps before the latency has passed apply the previous GRFs
-                cc = cc._replace(grf=jnp.where((j < n_late)[:, None, None], carry.grf, grf))
-            ctl = jax.vmap(lambda x, ph: leg_control(cfg, geom, m, x, ph))(cc, trial.start_phase)
-            tau, failed = ctl.tau, jnp.zeros_like(trial.wbc)
-            if cfg.trunk_controller:  # the QP runs only in leg steps where some trial uses it
-                warm = (cc.trunk_u, cc.trunk_y)
-                tau, failed, warm = jax.lax.cond(
-                    jnp.any(trial.wbc), lambda: stance_wbc(cfg, m, cc.data, cc.grf, ctl, trial.wbc, warm),
-                    lambda: (tau, failed, warm))  # fmt: skip
-                cc = cc._replace(trunk_u=warm[0], trunk_y=warm[1])
-            pushed = pl is not None
-            if w is None:
-                cc, touched = linalg.chunked_vmap(lambda x, t, k: physics_step(cfg, m, x, t, k, pushed), cc, tau, ctl)
-            else:
-                cc, touched = linalg.chunked_vmap(
-                    lambda x, t, k, f: physics_step(cfg, world.model_of(m, f), x, t, k, pushed), cc, tau, ctl, w.fields)
-            trace = None
-            if diagnostics:
-                trace = dict(feet=jax.vmap(lambda dd: sim.observe(m, dd).feet)(cc.data),
-                             force=jax.vmap(lambda dd: sim.foot_forces(m, dd))(cc.data), loaded=ctl.stance, tau=tau,
-                             grf=cc.grf)
-            # the ground forces' moment about the CoM at the step's end, for the tick's measured L̇
-            moment = moment + jax.vmap(lambda dd: sim.foot_moment(m, dd, sim.com_position(m, dd)))(cc.data)
-            return (cc, n_fail + failed.astype(jnp.int32), hit | touched, moment), trace
-
-        start = (c, jnp.zeros(trial.wbc.shape, jnp.int32), jnp.zeros((*trial.wbc.shape, len(hyq.NON_FOOT_GEOMS)), bool),
-                 jnp.zeros((*trial.wbc.shape, 3), c.data.qpos.dtype))
-        steps = None if pl is None else jnp.arange(cfg.leg_steps)
-        (c, tc_fail, nonfoot_geoms, moment), trace = jax.lax.scan(leg, start, steps, length=cfg.leg_steps)
-        if pl is not None:
-            c = c._replace(grf=grf)
-        # a trunk/shin touch at any substep of the tick, or at its end pose (the tick's start pose
-        # was the previous tick's end, and a trial's first pose is checked by its first substep)
-        if w is None:
-            nonfoot_geoms = nonfoot_geoms | jax.vmap(lambda dd: sim.non_foot_contacts(m, sim.refresh(m, dd)))(c.data)
-            fin, oc = jax.vmap(lambda cc, nf: trial_outcome(cfg, terrain, goal_x, cc, nf))(c, nonfoot_geoms)
-        else:
-            def touch(dd, f):
-                mw = world.model_of(m, f)
-                return sim.non_foot_contacts(mw, sim.refresh(mw, dd))
-
-            nonfoot_geoms = nonfoot_geoms | jax.vmap(touch)(c.data, w.fields)
-            fin, oc = jax.vmap(lambda cc, nf, t, g: trial_outcome(cfg, t, g, cc, nf))(c, nonfoot_geoms, w.terrain, w.goal_x)
-        c = c._replace(omega_pred=out.omega_pred, ref_pred=plan.x_ref[:, 0])
-        newly = fin & ~carry.done
-        c = c._replace(done=carry.done | fin, outcome=jnp.where(newly, oc, carry.outcome),
-                       outcome_time=jnp.where(newly, c.t, carry.outcome_time))
-        c = linalg.tree_where(carry.done, carry, c)
-
-        feet_app = plan.feet[:, 0]
-        contact0 = plan.contact[:, 0]
-        ldot = jnp.sum(jnp.cross(jnp.where(contact0[..., None], feet_app, 0.0), grf), axis=1)
-        row = dict(
-            valid=~carry.done, omega=plan.omega, omega_meas=plan.omega_meas, omega_pred=carry.omega_pred, omega_ref=jnp.zeros_like(plan.omega),
-            theta=plan.theta, theta_ref=carry.ref_pred[:, 0:3], pos=plan.pos, pos_ref=carry.ref_pred[:, 3:6],
-            vel=plan.vel, vel_ref=carry.ref_pred[:, 9:12], ldot=ldot, ldot_meas=moment / cfg.leg_steps, cost=out.cost, qp_status=out.status,
-            qp_iters=out.iterations, qp_path=out.path, tc_fallback=tc_fail, shin_contact=nonfoot_geoms[:, 1:],
-            ref_now=plan.ref_now,
-        )
-        if diagnostics:
-            obs = jax.vmap(lambda dd: sim.observe(m, dd))(carry.data)
-            row.update(diag_feet=obs.feet, diag_target=plan.target, diag_grf=grf,
-                       diag_stance=jax.vmap(lambda t, ph: gt.schedule(
-                           cfg.gait, t, ph, gt.start_hold(cfg.gait, ph) if cfg.start_hold else None)[1])(
-                           carry.t, trial.start_phase),
-                       diag_foot_contact=obs.foot_contact, diag_qpos=carry.data.qpos, diag_qvel=carry.data.qvel,
-                       diag_nonfoot=nonfoot_geoms, diag_qpos_end=c.data.qpos,
-                       diag_foot_force_end=jax.vmap(lambda dd: sim.foot_forces(m, dd))(c.data),
-                       **{f"diag_leg_{k}": jnp.swapaxes(v, 0, 1) for k, v in trace.items()})
-        if record_mpc:
-            row.update(rec_x0=plan.x0, rec_x_ref=plan.x_ref, rec_theta_ref=plan.theta_ref, rec_contact=plan.contact,
-                       rec_feet=plan.feet, rec_warm_x=carry.warm.x, rec_warm_y=carry.warm.y, rec_warm_z=carry.warm.z,
-                       rec_warm_rho=carry.warm.rho)
-        return c, row
+        plan = _plan(lp, carry, trial)
+        c, out, grf = _mpc(lp, carry, trial, plan)
+        c, tc_fail, nonfoot_geoms, moment, trace = _leg_steps(lp, carry, c, trial, plan, grf)
+        c, nonfoot_geoms = _end_of_tick(lp, carry, c, trial, plan, out, grf, nonfoot_geoms)
+        return c, _row(lp, carry, c, trial, plan, out, grf, tc_fail, nonfoot_geoms, moment, trace)
 
     def start(trial: Trial, data0: mjx.Data) -> Carry:
         return initial_carry(cfg, m, trial, data0)
@@ -235,8 +370,11 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
         rows = {k: jnp.swapaxes(v, 0, 1) for k, v in rows.items()}
         diag = {k[5:]: rows.pop(k) for k in list(rows) if k.startswith("diag_")}
         rec = {k[4:]: rows.pop(k) for k in list(rows) if k.startswith("rec_")}
-        end_x = jnp.where(final.done, rows["pos"][jnp.arange(b), _last_valid(rows["valid"]), 0],
-                          jax.vmap(lambda dd: sim.observe(m, dd).com_pos[0])(final.data))
+        end_x = jnp.where(
+            final.done,
+            rows["pos"][jnp.arange(b), _last_valid(rows["valid"]), 0],
+            jax.vmap(lambda dd: sim.observe(m, dd).com_pos[0])(final.data),
+        )
         log = TickLog(
             **rows,
             omega_lo=jnp.asarray(trial.settings.omega_lo, dt),
@@ -255,8 +393,16 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
         return finish(trial, final, rows)
 
     every = cfg.progress_every if cfg.progress_every > 0 else cfg.ticks
-    return Program(jax.jit(run), mj_model, m, terrain, tick, jax.jit(start), segment_program(tick, cfg.ticks, every),
-                   jax.jit(finish))
+    return Program(
+        jax.jit(run),
+        mj_model,
+        m,
+        terrain,
+        tick,
+        jax.jit(start),
+        segment_program(tick, cfg.ticks, every),
+        jax.jit(finish),
+    )
 
 
 def initial_carry(cfg: LoopConfig, m, trial: Trial, data0: mjx.Data) -> Carry:
@@ -273,7 +419,8 @@ def initial_carry(cfg: LoopConfig, m, trial: Trial, data0: mjx.Data) -> Carry:
         air=jnp.zeros((b, 4), jnp.int32),
         target=obs.feet.at[..., 2].add(-hyq.FOOT_RADIUS),
         plane=jax.vmap(lambda f: jnp.broadcast_to(rf.fit_plane(f), (cfg.mpc.horizon, 3)))(
-            obs.feet.at[..., 2].add(-hyq.FOOT_RADIUS)),
+            obs.feet.at[..., 2].add(-hyq.FOOT_RADIUS)
+        ),
         apex=obs.feet[..., 2] + cfg.step_height,
         swing_delay=jnp.full((b, 4, 2), cfg.legs.swing_xy_delay, dt),
         vel_fh=jnp.zeros((b, 2), dt),
@@ -295,87 +442,6 @@ def initial_carry(cfg: LoopConfig, m, trial: Trial, data0: mjx.Data) -> Carry:
         est_err=None if trial.plant is None else jnp.zeros((b, 4, 3), dt),
         push=None if trial.plant is None else jax.vmap(lambda _: unc.no_push(dt))(jnp.arange(b)),
     )
-
-
-def _skip_row(row_shape):
-    """The row of a tick that does not run (every trial ended, or past the last tick): invalid."""
-    row = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), row_shape)
-    row["valid"] = jnp.zeros_like(row["valid"])
-    row["omega_pred"] = jnp.full_like(row["omega_pred"], jnp.nan)
-    return row
-
-
-def rollout(tick, carry, trial, ticks):
-    """Scan ``tick`` over the ticks; once every trial of the batch has ended, the remaining ticks
-    skip the controller and the physics (a batch-level `lax.cond`) and log invalid rows."""
-    _, row_shape = jax.eval_shape(tick, carry, trial)
-
-    def body(c, _):
-        return jax.lax.cond(jnp.all(c.done), lambda cc: (cc, _skip_row(row_shape)), lambda cc: tick(cc, trial), c)
-
-    return jax.lax.scan(body, carry, None, length=ticks)
-
-
-def segment_program(tick, ticks: int, every: int):
-    """``jit(segment(carry, trial, k0))`` → (carry, rows): `rollout`'s scan over the ``every`` ticks
-    k0, k0 + 1, …; a tick at or past ``ticks`` is skipped like a tick after every trial ended, so
-    one compiled program serves every segment, the last (partial) one included."""
-
-    def segment(carry, trial, k0):
-        _, row_shape = jax.eval_shape(tick, carry, trial)
-
-        def body(c, k):
-            return jax.lax.cond(jnp.all(c.done) | (k >= ticks), lambda cc: (cc, _skip_row(row_shape)),
-                                lambda cc: tick(cc, trial), c)  # fmt: skip
-
-        return jax.lax.scan(body, carry, k0 + jnp.arange(every, dtype=jnp.int32))
-
-    return jax.jit(segment)
-
-
-def run_in_segments(prog: Program, cfg: LoopConfig, trial: Trial, data0: mjx.Data, say=None, call=None):
-    """``prog.run(trial, data0)`` driven from the host in segments of ``cfg.progress_every`` ticks,
-    with ``say(k, ended, batch)`` (default: a `ProgressLine` on stderr) after each segment. ``call(carry, trial, k0)`` runs one segment (default ``prog.segment``; the sweep passes
-    the saved program's). The rows are those of ``prog.run``: the same tick, scanned in pieces."""
-    ticks, every = cfg.ticks, cfg.progress_every if cfg.progress_every > 0 else cfg.ticks
-    say = ProgressLine(ticks) if say is None else say
-    call = prog.segment if call is None else call
-    carry = prog.start(trial, data0)
-    batch = int(trial.speed.shape[0])
-    parts = []
-    for k0 in range(0, ticks, every):
-        carry, rows = call(carry, trial, jnp.asarray(k0, jnp.int32))
-        parts.append(rows)
-        say(min(k0 + every, ticks), int(jnp.sum(carry.done)), batch)  # waits for the segment
-    rows = jax.tree.map(lambda *a: jnp.concatenate(a, axis=0)[:ticks], *parts)
-    return prog.finish(trial, carry, rows)
-
-
-class ProgressLine:
-    """Host side of the loop's progress: "tick k/T, n of B trials ended, elapsed, ETA" on stderr,
-    one line updated in place on a terminal, plain lines in a log. The clock starts at the first
-    line (the first segment, which also paid for compiling, gives no rate); the ETA is the rate of
-    the segments since then."""
-
-    def __init__(self, ticks: int):
-        self.ticks, self.t0, self.k0 = ticks, None, 0
-
-    def __call__(self, k, ended, batch):
-        import sys
-        import time
-
-        k, ended, batch = int(k), int(ended), int(batch)
-        now = time.perf_counter()
-        if self.t0 is None:
-            self.t0, self.k0 = now, k
-        if k <= 0:
-            return
-        left = (now - self.t0) / (k - self.k0) * (self.ticks - k) if k > self.k0 else None
-        line = (f"    tick {k}/{self.ticks} ({100 * k / self.ticks:.0f} %), {ended} of {batch} trials ended, "
-                f"{now - self.t0:.0f} s" + ("" if left is None else f", ~{left:.0f} s left"))  # fmt: skip
-        tty = sys.stderr.isatty()
-        sys.stderr.write(("\r" + line + ("\n" if k >= self.ticks else "")) if tty else line + "\n")
-        sys.stderr.flush()
 
 
 def _last_valid(valid):

@@ -81,11 +81,16 @@ def _default_qp_settings() -> qpsolve.Settings:
     # explicit KKT inverse and a check every 25 iterations (docs/design.md#trunk-controller-qp-checked-every-25-iterations);
     # OSQP's 1e-4 termination and no Ruiz equilibration in float64 (`float32_scaling` sets float32's;
     # docs/design.md#trunk-controller-qp-eps-1e-4-ruiz-in-float32-only)
-    return qpsolve.Settings(max_iter=1000, check_every=25, kkt_solver="inverse", eps_abs=1e-4, eps_rel=1e-4, rho=0.1,
-                            scaling=0,
-                            check_gap=False,
-                            polish=False, check_convexity=False, merge_parallel_rows=False,
-                            certificate_checks=1)
+    return qpsolve.Settings(
+        max_iter=1000,
+        check_every=25,
+        kkt_solver="inverse",
+        eps_abs=1e-4,
+        eps_rel=1e-4,
+        rho=0.1,
+        scaling=0,
+        **qpsolve.PLAIN_ADMM,
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,8 +131,11 @@ class TrunkParams:
     def __post_init__(self):
         need = field_checker(self)
 
-        need(len(self.q_wrench) == 6 and all(np.isfinite(self.q_wrench)) and min(self.q_wrench) >= 0.0,
-             "q_wrench", "6 finite weights >= 0")
+        need(
+            len(self.q_wrench) == 6 and all(np.isfinite(self.q_wrench)) and min(self.q_wrench) >= 0.0,
+            "q_wrench",
+            "6 finite weights >= 0",
+        )
         need(0.0 < self.r_vdot <= 1e3, "r_vdot", "in (0, 1e3]")
         need(0.0 < self.r_force <= 1e3, "r_force", "in (0, 1e3]")
         need(0.0 <= self.swing_weight <= 1e3, "swing_weight", "in [0, 1e3]")
@@ -137,8 +145,13 @@ class TrunkParams:
         need(0.0 < self.torque_limit <= 1000.0, "torque_limit", "in (0, 1000] N·m")
         need(0.0 < self.ddq_max <= 1e5, "ddq_max", "in (0, 1e5] rad/s²")
         need(isinstance(self.qp, qpsolve.Settings), "qp", "a jaxsmpc.qp.Settings")
-        need(isinstance(self.float32_scaling, int) and not isinstance(self.float32_scaling, bool)
-             and 0 <= self.float32_scaling <= 100, "float32_scaling", "an integer in [0, 100]")
+        need(
+            isinstance(self.float32_scaling, int)
+            and not isinstance(self.float32_scaling, bool)
+            and 0 <= self.float32_scaling <= 100,
+            "float32_scaling",
+            "an integer in [0, 100]",
+        )
 
     def qp_settings(self, dtype) -> qpsolve.Settings:
         """The ADMM settings for QP data of this dtype: ``qp`` with ``float32_scaling`` Ruiz passes
@@ -210,15 +223,23 @@ def dynamics(m: mjx.Model, d: mjx.Data, refresh: bool = True) -> Dynamics:
     jd = jnp.stack([_mjx_jac_dot(m, d, feet[i], int(bodies[i]))[0].T for i in range(4)])
     h = d.qfrc_bias + m.dof_damping * d.qvel  # qfrc_passive = −b q̇ (no springs in hyq.xml)
     return Dynamics(
-        M=mjx.full_m(m, d), h=h, Jc=jp.reshape(12, -1), Jdv=(jd @ d.qvel).reshape(12), feet=feet,
-        com=sim.com_position(m, d), base=sim.base_position(d), rot=sim.base_rotation(d), v=d.qvel,
+        M=mjx.full_m(m, d),
+        h=h,
+        Jc=jp.reshape(12, -1),
+        Jdv=(jd @ d.qvel).reshape(12),
+        feet=feet,
+        com=sim.com_position(m, d),
+        base=sim.base_position(d),
+        rot=sim.base_rotation(d),
+        v=d.qvel,
     )
 
 
 def contact_wrench_map(dyn: Dynamics, stance) -> jax.Array:
     """G (6, 12) of eq 58: W_com = G F = Σ_i [(p_i − c) × F_i; F_i] over stance feet."""
-    cols = [jnp.concatenate([_skew(dyn.feet[i] - dyn.com), jnp.eye(3, dtype=dyn.com.dtype)]) * stance[i]
-            for i in range(4)]
+    cols = [
+        jnp.concatenate([_skew(dyn.feet[i] - dyn.com), jnp.eye(3, dtype=dyn.com.dtype)]) * stance[i] for i in range(4)
+    ]
     return jnp.concatenate(cols, axis=1)
 
 
@@ -266,7 +287,7 @@ def build_qp(params: TrunkParams, dyn: Dynamics, grf, stance, ddq_d, leg_wrench:
     k_f = jnp.array([[1.0, 0.0, -mu], [1.0, 0.0, mu], [0.0, 1.0, -mu], [0.0, 1.0, mu], [0.0, 0.0, 1.0]], dt)
     fric = jnp.zeros((20, N_VAR), dt)
     for i in range(4):
-        fric = fric.at[5 * i:5 * i + 5, N_VDOT + 3 * i:N_VDOT + 3 * i + 3].set(k_f)
+        fric = fric.at[5 * i : 5 * i + 5, N_VDOT + 3 * i : N_VDOT + 3 * i + 3].set(k_f)
     A = jnp.concatenate([dyn_rows[0:6], foot_rows, dyn_rows[6:18], ddq_rows, fric], axis=0)
 
     foot_on = jnp.repeat(stance, 3)
@@ -278,14 +299,24 @@ def build_qp(params: TrunkParams, dyn: Dynamics, grf, stance, ddq_d, leg_wrench:
     # per foot: F_x − μF_z <= 0, F_x + μF_z >= 0, same for y, F_min <= F_z <= F_max (0 for swing)
     fric_l = jnp.stack([-i4, z4, -i4, z4, fz_lo], axis=1).reshape(20)
     fric_u = jnp.stack([z4, i4, z4, i4, fz_hi], axis=1).reshape(20)
-    l = jnp.concatenate([
-        -dyn.h[0:6], jnp.where(foot_on, -dyn.Jdv, -inf), -lim - dyn.h[6:18],
-        jnp.full(12, -params.ddq_max, dt), fric_l,
-    ])  # fmt: skip
-    u = jnp.concatenate([
-        -dyn.h[0:6], jnp.where(foot_on, -dyn.Jdv, inf), lim - dyn.h[6:18],
-        jnp.full(12, params.ddq_max, dt), fric_u,
-    ])  # fmt: skip
+    l = jnp.concatenate(
+        [
+            -dyn.h[0:6],
+            jnp.where(foot_on, -dyn.Jdv, -inf),
+            -lim - dyn.h[6:18],
+            jnp.full(12, -params.ddq_max, dt),
+            fric_l,
+        ]
+    )
+    u = jnp.concatenate(
+        [
+            -dyn.h[0:6],
+            jnp.where(foot_on, -dyn.Jdv, inf),
+            lim - dyn.h[6:18],
+            jnp.full(12, params.ddq_max, dt),
+            fric_u,
+        ]
+    )
     # shift to x = [v̇; F − F_MPC]: the same QP, but its linear term and bounds shrink to the
     # correction the MPC's GRFs need, so the ADMM's relative tolerances bound that correction
     # instead of the whole 850 N weight
@@ -301,8 +332,9 @@ def joint_torques(dyn: Dynamics, vdot, force) -> jax.Array:
     return dyn.M[6:18] @ vdot + dyn.h[6:18] - dyn.Jc[:, 6:18].T @ force.reshape(12)
 
 
-def solve(params: TrunkParams, m: mjx.Model, d: mjx.Data, grf, stance, ddq_d, leg_wrench: bool = True,
-          warm=None) -> TrunkOutput:
+def solve(
+    params: TrunkParams, m: mjx.Model, d: mjx.Data, grf, stance, ddq_d, leg_wrench: bool = True, warm=None
+) -> TrunkOutput:
     """Trunk controller for one robot (vmap for a batch; `solve_batch` does). Never raises on data.
 
     Without ``warm`` the ADMM starts at x = 0 of the shifted QP, i.e. at v̇ = 0 and F = F_MPC,
@@ -321,8 +353,12 @@ def solve(params: TrunkParams, m: mjx.Model, d: mjx.Data, grf, stance, ddq_d, le
         x0 = x0.at[N_VDOT:].set(jnp.where(jnp.repeat(st, 3) > 0, x0[N_VDOT:], 0.0))  # swing feet: F = 0
         ok0 = jnp.all(jnp.isfinite(x0)) & jnp.all(jnp.isfinite(y_prev))
         start = (jnp.where(ok0, x0, 0.0), jnp.where(ok0, y_prev, 0.0))
-    sol = qpsolve.solve(prob.P, prob.q, prob.A, prob.l, prob.u, settings=params.qp_settings(prob.P.dtype), warm_start=start)
-    ok = ((sol.status == qpsolve.Status.SOLVED) | (sol.status == qpsolve.Status.MAX_ITER)) & jnp.all(jnp.isfinite(sol.x))
+    sol = qpsolve.solve(
+        prob.P, prob.q, prob.A, prob.l, prob.u, settings=params.qp_settings(prob.P.dtype), warm_start=start
+    )
+    ok = ((sol.status == qpsolve.Status.SOLVED) | (sol.status == qpsolve.Status.MAX_ITER)) & jnp.all(
+        jnp.isfinite(sol.x)
+    )
     x = jnp.where(ok, sol.x + prob.shift, prob.shift)
     vdot, force = x[:N_VDOT], x[N_VDOT:]
     tau_qp = joint_torques(dyn, vdot, force)
@@ -330,13 +366,22 @@ def solve(params: TrunkParams, m: mjx.Model, d: mjx.Data, grf, stance, ddq_d, le
     tau = jnp.where(ok, tau_qp, tau_jt)
     # a MAX_ITER iterate (or the fallback) may exceed the limits the QP would hold: clip
     tau = jnp.clip(jnp.where(jnp.isfinite(tau), tau, 0.0), -params.torque_limit, params.torque_limit)
-    return TrunkOutput(tau=tau, vdot=vdot, force=force.reshape(4, 3), wrench=prob.G @ force, wrench_d=prob.w_d,
-                       status=sol.status, iterations=sol.iterations, fallback=~ok,
-                       dual=jnp.where(ok, sol.y, 0.0))
+    return TrunkOutput(
+        tau=tau,
+        vdot=vdot,
+        force=force.reshape(4, 3),
+        wrench=prob.G @ force,
+        wrench_d=prob.w_d,
+        status=sol.status,
+        iterations=sol.iterations,
+        fallback=~ok,
+        dual=jnp.where(ok, sol.y, 0.0),
+    )
 
 
-def solve_batch(params: TrunkParams, m: mjx.Model, d: mjx.Data, grf, stance, ddq_d, leg_wrench: bool = True,
-                warm=None) -> TrunkOutput:
+def solve_batch(
+    params: TrunkParams, m: mjx.Model, d: mjx.Data, grf, stance, ddq_d, leg_wrench: bool = True, warm=None
+) -> TrunkOutput:
     """`solve` over a leading batch axis of d, grf (B, 4, 3), stance (B, 4), ddq_d (B, 12)
     (and ``warm`` = (U (B, 30), y (B, 62)))."""
     if warm is None:

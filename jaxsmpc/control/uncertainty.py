@@ -78,8 +78,9 @@ def next_push(key, push: PushState, plant: Plant, t, ts: float) -> PushState:
     start_now = start_now & (plant.push_force > 0) & (plant.push_duration > 0)
     angle = jax.random.uniform(k2, (), dt, 0.0, 2.0 * jnp.pi)
     t0 = t + jax.random.uniform(k3, (), dt, 0.0, ts)
-    new = PushState(t0, t0 + plant.push_duration,
-                    plant.push_force * jnp.stack([jnp.cos(angle), jnp.sin(angle), jnp.zeros((), dt)]))
+    new = PushState(
+        t0, t0 + plant.push_duration, plant.push_force * jnp.stack([jnp.cos(angle), jnp.sin(angle), jnp.zeros((), dt)])
+    )
     return jax.tree.map(lambda a, b: jnp.where(start_now, a, b), new, push)
 
 

@@ -31,7 +31,7 @@ DRAWN = WORLD_SETTINGS + NOISE
 
 def _range(v) -> tuple[float, float] | None:
     if isinstance(v, str) and v.startswith("uniform("):
-        lo, hi = (float(x) for x in v[len("uniform("):-1].split(","))
+        lo, hi = (float(x) for x in v[len("uniform(") : -1].split(","))
         return lo, hi
     return None
 
@@ -102,12 +102,17 @@ def world_of_columns(config, columns: Mapping[str, Any], force: bool | None = No
     for r in rows:
         course = spec.draw(r["seed"])[0] if spec.is_random else spec.nominal()
         ff = r.get("foot_friction", "course")
-        items.append(dict(
-            course=course, payload_mass=float(r.get("payload_mass", 0.0)),
-            payload_com=tuple(r.get("payload_com", (0.0, 0.0, 0.0))),
-            foot_friction=None if ff == "course" else float(ff), torque_limit=float(r.get("torque_limit", 150.0)),
-            noise=list(noise[len(items)]),
-            mpc_model=str(r.get("mpc_model", "nominal"))))  # fmt: skip
+        items.append(
+            dict(
+                course=course,
+                payload_mass=float(r.get("payload_mass", 0.0)),
+                payload_com=tuple(r.get("payload_com", (0.0, 0.0, 0.0))),
+                foot_friction=None if ff == "course" else float(ff),
+                torque_limit=float(r.get("torque_limit", 150.0)),
+                noise=list(noise[len(items)]),
+                mpc_model=str(r.get("mpc_model", "nominal")),
+            )
+        )
     return world.world_batch(mj, m, items, mpc_nominal=(config.mpc.mass, config.mpc.inertia))
 
 
@@ -115,16 +120,18 @@ def noise_of_rows(config, rows) -> np.ndarray:
     """(B, 4) standard deviations of the noise on Θ, ω, position, velocity of resolved rows: each
     trial's setting, or the config's ``noise_*`` where the trial's is 0."""
     cfg_noise = [getattr(config, k) for k in NOISE]
-    return np.array([[float(r[k]) if k in r and float(r[k]) != 0.0 else c for k, c in zip(NOISE, cfg_noise)]
-                     for r in rows], float).reshape(len(rows), len(NOISE))
+    return np.array(
+        [[float(r[k]) if k in r and float(r[k]) != 0.0 else c for k, c in zip(NOISE, cfg_noise)] for r in rows], float
+    ).reshape(len(rows), len(NOISE))
 
 
 def noise_of_columns(config, columns: Mapping[str, Any]) -> np.ndarray:
     """`noise_of_rows` of a batch's columns (ranges drawn per trial, as `world_of_columns` draws them)."""
     b = len(np.asarray(columns["preset"], dtype=object).ravel())
     seeds = np.asarray(columns.get("seed", np.zeros(b, int)))
-    rows = [resolve({**{k: _item(columns[k], i) for k in NOISE if k in columns}, "seed": int(seeds[i])})
-            for i in range(b)]
+    rows = [
+        resolve({**{k: _item(columns[k], i) for k in NOISE if k in columns}, "seed": int(seeds[i])}) for i in range(b)
+    ]
     for r in rows:
         for k in NOISE:
             if k in r:

@@ -36,9 +36,18 @@ def thesis_row() -> dict[str, Any]:
     dof = (va + vb) ** 2 / (va**2 / (N_THESIS - 1) + vb**2 / (N_THESIS - 1))
     h = sps.t.ppf(0.975, dof) * se
     d = mb - ma
-    return {"condition": "thesis, Table 2 (Gazebo, 30 trials, unpaired)", "mpcc": ma, "smpc": mb, "change": d,
-            "pct": 100 * d / ma, "pct_lo": 100 * (d - h) / ma, "pct_hi": 100 * (d + h) / ma,
-            "sd_mpc": THESIS_TABLE2["MPC"][1], "sd_mpcc": sa, "sd_smpc": sb}
+    return {
+        "condition": "thesis, Table 2 (Gazebo, 30 trials, unpaired)",
+        "mpcc": ma,
+        "smpc": mb,
+        "change": d,
+        "pct": 100 * d / ma,
+        "pct_lo": 100 * (d - h) / ma,
+        "pct_hi": 100 * (d + h) / ma,
+        "sd_mpc": THESIS_TABLE2["MPC"][1],
+        "sd_mpcc": sa,
+        "sd_smpc": sb,
+    }
 
 
 def _select(df: pd.DataFrame, where: Mapping[str, Any]) -> pd.DataFrame:
@@ -52,9 +61,15 @@ def condition_row(label: str, df: pd.DataFrame) -> dict[str, Any]:
     """One condition's row from its trial rows (the presets MPC-C and SMPC, MPC where present)."""
     c = stats.compare(df, "MPC-C", "SMPC", ["n_viol_wx_max"]).iloc[0]
     base = float(c["baseline"])
-    row = {"condition": label, "mpcc": base, "smpc": float(c["candidate"]), "change": float(c["change"]),
-           "pct": 100 * float(c["change"]) / base, "pct_lo": 100 * float(c["ci_lo"]) / base,
-           "pct_hi": 100 * float(c["ci_hi"]) / base}
+    row = {
+        "condition": label,
+        "mpcc": base,
+        "smpc": float(c["candidate"]),
+        "change": float(c["change"]),
+        "pct": 100 * float(c["change"]) / base,
+        "pct_lo": 100 * float(c["ci_lo"]) / base,
+        "pct_hi": 100 * float(c["ci_hi"]) / base,
+    }
     for p, key in (("MPC", "mpc"), ("MPC-C", "mpcc"), ("SMPC", "smpc")):
         g = df[df["preset"] == p]
         row[f"sd_{key}"] = float(g["n_viol_wx_max"].std()) if len(g) > 1 else float("nan")
@@ -76,35 +91,56 @@ def markdown(t: pd.DataFrame) -> str:
     def f(x, d=1):
         return "" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.{d}f}"
 
-    lines = ["| condition | MPC-C → SMPC, n ω_x,max | change [95 % CI] | share after a step (MPC-C / SMPC) "
-             "| σ across trials (MPC / MPC-C / SMPC) | Σw_x of MPC [10⁻³] |",
-             "| --- | --- | --- | --- | --- | ---: |"]
+    lines = [
+        "| condition | MPC-C → SMPC, n ω_x,max | change [95 % CI] | share after a step (MPC-C / SMPC) "
+        "| σ across trials (MPC / MPC-C / SMPC) | Σw_x of MPC [10⁻³] |",
+        "| --- | --- | --- | --- | --- | ---: |",
+    ]
     for r in t.to_dict("records"):
-        share = "" if "share_mpcc" not in r or not np.isfinite(r.get("share_mpcc", np.nan)) else \
-            f"{r['share_mpcc']:.2f} / {r['share_smpc']:.2f}"
+        share = (
+            ""
+            if "share_mpcc" not in r or not np.isfinite(r.get("share_mpcc", np.nan))
+            else f"{r['share_mpcc']:.2f} / {r['share_smpc']:.2f}"
+        )
         sds = " / ".join(f(r.get(k), 2) or "–" for k in ("sd_mpc", "sd_mpcc", "sd_smpc"))
-        sw = f(1e3 * r["sigma_w_x"], 1) if np.isfinite(r.get("sigma_w_x", np.nan)) else ("59.25 (eq 88)"
-                                                                                           if "thesis" in r["condition"] else "")
-        lines.append(f"| {r['condition']} | {r['mpcc']:.2f} → {r['smpc']:.2f} | {r['pct']:+.0f} % "
-                     f"[{r['pct_lo']:+.0f}, {r['pct_hi']:+.0f}] | {share} | {sds} | {sw} |")
+        sw = (
+            f(1e3 * r["sigma_w_x"], 1)
+            if np.isfinite(r.get("sigma_w_x", np.nan))
+            else ("59.25 (eq 88)" if "thesis" in r["condition"] else "")
+        )
+        lines.append(
+            f"| {r['condition']} | {r['mpcc']:.2f} → {r['smpc']:.2f} | {r['pct']:+.0f} % "
+            f"[{r['pct_lo']:+.0f}, {r['pct_hi']:+.0f}] | {share} | {sds} | {sw} |"
+        )
     return "\n".join(lines)
 
 
 # the conditions of results/drivers/README.md
 CONDITIONS = (
-    ("(a) deterministic plant (ground truth, no latency)", "results/drivers/plant_calibration",
-     {"latency": 0.0, "push_force": 0.0, "noise_theta": 0.0, "noise_omega": 0.0}),
+    (
+        "(a) deterministic plant (ground truth, no latency)",
+        "results/drivers/plant_calibration",
+        {"latency": 0.0, "push_force": 0.0, "noise_theta": 0.0, "noise_omega": 0.0},
+    ),
     ("(b) (a) with the attitude reference low-passed (plane_tau 0.2 s; CPU)", "results/drivers/drivers_plane", {}),
     ("(c) (a) on the pallets with their tops halved", "results/drivers/drivers_courses", {"course": "pallets_half"}),
     ("(d) (a) on five level steps (sweeps/courses/level_steps.toml; CPU)", "results/drivers/drivers_steps", {}),
-    ("latency 6.8 ms alone", "results/drivers/plant_calibration",
-     {"latency": 0.0068, "push_force": 0.0, "noise_theta": 0.0, "noise_omega": 0.0}),
-    ("latency + pushes 240 N, 1/s", "results/drivers/plant_calibration",
-     {"latency": 0.0068, "push_force": 240.0, "noise_theta": 0.0}),
-    ("latency + Θ error 0.02 rad", "results/drivers/plant_calibration",
-     {"latency": 0.0068, "push_force": 0.0, "noise_theta": 0.02}),
-    ("latency + ω error 0.05 rad/s", "results/drivers/plant_calibration",
-     {"latency": 0.0068, "noise_omega": 0.05}),
+    (
+        "latency 6.8 ms alone",
+        "results/drivers/plant_calibration",
+        {"latency": 0.0068, "push_force": 0.0, "noise_theta": 0.0, "noise_omega": 0.0},
+    ),
+    (
+        "latency + pushes 240 N, 1/s",
+        "results/drivers/plant_calibration",
+        {"latency": 0.0068, "push_force": 240.0, "noise_theta": 0.0},
+    ),
+    (
+        "latency + Θ error 0.02 rad",
+        "results/drivers/plant_calibration",
+        {"latency": 0.0068, "push_force": 0.0, "noise_theta": 0.02},
+    ),
+    ("latency + ω error 0.05 rad/s", "results/drivers/plant_calibration", {"latency": 0.0068, "noise_omega": 0.05}),
     ("(e) calibrated plant (latency + pushes 200 N, 1.6/s), Σw of eq 89", "results/thesis", {}),
 )
 
@@ -125,16 +161,20 @@ def main(argv: Sequence[str] | None = None) -> int:
             if goals < len(smpc) - 1:  # the counts of trials that fell early compare nothing
                 t = smpc["outcome_time"]
                 sw = ", ".join(f"{1e3 * smpc['sigma_w_' + a].iloc[0]:.2f}" for a in "xyz")
-                print(f"| {label} (Σw = [{sw}]e-3) | SMPC: {goals} of {len(smpc)} goals, falls at "
-                      f"{t.min():.1f}-{t.max():.1f} s | | | | |")
+                print(
+                    f"| {label} (Σw = [{sw}]e-3) | SMPC: {goals} of {len(smpc)} goals, falls at "
+                    f"{t.min():.1f}-{t.max():.1f} s | | | | |"
+                )
                 continue
             both = pd.concat([th[th["preset"] == "MPC-C"], smpc], ignore_index=True)
             c = stats.compare(both, "MPC-C", "SMPC", ["n_viol_wx_max"]).iloc[0]
             b = float(c["baseline"])
-            print(f"| {label} (Σw_x = {1e3 * x:.2f}e-3) | {b:.2f} → {float(c['candidate']):.2f} | "
-                  f"{100 * float(c['change']) / b:+.0f} % [{100 * float(c['ci_lo']) / b:+.0f}, "
-                  f"{100 * float(c['ci_hi']) / b:+.0f}] | {smpc['share_viol_after_step'].mean():.2f} (SMPC) | "
-                  f"{smpc['n_viol_wx_max'].std():.2f} (SMPC) | |")
+            print(
+                f"| {label} (Σw_x = {1e3 * x:.2f}e-3) | {b:.2f} → {float(c['candidate']):.2f} | "
+                f"{100 * float(c['change']) / b:+.0f} % [{100 * float(c['ci_lo']) / b:+.0f}, "
+                f"{100 * float(c['ci_hi']) / b:+.0f}] | {smpc['share_viol_after_step'].mean():.2f} (SMPC) | "
+                f"{smpc['n_viol_wx_max'].std():.2f} (SMPC) | |"
+            )
     return 0
 
 

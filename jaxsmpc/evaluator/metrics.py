@@ -6,7 +6,7 @@ masked sum over the tick axis, so ticks with ``valid=False`` (after a trial ende
 samples are left out, and a trial that failed (fall, NaN, infeasible QP) never affects another.
 
 Every column is registered here once (`REGISTRY`: groups of `Metric`, each with its label, unit,
-doc and the function that computes it; `TABLES`, `COMPARED`): the parquet columns, the report's
+doc and the function that computes it, `jaxsmpc.evaluator.columns`; `TABLES`, `COMPARED`): the parquet columns, the report's
 tables and comparisons, the figures' labels and docs/walking.md's column table are made from it,
 so a metric from existing log fields is one `metric_group` entry in this file.
 
@@ -66,19 +66,17 @@ on the host per batch and adds it as a column (``tc_ms``, see `jaxsmpc.evaluator
 
 from __future__ import annotations
 
-import dataclasses
-from collections.abc import Callable
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
 
 from jaxsmpc import mpc, qp
+from jaxsmpc.evaluator.columns import AXES, REGISTRY, Context, Group, Metric, metric_group, per_axis
 
 if TYPE_CHECKING:  # the closed loop is not imported: the report reads this registry without it
     from jaxsmpc.control.logs import TickLog
 
-AXES = ("x", "y", "z")
 QP_STATUS = qp.Status
 QP_PATHS = tuple(m.name.lower() for m in sorted(mpc.SolvePath, key=int))  # index = code in TickLog.qp_path
 
@@ -86,75 +84,13 @@ QP_PATHS = tuple(m.name.lower() for m in sorted(mpc.SolvePath, key=int))  # inde
 VIOLATION_COLUMNS = ("n_viol_wx_max", "n_viol_wx_min", "n_viol_wy_max", "n_viol_wy_min")
 REF_STEP = 0.05  # rad per tick: default threshold of an attitude-reference step (the ref_step setting)
 REF_WINDOW = 5  # ticks after a step (0.2 s at Ts = 40 ms) whose violations are attributed to it
-ATTRIBUTION_COLUMNS = ("n_ref_steps", "ticks_after_step", "n_viol_wx_max_after_step", "n_viol_after_step",
-                       "share_viol_after_step")
-
-
-# ---------------------------------------------------------------------------------------------
-# the registry: every column of a trial's row, what it means, and how the report shows it
-# ---------------------------------------------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class Metric:
-    """One column of a trial's row. ``label``: its name in the report's tables (``scale`` × the
-    stored value, in ``unit``); ``axis``: a figure's axis label (default ``label [unit]``);
-    ``compare``: its label in the paired comparisons (None: not compared)."""
-
-    name: str
-    label: str
-    unit: str = ""
-    scale: float = 1.0
-    axis: str | None = None
-    compare: str | None = None
-
-    @property
-    def axis_label(self) -> str:
-        if self.axis:
-            return self.axis
-        return f"{self.label} [{self.unit}]" if self.unit and "[" not in self.label else self.label
-
-    @property
-    def compare_label(self) -> str:
-        return self.compare or self.axis_label
-
-
-class Context(NamedTuple):
-    """What every metric of one trial may use beside its log: the valid ticks and the trial's ref_step."""
-
-    valid: jax.Array  # (T,) bool
-    ref_step: jax.Array  # () rad per tick
-
-
-@dataclasses.dataclass(frozen=True)
-class Group:
-    """Metrics computed and documented together (one row of docs/walking.md's column table).
-    ``compute(log, ctx) -> {name: value}`` for one trial (vmapped over the batch); None for the
-    columns the sweep adds per batch (``source='sweep'``) or the report derives (``'report'``)."""
-
-    metrics: tuple[Metric, ...]
-    doc: str
-    compute: Callable[..., dict[str, jax.Array]] | None = None
-    source: str = "trial"
-    names: str | None = None  # the columns as the docs list them (default: every name)
-
-
-REGISTRY: list[Group] = []
-
-
-def metric_group(*metrics: Metric, doc: str, names: str | None = None):
-    """Register ``compute`` as the metric group of ``metrics`` (decorator)."""
-
-    def register(compute):
-        REGISTRY.append(Group(tuple(metrics), doc, compute, "trial", names))
-        return compute
-
-    return register
-
-
-def _per_axis(stem: str, label: str, unit: str = "", scale: float = 1.0, axes=AXES, symbols=None, **kw):
-    symbols = symbols or axes
-    return tuple(Metric(f"{stem}_{ax}", label.format(s), unit, scale, **kw) for ax, s in zip(axes, symbols, strict=True))
+ATTRIBUTION_COLUMNS = (
+    "n_ref_steps",
+    "ticks_after_step",
+    "n_viol_wx_max_after_step",
+    "n_viol_after_step",
+    "share_viol_after_step",
+)
 
 
 def _masked_rms(err: jax.Array, valid: jax.Array) -> jax.Array:
@@ -187,7 +123,9 @@ def reference_steps(theta_ref: jax.Array, valid: jax.Array, threshold) -> tuple[
     ticks after such a step."""
     d = jnp.abs(theta_ref[1:, 0:2] - theta_ref[:-1, 0:2])
     ok = valid[1:] & valid[:-1] & jnp.all(jnp.isfinite(d), axis=1)
-    steps = jnp.concatenate([jnp.zeros(1, bool), ok & (jnp.max(jnp.where(jnp.isfinite(d), d, 0.0), axis=1) > threshold)])
+    steps = jnp.concatenate(
+        [jnp.zeros(1, bool), ok & (jnp.max(jnp.where(jnp.isfinite(d), d, 0.0), axis=1) > threshold)]
+    )
     after = steps
     for j in range(1, min(REF_WINDOW, steps.shape[0] - 1) + 1):
         after = after | jnp.concatenate([jnp.zeros(j, bool), steps[:-j]])
@@ -197,37 +135,48 @@ def reference_steps(theta_ref: jax.Array, valid: jax.Array, threshold) -> tuple[
 _VIOL = dict(unit="ticks")
 
 
-@metric_group(Metric("n_viol_wx_max", "n ω_x,max", axis="ω_x > ω_x,max [ticks]", compare="n ω_x,max", **_VIOL),
-              Metric("n_viol_wx_min", "n ω_x,min", axis="ω_x < ω_x,min [ticks]", **_VIOL),
-              Metric("n_viol_wy_max", "n ω_y,max", axis="ω_y > ω_y,max [ticks]", **_VIOL),
-              Metric("n_viol_wy_min", "n ω_y,min", axis="ω_y < ω_y,min [ticks]", **_VIOL),
-              doc="Table 2: MPC ticks at which the *measured* ω is outside each bound (for every preset)")
+@metric_group(
+    Metric("n_viol_wx_max", "n ω_x,max", axis="ω_x > ω_x,max [ticks]", compare="n ω_x,max", **_VIOL),
+    Metric("n_viol_wx_min", "n ω_x,min", axis="ω_x < ω_x,min [ticks]", **_VIOL),
+    Metric("n_viol_wy_max", "n ω_y,max", axis="ω_y > ω_y,max [ticks]", **_VIOL),
+    Metric("n_viol_wy_min", "n ω_y,min", axis="ω_y < ω_y,min [ticks]", **_VIOL),
+    doc="Table 2: MPC ticks at which the *measured* ω is outside each bound (for every preset)",
+)
 def _violations(log: TickLog, ctx: Context) -> dict[str, jax.Array]:
     return {name: jnp.sum(ctx.valid & hit) for name, hit in zip(VIOLATION_COLUMNS, _violation_hits(log), strict=True)}
 
 
-@metric_group(Metric("n_ref_steps", "reference steps", "ticks"),
-              Metric("ticks_after_step", "ticks within 0.2 s after a step", "ticks"),
-              Metric("n_viol_wx_max_after_step", "n ω_x,max after a step", "ticks"),
-              Metric("n_viol_after_step", "ω violations after a step", "ticks"),
-              Metric("share_viol_after_step", "share of the violations after a step"),
-              doc="steps of the roll/pitch reference (above the trial's `ref_step` per tick), the ticks within "
-                  "0.2 s after one, the violations there and their share of all four counts")
+@metric_group(
+    Metric("n_ref_steps", "reference steps", "ticks"),
+    Metric("ticks_after_step", "ticks within 0.2 s after a step", "ticks"),
+    Metric("n_viol_wx_max_after_step", "n ω_x,max after a step", "ticks"),
+    Metric("n_viol_after_step", "ω violations after a step", "ticks"),
+    Metric("share_viol_after_step", "share of the violations after a step"),
+    doc="steps of the roll/pitch reference (above the trial's `ref_step` per tick), the ticks within "
+    "0.2 s after one, the violations there and their share of all four counts",
+)
 def _attribution(log: TickLog, ctx: Context) -> dict[str, jax.Array]:
     hits = _violation_hits(log)
     steps, after = reference_steps(log.theta_ref, ctx.valid, ctx.ref_step)
     total = sum(jnp.sum(ctx.valid & h) for h in hits)
-    out = {"n_ref_steps": jnp.sum(steps), "ticks_after_step": jnp.sum(after),
-           "n_viol_wx_max_after_step": jnp.sum(after & hits[0]), "n_viol_after_step": sum(jnp.sum(after & h) for h in hits)}
+    out = {
+        "n_ref_steps": jnp.sum(steps),
+        "ticks_after_step": jnp.sum(after),
+        "n_viol_wx_max_after_step": jnp.sum(after & hits[0]),
+        "n_viol_after_step": sum(jnp.sum(after & h) for h in hits),
+    }
     out["share_viol_after_step"] = jnp.where(total > 0, out["n_viol_after_step"] / jnp.maximum(total, 1), jnp.nan)
     return out
 
 
-@metric_group(*_per_axis("pred_err_var", "Σw_{}", "rad²/s²", 1e3), *_per_axis("pred_err_lag1", "lag-1 ω_{}"),
-              *_per_axis("dw_slope", "Δω slope {}"),
-              names="`pred_err_var_*`, `pred_err_lag1_*`, `dw_slope_*`",
-              doc="eq 87's prediction error of the measured ω: its variance (eq 88 of this trial), lag-1 "
-                  "autocorrelation, and the slope of the actual on the predicted Δω")
+@metric_group(
+    *per_axis("pred_err_var", "Σw_{}", "rad²/s²", 1e3),
+    *per_axis("pred_err_lag1", "lag-1 ω_{}"),
+    *per_axis("dw_slope", "Δω slope {}"),
+    names="`pred_err_var_*`, `pred_err_lag1_*`, `dw_slope_*`",
+    doc="eq 87's prediction error of the measured ω: its variance (eq 88 of this trial), lag-1 "
+    "autocorrelation, and the slope of the actual on the predicted Δω",
+)
 def _prediction_error(log: TickLog, ctx: Context) -> dict[str, jax.Array]:
     """Eq 87's error of one trial: variance, lag-1 autocorrelation, actual-on-predicted Δω slope."""
     valid = ctx.valid
@@ -256,17 +205,21 @@ def _prediction_error(log: TickLog, ctx: Context) -> dict[str, jax.Array]:
 _EULER = ("φ", "θ", "ψ")
 
 
-@metric_group(*_per_axis("rms_ldot", "RMS L̇_{}", "N·m", symbols=_EULER),
-              names="`rms_ldot_{x,y,z}`",
-              doc="Table 3: RMS of L̇ of the MPC's first-step forces per axis (eq 72) [N·m] (thesis φ, θ, ψ = x, y, z)")
+@metric_group(
+    *per_axis("rms_ldot", "RMS L̇_{}", "N·m", symbols=_EULER),
+    names="`rms_ldot_{x,y,z}`",
+    doc="Table 3: RMS of L̇ of the MPC's first-step forces per axis (eq 72) [N·m] (thesis φ, θ, ψ = x, y, z)",
+)
 def _ldot(log: TickLog, ctx: Context) -> dict[str, jax.Array]:
     return _rms_columns("ldot", log.ldot, ctx.valid)
 
 
-@metric_group(*_per_axis("rms_ldot_meas", "RMS L̇_{} (measured)", "N·m", symbols=_EULER, axis=None),
-              names="`rms_ldot_meas_{x,y,z}`",
-              doc="the same of the plant's ground forces: their moment about the whole-body CoM at the contact "
-                  "points, averaged over each tick's leg-control steps [N·m]")
+@metric_group(
+    *per_axis("rms_ldot_meas", "RMS L̇_{} (measured)", "N·m", symbols=_EULER, axis=None),
+    names="`rms_ldot_meas_{x,y,z}`",
+    doc="the same of the plant's ground forces: their moment about the whole-body CoM at the contact "
+    "points, averaged over each tick's leg-control steps [N·m]",
+)
 def _ldot_meas(log: TickLog, ctx: Context) -> dict[str, jax.Array]:
     meas = jnp.full_like(log.ldot, jnp.nan) if log.ldot_meas is None else log.ldot_meas
     return _rms_columns("ldot_meas", meas, ctx.valid)
@@ -277,34 +230,45 @@ def _ref_now(log: TickLog) -> jax.Array:
     return jnp.full((log.pos.shape[0], 12), jnp.nan, log.pos.dtype) if log.ref_now is None else log.ref_now
 
 
-@metric_group(*_per_axis("rms_omega", "RMS ω_{}", "rad/s", 1e3),
-              *_per_axis("rms_theta_now", "RMS {}", "rad", 1e3, symbols=_EULER),
-              *_per_axis("rms_theta", "RMS {} (1-step)", "rad", 1e3, symbols=_EULER),
-              names="`rms_omega_*`, `rms_theta_now_*`, `rms_theta_*`",
-              doc="Table 4: RMS tracking error of ω [rad/s] (ω_d = 0) and Θ [rad], against the reference in use "
-                  "at the tick (`_now`, the thesis's) and against the one set for the tick at the previous tick")
+@metric_group(
+    *per_axis("rms_omega", "RMS ω_{}", "rad/s", 1e3),
+    *per_axis("rms_theta_now", "RMS {}", "rad", 1e3, symbols=_EULER),
+    *per_axis("rms_theta", "RMS {} (1-step)", "rad", 1e3, symbols=_EULER),
+    names="`rms_omega_*`, `rms_theta_now_*`, `rms_theta_*`",
+    doc="Table 4: RMS tracking error of ω [rad/s] (ω_d = 0) and Θ [rad], against the reference in use "
+    "at the tick (`_now`, the thesis's) and against the one set for the tick at the previous tick",
+)
 def _angular_tracking(log: TickLog, ctx: Context) -> dict[str, jax.Array]:
-    return {**_rms_columns("omega", log.omega - log.omega_ref, ctx.valid),
-            **_rms_columns("theta_now", _wrap_angle(log.theta - _ref_now(log)[:, 0:3]), ctx.valid),
-            **_rms_columns("theta", _wrap_angle(log.theta - log.theta_ref), ctx.valid)}
+    return {
+        **_rms_columns("omega", log.omega - log.omega_ref, ctx.valid),
+        **_rms_columns("theta_now", _wrap_angle(log.theta - _ref_now(log)[:, 0:3]), ctx.valid),
+        **_rms_columns("theta", _wrap_angle(log.theta - log.theta_ref), ctx.valid),
+    }
 
 
-@metric_group(*_per_axis("rms_vel_now", "RMS {}", "m/s", 1e3, symbols=("ẋ", "ẏ", "ż")),
-              *_per_axis("rms_pos_now", "RMS {}", "m", 1e3),
-              *_per_axis("rms_vel", "RMS {} (1-step)", "m/s", 1e3, symbols=("ẋ", "ẏ", "ż")),
-              *_per_axis("rms_pos", "RMS {} (1-step)", "m", 1e3),
-              names="`rms_vel_now_*`, `rms_pos_now_*`, `rms_vel_*`, `rms_pos_*`",
-              doc="Table 5: RMS tracking error of ṙ [m/s] and r [m], likewise")
+@metric_group(
+    *per_axis("rms_vel_now", "RMS {}", "m/s", 1e3, symbols=("ẋ", "ẏ", "ż")),
+    *per_axis("rms_pos_now", "RMS {}", "m", 1e3),
+    *per_axis("rms_vel", "RMS {} (1-step)", "m/s", 1e3, symbols=("ẋ", "ẏ", "ż")),
+    *per_axis("rms_pos", "RMS {} (1-step)", "m", 1e3),
+    names="`rms_vel_now_*`, `rms_pos_now_*`, `rms_vel_*`, `rms_pos_*`",
+    doc="Table 5: RMS tracking error of ṙ [m/s] and r [m], likewise",
+)
 def _linear_tracking(log: TickLog, ctx: Context) -> dict[str, jax.Array]:
     now = _ref_now(log)
-    return {**_rms_columns("vel_now", log.vel - now[:, 9:12], ctx.valid),
-            **_rms_columns("pos_now", log.pos - now[:, 3:6], ctx.valid),
-            **_rms_columns("vel", log.vel - log.vel_ref, ctx.valid),
-            **_rms_columns("pos", log.pos - log.pos_ref, ctx.valid)}
+    return {
+        **_rms_columns("vel_now", log.vel - now[:, 9:12], ctx.valid),
+        **_rms_columns("pos_now", log.pos - now[:, 3:6], ctx.valid),
+        **_rms_columns("vel", log.vel - log.vel_ref, ctx.valid),
+        **_rms_columns("pos", log.pos - log.pos_ref, ctx.valid),
+    }
 
 
-@metric_group(Metric("n_shin_strikes", "shin strikes"), Metric("shin_contact_ticks", "ticks with a shin on the terrain"),
-              doc="times a shin starts touching the terrain; ticks with a shin on it")
+@metric_group(
+    Metric("n_shin_strikes", "shin strikes"),
+    Metric("shin_contact_ticks", "ticks with a shin on the terrain"),
+    doc="times a shin starts touching the terrain; ticks with a shin on it",
+)
 def _shins(log: TickLog, ctx: Context) -> dict[str, jax.Array]:
     # a strike: a shin touching the terrain in a tick where it did not in the tick before
     shin = jnp.zeros((*ctx.valid.shape, 4), bool) if log.shin_contact is None else log.shin_contact
@@ -313,93 +277,159 @@ def _shins(log: TickLog, ctx: Context) -> dict[str, jax.Array]:
     return {"n_shin_strikes": jnp.sum(onset), "shin_contact_ticks": jnp.sum(jnp.any(shin, axis=1))}
 
 
-@metric_group(Metric("cost_mean", "J_c", axis="J_c, mean QP objective [–]", compare="J_c"),
-              Metric("cost_sum", "J_c summed over the ticks"),
-              Metric("n_cost_nonfinite", "ticks with a non-finite objective", "ticks"),
-              doc="Table 6: J_c = mean over ticks of the optimal QP objective ½xᵀPx + qᵀx (no constant term); "
-                  "non-finite ticks left out and counted")
+@metric_group(
+    Metric("cost_mean", "J_c", axis="J_c, mean QP objective [–]", compare="J_c"),
+    Metric("cost_sum", "J_c summed over the ticks"),
+    Metric("n_cost_nonfinite", "ticks with a non-finite objective", "ticks"),
+    doc="Table 6: J_c = mean over ticks of the optimal QP objective ½xᵀPx + qᵀx (no constant term); "
+    "non-finite ticks left out and counted",
+)
 def _cost(log: TickLog, ctx: Context) -> dict[str, jax.Array]:
     cost_ok = ctx.valid & jnp.isfinite(log.cost)
     n_cost = jnp.sum(cost_ok)
     cost_sum = jnp.sum(jnp.where(cost_ok, log.cost, 0.0))
-    return {"cost_mean": jnp.where(n_cost > 0, cost_sum / jnp.maximum(n_cost, 1), jnp.nan), "cost_sum": cost_sum,
-            "n_cost_nonfinite": jnp.sum(ctx.valid & ~jnp.isfinite(log.cost))}
+    return {
+        "cost_mean": jnp.where(n_cost > 0, cost_sum / jnp.maximum(n_cost, 1), jnp.nan),
+        "cost_sum": cost_sum,
+        "n_cost_nonfinite": jnp.sum(ctx.valid & ~jnp.isfinite(log.cost)),
+    }
 
 
-@metric_group(Metric("qp_iters_mean", "QP iterations, mean"), Metric("qp_iters_max", "QP iterations, max"),
-              *(Metric(f"qp_status_{s.name}", f"ticks ending {s.name}", "ticks") for s in QP_STATUS),
-              *(Metric(f"qp_path_{p}", f"ticks on the {p} path", "ticks") for p in QP_PATHS),
-              names="`qp_iters_mean`, `qp_iters_max`, `qp_status_<STATUS>`, `qp_path_<path>`",
-              doc="ADMM iterations; ticks per `jaxsmpc.qp.Status`; ticks per `mpc.SolvePath` (nominal, constrained, "
-                  "tightened, softened, fallback)")
+@metric_group(
+    Metric("qp_iters_mean", "QP iterations, mean"),
+    Metric("qp_iters_max", "QP iterations, max"),
+    *(Metric(f"qp_status_{s.name}", f"ticks ending {s.name}", "ticks") for s in QP_STATUS),
+    *(Metric(f"qp_path_{p}", f"ticks on the {p} path", "ticks") for p in QP_PATHS),
+    names="`qp_iters_mean`, `qp_iters_max`, `qp_status_<STATUS>`, `qp_path_<path>`",
+    doc="ADMM iterations; ticks per `jaxsmpc.qp.Status`; ticks per `mpc.SolvePath` (nominal, constrained, "
+    "tightened, softened, fallback)",
+)
 def _qp(log: TickLog, ctx: Context) -> dict[str, jax.Array]:
     n = jnp.sum(ctx.valid)
     iters = jnp.where(ctx.valid, log.qp_iters, 0)
-    out = {"qp_iters_mean": jnp.where(n > 0, jnp.sum(iters) / jnp.maximum(n, 1), jnp.nan), "qp_iters_max": jnp.max(iters)}
+    out = {
+        "qp_iters_mean": jnp.where(n > 0, jnp.sum(iters) / jnp.maximum(n, 1), jnp.nan),
+        "qp_iters_max": jnp.max(iters),
+    }
     out.update({f"qp_status_{s.name}": jnp.sum(ctx.valid & (log.qp_status == int(s))) for s in QP_STATUS})
     out.update({f"qp_path_{name}": jnp.sum(ctx.valid & (log.qp_path == code)) for code, name in enumerate(QP_PATHS)})
     return out
 
 
-@metric_group(Metric("trunk_qp_fallbacks", "leg steps with the trunk QP failed", "leg steps"),
-              doc="leg-control steps whose trunk-controller QP failed (`wbc` trials)")
+@metric_group(
+    Metric("trunk_qp_fallbacks", "leg steps with the trunk QP failed", "leg steps"),
+    doc="leg-control steps whose trunk-controller QP failed (`wbc` trials)",
+)
 def _trunk(log: TickLog, ctx: Context) -> dict[str, jax.Array]:
     tc_fail = jnp.zeros_like(log.qp_iters) if log.tc_fallback is None else log.tc_fallback
     return {"trunk_qp_fallbacks": jnp.sum(jnp.where(ctx.valid, tc_fail, 0))}
 
 
-@metric_group(Metric("n_ticks", "valid ticks", "ticks"), Metric("outcome", "outcome code"),
-              Metric("outcome_time", "outcome time [s]", "s"), Metric("distance", "distance [m]", "m"),
-              names="`n_ticks`, `outcome`, `outcome_name`, `outcome_time`, `distance`",
-              doc="valid ticks; GOAL / FALL / TIMEOUT / NON_FINITE and when [s]; forward CoM distance [m]")
+@metric_group(
+    Metric("n_ticks", "valid ticks", "ticks"),
+    Metric("outcome", "outcome code"),
+    Metric("outcome_time", "outcome time [s]", "s"),
+    Metric("distance", "distance [m]", "m"),
+    names="`n_ticks`, `outcome`, `outcome_name`, `outcome_time`, `distance`",
+    doc="valid ticks; GOAL / FALL / TIMEOUT / NON_FINITE and when [s]; forward CoM distance [m]",
+)
 def _outcome(log: TickLog, ctx: Context) -> dict[str, jax.Array]:
-    return {"n_ticks": jnp.sum(ctx.valid), "outcome": log.outcome, "outcome_time": log.outcome_time,
-            "distance": log.distance}
+    return {
+        "n_ticks": jnp.sum(ctx.valid),
+        "outcome": log.outcome,
+        "outcome_time": log.outcome_time,
+        "distance": log.distance,
+    }
 
 
 # columns the sweep adds per batch and those the report derives from a trial's row
-REGISTRY.append(Group(
-    (Metric("batch_wall_s", "batch wall time", "s"), Metric("batch_compile_s", "batch compile time", "s"),
-     Metric("tc_ms", "wall time per tick, batch [ms]", "ms"),
-     Metric("tc_trial_ms", "wall time per tick, per trial [ms]", "ms"),
-     Metric("includes_compile", "includes the compile"), Metric("batch_size", "batch size"),
-     Metric("n_devices", "devices")),
-    "the batch's wall time and compile share; per MPC tick (Table 6's t_c on this hardware) and per trial",
-    source="sweep"))
-REGISTRY.append(Group(
-    (Metric("n_viol_total", "ω violations", "ticks", axis="ω violations per trial [ticks]", compare="ω violations"),
-     Metric("goal", "reached goal (fraction)", axis="reached the goal [fraction]", compare="reached goal"),
-     Metric("fall", "fell (fraction)", axis="fall rate [fraction of trials]", compare="fell"),
-     Metric("qp_not_solved", "ticks with QP not SOLVED", "ticks", axis="ticks with QP not solved")),
-    "derived by `jaxsmpc report`: the four violation counts summed, 0/1 goal and fall, ticks whose QP did not end SOLVED",
-    source="report"))
+REGISTRY.append(
+    Group(
+        (
+            Metric("batch_wall_s", "batch wall time", "s"),
+            Metric("batch_compile_s", "batch compile time", "s"),
+            Metric("tc_ms", "wall time per tick, batch [ms]", "ms"),
+            Metric("tc_trial_ms", "wall time per tick, per trial [ms]", "ms"),
+            Metric("includes_compile", "includes the compile"),
+            Metric("batch_size", "batch size"),
+            Metric("n_devices", "devices"),
+        ),
+        "the batch's wall time and compile share; per MPC tick (Table 6's t_c on this hardware) and per trial",
+        source="sweep",
+    )
+)
+REGISTRY.append(
+    Group(
+        (
+            Metric(
+                "n_viol_total", "ω violations", "ticks", axis="ω violations per trial [ticks]", compare="ω violations"
+            ),
+            Metric("goal", "reached goal (fraction)", axis="reached the goal [fraction]", compare="reached goal"),
+            Metric("fall", "fell (fraction)", axis="fall rate [fraction of trials]", compare="fell"),
+            Metric("qp_not_solved", "ticks with QP not SOLVED", "ticks", axis="ticks with QP not solved"),
+        ),
+        "derived by `jaxsmpc report`: the four violation counts summed, 0/1 goal and fall, ticks whose QP did not end SOLVED",
+        source="report",
+    )
+)
 
 METRICS: dict[str, Metric] = {m.name: m for g in REGISTRY for m in g.metrics}
 
 # The report's tables (thesis §5.2's order): id -> (title, the columns shown).
 TABLES: dict[str, tuple[str, tuple[str, ...]]] = {
     "table2": ("Table 2 – number of ω constraint violations (MPC ticks)", VIOLATION_COLUMNS),
-    "table3": ("Table 3 – RMS of the angular momentum rate L̇ [N·m]: of the MPC's first-step forces (eq 72), "
-               "and (measured) of the plant's ground forces about the CoM",
-               tuple(f"rms_{q}_{ax}" for q in ("ldot", "ldot_meas") for ax in AXES)),
-    "table4": ("Table 4 – RMS error of the angular trajectory (×10⁻³; rad/s, rad); Θ against the reference "
-               "in use at the tick (the thesis's), and (1-step) against the one set a tick before",
-               tuple(f"rms_{q}_{ax}" for q in ("omega", "theta_now", "theta") for ax in AXES)),
-    "table5": ("Table 5 – RMS error of the linear trajectory (×10⁻³; m/s, m), against the reference in use at "
-               "the tick (the thesis's), and (1-step) against the one set a tick before",
-               tuple(f"rms_{q}_{ax}" for q in ("vel_now", "pos_now", "pos") for ax in AXES)),
-    "table6": ("Table 6 – cost J_c (mean QP objective per tick) and the loop's wall time per MPC tick [ms] "
-               "(physics, trunk controller and planner included, and the compile where includes_compile; "
-               "the thesis's t_c, one MPC solve, is `jaxsmpc bench mpc`)", ("cost_mean", "tc_ms", "tc_trial_ms")),
-    "attribution": ("What the violations answer: steps of the attitude reference (|Δφ_d| or |Δθ_d| above the "
-                    "trial's ref_step per tick) and the violations within 0.2 s after one",
-                    ("n_ref_steps", "ticks_after_step", "n_viol_wx_max_after_step", "share_viol_after_step")),
-    "prediction": ("The prediction error of eq 87 per trial: variance (eq 88, ×10⁻³ rad²/s²), lag-1 "
-                   "autocorrelation, actual-on-predicted Δω slope",
-                   ("pred_err_var_x", "pred_err_var_y", "pred_err_var_z", "pred_err_lag1_x", "pred_err_lag1_y",
-                    "dw_slope_x", "dw_slope_y")),
-    "outcomes": ("Outcomes and QP statistics", ("goal", "fall", "distance", "outcome_time", "qp_iters_mean",
-                                                "qp_iters_max", "qp_not_solved", "n_shin_strikes")),
+    "table3": (
+        "Table 3 – RMS of the angular momentum rate L̇ [N·m]: of the MPC's first-step forces (eq 72), "
+        "and (measured) of the plant's ground forces about the CoM",
+        tuple(f"rms_{q}_{ax}" for q in ("ldot", "ldot_meas") for ax in AXES),
+    ),
+    "table4": (
+        "Table 4 – RMS error of the angular trajectory (×10⁻³; rad/s, rad); Θ against the reference "
+        "in use at the tick (the thesis's), and (1-step) against the one set a tick before",
+        tuple(f"rms_{q}_{ax}" for q in ("omega", "theta_now", "theta") for ax in AXES),
+    ),
+    "table5": (
+        "Table 5 – RMS error of the linear trajectory (×10⁻³; m/s, m), against the reference in use at "
+        "the tick (the thesis's), and (1-step) against the one set a tick before",
+        tuple(f"rms_{q}_{ax}" for q in ("vel_now", "pos_now", "pos") for ax in AXES),
+    ),
+    "table6": (
+        "Table 6 – cost J_c (mean QP objective per tick) and the loop's wall time per MPC tick [ms] "
+        "(physics, trunk controller and planner included, and the compile where includes_compile; "
+        "the thesis's t_c, one MPC solve, is `jaxsmpc bench mpc`)",
+        ("cost_mean", "tc_ms", "tc_trial_ms"),
+    ),
+    "attribution": (
+        "What the violations answer: steps of the attitude reference (|Δφ_d| or |Δθ_d| above the "
+        "trial's ref_step per tick) and the violations within 0.2 s after one",
+        ("n_ref_steps", "ticks_after_step", "n_viol_wx_max_after_step", "share_viol_after_step"),
+    ),
+    "prediction": (
+        "The prediction error of eq 87 per trial: variance (eq 88, ×10⁻³ rad²/s²), lag-1 "
+        "autocorrelation, actual-on-predicted Δω slope",
+        (
+            "pred_err_var_x",
+            "pred_err_var_y",
+            "pred_err_var_z",
+            "pred_err_lag1_x",
+            "pred_err_lag1_y",
+            "dw_slope_x",
+            "dw_slope_y",
+        ),
+    ),
+    "outcomes": (
+        "Outcomes and QP statistics",
+        (
+            "goal",
+            "fall",
+            "distance",
+            "outcome_time",
+            "qp_iters_mean",
+            "qp_iters_max",
+            "qp_not_solved",
+            "n_shin_strikes",
+        ),
+    ),
 }
 # the metrics of the paired comparisons, in their order
 COMPARED = ("n_viol_total", "n_viol_wx_max", "rms_ldot_x", "rms_ldot_y", "cost_mean", "goal", "fall")

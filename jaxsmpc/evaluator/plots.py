@@ -15,8 +15,15 @@ from jaxsmpc.evaluator import metrics, results, stats
 from jaxsmpc.evaluator.labels import PROPORTIONS, comparison_labels, fmt, numeric_swept, ordered, row_label
 
 COLUMN_IN, PAGE_IN = 3.5, 7.1
-FONT = {"font.size": 8, "axes.titlesize": 8, "axes.labelsize": 8, "xtick.labelsize": 7.5, "ytick.labelsize": 7.5,
-        "legend.fontsize": 7.5, "axes.formatter.useoffset": False}  # fmt: skip
+FONT = {
+    "font.size": 8,
+    "axes.titlesize": 8,
+    "axes.labelsize": 8,
+    "xtick.labelsize": 7.5,
+    "ytick.labelsize": 7.5,
+    "legend.fontsize": 7.5,
+    "axes.formatter.useoffset": False,
+}
 
 # axis label (with its unit) of each metric a figure draws, from the metric registry
 METRIC_LABELS = {name: m.axis_label for name, m in metrics.METRICS.items()}
@@ -96,13 +103,14 @@ def plot_against(df: pd.DataFrame, keys: list[str], metric: str, path: Path) -> 
     panels = list(df.groupby(cat, sort=False)) if cat else [("all", df)]
     with plt.rc_context(FONT):
         w = min(PAGE_IN, COLUMN_IN * len(panels))
-        fig, axes = plt.subplots(len(num), len(panels), figsize=(w, 2.6 * len(num)), squeeze=False,
-                                 sharey="row")  # panels of a row compare on one scale
+        fig, axes = plt.subplots(
+            len(num), len(panels), figsize=(w, 2.6 * len(num)), squeeze=False, sharey="row"
+        )  # panels of a row compare on one scale
         for i, x in enumerate(num):
             hue = hue_of(x)
             for j, (pk, g) in enumerate(panels):
                 ax = axes[i, j]
-                for hk, h in (g.groupby(hue, sort=True) if hue else [(None, g)]):
+                for hk, h in g.groupby(hue, sort=True) if hue else [(None, g)]:
                     s = stats.summary(h, by=x, metrics=[metric]).sort_index()
                     mean, lo, hi = s[(metric, "mean")], s[(metric, "ci_lo")], s[(metric, "ci_hi")]
                     yerr = _err(mean, lo, hi)
@@ -115,8 +123,7 @@ def plot_against(df: pd.DataFrame, keys: list[str], metric: str, path: Path) -> 
                 ax.set_title(row_label(pk))
                 ax.grid(alpha=0.3)
                 if hue and j == len(panels) - 1:  # one legend per row, beside it, off the data
-                    ax.legend(title=label(hue[0]), loc="upper left", bbox_to_anchor=(1.02, 1.0),
-                              title_fontsize=7)
+                    ax.legend(title=label(hue[0]), loc="upper left", bbox_to_anchor=(1.02, 1.0), title_fontsize=7)
         fig.suptitle("mean per trial and its 95 % confidence interval (t, over the trials of a point)", fontsize=8)
         fig.tight_layout()
         save(fig, path)
@@ -129,9 +136,12 @@ def _axis_position(values, v: float) -> float:
     return float(np.interp(v, x, np.arange(len(x)))) if len(x) > 1 else 0.0
 
 
-def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path,
-             marks: list[tuple[str, float, str]] | None = None,
-             empty: dict[str, pd.DataFrame] | None = None) -> list[Path]:
+def heatmaps(
+    pvs: dict[str, pd.DataFrame],
+    folder: Path,
+    marks: list[tuple[str, float, str]] | None = None,
+    empty: dict[str, pd.DataFrame] | None = None,
+) -> list[Path]:
     """One heatmap per pivot table (mean of a metric over two swept settings), values printed.
     ``marks``: (setting, value, label): a value that is a cell of that axis frames its row (column);
     one between two cells is a dashed line there, in proportion; e.g. the Σw the thesis chose and
@@ -158,8 +168,15 @@ def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path,
             why = (empty or {}).get(name)
             for (r, c), v in np.ndenumerate(vals):
                 if np.isfinite(v):
-                    ax.text(c, r, f"{v:.2f}" if metric in PROPORTIONS else fmt(v), ha="center", va="center", fontsize=6,
-                            color="w")
+                    ax.text(
+                        c,
+                        r,
+                        f"{v:.2f}" if metric in PROPORTIONS else fmt(v),
+                        ha="center",
+                        va="center",
+                        fontsize=6,
+                        color="w",
+                    )
                 else:
                     text = "not run" if why is None else str(why.iloc[r, c])
                     ax.text(c, r, text, ha="center", va="center", fontsize=5, color="0.3")
@@ -179,9 +196,18 @@ def heatmaps(pvs: dict[str, pd.DataFrame], folder: Path,
                         (ax.axhline if axis == "y" else ax.axvline)(at, color="r", ls="--", lw=0.9)
                         keys.append(Line2D([], [], color="r", ls="--", lw=0.9, label=key))
             if keys:
-                ax.legend(handles=keys, loc="upper center", bbox_to_anchor=(0.5, -0.3), ncol=len(keys),
-                          frameon=False, fontsize=6, handlelength=1.6)
-            fig.colorbar(im, ax=ax, label=metric_label(metric) if metric in PROPORTIONS else f"mean {metric_label(metric)}")
+                ax.legend(
+                    handles=keys,
+                    loc="upper center",
+                    bbox_to_anchor=(0.5, -0.3),
+                    ncol=len(keys),
+                    frameon=False,
+                    fontsize=6,
+                    handlelength=1.6,
+                )
+            fig.colorbar(
+                im, ax=ax, label=metric_label(metric) if metric in PROPORTIONS else f"mean {metric_label(metric)}"
+            )
             group = name.split("__", 1)[1] if "__" in name else ""
             ax.set_title(f"{metric_label(metric)}{' — ' + group if group else ''}")
             fig.tight_layout()
@@ -217,7 +243,7 @@ def plot_bars(df: pd.DataFrame, by: list[str], metrics: list[str], path: Path) -
             ax.grid(alpha=0.3)
             ax.set_xticks(range(len(labels)), labels, rotation=45, ha="right")
             ax.set_ylabel(metric_label(m))
-        for ax in axes.ravel()[len(metrics):]:
+        for ax in axes.ravel()[len(metrics) :]:
             ax.axis("off")
         fig.suptitle(f"mean per trial and its 95 % confidence interval (t; at least {n} trials per group)", fontsize=8)
         fig.tight_layout()
@@ -229,15 +255,15 @@ def plot_comparisons(c: pd.DataFrame, path: Path, rate_metrics: set[str]) -> Non
     baseline's mean (the rates in ``rate_metrics``: in percentage points) with its 95 % interval."""
     from matplotlib.lines import Line2D
 
-
     plt = _plt()
     metrics = list(dict.fromkeys(c["metric"]))
     labels = list(dict.fromkeys(comparison_labels(c)))
     with plt.rc_context(FONT):
         cols = min(len(metrics), 4)
         rows = -(-len(metrics) // cols)
-        fig, axes = plt.subplots(rows, cols, figsize=(PAGE_IN, (0.22 * len(labels) + 0.9) * rows),
-                                 sharey=True, squeeze=False)  # fmt: skip
+        fig, axes = plt.subplots(
+            rows, cols, figsize=(PAGE_IN, (0.22 * len(labels) + 0.9) * rows), sharey=True, squeeze=False
+        )
         for ax, m in zip(axes.ravel(), metrics):
             r = c[c["metric"] == m]
             rate = m in rate_metrics
@@ -246,26 +272,37 @@ def plot_comparisons(c: pd.DataFrame, path: Path, rate_metrics: set[str]) -> Non
             y = np.arange(len(r))[::-1]
             sig = (r["p_adjusted"] < 0.05).to_numpy()
             for colour, sel in (("k", sig), ("0.6", ~sig)):
-                ax.errorbar(mid[sel], y[sel], xerr=np.vstack([(mid - lo)[sel], (hi - mid)[sel]]), fmt="o", ms=3,
-                            color=colour, capsize=2)  # fmt: skip
+                ax.errorbar(
+                    mid[sel],
+                    y[sel],
+                    xerr=np.vstack([(mid - lo)[sel], (hi - mid)[sel]]),
+                    fmt="o",
+                    ms=3,
+                    color=colour,
+                    capsize=2,
+                )
             ax.axvline(0, color="r", lw=0.8)
             ax.set_yticks(y, comparison_labels(r))
             ax.set_title(m)
             ax.set_xlabel("change [% points]" if rate else "change [% of baseline]")
             ax.grid(alpha=0.3)
-        for ax in axes.ravel()[len(metrics):]:
+        for ax in axes.ravel()[len(metrics) :]:
             ax.axis("off")
-        handles = [Line2D([], [], color="k", marker="o", ls="", label="BH-adjusted p < 0.05"),
-                   Line2D([], [], color="0.6", marker="o", ls="", label="not significant")]  # fmt: skip
+        handles = [
+            Line2D([], [], color="k", marker="o", ls="", label="BH-adjusted p < 0.05"),
+            Line2D([], [], color="0.6", marker="o", ls="", label="not significant"),
+        ]
         fig.legend(handles=handles, loc="lower center", ncol=2, frameon=False, bbox_to_anchor=(0.5, -0.02))
-        fig.suptitle("change from baseline to candidate, with its 95 % confidence interval (trials paired on seed)",
-                     fontsize=8)  # fmt: skip
+        fig.suptitle(
+            "change from baseline to candidate, with its 95 % confidence interval (trials paired on seed)", fontsize=8
+        )
         fig.tight_layout(rect=(0, 0.04, 1, 1))
         save(fig, path)
 
 
-def plot_omega_trace(traces: pd.DataFrame, df: pd.DataFrame, path: Path, t0: float | None = None,
-                     span: float = 12.0) -> bool:
+def plot_omega_trace(
+    traces: pd.DataFrame, df: pd.DataFrame, path: Path, t0: float | None = None, span: float = 12.0
+) -> bool:
     """ω_x and ω_y of the first trial of each controller against the bounds (cf. Figure 15), one
     row of panels per controller so that no trace hides another."""
     if traces.empty:
@@ -273,8 +310,9 @@ def plot_omega_trace(traces: pd.DataFrame, df: pd.DataFrame, path: Path, t0: flo
     plt = _plt()
     first = df[df["trial"] == 0].drop_duplicates("preset")
     with plt.rc_context(FONT):
-        fig, axes = plt.subplots(len(first), 2, figsize=(PAGE_IN, 1.2 * len(first) + 0.6), sharex=True,
-                                 sharey="col", squeeze=False)  # fmt: skip
+        fig, axes = plt.subplots(
+            len(first), 2, figsize=(PAGE_IN, 1.2 * len(first) + 0.6), sharex=True, sharey="col", squeeze=False
+        )
         for i, (_, row) in enumerate(first.iterrows()):
             tr = traces[(traces["setting_id"] == row["setting_id"]) & (traces["trial"] == row["trial"])]
             if t0 is not None:
@@ -326,20 +364,23 @@ def plot_binned(df: pd.DataFrame, by: list[str], xs: list[str], path: Path, bins
             s = binned_rates(df, by, x, bins)
             if s.empty:
                 continue
-            for gk, g in (s.groupby(level=list(range(len(by))), sort=False) if by else [("all", s)]):
+            for gk, g in s.groupby(level=list(range(len(by))), sort=False) if by else [("all", s)]:
                 mid = g[("x_mid", "")].to_numpy()
                 for i, m in enumerate(("goal", "n_viol_total")):
                     mean, lo, hi = (g[(m, k)].to_numpy(float) for k in ("mean", "ci_lo", "ci_hi"))
-                    axes[i, j].errorbar(mid, mean, yerr=_err(mean, lo, hi),
-                                        marker="o", ms=3, capsize=2, lw=1, label=row_label(gk))  # fmt: skip
+                    axes[i, j].errorbar(
+                        mid, mean, yerr=_err(mean, lo, hi), marker="o", ms=3, capsize=2, lw=1, label=row_label(gk)
+                    )
             for i, m in enumerate(("goal", "n_viol_total")):
                 axes[i, j].set_ylabel(metric_label(m))
                 axes[i, j].set_xlabel(label(x))
                 axes[i, j].grid(alpha=0.3)
             axes[0, j].set_ylim(-0.05, 1.05)
         axes[0, 0].legend()
-        fig.suptitle(f"per quantile bin of each drawn quantity ({bins} bins): rate / mean with its 95 % "
-                     "confidence interval", fontsize=8)  # fmt: skip
+        fig.suptitle(
+            f"per quantile bin of each drawn quantity ({bins} bins): rate / mean with its 95 % confidence interval",
+            fontsize=8,
+        )
         fig.tight_layout()
         save(fig, path)
     return True

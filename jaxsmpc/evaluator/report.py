@@ -33,12 +33,17 @@ TABLES: list[tuple[str, str, list[tuple[str, str, float]]]] = [
 ]
 
 
-
 # (baseline, candidate) controller pairs of the comparisons table: the chance constraints alone
 # (MPC → SMPC), against hard constraints (MPC-C → SMPC), the same with the L̇ weighting, and the
 # L̇ weighting alone (thesis Section 5).
-PAIRS = [("MPC", "SMPC"), ("MPC-C", "SMPC"), ("MPC-L", "SMPC-L"), ("MPC-CL", "SMPC-L"),
-         ("MPC", "MPC-L"), ("SMPC", "SMPC-L")]  # fmt: skip
+PAIRS = [
+    ("MPC", "SMPC"),
+    ("MPC-C", "SMPC"),
+    ("MPC-L", "SMPC-L"),
+    ("MPC-CL", "SMPC-L"),
+    ("MPC", "MPC-L"),
+    ("SMPC", "SMPC-L"),
+]
 COMPARE_METRICS = [(c, metrics.METRICS[c].compare_label) for c in metrics.COMPARED]
 
 
@@ -104,7 +109,7 @@ def comparisons(df: pd.DataFrame, by: list[str]) -> pd.DataFrame:
     labels = dict(COMPARE_METRICS)
     compared = [c for c, _ in COMPARE_METRICS if c in df.columns]
     parts = []
-    for gk, g in (df.groupby(rest, sort=False) if rest else [((), df)]):
+    for gk, g in df.groupby(rest, sort=False) if rest else [((), df)]:
         present = set(g["preset"])
         for a, b in PAIRS:
             if a not in present or b not in present:
@@ -126,21 +131,40 @@ def comparisons_text(c: pd.DataFrame) -> pd.DataFrame:
     """The comparisons table formatted for print and markdown, one row per comparison and metric:
     the two means, the change (and in % of the baseline), its 95 % interval, p, n (trials; pairs
     when paired)."""
-    return pd.DataFrame({
-        "metric": c["metric"].to_numpy(),
-        "baseline → candidate": [f"{fmt(a)} → {fmt(b)}" for a, b in zip(c["baseline"], c["candidate"], strict=True)],
-        "change": [f"{fmt(d)} ({fmt(pc)} %)" if np.isfinite(pc) else fmt(d)
-                   for d, pc in zip(c["change"], c["change_pct"], strict=True)],
-        "95% CI": [f"[{fmt(lo)}, {fmt(hi)}]" for lo, hi in zip(c["ci_lo"], c["ci_hi"], strict=True)],
-        "p": [_p_text(p) for p in c["p_value"]],
-        "p (BH)": [_p_text(p) for p in c["p_adjusted"]],
-        "n": [str(a) if pr else f"{a} / {b}" for a, b, pr in zip(c["n_baseline"], c["n_candidate"], c["paired"],
-                                                                 strict=True)],
-    }, index=pd.Index(comparison_labels(c), name="comparison"))  # fmt: skip
+    return pd.DataFrame(
+        {
+            "metric": c["metric"].to_numpy(),
+            "baseline → candidate": [
+                f"{fmt(a)} → {fmt(b)}" for a, b in zip(c["baseline"], c["candidate"], strict=True)
+            ],
+            "change": [
+                f"{fmt(d)} ({fmt(pc)} %)" if np.isfinite(pc) else fmt(d)
+                for d, pc in zip(c["change"], c["change_pct"], strict=True)
+            ],
+            "95% CI": [f"[{fmt(lo)}, {fmt(hi)}]" for lo, hi in zip(c["ci_lo"], c["ci_hi"], strict=True)],
+            "p": [_p_text(p) for p in c["p_value"]],
+            "p (BH)": [_p_text(p) for p in c["p_adjusted"]],
+            "n": [
+                str(a) if pr else f"{a} / {b}"
+                for a, b, pr in zip(c["n_baseline"], c["n_candidate"], c["paired"], strict=True)
+            ],
+        },
+        index=pd.Index(comparison_labels(c), name="comparison"),
+    )
 
 
-_TEX = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_", "{": r"\{",
-        "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}"}  # fmt: skip
+_TEX = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+}
 
 
 def _tex(s) -> str:
@@ -151,9 +175,15 @@ def latex(df: pd.DataFrame, caption: str) -> str:
     """A table as a LaTeX ``table``/``tabular`` (booktabs rules; UTF-8 text, e.g. for LuaLaTeX or
     inputenc), special characters escaped."""
     cols = [str(df.index.name or "")] + [str(c) for c in df.columns]
-    lines = [r"\begin{table}[t]", r"\centering", rf"\caption{{{_tex(caption)}}}",
-             r"\begin{tabular}{l" + "r" * len(df.columns) + "}", r"\toprule", " & ".join(map(_tex, cols)) + r" \\",
-             r"\midrule"]  # fmt: skip
+    lines = [
+        r"\begin{table}[t]",
+        r"\centering",
+        rf"\caption{{{_tex(caption)}}}",
+        r"\begin{tabular}{l" + "r" * len(df.columns) + "}",
+        r"\toprule",
+        " & ".join(map(_tex, cols)) + r" \\",
+        r"\midrule",
+    ]
     for idx, row in df.iterrows():
         cells = [idx] + [v if isinstance(v, str) else fmt(v) for v in row]
         lines.append(" & ".join(map(_tex, cells)) + r" \\")
@@ -184,13 +214,15 @@ def empty_cells(pvs: dict[str, pd.DataFrame]) -> dict[str, pd.DataFrame]:
         if metric == "fall" or fall is None:
             continue
         fell = fall.reindex(index=pv.index, columns=pv.columns)
-        out[name] = pd.DataFrame(np.where(fell.to_numpy(dtype=float) == 1.0, "all fell", "not run"),
-                                 index=pv.index, columns=pv.columns)
+        out[name] = pd.DataFrame(
+            np.where(fell.to_numpy(dtype=float) == 1.0, "all fell", "not run"), index=pv.index, columns=pv.columns
+        )
     return out
 
 
-def pivots(df: pd.DataFrame, keys: list[str], metrics: list[str],
-           grid: pd.DataFrame | None = None) -> dict[str, pd.DataFrame]:
+def pivots(
+    df: pd.DataFrame, keys: list[str], metrics: list[str], grid: pd.DataFrame | None = None
+) -> dict[str, pd.DataFrame]:
     """Mean of each metric over a 2-D numeric grid (first two numeric swept keys), per other group.
     Every pivot spans the values of those keys in ``grid`` (default ``df``; the report passes all
     trials when ``df`` holds those that walked), so a row where no trial walked or ran stays, empty."""
@@ -220,8 +252,19 @@ def pivots(df: pd.DataFrame, keys: list[str], metrics: list[str],
 
 
 # drawn quantities a report bins its trials by (when they vary within a group)
-DRAWN = ("course_top_max", "course_yaw_absmax", "course_tilt_absmax", "course_spacing_min", "payload_mass",
-         "foot_friction", "torque_limit", "noise_theta", "noise_omega", "noise_pos", "noise_vel")
+DRAWN = (
+    "course_top_max",
+    "course_yaw_absmax",
+    "course_tilt_absmax",
+    "course_spacing_min",
+    "payload_mass",
+    "foot_friction",
+    "torque_limit",
+    "noise_theta",
+    "noise_omega",
+    "noise_pos",
+    "noise_vel",
+)
 
 
 def drawn_columns(df: pd.DataFrame, by: list[str]) -> list[str]:
@@ -254,8 +297,14 @@ def missing_trials(df: pd.DataFrame, cfg: dict) -> list[tuple[str, int]]:
     return out
 
 
-def write_report(out: str | Path, by: list[str] | None = None, stream=None, trace_start: float | None = None,
-                 trace_span: float = 12.0, marks: list[tuple[str, float, str]] | None = None) -> Path:
+def write_report(
+    out: str | Path,
+    by: list[str] | None = None,
+    stream=None,
+    trace_start: float | None = None,
+    trace_span: float = 12.0,
+    marks: list[tuple[str, float, str]] | None = None,
+) -> Path:
     """Tables to `stream` (default stdout) and DIR/report/; plots as PNG. Returns the report folder.
     ``marks``: (setting, value, label) lines on the heatmaps (`plots.heatmaps`)."""
     stream = stream or sys.stdout
@@ -278,28 +327,40 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
     missing = missing_trials(df, cfg)
     if missing:
         n_set, n_trials = len(cfg["settings"]), len(cfg["settings"]) * cfg["trials"]
-        head = (f"INCOMPLETE: {sum(k for _, k in missing)} of {n_trials} trials missing in {len(missing)} of "
-                f"{n_set} settings (run `jaxsmpc sweep FILE --resume` to finish the study)")
+        head = (
+            f"INCOMPLETE: {sum(k for _, k in missing)} of {n_trials} trials missing in {len(missing)} of "
+            f"{n_set} settings (run `jaxsmpc sweep FILE --resume` to finish the study)"
+        )
         listed = [f"{k} of {cfg['trials']} trials missing for {s}" for s, k in missing]
         md += [head + ":", "", *(f"- {x}" for x in listed), ""]
-        shown = listed if len(listed) <= MAX_MISSING_SHOWN else listed[:MAX_MISSING_SHOWN] + [
-            f"... {len(listed) - MAX_MISSING_SHOWN} more in report/tables.md"]
+        shown = (
+            listed
+            if len(listed) <= MAX_MISSING_SHOWN
+            else listed[:MAX_MISSING_SHOWN] + [f"... {len(listed) - MAX_MISSING_SHOWN} more in report/tables.md"]
+        )
         print(head + ": " + "; ".join(shown), file=stream)
-    md += [f"{len(df)} trials; groups by {', '.join(by)}; "
-           "mean, σ (sample) and 95 % confidence interval of the mean (t-distribution; Wilson's score "
-           "interval for the goal and fall rates).", ""]
+    md += [
+        f"{len(df)} trials; groups by {', '.join(by)}; "
+        "mean, σ (sample) and 95 % confidence interval of the mean (t-distribution; Wilson's score "
+        "interval for the goal and fall rates).",
+        "",
+    ]
     n_groups = len(df.groupby(by))
     wide = n_groups > MAX_TABLE_COLUMNS
     if wide:
-        note = (f"{n_groups} groups: Tables 2-6 are in the CSV files only (one column per group); "
-                "see the pivot tables below.")
+        note = (
+            f"{n_groups} groups: Tables 2-6 are in the CSV files only (one column per group); "
+            "see the pivot tables below."
+        )
         md += [note, ""]
         print(note, file=stream)
     walk = without_falls(df)
     n_fell = int(df["outcome_name"].isin(["FALL", "NON_FINITE"]).sum())
     if n_fell:
-        note = (f"Tables 2-6 and the comparisons' non-rate metrics count the {len(df) - n_fell} trials that did not "
-                f"fall; the {n_fell} that fell are in the outcomes table and the fall rates.")
+        note = (
+            f"Tables 2-6 and the comparisons' non-rate metrics count the {len(df) - n_fell} trials that did not "
+            f"fall; the {n_fell} that fell are in the outcomes table and the fall rates."
+        )
         md += [note, ""]
         print(note, file=stream)
     tex = []
@@ -310,8 +371,9 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
             continue
         results.write_csv(rep / f"{name}.csv", t)
         cols = [c for c, _, _ in rows if c in df.columns]
-        results.write_csv(rep / f"{name}_numeric.csv", stats.summary(ordered(data, by), by=by, metrics=cols,
-                                                                      proportions=PROPORTIONS))  # fmt: skip
+        results.write_csv(
+            rep / f"{name}_numeric.csv", stats.summary(ordered(data, by), by=by, metrics=cols, proportions=PROPORTIONS)
+        )
         tex.append(latex(t, title))
         if not wide:
             md += [f"## {title}", "", markdown(t), ""]
@@ -319,43 +381,67 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
 
     cmp = comparisons(walk, by)
     if not cmp.empty:
-        results.write_csv(rep / "comparisons.csv", cmp.set_index([c for c in cmp if c not in stats.COMPARE_COLUMNS and c != "p_adjusted"]))
+        results.write_csv(
+            rep / "comparisons.csv",
+            cmp.set_index([c for c in cmp if c not in stats.COMPARE_COLUMNS and c != "p_adjusted"]),
+        )
         if len(cmp) <= MAX_COMPARISON_ROWS:
             t = comparisons_text(cmp)
-            title = ("Comparisons – change from baseline to candidate controller, trials paired on their seed "
-                     "(95 % CI of the change; p: paired t-test, exact McNemar test for the rates; p (BH): "
-                     "Benjamini-Hochberg adjusted over the table)")
+            title = (
+                "Comparisons – change from baseline to candidate controller, trials paired on their seed "
+                "(95 % CI of the change; p: paired t-test, exact McNemar test for the rates; p (BH): "
+                "Benjamini-Hochberg adjusted over the table)"
+            )
             if not cmp["paired"].all():
-                note = (f"{int((~cmp['paired']).sum())} comparison rows could not pair their trials one to one "
-                        "(missing or repeated seeds): they use Welch's / Fisher's unpaired tests (n shows both sides).")
+                note = (
+                    f"{int((~cmp['paired']).sum())} comparison rows could not pair their trials one to one "
+                    "(missing or repeated seeds): they use Welch's / Fisher's unpaired tests (n shows both sides)."
+                )
                 md += [note, ""]
                 print(note, file=stream)
             md += [f"## {title}", "", markdown(t), "", "![comparisons](comparisons.png)", ""]
             print(f"\n{title}\n{t.to_string()}", file=stream)
-            plots.plot_comparisons(cmp, rep / "comparisons.png", {lab for k, lab in COMPARE_METRICS if k in PROPORTIONS})
+            plots.plot_comparisons(
+                cmp, rep / "comparisons.png", {lab for k, lab in COMPARE_METRICS if k in PROPORTIONS}
+            )
         else:
             print(f"\n{len(cmp)} comparison rows -> {rep}/comparisons.csv", file=stream)
 
     shown = [c for _, _, rows in TABLES for c, _, _ in rows if c in df.columns] + ["n_viol_total"]
-    results.write_csv(rep / "summary.csv", stats.summary(ordered(df, by), by=by, metrics=shown,
-                                                          proportions=PROPORTIONS))
+    results.write_csv(
+        rep / "summary.csv", stats.summary(ordered(df, by), by=by, metrics=shown, proportions=PROPORTIONS)
+    )
 
-    pvs = {**pivots(walk, by, ["n_viol_total", "n_viol_wx_max", "cost_mean"], grid=df),
-           **pivots(df, by, ["qp_not_solved", "fall"])}
+    pvs = {
+        **pivots(walk, by, ["n_viol_total", "n_viol_wx_max", "cost_mean"], grid=df),
+        **pivots(df, by, ["qp_not_solved", "fall"]),
+    }
     for name, pv in pvs.items():
         results.write_csv(rep / f"pivot_{name}.csv", pv)
-        md += [f"## Pivot: mean {name.replace('__', ' — ')}", "", markdown(pv.map(fmt).rename_axis(
-            f"{pv.index.name} \\ {pv.columns.name}")), ""]
+        md += [
+            f"## Pivot: mean {name.replace('__', ' — ')}",
+            "",
+            markdown(pv.map(fmt).rename_axis(f"{pv.index.name} \\ {pv.columns.name}")),
+            "",
+        ]
     if pvs:
         print(f"\n{len(pvs)} pivot tables -> {rep}/pivot_*.csv", file=stream)
-        plots.heatmaps({k: v for k, v in pvs.items() if k.startswith(("n_viol_total", "cost_mean", "fall"))}, rep,
-                       marks, empty_cells(pvs))
+        plots.heatmaps(
+            {k: v for k, v in pvs.items() if k.startswith(("n_viol_total", "cost_mean", "fall"))},
+            rep,
+            marks,
+            empty_cells(pvs),
+        )
     for m in ("n_viol_total", "cost_mean"):
         if not plots.plot_against(walk, by, m, rep / f"{m}_vs_settings.png"):
             for f in (rep / f"{m}_vs_settings.png", rep / f"{m}_vs_settings.pdf"):  # no stale figure
                 f.unlink(missing_ok=True)
-    plots.plot_bars(walk, by, ["n_viol_wx_max", "n_viol_wx_min", "n_viol_wy_max", "n_viol_wy_min", "cost_mean"],
-              rep / "violations_cost.png")
+    plots.plot_bars(
+        walk,
+        by,
+        ["n_viol_wx_max", "n_viol_wx_min", "n_viol_wy_max", "n_viol_wy_min", "cost_mean"],
+        rep / "violations_cost.png",
+    )
     plots.plot_omega_trace(results.load_traces(out), df, rep / "omega_trace.png", trace_start, trace_span)
     drawn = drawn_columns(df, by)
     if drawn and "goal" in df and plots.plot_binned(df, by, drawn, rep / "binned_drawn.png"):
@@ -363,9 +449,13 @@ def write_report(out: str | Path, by: list[str] | None = None, stream=None, trac
         for p, x in zip(parts, drawn):
             p[("drawn", "")] = x
         results.write_csv(rep / "binned_drawn.csv", pd.concat([p for p in parts if not p.empty]))
-        md += ["## Goal rate and ω violations against the drawn quantities", "",
-               "Trials binned by quartiles of each drawn value (course and robot): "
-               "binned_drawn.csv, ![binned](binned_drawn.png)", ""]
+        md += [
+            "## Goal rate and ω violations against the drawn quantities",
+            "",
+            "Trials binned by quartiles of each drawn value (course and robot): "
+            "binned_drawn.csv, ![binned](binned_drawn.png)",
+            "",
+        ]
         print(f"\nbinned rates against {', '.join(drawn)} -> {rep}/binned_drawn.png", file=stream)
     results.write_text(rep / "tables.md", "\n".join(md) + "\n")
     results.write_text(rep / "tables.tex", "\n\n".join(tex) + "\n")

@@ -118,8 +118,9 @@ def write_parquet(path: str | os.PathLike, df: pd.DataFrame, meta: dict | None =
     tmp = _temp_name(path)
     table = pa.Table.from_pandas(df, preserve_index=False)
     if meta is not None:
-        table = table.replace_schema_metadata({**(table.schema.metadata or {}),
-                                               PART_META_KEY: json.dumps(meta, sort_keys=True).encode()})
+        table = table.replace_schema_metadata(
+            {**(table.schema.metadata or {}), PART_META_KEY: json.dumps(meta, sort_keys=True).encode()}
+        )
     pq.write_table(table, tmp)
     _replace(tmp, path)
 
@@ -263,8 +264,10 @@ def quarantine_note(out: str | os.PathLike) -> str | None:
     q = quarantined(out)
     if not q:
         return None
-    return (f"{Path(out) / QUARANTINE_DIR}: {len(q)} torn part(s) of an interrupted run, moved out of the dataset "
-            "(their chunks were computed again by --resume); delete them when no longer needed")
+    return (
+        f"{Path(out) / QUARANTINE_DIR}: {len(q)} torn part(s) of an interrupted run, moved out of the dataset "
+        "(their chunks were computed again by --resume); delete them when no longer needed"
+    )
 
 
 def _read_parts(folder: Path) -> pd.DataFrame:
@@ -295,8 +298,7 @@ def load(out: str | os.PathLike) -> pd.DataFrame:
     dup = df.duplicated(["setting_id", "trial"])
     if dup.any():
         raise ValueError(
-            f"{out}: {int(dup.sum())} duplicated (setting_id, trial) rows: the folder mixes runs "
-            "of different studies"
+            f"{out}: {int(dup.sum())} duplicated (setting_id, trial) rows: the folder mixes runs of different studies"
         )
     return df.sort_values(["setting_id", "trial"], ignore_index=True)
 

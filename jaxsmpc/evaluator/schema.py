@@ -59,7 +59,9 @@ class Setting:
             return f"{', '.join(self.choices)}, a course file (*.toml) or a table"
         if self.kind == "choice":
             return "one of " + ", ".join(self.choices)
-        what = {"number": "a number", "integer": "an integer", "vector": f"a list of {self.size} numbers, each"}[self.kind]
+        what = {"number": "a number", "integer": "an integer", "vector": f"a list of {self.size} numbers, each"}[
+            self.kind
+        ]
         _, rng = self._range(horizon)
         extra = "".join(f" or {s!r}" for s in self.special) + (" or {uniform = [lo, hi]}" if self.drawable else "")
         return what + rng + (f" {self.unit}" if self.unit else "") + extra
@@ -91,7 +93,7 @@ class Setting:
         if self.drawable and (isinstance(v, Mapping) or (isinstance(v, str) and v.startswith("uniform("))):
             if isinstance(v, str):
                 try:
-                    v = {"uniform": [float(x) for x in v[len("uniform("):-1].split(",")]}
+                    v = {"uniform": [float(x) for x in v[len("uniform(") : -1].split(",")]}
                 except ValueError:
                     raise StudyError(f"{where}: {v!r} is not a range uniform(lo, hi)") from None
             r = v.get("uniform") if set(v) == {"uniform"} else None
@@ -110,7 +112,8 @@ class Setting:
         if not is_finite_number(v) or (self.kind == "integer" and not isinstance(v, int)):
             raise StudyError(f"{where}: expected {kind}{rng}{alt}, got {v!r}")
         if (self.lo is not None and (v < self.lo or (self.lo_open and v == self.lo))) or (
-                hi is not None and (v > hi or (self.hi_open and v == hi))):
+            hi is not None and (v > hi or (self.hi_open and v == hi))
+        ):
             raise StudyError(f"{where}: {v!r} out of range, allowed {kind}{rng}{alt}")
         return int(v) if self.kind == "integer" else float(v)
 
@@ -123,12 +126,16 @@ class Setting:
         if self.kind == "choice":
             names = {x.decode() if isinstance(x, bytes) else str(x) for x in np.asarray(a, dtype=object).ravel()}
             if not names <= set(self.choices):
-                raise ValueError(f"{self.name}: {sorted(names - set(self.choices))} not allowed; "
-                                 f"expected {self.rule()}")  # fmt: skip
+                raise ValueError(
+                    f"{self.name}: {sorted(names - set(self.choices))} not allowed; expected {self.rule()}"
+                )
             return
         a = np.asarray(a)
-        ok = np.issubdtype(a.dtype, np.integer) if self.kind == "integer" else (
-            np.issubdtype(a.dtype, np.number) and not np.issubdtype(a.dtype, np.complexfloating))
+        ok = (
+            np.issubdtype(a.dtype, np.integer)
+            if self.kind == "integer"
+            else (np.issubdtype(a.dtype, np.number) and not np.issubdtype(a.dtype, np.complexfloating))
+        )
         if ok:
             x = a.astype(np.float64)
             hi, _ = self._range(horizon)
@@ -148,63 +155,215 @@ def _g(x: float) -> str:
     return str(x) if isinstance(x, int) else f"{x:g}"
 
 
-TRIAL_SETTINGS: dict[str, Setting] = {s.name: s for s in (
-    Setting("preset", "choice", "MPC", "controller (thesis §5.2)", choices=tuple(PRESETS)),
-    Setting("sigma_w", "vector", SIGMA_W_EQ89, "Σw, per-axis variance of the ω noise (eq 89), or "
-            "\"file:PATH\" of a noise estimate", "rad²/s²", lo=0.0, size=3),
-    Setting("sigma_w_scale", "number", 1.0, "multiplies sigma_w", lo=0.0),
-    Setting("p", "number", 0.01, "chance-constraint violation probability (eq 79)", lo=0.0, hi=1.0, lo_open=True,
-            hi_open=True),
-    Setting("R_L", "number", R_L_EQ86, "weight of L̇ in the cost of the -L presets (eq 75, 86)", lo=0.0),
-    Setting("tightening", "choice", "gaussian", "quantile factor: gaussian (eq 20) or chebyshev (eq 21)",
-            choices=tuple(t.name.lower() for t in mpc.Tightening)),
-    Setting("truncation", "integer", 4, "tightening held after this prediction step (eq 91); at most the horizon "
-            "(12 unless [loop.mpc] sets another), which means no truncation", lo=1, hi=12),
-    Setting("infeasible", "choice", "truncate", "what to do when the tightened QP is infeasible (§4.3.1)",
-            choices=tuple(m.name.lower() for m in mpc.Infeasible)),
-    Setting("omega_max", "vector", OMEGA_MAX_EQ83, "[ω_x, ω_y] bounds (eq 83-84)", "rad/s", lo=0.0,
-            lo_open=True, size=2),
-    Setting("speed", "number", 0.15, "forward speed command V_f,x (Table 1)", "m/s", lo=0.0, hi=0.5),
-    Setting("start_phase", "number", 0.0, "gait phase at the start command; \"spread\": trial i of N starts at i/N",
-            lo=0.0, hi=1.0, hi_open=True, special=("spread",)),
-    Setting("seed", "integer", 0, "base seed; trial i gets seed + i", lo=0, hi=SEED_MAX),
-    Setting("course", "course", "pallets", "the course: a built-in one, a course file or an inline table "
+TRIAL_SETTINGS: dict[str, Setting] = {
+    s.name: s
+    for s in (
+        Setting("preset", "choice", "MPC", "controller (thesis §5.2)", choices=tuple(PRESETS)),
+        Setting(
+            "sigma_w",
+            "vector",
+            SIGMA_W_EQ89,
+            'Σw, per-axis variance of the ω noise (eq 89), or "file:PATH" of a noise estimate',
+            "rad²/s²",
+            lo=0.0,
+            size=3,
+        ),
+        Setting("sigma_w_scale", "number", 1.0, "multiplies sigma_w", lo=0.0),
+        Setting(
+            "p",
+            "number",
+            0.01,
+            "chance-constraint violation probability (eq 79)",
+            lo=0.0,
+            hi=1.0,
+            lo_open=True,
+            hi_open=True,
+        ),
+        Setting("R_L", "number", R_L_EQ86, "weight of L̇ in the cost of the -L presets (eq 75, 86)", lo=0.0),
+        Setting(
+            "tightening",
+            "choice",
+            "gaussian",
+            "quantile factor: gaussian (eq 20) or chebyshev (eq 21)",
+            choices=tuple(t.name.lower() for t in mpc.Tightening),
+        ),
+        Setting(
+            "truncation",
+            "integer",
+            4,
+            "tightening held after this prediction step (eq 91); at most the horizon "
+            "(12 unless [loop.mpc] sets another), which means no truncation",
+            lo=1,
+            hi=12,
+        ),
+        Setting(
+            "infeasible",
+            "choice",
+            "truncate",
+            "what to do when the tightened QP is infeasible (§4.3.1)",
+            choices=tuple(m.name.lower() for m in mpc.Infeasible),
+        ),
+        Setting(
+            "omega_max", "vector", OMEGA_MAX_EQ83, "[ω_x, ω_y] bounds (eq 83-84)", "rad/s", lo=0.0, lo_open=True, size=2
+        ),
+        Setting("speed", "number", 0.15, "forward speed command V_f,x (Table 1)", "m/s", lo=0.0, hi=0.5),
+        Setting(
+            "start_phase",
+            "number",
+            0.0,
+            'gait phase at the start command; "spread": trial i of N starts at i/N',
+            lo=0.0,
+            hi=1.0,
+            hi_open=True,
+            special=("spread",),
+        ),
+        Setting("seed", "integer", 0, "base seed; trial i gets seed + i", lo=0, hi=SEED_MAX),
+        Setting(
+            "course",
+            "course",
+            "pallets",
+            "the course: a built-in one, a course file or an inline table "
             "(format below; static: trials are batched per course, a course with ranges draws one per trial)",
-            choices=tuple(scenes.COURSES)),
-    Setting("payload_mass", "number", 0.0, "a point mass fixed to the trunk (the simulated robot; the MPC's "
-            "model stays nominal unless mpc_model = \"drawn\")", "kg", lo=0.0, hi=50.0, drawable=True),
-    Setting("payload_com", "vector", (0.0, 0.0, 0.0), "where the payload sits: offset from the trunk's CoM, "
-            "trunk frame", "m", lo=-0.5, hi=0.5, size=3, drawable=True),
-    Setting("foot_friction", "number", "course", "foot-terrain sliding friction (set on the feet and the "
-            "terrain); 'course': the course's", lo=0.05, hi=5.0, special=("course",), drawable=True),
-    Setting("torque_limit", "number", 150.0, "the simulated motors' torque limit (the controller keeps its own "
-            "150)", "N·m", lo=10.0, hi=500.0, drawable=True),
-    Setting("mpc_model", "choice", "nominal", "the MPC's model: nominal (Table 1's mass, eq 85's inertia) or "
+            choices=tuple(scenes.COURSES),
+        ),
+        Setting(
+            "payload_mass",
+            "number",
+            0.0,
+            "a point mass fixed to the trunk (the simulated robot; the MPC's "
+            'model stays nominal unless mpc_model = "drawn")',
+            "kg",
+            lo=0.0,
+            hi=50.0,
+            drawable=True,
+        ),
+        Setting(
+            "payload_com",
+            "vector",
+            (0.0, 0.0, 0.0),
+            "where the payload sits: offset from the trunk's CoM, trunk frame",
+            "m",
+            lo=-0.5,
+            hi=0.5,
+            size=3,
+            drawable=True,
+        ),
+        Setting(
+            "foot_friction",
+            "number",
+            "course",
+            "foot-terrain sliding friction (set on the feet and the terrain); 'course': the course's",
+            lo=0.05,
+            hi=5.0,
+            special=("course",),
+            drawable=True,
+        ),
+        Setting(
+            "torque_limit",
+            "number",
+            150.0,
+            "the simulated motors' torque limit (the controller keeps its own 150)",
+            "N·m",
+            lo=10.0,
+            hi=500.0,
+            drawable=True,
+        ),
+        Setting(
+            "mpc_model",
+            "choice",
+            "nominal",
+            "the MPC's model: nominal (Table 1's mass, eq 85's inertia) or "
             "drawn (with the trial's payload: its mass, the composite inertia, the CoM measured with it)",
-            choices=("nominal", "drawn")),
-    Setting("noise_theta", "number", 0.0, "std of the noise on the measured Θ (thesis §3.2; replaces [loop]'s)",
-            "rad", lo=0.0, hi=1.0, drawable=True),
-    Setting("noise_omega", "number", 0.0, "std of the noise on the measured ω", "rad/s", lo=0.0, hi=1.0,
-            drawable=True),
-    Setting("noise_pos", "number", 0.0, "std of the noise on the measured CoM position", "m", lo=0.0, hi=1.0,
-            drawable=True),
-    Setting("noise_vel", "number", 0.0, "std of the noise on the measured CoM velocity", "m/s", lo=0.0, hi=1.0,
-            drawable=True),
-    Setting("noise_tau", "number", 0.0, "correlation time of the measurement noise (an estimator's error is "
-            "low-pass: a Gauss-Markov process over the ticks); 0: white, a fresh draw per tick", "s", lo=0.0, hi=10.0),
-    Setting("latency", "number", 0.0, "MPC computation latency t_c: a tick's GRFs are applied from the first leg "
-            "step at or after it, the previous tick's until then (thesis Table 6: 6.5-7.0 ms)", "s", lo=0.0,
-            hi=0.04, hi_open=True),
-    Setting("push_force", "number", 0.0, "force of random horizontal pushes on the trunk's CoM", "N", lo=0.0,
-            hi=2000.0),
-    Setting("push_duration", "number", 0.1, "duration of each push", "s", lo=0.0, hi=2.0),
-    Setting("push_rate", "number", 0.0, "pushes per second (a Poisson process, one push at a time)", "1/s",
-            lo=0.0, hi=10.0),
-    Setting("ref_step", "number", 0.05, "metric only: an attitude-reference step is |Δφ_d| or |Δθ_d| above this "
-            "from one tick to the next (the n_viol_*_after_step columns)", "rad", lo=0.0, lo_open=True, hi=1.0),
-    Setting("stance_mapping", "choice", "jt", "stance torques: jt (Jacobian transpose of the MPC's GRFs, §3.4.8) "
-            "or wbc (the trunk controller's whole-body QP, eq 59, §3.4.9)", choices=STANCE_MAPPINGS),
-)}  # fmt: skip
+            choices=("nominal", "drawn"),
+        ),
+        Setting(
+            "noise_theta",
+            "number",
+            0.0,
+            "std of the noise on the measured Θ (thesis §3.2; replaces [loop]'s)",
+            "rad",
+            lo=0.0,
+            hi=1.0,
+            drawable=True,
+        ),
+        Setting(
+            "noise_omega", "number", 0.0, "std of the noise on the measured ω", "rad/s", lo=0.0, hi=1.0, drawable=True
+        ),
+        Setting(
+            "noise_pos",
+            "number",
+            0.0,
+            "std of the noise on the measured CoM position",
+            "m",
+            lo=0.0,
+            hi=1.0,
+            drawable=True,
+        ),
+        Setting(
+            "noise_vel",
+            "number",
+            0.0,
+            "std of the noise on the measured CoM velocity",
+            "m/s",
+            lo=0.0,
+            hi=1.0,
+            drawable=True,
+        ),
+        Setting(
+            "noise_tau",
+            "number",
+            0.0,
+            "correlation time of the measurement noise (an estimator's error is "
+            "low-pass: a Gauss-Markov process over the ticks); 0: white, a fresh draw per tick",
+            "s",
+            lo=0.0,
+            hi=10.0,
+        ),
+        Setting(
+            "latency",
+            "number",
+            0.0,
+            "MPC computation latency t_c: a tick's GRFs are applied from the first leg "
+            "step at or after it, the previous tick's until then (thesis Table 6: 6.5-7.0 ms)",
+            "s",
+            lo=0.0,
+            hi=0.04,
+            hi_open=True,
+        ),
+        Setting(
+            "push_force", "number", 0.0, "force of random horizontal pushes on the trunk's CoM", "N", lo=0.0, hi=2000.0
+        ),
+        Setting("push_duration", "number", 0.1, "duration of each push", "s", lo=0.0, hi=2.0),
+        Setting(
+            "push_rate",
+            "number",
+            0.0,
+            "pushes per second (a Poisson process, one push at a time)",
+            "1/s",
+            lo=0.0,
+            hi=10.0,
+        ),
+        Setting(
+            "ref_step",
+            "number",
+            0.05,
+            "metric only: an attitude-reference step is |Δφ_d| or |Δθ_d| above this "
+            "from one tick to the next (the n_viol_*_after_step columns)",
+            "rad",
+            lo=0.0,
+            lo_open=True,
+            hi=1.0,
+        ),
+        Setting(
+            "stance_mapping",
+            "choice",
+            "jt",
+            "stance torques: jt (Jacobian transpose of the MPC's GRFs, §3.4.8) "
+            "or wbc (the trunk controller's whole-body QP, eq 59, §3.4.9)",
+            choices=STANCE_MAPPINGS,
+        ),
+    )
+}
 
 
 def course_key(where: str, v: Any) -> str:
@@ -247,7 +406,7 @@ def _sigma_w_file(where: str, v: str):
     from jaxsmpc.evaluator import results
 
     if not v.startswith("file:"):
-        raise StudyError(f"{where}: expected 3 variances [x, y, z] or \"file:PATH\", got {v!r}")
+        raise StudyError(f'{where}: expected 3 variances [x, y, z] or "file:PATH", got {v!r}')
     path = Path(v[5:])
     if not path.is_file():
         raise StudyError(f"{where}: noise estimate {str(path)!r} not found (written by jaxsmpc estimate-noise)")
@@ -281,8 +440,9 @@ def setting_columns(s: Mapping[str, Any], course=None) -> dict[str, Any]:
         elif k == "foot_friction":  # a number in every row: the course's where its friction holds
             if v == "course":
                 c = course if course is not None else scenes.load_spec(loop_course(s["course"])).nominal()
-                cols[k] = max(FOOT_GEOM_FRICTION, float(c.ground_friction if c.ground_friction is not None
-                                                        else c.friction))
+                cols[k] = max(
+                    FOOT_GEOM_FRICTION, float(c.ground_friction if c.ground_friction is not None else c.friction)
+                )
             else:
                 cols[k] = float(v)
         else:

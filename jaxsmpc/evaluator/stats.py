@@ -68,8 +68,18 @@ def summary(
     return out[order]
 
 
-COMPARE_COLUMNS = ("baseline", "candidate", "change", "change_pct", "ci_lo", "ci_hi", "p_value", "n_baseline",
-                   "n_candidate", "paired")  # fmt: skip
+COMPARE_COLUMNS = (
+    "baseline",
+    "candidate",
+    "change",
+    "change_pct",
+    "ci_lo",
+    "ci_hi",
+    "p_value",
+    "n_baseline",
+    "n_candidate",
+    "paired",
+)
 
 
 def compare(
@@ -138,11 +148,21 @@ def compare(
             p_t = (1.0 if change == 0 else 0.0) if known else np.nan
         if c not in proportions:
             p = p_t
-        rows.append(dict(
-            metric=c, baseline=mean_a, candidate=mean_b, change=change,
-            change_pct=100 * change / abs(mean_a) if mean_a else np.nan, ci_lo=lo, ci_hi=hi,
-            p_value=p, n_baseline=len(xa), n_candidate=len(xb), paired=paired,
-        ))  # fmt: skip
+        rows.append(
+            dict(
+                metric=c,
+                baseline=mean_a,
+                candidate=mean_b,
+                change=change,
+                change_pct=100 * change / abs(mean_a) if mean_a else np.nan,
+                ci_lo=lo,
+                ci_hi=hi,
+                p_value=p,
+                n_baseline=len(xa),
+                n_candidate=len(xb),
+                paired=paired,
+            )
+        )
     return pd.DataFrame(rows)
 
 

@@ -63,8 +63,10 @@ def study_status(folder: str | Path) -> StudyStatus:
 def describe(st: StudyStatus, verbose: bool = False) -> str:
     """A few lines for a terminal or a job log."""
     head = "complete" if st.complete else "INCOMPLETE"
-    lines = [f"{st.folder}: {head}: {len(st.done)} of {len(st.chunks)} chunk(s) done, {len(st.missing)} missing, "
-             f"{len(st.torn)} torn, {len(st.quarantined)} quarantined part(s)"]
+    lines = [
+        f"{st.folder}: {head}: {len(st.done)} of {len(st.chunks)} chunk(s) done, {len(st.missing)} missing, "
+        f"{len(st.torn)} torn, {len(st.quarantined)} quarantined part(s)"
+    ]
     hosts: dict[tuple, int] = {}
     for meta in st.parts.values():
         key = ((meta or {}).get("host"), (meta or {}).get("device"))
@@ -72,12 +74,17 @@ def describe(st: StudyStatus, verbose: bool = False) -> str:
     for (host, device), k in sorted(hosts.items(), key=lambda x: str(x)):
         lines.append(f"  {k} chunk(s) by {host or 'unknown host'} on {device or 'unknown device'}")
     if st.mixed_code:
-        lines.append("  WARNING: the parts come from different code: " + "; ".join(provenance.code_text(c) for c in st.codes))
+        lines.append(
+            "  WARNING: the parts come from different code: " + "; ".join(provenance.code_text(c) for c in st.codes)
+        )
     elif st.codes:
         lines.append(f"  code: {provenance.code_text(st.codes[0])}")
     if st.missing:
-        lines.append("  missing: " + ", ".join(st.missing[: None if verbose else 8])
-                     + ("" if verbose or len(st.missing) <= 8 else f" … (+{len(st.missing) - 8})"))
+        lines.append(
+            "  missing: "
+            + ", ".join(st.missing[: None if verbose else 8])
+            + ("" if verbose or len(st.missing) <= 8 else f" … (+{len(st.missing) - 8})")
+        )
     for c, why in st.torn.items():
         lines.append(f"  torn: {c} ({why}); `jaxsmpc sweep FILE --resume` quarantines it and runs it again")
     if st.quarantined:
@@ -91,6 +98,14 @@ def describe(st: StudyStatus, verbose: bool = False) -> str:
 
 def status_dict(st: StudyStatus) -> dict[str, Any]:
     """The status as JSON-ready data (``jaxsmpc status --json``)."""
-    return {"folder": str(st.folder), "complete": st.complete, "chunks": len(st.chunks), "done": st.done,
-            "missing": st.missing, "torn": st.torn, "quarantined": [str(p) for p in st.quarantined],
-            "mixed_code": st.mixed_code, "parts": st.parts}
+    return {
+        "folder": str(st.folder),
+        "complete": st.complete,
+        "chunks": len(st.chunks),
+        "done": st.done,
+        "missing": st.missing,
+        "torn": st.torn,
+        "quarantined": [str(p) for p in st.quarantined],
+        "mixed_code": st.mixed_code,
+        "parts": st.parts,
+    }

@@ -15,16 +15,24 @@ import hashlib
 import itertools
 import json
 import re
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from jaxsmpc.control import LOOP_PRESETS, LoopConfig, loop_preset
+from jaxsmpc.control import LOOP_CONFIGS, LoopConfig, named_loop
 from jaxsmpc.evaluator import results
-from jaxsmpc.evaluator.schema import (SEED_MAX, TRIAL_SETTINGS, StudyError, course_name, defaults, loop_course,
-                                      validate_setting)
+from jaxsmpc.evaluator.schema import (
+    SEED_MAX,
+    TRIAL_SETTINGS,
+    StudyError,
+    course_name,
+    defaults,
+    loop_course,
+    validate_setting,
+)
 
 STUDY_KEYS = {
     "name": "study name, also the default output folder results/<name>/ (letters, digits, _ . -)",
@@ -35,7 +43,7 @@ STUDY_KEYS = {
 }
 SECTIONS = {
     "study": "study options: " + ", ".join(STUDY_KEYS),
-    "loop": "static closed-loop options (fields of jaxsmpc.control.LoopConfig; preset = \"thesis\" or \"tuned\" first)",
+    "loop": 'static closed-loop options (fields of jaxsmpc.control.LoopConfig; config = "thesis" or "tuned" first)',
     "fixed": "trial settings held fixed for the whole study",
     "grid": "trial settings swept as a cartesian product: key = [values]",
     "cases": "array of tables [[cases]], each a set of trial settings; combined with the grid",
@@ -100,17 +108,23 @@ def parse_study(doc: Mapping[str, Any], *, default_name: str = "study", source: 
     """Validate a parsed sweep file and expand its grid/cases into resolved settings."""
     for sec in doc:
         if sec not in SECTIONS:
-            raise StudyError(f"unknown section [{sec}]; allowed: " + "; ".join(f"[{k}] {v}" for k, v in SECTIONS.items()))
+            raise StudyError(
+                f"unknown section [{sec}]; allowed: " + "; ".join(f"[{k}] {v}" for k, v in SECTIONS.items())
+            )
     st = doc.get("study", {})
     if not isinstance(st, dict):
         raise StudyError("[study] must be a table")
     for k in st:
         if k not in STUDY_KEYS:
-            raise StudyError(f"study.{k}: unknown key; allowed: " + "; ".join(f"{a} ({b})" for a, b in STUDY_KEYS.items()))
+            raise StudyError(
+                f"study.{k}: unknown key; allowed: " + "; ".join(f"{a} ({b})" for a, b in STUDY_KEYS.items())
+            )
     name = st.get("name", default_name)
     if not isinstance(name, str) or not _NAME_RE.match(name):
-        raise StudyError(f"study.name: {name!r} must be letters, digits, '_', '.', '-', starting with a letter, "
-                         "digit or '_' (it names the output folder results/<name>/)")
+        raise StudyError(
+            f"study.name: {name!r} must be letters, digits, '_', '.', '-', starting with a letter, "
+            "digit or '_' (it names the output folder results/<name>/)"
+        )
     description = st.get("description", "")
     if not isinstance(description, str):
         raise StudyError("study.description: expected a string")
@@ -123,6 +137,16 @@ def parse_study(doc: Mapping[str, Any], *, default_name: str = "study", source: 
     loop = doc.get("loop", {})
     if not isinstance(loop, dict):
         raise StudyError("[loop] must be a table")
+    if "preset" in loop:  # the earlier name of [loop] config ("preset" names the six controllers)
+        if "config" in loop:
+            raise StudyError("[loop]: both preset and config given; preset is the old name of config, keep config")
+        warnings.warn(
+            '[loop] preset = ... is deprecated: write [loop] config = ... ("preset" names the six '
+            "controllers); read as config",
+            FutureWarning,
+            stacklevel=2,
+        )
+        loop = {("config" if k == "preset" else k): v for k, v in loop.items()}
     horizon = loop_config(loop, "flat").mpc.horizon  # validates [loop] before any compute
 
     base = defaults()
@@ -144,7 +168,9 @@ def parse_study(doc: Mapping[str, Any], *, default_name: str = "study", source: 
         if k in fixed:
             raise StudyError(f"grid.{k}: also set in [fixed]; set it in one place")
         if not isinstance(vals, list) or not vals:
-            raise StudyError(f"grid.{k}: expected a non-empty list of values, got {vals!r} (single values go in [fixed])")
+            raise StudyError(
+                f"grid.{k}: expected a non-empty list of values, got {vals!r} (single values go in [fixed])"
+            )
         norm = [validate_setting(k, v, f"grid.{k}[{i}]", horizon) for i, v in enumerate(vals)]
         if len(set(norm)) != len(norm):
             raise StudyError(f"grid.{k}: duplicated values in {vals!r}")
@@ -175,8 +201,10 @@ def parse_study(doc: Mapping[str, Any], *, default_name: str = "study", source: 
         raise StudyError("cases/grid: some settings occur twice; every case × grid point must differ")
     for s in settings:  # trial i of a setting runs with seed + i, stored as int32
         if s["seed"] + trials - 1 > SEED_MAX:
-            raise StudyError(f"seed: {s['seed']} + {trials - 1} (the last trial's offset) exceeds {SEED_MAX}; "
-                             f"use a seed <= {SEED_MAX - trials + 1}")
+            raise StudyError(
+                f"seed: {s['seed']} + {trials - 1} (the last trial's offset) exceeds {SEED_MAX}; "
+                f"use a seed <= {SEED_MAX - trials + 1}"
+            )
     check_draws(settings, trials)
     swept = tuple(k for k in TRIAL_SETTINGS if len({json.dumps(_jsonable(s[k])) for s in settings}) > 1)
     return Study(name, description, trials, batch_size, store_traces, dict(loop), tuple(settings), swept, source)
@@ -192,7 +220,9 @@ def check_draws(settings, trials: int) -> None:
             try:
                 draws(trial_of(s, t, trials))
             except ValueError as e:
-                raise StudyError(f"course {course_name(s['course'])!r}, trial {t} (seed {s['seed'] + t}): {e}") from None
+                raise StudyError(
+                    f"course {course_name(s['course'])!r}, trial {t} (seed {s['seed'] + t}): {e}"
+                ) from None
 
 
 def load_study(path: str | Path) -> Study:
@@ -341,11 +371,11 @@ def loop_config(loop: Mapping[str, Any], course: str) -> Any:
     if "course" in loop:
         raise StudyError("loop.course: the course is a trial setting; set it in [fixed] or [grid]")
     loop = dict(loop)
-    name = loop.pop("preset", None)
+    name = loop.pop("config", loop.pop("preset", None))  # "preset": config.json of studies before the rename
     if name is None:
         base = LoopConfig(course=loop_course(course))
-    elif not isinstance(name, str) or name not in LOOP_PRESETS:
-        raise StudyError(f"loop.preset = {name!r}: allowed {', '.join(repr(k) for k in LOOP_PRESETS)}")
+    elif not isinstance(name, str) or name not in LOOP_CONFIGS:
+        raise StudyError(f"loop.config = {name!r}: allowed {', '.join(repr(k) for k in LOOP_CONFIGS)}")
     else:
-        base = loop_preset(name, course=loop_course(course))
+        base = named_loop(name, course=loop_course(course))
     return _with_overrides(base, "loop", loop)

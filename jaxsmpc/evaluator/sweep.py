@@ -48,8 +48,7 @@ from jaxsmpc.control.batch import with_trunk_controller
 from jaxsmpc.control.logs import Outcome, TickLog
 from jaxsmpc.evaluator import draws, metrics, results, schema, trials
 from jaxsmpc.evaluator.schema import StudyError
-from jaxsmpc.evaluator.study import (Chunk, Study, count_option, loop_config, plan_chunks, settings_batch,
-                                     trial_settings)
+from jaxsmpc.evaluator.study import Chunk, Study, count_option, loop_config, plan_chunks, settings_batch, trial_settings
 
 Runner = Callable[[dict[str, np.ndarray]], TickLog]
 TRACE_FIELDS = ("omega", "omega_pred", "omega_ref", "theta", "theta_ref", "ldot", "pos")
@@ -62,8 +61,10 @@ def study_worlds(study: Study) -> dict[str, bool]:
     from jaxsmpc.evaluator import draws
 
     keys = dict.fromkeys(s["course"] for s in study.settings)
-    return {k: draws.uses_world(scenes.load_spec(schema.loop_course(k)), [s for s in study.settings if s["course"] == k])
-            for k in keys}  # fmt: skip
+    return {
+        k: draws.uses_world(scenes.load_spec(schema.loop_course(k)), [s for s in study.settings if s["course"] == k])
+        for k in keys
+    }
 
 
 def study_plants(study: Study) -> dict[str, bool]:
@@ -73,8 +74,12 @@ def study_plants(study: Study) -> dict[str, bool]:
     return {k: trials.uses_plant([s for s in study.settings if s["course"] == k]) for k in keys}
 
 
-def default_runner(loop: Mapping[str, Any], progress_every: int = 0, world: Mapping[str, bool] | None = None,
-                   plant: Mapping[str, bool] | None = None) -> Runner:
+def default_runner(
+    loop: Mapping[str, Any],
+    progress_every: int = 0,
+    world: Mapping[str, bool] | None = None,
+    plant: Mapping[str, bool] | None = None,
+) -> Runner:
     """`jaxsmpc.evaluator.run_trials` with a `LoopConfig` from the study's [loop] table
     (``progress_every`` > 0: a progress line on stderr every that many ticks of a batch; ``world``:
     per course, whether its trials carry per-trial worlds, `study_worlds`; ``plant``: whether they
@@ -97,8 +102,14 @@ def default_runner(loop: Mapping[str, Any], progress_every: int = 0, world: Mapp
         cfg = configs[course]
         sharding = getattr(settings.get("p"), "sharding", None)
         mesh = sharding.mesh if sharding is not None and len(sharding.device_set) > 1 else None
-        return trials.run_trials(cfg, settings, mesh=mesh, saved_programs=saved, world=(world or {}).get(course),
-                                 plant=(plant or {}).get(course))
+        return trials.run_trials(
+            cfg,
+            settings,
+            mesh=mesh,
+            saved_programs=saved,
+            world=(world or {}).get(course),
+            plant=(plant or {}).get(course),
+        )
 
     return run
 
@@ -172,7 +183,9 @@ def _on_duration(event: str, seconds: float, **_) -> None:
 jax.monitoring.register_event_duration_secs_listener(_on_duration)
 
 
-def run_chunk(study: Study, chunk: Chunk, runner: Runner, pad_to: int, devices: list) -> tuple[pd.DataFrame, pd.DataFrame, float]:
+def run_chunk(
+    study: Study, chunk: Chunk, runner: Runner, pad_to: int, devices: list
+) -> tuple[pd.DataFrame, pd.DataFrame, float]:
     """Run one chunk; returns (trial rows, traces, wall time of the runner call)."""
     settings = _place(settings_batch(study, chunk, pad_to), devices)
     c0 = _compile_seconds[0]
@@ -228,11 +241,14 @@ def shard_from_env(env: Mapping[str, str]) -> tuple[int, int]:
         try:
             return parse_shard(env["JAXSMPC_SHARD"], env={})
         except StudyError:
-            raise StudyError(f"--shard auto: JAXSMPC_SHARD = {env['JAXSMPC_SHARD']!r}, expected i/N with "
-                             "0 <= i < N") from None
+            raise StudyError(
+                f"--shard auto: JAXSMPC_SHARD = {env['JAXSMPC_SHARD']!r}, expected i/N with 0 <= i < N"
+            ) from None
     if "SLURM_ARRAY_TASK_ID" not in env:
-        raise StudyError("--shard auto: not in a job array (neither JAXSMPC_SHARD=i/N nor SLURM_ARRAY_TASK_ID "
-                         "is set); give --shard i/N")
+        raise StudyError(
+            "--shard auto: not in a job array (neither JAXSMPC_SHARD=i/N nor SLURM_ARRAY_TASK_ID "
+            "is set); give --shard i/N"
+        )
 
     def num(k):
         v = env.get(k)
@@ -248,18 +264,24 @@ def shard_from_env(env: Mapping[str, str]) -> tuple[int, int]:
             raise StudyError(f"--shard auto: SLURM_ARRAY_TASK_ID = {task} is not in the array {lo}-{hi}:{step}")
         i, n = (task - lo) // step, (hi - lo) // step + 1
         if "SLURM_ARRAY_TASK_COUNT" in env and num("SLURM_ARRAY_TASK_COUNT") != n:
-            raise StudyError(f"--shard auto: SLURM_ARRAY_TASK_COUNT = {env['SLURM_ARRAY_TASK_COUNT']} disagrees "
-                             f"with the array {lo}-{hi}:{step} ({n} tasks); submit a contiguous array "
-                             f"(e.g. --array=0-{n - 1})")  # fmt: skip
+            raise StudyError(
+                f"--shard auto: SLURM_ARRAY_TASK_COUNT = {env['SLURM_ARRAY_TASK_COUNT']} disagrees "
+                f"with the array {lo}-{hi}:{step} ({n} tasks); submit a contiguous array "
+                f"(e.g. --array=0-{n - 1})"
+            )
         return i, n
     if "SLURM_ARRAY_TASK_COUNT" in env:
         n = num("SLURM_ARRAY_TASK_COUNT")
         if not 0 <= task < n:
-            raise StudyError(f"--shard auto: SLURM_ARRAY_TASK_ID = {task} outside 0..{n - 1} "
-                             f"(SLURM_ARRAY_TASK_COUNT = {n}); submit the array as --array=0-{n - 1}")
+            raise StudyError(
+                f"--shard auto: SLURM_ARRAY_TASK_ID = {task} outside 0..{n - 1} "
+                f"(SLURM_ARRAY_TASK_COUNT = {n}); submit the array as --array=0-{n - 1}"
+            )
         return task, n
-    raise StudyError("--shard auto: SLURM_ARRAY_TASK_ID is set but neither SLURM_ARRAY_TASK_COUNT nor "
-                     "SLURM_ARRAY_TASK_MIN/MAX; give --shard i/N")
+    raise StudyError(
+        "--shard auto: SLURM_ARRAY_TASK_ID is set but neither SLURM_ARRAY_TASK_COUNT nor "
+        "SLURM_ARRAY_TASK_MIN/MAX; give --shard i/N"
+    )
 
 
 def run_study(
@@ -287,13 +309,19 @@ def run_study(
     devices = list(jax.local_devices()) if devices is None else list(devices)
     say = progress or (lambda s: print(s, file=sys.stderr, flush=True))
     chunks = plan_chunks(study)
-    if not (isinstance(shard, tuple) and len(shard) == 2 and all(isinstance(x, int) for x in shard)
-            and 0 <= shard[0] < shard[1]):
+    if not (
+        isinstance(shard, tuple)
+        and len(shard) == 2
+        and all(isinstance(x, int) for x in shard)
+        and 0 <= shard[0] < shard[1]
+    ):
         raise StudyError(f"shard = {shard!r}: expected (i, N) with integers 0 <= i < N (0-based)")
     i, n = shard
     if n > len(chunks):
-        raise StudyError(f"shard {i}/{n}: the study has {len(chunks)} chunk(s), so shards {len(chunks)}..{n - 1} "
-                         f"would have none; use at most {len(chunks)} shards or a smaller --batch-size")
+        raise StudyError(
+            f"shard {i}/{n}: the study has {len(chunks)} chunk(s), so shards {len(chunks)}..{n - 1} "
+            f"would have none; use at most {len(chunks)} shards or a smaller --batch-size"
+        )
     mine = [c for c in chunks if c.index % n == i]
 
     cfg_path = out / results.CONFIG_FILE
@@ -317,13 +345,20 @@ def run_study(
                 raise StudyError(
                     f"{out}: its chunks were computed by other code ({provenance.code_text(old_cfg.get('code'))}; now "
                     f"{provenance.code_text(code)}); rows of two codes would mix. Choose another --out, or pass "
-                    "--allow-code-change to resume anyway (recorded in config.json)")
+                    "--allow-code-change to resume anyway (recorded in config.json)"
+                )
     names = {c.name for c in chunks}
-    foreign = sorted(p.name for kind in (results.TRIALS_DIR, results.TRACES_DIR)
-                     for p in (out / kind).glob(results.PART_GLOB) if p.stem not in names)
+    foreign = sorted(
+        p.name
+        for kind in (results.TRIALS_DIR, results.TRACES_DIR)
+        for p in (out / kind).glob(results.PART_GLOB)
+        if p.stem not in names
+    )
     if foreign:
-        raise StudyError(f"{out}: holds parts that are not chunks of this study ({', '.join(foreign[:5])}"
-                         f"{' …' if len(foreign) > 5 else ''}); move them away or choose another --out")
+        raise StudyError(
+            f"{out}: holds parts that are not chunks of this study ({', '.join(foreign[:5])}"
+            f"{' …' if len(foreign) > 5 else ''}); move them away or choose another --out"
+        )
     for part, why in results.corrupt_parts(out).items():  # the chunk is computed again below
         pair = [part, results.chunk_path(out, part.stem, results.TRIALS_DIR)]
         for q in dict.fromkeys(pair):
@@ -339,9 +374,15 @@ def run_study(
     prov = provenance.provenance()
     history.append(prov)
     courses = list(dict.fromkeys(c.course for c in chunks))
-    cfg = {"fingerprint": fp, **study.resolved(), "chunks": [c.name for c in chunks], "code": code,
-           "provenance": prov, "provenance_history": history,
-           "loop_config": {schema.course_name(c): run_config(study, chunks, c) for c in courses}}  # fmt: skip
+    cfg = {
+        "fingerprint": fp,
+        **study.resolved(),
+        "chunks": [c.name for c in chunks],
+        "code": code,
+        "provenance": prov,
+        "provenance_history": history,
+        "loop_config": {schema.course_name(c): run_config(study, chunks, c) for c in courses},
+    }
     results.write_json(cfg_path, cfg)
     if study.source:
         results.write_text(out / "study.toml", study.source)
@@ -359,13 +400,21 @@ def run_study(
     for j, c in enumerate(todo):
         first = j == 0 or c.group != todo[j - 1].group
         if first:
-            say(f"  chunk {j + 1}/{len(todo)} ({schema.course_name(c.course)}, {c.stance_mapping}): compiling the closed loop and running {len(c.trials)} trials ...")
+            say(
+                f"  chunk {j + 1}/{len(todo)} ({schema.course_name(c.course)}, {c.stance_mapping}): compiling the closed loop and running {len(c.trials)} trials ..."
+            )
         rows, traces, wall = run_chunk(study, c, runner, pad_to, devices)
         rows["includes_compile"] = first
         if not traces.empty:
             results.write_parquet(results.chunk_path(out, c.name, results.TRACES_DIR), traces)
-        meta = {"host": prov.get("host"), "device": prov.get("device_kind"), "backend": prov.get("backend"),
-                "precision": prov.get("precision"), "shard": f"{i}/{n}", "code": code}
+        meta = {
+            "host": prov.get("host"),
+            "device": prov.get("device_kind"),
+            "backend": prov.get("backend"),
+            "precision": prov.get("precision"),
+            "shard": f"{i}/{n}",
+            "code": code,
+        }
         results.write_parquet(results.chunk_path(out, c.name), rows, meta)  # last: marks the chunk done
         ran.append(c.name)
         times.append(wall)
@@ -373,6 +422,8 @@ def run_study(
         eta = (len(todo) - j - 1) * float(np.mean(steady))
         elapsed = time.perf_counter() - t_start
         comp = float(rows["batch_compile_s"].iloc[0]) if len(rows) else 0.0
-        say(f"  chunk {c.name}: {len(c.trials)} trials in {wall:.1f} s ({comp:.1f} s of it compiling)  "
-            f"[{j + 1}/{len(todo)}, {elapsed:.0f} s elapsed, ~{eta:.0f} s left]")
+        say(
+            f"  chunk {c.name}: {len(c.trials)} trials in {wall:.1f} s ({comp:.1f} s of it compiling)  "
+            f"[{j + 1}/{len(todo)}, {elapsed:.0f} s elapsed, ~{eta:.0f} s left]"
+        )
     return ran

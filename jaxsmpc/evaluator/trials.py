@@ -34,13 +34,18 @@ def settings_from_columns(columns: Mapping[str, Any], *, horizon: int = 12) -> m
         raise ValueError("settings: the 'preset' column is required (it sets the batch size)")
     if np.ndim(columns["preset"]) != 1:
         raise ValueError(f"preset: expected a 1-D column (B,), got shape {np.shape(columns['preset'])}")
-    names = [n.decode() if isinstance(n, bytes) else str(n) for n in np.asarray(columns["preset"], dtype=object).ravel()]
+    names = [
+        n.decode() if isinstance(n, bytes) else str(n) for n in np.asarray(columns["preset"], dtype=object).ravel()
+    ]
     TRIAL_SETTINGS["preset"].check_column(np.asarray(names, dtype=object))
     b = len(names)
 
     def col(name, tail=()):
-        a = np.asarray(columns[name]) if name in columns else np.broadcast_to(
-            np.asarray(TRIAL_SETTINGS[name].default), (b, *tail))
+        a = (
+            np.asarray(columns[name])
+            if name in columns
+            else np.broadcast_to(np.asarray(TRIAL_SETTINGS[name].default), (b, *tail))
+        )
         if a.shape[:1] != (b,) or a.shape[1:] != tail:
             raise ValueError(f"{name}: expected shape {(b, *tail)}, got {a.shape}")
         return a
@@ -52,23 +57,31 @@ def settings_from_columns(columns: Mapping[str, Any], *, horizon: int = 12) -> m
     flags = np.array([PRESETS[n] for n in names], dtype=bool).reshape(b, 3)
     r_l = np.where(flags[:, 2], col("R_L").astype(np.float64), 0.0)
     return mpc.make_settings(
-        omega_bounds=flags[:, 0], chance=flags[:, 1], R_L=r_l, omega_hi=om, omega_lo=-om,
-        sigma_w=sw * scale[:, None], p=col("p"), tightening=col("tightening"),
-        truncation=col("truncation"), infeasible=col("infeasible"), horizon=horizon,
-    )  # fmt: skip
+        omega_bounds=flags[:, 0],
+        chance=flags[:, 1],
+        R_L=r_l,
+        omega_hi=om,
+        omega_lo=-om,
+        sigma_w=sw * scale[:, None],
+        p=col("p"),
+        tightening=col("tightening"),
+        truncation=col("truncation"),
+        infeasible=col("infeasible"),
+        horizon=horizon,
+    )
 
 
 def uses_plant(rows) -> bool:
     """Whether some row sets the plant's uncertainty (`PLANT_SETTINGS`, the ``noise_*`` settings) off
     the deterministic plant (a range counts as set)."""
+
     def off(k, v):
         return isinstance(v, str) or (k != "push_duration" and float(v) != 0.0)
 
     return any(k in r and off(k, r[k]) for r in rows for k in (*PLANT_SETTINGS, *NOISE))
 
 
-def plant_of_columns(config: LoopConfig, columns: Mapping[str, Any], b: int,
-                     force: bool | None = None) -> Plant | None:
+def plant_of_columns(config: LoopConfig, columns: Mapping[str, Any], b: int, force: bool | None = None) -> Plant | None:
     """The batched `jaxsmpc.control.uncertainty.Plant` of a batch's columns, or None where every trial
     runs the deterministic plant (``force``: True or False decides instead, e.g. for a whole study).
     Its noise is the trials' ``noise_*`` (ranges drawn per trial) or the config's."""
@@ -86,8 +99,7 @@ def plant_of_columns(config: LoopConfig, columns: Mapping[str, Any], b: int,
     return Plant(**cols, noise=noise)
 
 
-def trial_inputs(config: LoopConfig, columns: Mapping[str, Any], world: bool | None = None,
-                 plant: bool | None = None):
+def trial_inputs(config: LoopConfig, columns: Mapping[str, Any], world: bool | None = None, plant: bool | None = None):
     """Check the named per-trial columns against `TRIAL_SETTINGS` and build the loop's inputs:
     (``config`` with the trunk controller compiled in if a trial asks for it, Trial, reset keys).
     Trials on a course with ranges, or with a world setting off its default, carry per-trial
@@ -110,27 +122,45 @@ def trial_inputs(config: LoopConfig, columns: Mapping[str, Any], world: bool | N
     course = col("course", None)
     keys = {course_key("course", c) for c in set(map(str, course))}
     if len(keys) != 1 or scenes.load_spec(loop_course(keys.pop())) != scenes.load_spec(config.course):
-        raise ValueError(f"course: every trial of a batch must use the config's course "
-                         f"{scenes.load_spec(config.course).name!r}, got {sorted(set(map(course_name, map(str, course))))}")
+        raise ValueError(
+            f"course: every trial of a batch must use the config's course "
+            f"{scenes.load_spec(config.course).name!r}, got {sorted(set(map(course_name, map(str, course))))}"
+        )
     speed, phase, seed = col("speed"), col("start_phase"), col("seed", None)
     wbc = np.asarray([str(x) == "wbc" for x in col("stance_mapping", None)], bool)
     config = with_trunk_controller(config, wbc)
     skip = ("speed", "start_phase", "seed", "course", "stance_mapping", "ref_step", *DRAWN, *PLANT_SETTINGS)
     mpc_cols = {k: v for k, v in columns.items() if k not in skip}
     ctrl = settings_from_columns(mpc_cols, horizon=config.mpc.horizon)
-    trial, keys = make_trial(ctrl, speed, phase, seed, wbc, world_of_columns(config, columns, world),
-                             plant_of_columns(config, columns, b, plant))
+    trial, keys = make_trial(
+        ctrl,
+        speed,
+        phase,
+        seed,
+        wbc,
+        world_of_columns(config, columns, world),
+        plant_of_columns(config, columns, b, plant),
+    )
     return config, trial, keys
 
 
-def run_trials(config: LoopConfig, columns: Mapping[str, Any], *, diagnostics: bool = False, start_xy=None,
-               mesh=None, saved_programs=None, world: bool | None = None, plant: bool | None = None):
+def run_trials(
+    config: LoopConfig,
+    columns: Mapping[str, Any],
+    *,
+    diagnostics: bool = False,
+    start_xy=None,
+    mesh=None,
+    saved_programs=None,
+    world: bool | None = None,
+    plant: bool | None = None,
+):
     """Run a batch of closed-loop trials on ``config.course``, one entry of each column per trial.
 
     columns: named as in `TRIAL_SETTINGS` (leading batch axis B; missing ones take their defaults;
     'preset' is required). Returns a `TickLog` (B, T), or ``(TickLog, Diagnostics)`` with
     ``diagnostics``; ``start_xy``, ``mesh`` and ``saved_programs`` as `jaxsmpc.control.batch.run_batch`."""
     config, trial, keys = trial_inputs(config, columns, world, plant)
-    return run_batch(config, trial, keys, start_xy=start_xy, diagnostics=diagnostics, mesh=mesh,
-                     saved_programs=saved_programs)
-
+    return run_batch(
+        config, trial, keys, start_xy=start_xy, diagnostics=diagnostics, mesh=mesh, saved_programs=saved_programs
+    )

@@ -70,8 +70,7 @@ def chance_tightening(
         raise ValueError(f"GS: expected a 2-D (rows, n_w*n_y) matrix, got shape {GS.shape}")
     if sigma_w.ndim != 1 or sigma_w.shape[0] == 0 or GS.shape[1] % sigma_w.shape[0]:
         raise ValueError(
-            f"sigma_w: expected shape (n_w,) with n_w dividing GS.shape[1]={GS.shape[1]}, "
-            f"got {sigma_w.shape}"
+            f"sigma_w: expected shape (n_w,) with n_w dividing GS.shape[1]={GS.shape[1]}, got {sigma_w.shape}"
         )
     if jnp.ndim(p) != 0:
         raise ValueError(f"p: expected a scalar, got shape {jnp.shape(p)}")

@@ -102,7 +102,7 @@ class MPCOutput(NamedTuple):
 
 def _omega_selector(n: int, dtype) -> jax.Array:
     """Row indices of ω_x, ω_y of x_1..x_N in x̄: (N, 2)."""
-    return (jnp.arange(n)[:, None] * mdl.NX + mdl.OMEGA.start + jnp.arange(2)[None, :])
+    return jnp.arange(n)[:, None] * mdl.NX + mdl.OMEGA.start + jnp.arange(2)[None, :]
 
 
 def n_slacks(horizon: int) -> int:
@@ -138,8 +138,7 @@ def build(
 
     mass, ib = (params.mass, jnp.asarray(params.inertia, dtype)) if model is None else model
     ib = 0.5 * (ib + ib.T)  # eq 85 is printed slightly asymmetric (0.0284 / 0.02838, ...)
-    m = mdl.discretise(theta_ref, feet, contact, ts=params.ts, mass=mass, inertia_body=ib,
-                       gravity=params.gravity)  # fmt: skip
+    m = mdl.discretise(theta_ref, feet, contact, ts=params.ts, mass=mass, inertia_body=ib, gravity=params.gravity)
     c = mdl.condense(m)
     x_free = c.Sx @ x0 + c.Sg @ jnp.full((n_y,), m.g, dtype)
 
@@ -173,9 +172,7 @@ def build(
     u_force = jnp.where(st, hi_st, 0.0)
     slack_block = jnp.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, 0], [0, 0, 0]], dtype)
     g_s = ns // GROUP
-    blocks = jnp.concatenate(
-        [jnp.broadcast_to(pyramid, (n_y * 4, 5, 3)), jnp.broadcast_to(slack_block, (g_s, 5, 3))]
-    )
+    blocks = jnp.concatenate([jnp.broadcast_to(pyramid, (n_y * 4, 5, 3)), jnp.broadcast_to(slack_block, (g_s, 5, 3))])
 
     # ω bounds (eq 65-69) with tightening λ (eq 80-81, truncated as eq 91).
     sel = _omega_selector(n_y, dtype).reshape(-1)  # (2N,) rows of ω_x, ω_y at steps 1..N
@@ -194,9 +191,7 @@ def build(
     hi = jnp.tile(jnp.asarray(settings.omega_hi, dtype), n_y)
     lo = jnp.tile(jnp.asarray(settings.omega_lo, dtype), n_y)
     eye_s = jnp.eye(2 * n_y, ns, dtype=dtype)
-    dense = jnp.concatenate(
-        [jnp.concatenate([su_w, -eye_s], 1), jnp.concatenate([su_w, eye_s], 1)], 0
-    )  # (4N, n)
+    dense = jnp.concatenate([jnp.concatenate([su_w, -eye_s], 1), jnp.concatenate([su_w, eye_s], 1)], 0)  # (4N, n)
 
     def omega_rows(lam_hi, lam_lo, slack_free):
         u_w = jnp.where(bounds, hi - lam_hi - w_free, inf)
@@ -285,8 +280,12 @@ def cold_start(params: MPCParams, batch: tuple[int, ...] = (), dtype=None) -> Wa
     n = n_y * mdl.NU + ns
     m = (n_y * 4 + ns // GROUP) * ROWS_PER_GROUP + 4 * n_y
     dtype = jnp.zeros(()).dtype if dtype is None else dtype
-    return WarmStart(jnp.zeros((*batch, n), dtype), jnp.zeros((*batch, m), dtype), jnp.zeros((*batch, m), dtype),
-                     jnp.full(batch, params.qp_settings.rho, dtype))
+    return WarmStart(
+        jnp.zeros((*batch, n), dtype),
+        jnp.zeros((*batch, m), dtype),
+        jnp.zeros((*batch, m), dtype),
+        jnp.full(batch, params.qp_settings.rho, dtype),
+    )
 
 
 def _block_diag(blocks: jax.Array) -> jax.Array:
@@ -358,8 +357,9 @@ def _finish(params: MPCParams, prob: Problem, sol, path, iterations, contact, fe
         cost=jnp.where(ok, cost, jnp.nan),
         prim_res=sol.prim_res,
         # After a failure (certificate in y, or non-finite) the next tick starts cold.
-        warm_start=_shift(params, *(jnp.where(ok, v, 0.0) for v in (x, sol.y, sol.z)),
-                          jnp.where(ok, sol.rho, params.qp_settings.rho)),
+        warm_start=_shift(
+            params, *(jnp.where(ok, v, 0.0) for v in (x, sol.y, sol.z)), jnp.where(ok, sol.rho, params.qp_settings.rho)
+        ),
     )
 
 
@@ -393,7 +393,8 @@ def solve_batch(
         prob = jax.vmap(lambda s, *a: build(params, s, *a))(settings, x0, x_ref, theta_ref, contact, feet)
     else:
         prob = jax.vmap(lambda s, x, xr, tr, c, f, ms, ib: build(params, s, x, xr, tr, c, f, model=(ms, ib)))(
-            settings, x0, x_ref, theta_ref, contact, feet, *model)
+            settings, x0, x_ref, theta_ref, contact, feet, *model
+        )
     ws = None if warm_start is None else (warm_start.x, warm_start.y, warm_start.z, warm_start.rho)
     qps = prob.qp
     sol = qp.solve(qps.P, qps.q, qps.A, qps.l, qps.u, settings=params.qp_settings, warm_start=ws)
@@ -413,8 +414,9 @@ def solve_batch(
         )
 
         def second(_):
-            return qp.solve(qps.P, qps.q, qps.A, prob.l_fallback, prob.u_fallback,
-                            settings=params.qp_settings, warm_start=ws)  # fmt: skip
+            return qp.solve(
+                qps.P, qps.q, qps.A, prob.l_fallback, prob.u_fallback, settings=params.qp_settings, warm_start=ws
+            )
 
         sol2 = jax.lax.cond(jnp.any(need), second, lambda _: sol, None)
         sol = linalg.tree_where(need, sol2, sol)
@@ -450,7 +452,11 @@ def solve(
     out = solve_batch(
         params,
         jax.tree.map(add, settings),
-        add(x0), add(x_ref), add(theta_ref), add(contact), add(feet),
+        add(x0),
+        add(x_ref),
+        add(theta_ref),
+        add(contact),
+        add(feet),
         None if warm_start is None else jax.tree.map(add, warm_start),
-    )  # fmt: skip
+    )
     return jax.tree.map(lambda a: a[0], out)

@@ -31,9 +31,7 @@ def skew(v: jax.Array) -> jax.Array:
     """S(v) with S(a) b = a × b (eq 38). v: (..., 3) -> (..., 3, 3)."""
     x, y, z = v[..., 0], v[..., 1], v[..., 2]
     o = jnp.zeros_like(x)
-    return jnp.stack(
-        [jnp.stack([o, -z, y], -1), jnp.stack([z, o, -x], -1), jnp.stack([-y, x, o], -1)], -2
-    )
+    return jnp.stack([jnp.stack([o, -z, y], -1), jnp.stack([z, o, -x], -1), jnp.stack([-y, x, o], -1)], -2)
 
 
 def rotation(theta: jax.Array) -> jax.Array:
@@ -116,9 +114,7 @@ def discretise(
     theta_ref (N, 3), feet (N, 4, 3), contact (N, 4) -> DiscreteModel.
     """
     dtype = feet.dtype
-    ac, bc = jax.vmap(lambda t, f, c: continuous_model(t, f, c, mass, inertia_body))(
-        theta_ref, feet, contact
-    )
+    ac, bc = jax.vmap(lambda t, f, c: continuous_model(t, f, c, mass, inertia_body))(theta_ref, feet, contact)
     a = jnp.eye(NX, dtype=dtype) + ts * ac
     b = ts * bc
     eg = jnp.zeros(NX, dtype).at[VEL.start + 2].set(ts)

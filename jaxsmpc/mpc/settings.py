@@ -32,8 +32,12 @@ R_L_EQ86 = 1e-4
 
 def _default_qp_settings() -> qp.Settings:
     # the plain ADMM test, as the loop's presets (docs/design.md#the-loops-qp-settings-keep-the-plain-admm)
-    return qp.Settings(eps_abs=1e-4, eps_rel=1e-4, max_iter=4000, check_gap=False, polish=False,
-                       check_convexity=False, merge_parallel_rows=False, certificate_checks=1)
+    return qp.Settings(
+        eps_abs=1e-4,
+        eps_rel=1e-4,
+        max_iter=4000,
+        **qp.PLAIN_ADMM,
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,8 +97,11 @@ class MPCParams:
     def __post_init__(self):
         need = field_checker(self)
 
-        need(isinstance(self.horizon, int) and not isinstance(self.horizon, bool) and self.horizon >= 1,
-             "horizon", "an integer >= 1")  # fmt: skip
+        need(
+            isinstance(self.horizon, int) and not isinstance(self.horizon, bool) and self.horizon >= 1,
+            "horizon",
+            "an integer >= 1",
+        )
         need(_finite(self.ts) and self.ts > 0, "ts", "a finite number > 0 (seconds)")
         need(_finite(self.mass) and self.mass > 0, "mass", "a finite number > 0 (kg)")
         need(_finite(self.gravity) and self.gravity < 0, "gravity", "a finite number < 0 (m/s², d_g of eq 62)")
@@ -105,16 +112,23 @@ class MPCParams:
         need(_finite(self.soft_penalty) and self.soft_penalty > 0, "soft_penalty", "a finite number > 0")
         need(_finite(self.soft_weight) and self.soft_weight > 0, "soft_weight", "a finite number > 0")
         need(_finite(self.slack_tol) and self.slack_tol > 0, "slack_tol", "a finite number > 0 (rad/s)")
-        need(self.force_scale is None or (_finite(self.force_scale) and self.force_scale > 0),
-             "force_scale", "None or a finite number > 0 (N)")  # fmt: skip
+        need(
+            self.force_scale is None or (_finite(self.force_scale) and self.force_scale > 0),
+            "force_scale",
+            "None or a finite number > 0 (N)",
+        )
         need(isinstance(self.fallback, bool), "fallback", "True or False")
         need(isinstance(self.R_about_weight, bool), "R_about_weight", "True or False")
         need(_finite(self.R_internal) and self.R_internal >= 0, "R_internal", "a finite number >= 0 (1/N², 0: off)")
         need(isinstance(self.qp_settings, qp.Settings), "qp_settings", "a jaxsmpc.qp.Settings")
         inertia = np.asarray(self.inertia, dtype=float)
-        need(inertia.shape == (3, 3) and np.all(np.isfinite(inertia))
-             and np.all(np.linalg.eigvalsh(0.5 * (inertia + inertia.T)) > 0),
-             "inertia", "a 3x3 positive definite matrix (kg m², eq 85)")  # fmt: skip
+        need(
+            inertia.shape == (3, 3)
+            and np.all(np.isfinite(inertia))
+            and np.all(np.linalg.eigvalsh(0.5 * (inertia + inertia.T)) > 0),
+            "inertia",
+            "a 3x3 positive definite matrix (kg m², eq 85)",
+        )
         q = np.asarray(self.Q, dtype=float)
         need(q.shape == (12,) and np.all(np.isfinite(q)) and np.all(q >= 0), "Q", "12 finite weights >= 0")
         # Tuples keep the dataclass hashable (it is a static argument of jit).
@@ -179,10 +193,17 @@ class ControllerSettings(NamedTuple):
 
 _VECTOR_FIELDS = {"omega_hi": 2, "omega_lo": 2, "sigma_w": 3}
 _FIELD_DTYPES = {
-    "omega_bounds": bool, "chance": bool, "R_L": float, "omega_hi": float, "omega_lo": float,
-    "sigma_w": float, "p": float, "tightening": np.int32, "truncation": np.int32, "infeasible": np.int32,
-}  # fmt: skip
-
+    "omega_bounds": bool,
+    "chance": bool,
+    "R_L": float,
+    "omega_hi": float,
+    "omega_lo": float,
+    "sigma_w": float,
+    "p": float,
+    "tightening": np.int32,
+    "truncation": np.int32,
+    "infeasible": np.int32,
+}
 
 
 def validate_settings(settings: ControllerSettings, horizon: int = 12) -> tuple[int, ...]:
@@ -197,9 +218,12 @@ def validate_settings(settings: ControllerSettings, horizon: int = 12) -> tuple[
             raise ValueError(f"{name}: settings must be validated outside jit (got a tracer)")
         a = np.asarray(v)
         tail = (_VECTOR_FIELDS[name],) if name in _VECTOR_FIELDS else ()
-        if a.ndim < len(tail) or a.shape[a.ndim - len(tail):] != tail:
-            raise ValueError(f"{name}: expected shape (..., {', '.join(map(str, tail))}) , got {a.shape}"
-                             if tail else f"{name}: expected a scalar per robot, got shape {a.shape}")
+        if a.ndim < len(tail) or a.shape[a.ndim - len(tail) :] != tail:
+            raise ValueError(
+                f"{name}: expected shape (..., {', '.join(map(str, tail))}) , got {a.shape}"
+                if tail
+                else f"{name}: expected a scalar per robot, got shape {a.shape}"
+            )
         b = a.shape[: a.ndim - len(tail)]
         if batch is None:
             batch = b
@@ -287,8 +311,18 @@ def make_settings(
     """
     if omega_lo is None:
         omega_lo = -np.asarray(omega_hi, dtype=np.float64)
-    raw = dict(omega_bounds=omega_bounds, chance=chance, R_L=R_L, omega_hi=omega_hi, omega_lo=omega_lo,
-               sigma_w=sigma_w, p=p, tightening=tightening, truncation=truncation, infeasible=infeasible)  # fmt: skip
+    raw = dict(
+        omega_bounds=omega_bounds,
+        chance=chance,
+        R_L=R_L,
+        omega_hi=omega_hi,
+        omega_lo=omega_lo,
+        sigma_w=sigma_w,
+        p=p,
+        tightening=tightening,
+        truncation=truncation,
+        infeasible=infeasible,
+    )
     s = ControllerSettings(**{k: _as_field(k, v) for k, v in raw.items()})
     validate_settings(s, horizon)
     return s
@@ -329,5 +363,6 @@ def stack_settings(items: Sequence[ControllerSettings]) -> ControllerSettings:
     """Stack unbatched settings along a new leading batch axis (e.g. a batch mixing presets)."""
     if not items:
         raise ValueError("stack_settings: need at least one ControllerSettings")
-    return ControllerSettings(*(np.stack([np.asarray(getattr(s, f)) for s in items]) for f in ControllerSettings._fields))
-
+    return ControllerSettings(
+        *(np.stack([np.asarray(getattr(s, f)) for s in items]) for f in ControllerSettings._fields)
+    )

@@ -42,8 +42,9 @@ def _foot_contact_forces(m: mjx.Model, d: mjx.Data) -> tuple[jax.Array, jax.Arra
     feet = jnp.asarray(foot_geom_ids(m))
     if m.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL:
         f = efc[c.efc_address[:, None] + np.arange(4)]  # (ncon, 4)
-        local = jnp.stack([f.sum(axis=1), (f[:, 0] - f[:, 1]) * c.friction[:, 0],
-                           (f[:, 2] - f[:, 3]) * c.friction[:, 1]], axis=1)
+        local = jnp.stack(
+            [f.sum(axis=1), (f[:, 0] - f[:, 1]) * c.friction[:, 0], (f[:, 2] - f[:, 3]) * c.friction[:, 1]], axis=1
+        )
     else:
         local = efc[c.efc_address[:, None] + np.arange(3)]
     world = jnp.einsum("ci,cij->cj", local, c.frame)  # force of geom1 on geom2
@@ -117,8 +118,12 @@ def non_foot_clearance(m: mjx.Model, d: mjx.Data) -> jax.Array:
             lo, hi = jnp.where(left, lo, t1), jnp.where(left, t2, hi)
             t_new = jnp.where(left, hi - _INV_PHI * (hi - lo), lo + _INV_PHI * (hi - lo))
             f_new = sdf(t_new)
-            t1, f1, t2, f2 = (jnp.where(left, t_new, t2), jnp.where(left, f_new, f2),
-                              jnp.where(left, t1, t_new), jnp.where(left, f1, f_new))  # fmt: skip
+            t1, f1, t2, f2 = (
+                jnp.where(left, t_new, t2),
+                jnp.where(left, f_new, f2),
+                jnp.where(left, t1, t_new),
+                jnp.where(left, f1, f_new),
+            )
         ends = jnp.minimum(sdf(jnp.zeros_like(lo)), sdf(jnp.ones_like(lo)))
         best = jnp.minimum(best, jnp.min(jnp.minimum(jnp.minimum(f1, f2), ends), axis=1))
     return best - radius

@@ -29,7 +29,6 @@ def render_model(course: str):
     package data)."""
     import mujoco
 
-
     from sims import scenes
 
     c = scenes.course(course)  # a built-in name, a course file or a Course (raises on a bad one)
@@ -44,15 +43,25 @@ def render_model(course: str):
     for body, (name, roll) in visual.VISUALS.items():
         quat = np.zeros(4)
         mujoco.mju_euler2Quat(quat, np.array([roll, 0.0, 0.0]), "XYZ")
-        spec.body(body).add_geom(name=f"{body}_mesh", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"hyq_{name}",
-                                 quat=quat, contype=0, conaffinity=0, group=1, density=0.0, rgba=MESH_RGBA)
+        spec.body(body).add_geom(
+            name=f"{body}_mesh",
+            type=mujoco.mjtGeom.mjGEOM_MESH,
+            meshname=f"hyq_{name}",
+            quat=quat,
+            contype=0,
+            conaffinity=0,
+            group=1,
+            density=0.0,
+            rgba=MESH_RGBA,
+        )
     for g in stand_ins:
         spec.delete(g)
     return spec.compile()
 
 
-def render_frames(mj_model, qpos: np.ndarray, width: int = 640, height: int = 360, camera: str = "track",
-                  every: int = 1) -> list[np.ndarray]:
+def render_frames(
+    mj_model, qpos: np.ndarray, width: int = 640, height: int = 360, camera: str = "track", every: int = 1
+) -> list[np.ndarray]:
     """RGB frames (H, W, 3) uint8 of the qpos rows (T, nq), one frame every ``every`` rows."""
     import mujoco
 

@@ -41,7 +41,13 @@ from mujoco import mjx
 
 # names -> ids and the contact model live in their own modules; re-exported here
 from jaxsmpc.physics.contacts import (  # noqa: F401
-    foot_contacts, foot_forces, foot_moment, non_foot_clearance, non_foot_contact, non_foot_contacts)
+    foot_contacts,
+    foot_forces,
+    foot_moment,
+    non_foot_clearance,
+    non_foot_contact,
+    non_foot_contacts,
+)
 from jaxsmpc.physics.ids import foot_geom_ids, foot_site_ids, non_foot_geom_ids, trunk_body_id  # noqa: F401
 from sims.hyq import constants as C
 from sims import scenes
@@ -227,7 +233,9 @@ def reset(
     if keys.ndim == 1 and not jax.dtypes.issubdtype(keys.dtype, jax.dtypes.prng_key):
         raise ValueError(f"keys: expected a batch of PRNG keys (B, 2), got shape {keys.shape}")
     if per_trial_terrain is not None:
-        return _reset_batch(m, keys, per_trial_terrain, jnp.asarray(joint_jitter), jnp.asarray(xy), jnp.asarray(yaw), True)
+        return _reset_batch(
+            m, keys, per_trial_terrain, jnp.asarray(joint_jitter), jnp.asarray(xy), jnp.asarray(yaw), True
+        )
     return _reset_batch(m, keys, terrain, jnp.asarray(joint_jitter), jnp.asarray(xy), jnp.asarray(yaw))
 
 

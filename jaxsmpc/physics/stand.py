@@ -92,9 +92,7 @@ def make_rollout(m: mjx.Model, cfg: StandConfig, ticks: int):
     dt = float(m.opt.timestep)
     substeps = int(round(cfg.control_dt / dt))
     if substeps < 1 or abs(substeps * dt - cfg.control_dt) > 1e-9:
-        raise ValueError(
-            f"StandConfig.control_dt = {cfg.control_dt}: must be a whole multiple of the timestep {dt}"
-        )
+        raise ValueError(f"StandConfig.control_dt = {cfg.control_dt}: must be a whole multiple of the timestep {dt}")
 
     def one(d, q_des):
         def tick(d, _):
@@ -146,7 +144,9 @@ def run(
     ticks_chunk = max(1, min(ticks_total, int(round(chunk / stand.control_dt))))
     rollout = make_rollout(m, stand, ticks_chunk)
     q_des = jnp.asarray(C.STAND_JOINT_POSE, d.qpos.dtype)
-    say(f"loaded {scene} ({trials} trials, dt {config.timestep * 1e3:g} ms) in {time.perf_counter() - t0:.1f} s; compiling")
+    say(
+        f"loaded {scene} ({trials} trials, dt {config.timestep * 1e3:g} ms) in {time.perf_counter() - t0:.1f} s; compiling"
+    )
     t1 = time.perf_counter()
     rollout = rollout.lower(d, q_des).compile()
     compile_s = time.perf_counter() - t1

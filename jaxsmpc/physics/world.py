@@ -32,10 +32,25 @@ from sims.hyq import constants as C
 
 # Model fields a trial's world may change (those absent from an MJX model are skipped).
 WORLD_FIELDS = (
-    "geom_pos", "geom_quat", "geom_size", "geom_rbound", "geom_aabb", "geom_friction",
-    "body_mass", "body_ipos", "body_iquat", "body_inertia", "body_subtreemass", "body_invweight0",
-    "dof_invweight0", "dof_M0", "actuator_acc0", "actuator_ctrlrange", "cam_poscom0", "light_poscom0",
-)  # fmt: skip
+    "geom_pos",
+    "geom_quat",
+    "geom_size",
+    "geom_rbound",
+    "geom_aabb",
+    "geom_friction",
+    "body_mass",
+    "body_ipos",
+    "body_iquat",
+    "body_inertia",
+    "body_subtreemass",
+    "body_invweight0",
+    "dof_invweight0",
+    "dof_M0",
+    "actuator_acc0",
+    "actuator_ctrlrange",
+    "cam_poscom0",
+    "light_poscom0",
+)
 
 
 class World(NamedTuple):
@@ -103,9 +118,15 @@ def add_point_mass(mass, ipos, iquat, inertia, m_p, p) -> tuple[float, np.ndarra
     return total, com, _quat_of(axes), moments
 
 
-def host_model(nominal: mujoco.MjModel, course: scenes.Course, *, payload_mass: float = 0.0,
-               payload_com=(0.0, 0.0, 0.0), foot_friction: float | None = None,
-               torque_limit: float | None = None) -> mujoco.MjModel:
+def host_model(
+    nominal: mujoco.MjModel,
+    course: scenes.Course,
+    *,
+    payload_mass: float = 0.0,
+    payload_com=(0.0, 0.0, 0.0),
+    foot_friction: float | None = None,
+    torque_limit: float | None = None,
+) -> mujoco.MjModel:
     """A copy of ``nominal`` (the scene of a course with the same number of boxes) with
     ``course``'s boxes and frictions, a payload, the contact friction ``foot_friction`` (written on
     the feet and on every terrain geom, so MuJoCo's larger-of-the-two rule gives exactly it; None:
@@ -127,16 +148,26 @@ def host_model(nominal: mujoco.MjModel, course: scenes.Course, *, payload_mass: 
         t = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, C.TRUNK_BODY)
         p = m.body_ipos[t] + np.asarray(payload_com, float)
         m.body_mass[t], m.body_ipos[t], m.body_iquat[t], m.body_inertia[t] = add_point_mass(
-            float(m.body_mass[t]), m.body_ipos[t].copy(), m.body_iquat[t].copy(), m.body_inertia[t].copy(),
-            float(payload_mass), p)
+            float(m.body_mass[t]),
+            m.body_ipos[t].copy(),
+            m.body_iquat[t].copy(),
+            m.body_inertia[t].copy(),
+            float(payload_mass),
+            p,
+        )
     if torque_limit is not None:
         m.actuator_ctrlrange[:] = [-torque_limit, torque_limit]
     mujoco.mj_setConst(m, mujoco.MjData(m))
     return m
 
 
-def world_batch(nominal: mujoco.MjModel, mjx_model, trials: Sequence[Mapping[str, Any]], dtype=None,
-                mpc_nominal: tuple[float, Any] | None = None) -> World:
+def world_batch(
+    nominal: mujoco.MjModel,
+    mjx_model,
+    trials: Sequence[Mapping[str, Any]],
+    dtype=None,
+    mpc_nominal: tuple[float, Any] | None = None,
+) -> World:
     """The `World` of each trial, stacked along a leading batch axis. ``trials``: per trial a dict
     with ``course`` (a `sims.scenes.Course`), optional ``payload_mass`` [kg], ``payload_com`` (3,)
     [m, trunk frame, from the trunk's CoM], ``foot_friction``, ``torque_limit`` [N·m] (None: the
@@ -147,9 +178,14 @@ def world_batch(nominal: mujoco.MjModel, mjx_model, trials: Sequence[Mapping[str
     dtype = dtype or mjx_model.opt.timestep.dtype
     fields, normals, offsets, goals, noise = {f: [] for f in names}, [], [], [], []
     for tr in trials:
-        mm = host_model(nominal, tr["course"], payload_mass=tr.get("payload_mass", 0.0),
-                        payload_com=tr.get("payload_com", (0.0, 0.0, 0.0)), foot_friction=tr.get("foot_friction"),
-                        torque_limit=tr.get("torque_limit"))  # fmt: skip
+        mm = host_model(
+            nominal,
+            tr["course"],
+            payload_mass=tr.get("payload_mass", 0.0),
+            payload_com=tr.get("payload_com", (0.0, 0.0, 0.0)),
+            foot_friction=tr.get("foot_friction"),
+            torque_limit=tr.get("torque_limit"),
+        )
         _check_only_world_fields(nominal, mm, mjx_model, names)
         for f in names:
             fields[f].append(np.asarray(getattr(mm, f)))
@@ -169,14 +205,29 @@ def world_batch(nominal: mujoco.MjModel, mjx_model, trials: Sequence[Mapping[str
     if any(drawn):
         if mpc_nominal is None:
             raise ValueError("world: a trial's mpc_model is 'drawn', but no nominal MPC model was given")
-        models = [mpc_model_with_payload(*mpc_nominal, tr.get("payload_mass", 0.0), tr.get("payload_com", (0.0,) * 3))
-                  if d else (float(mpc_nominal[0]), np.asarray(mpc_nominal[1], float)) for tr, d in zip(trials, drawn)]
+        models = [
+            mpc_model_with_payload(*mpc_nominal, tr.get("payload_mass", 0.0), tr.get("payload_com", (0.0,) * 3))
+            if d
+            else (float(mpc_nominal[0]), np.asarray(mpc_nominal[1], float))
+            for tr, d in zip(trials, drawn)
+        ]
         mpc_model = (put([mm for mm, _ in models]), put([ib for _, ib in models]))
         body = [f for f in names if f.startswith("body_")]
-        ctl_fields = {f: put([fields[f][i] if d else np.asarray(getattr(nominal, f)) for i, d in enumerate(drawn)],
-                             getattr(mjx_model, f)) for f in body}  # fmt: skip
-    return World({f: put(v, getattr(mjx_model, f)) for f, v in fields.items()},
-                 scenes.Terrain(put(normals), put(offsets)), put(goals), put(noise), mpc_model, ctl_fields)  # fmt: skip
+        ctl_fields = {
+            f: put(
+                [fields[f][i] if d else np.asarray(getattr(nominal, f)) for i, d in enumerate(drawn)],
+                getattr(mjx_model, f),
+            )
+            for f in body
+        }
+    return World(
+        {f: put(v, getattr(mjx_model, f)) for f, v in fields.items()},
+        scenes.Terrain(put(normals), put(offsets)),
+        put(goals),
+        put(noise),
+        mpc_model,
+        ctl_fields,
+    )
 
 
 # MuJoCo's flag that a geom's frame is its body's (a shortcut of MuJoCo C's kinematics), which

@@ -18,7 +18,18 @@ set of problems to power-of-two buckets so that it compiles once per bucket (doc
 """
 
 from jaxsmpc.qp.admm import solve
-from jaxsmpc.qp._types import BlockRows, Settings, Solution, Status
+from jaxsmpc.qp._types import PLAIN_ADMM, BlockRows, Settings, Solution, Status
 from jaxsmpc.qp.padding import bucket, pad, solve_padded, unpad
 
-__all__ = ["BlockRows", "Settings", "Solution", "Status", "bucket", "pad", "solve", "solve_padded", "unpad"]
+__all__ = [
+    "PLAIN_ADMM",
+    "BlockRows",
+    "Settings",
+    "Solution",
+    "Status",
+    "bucket",
+    "pad",
+    "solve",
+    "solve_padded",
+    "unpad",
+]

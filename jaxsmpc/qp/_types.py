@@ -212,20 +212,37 @@ class Settings:
         need(self.eps_gap is None or 0.0 < self.eps_gap < 1.0, "eps_gap", "None or in (0, 1)")
         for f in ("check_gap", "polish", "check_convexity", "merge_parallel_rows"):
             need(isinstance(getattr(self, f), bool), f, "True or False")
-        need(isinstance(self.polish_refine_iter, int) and 0 <= self.polish_refine_iter <= 100,
-             "polish_refine_iter", "an integer in [0, 100]")
+        need(
+            isinstance(self.polish_refine_iter, int) and 0 <= self.polish_refine_iter <= 100,
+            "polish_refine_iter",
+            "an integer in [0, 100]",
+        )
         need(0.0 < self.polish_delta < 1.0, "polish_delta", "in (0, 1)")
-        need(isinstance(self.certificate_checks, int) and self.certificate_checks >= 1, "certificate_checks",
-             "an integer >= 1")
+        need(
+            isinstance(self.certificate_checks, int) and self.certificate_checks >= 1,
+            "certificate_checks",
+            "an integer >= 1",
+        )
         need(self.kkt_solver in _KKT_SOLVERS, "kkt_solver", f"one of {_KKT_SOLVERS}")
         need(0.0 < self.refactor_fraction <= 1.0, "refactor_fraction", "in (0, 1]")
         need(0.0 < self.compact_fraction <= 1.0, "compact_fraction", "in (0, 1]")
         need(isinstance(self.compact_levels, int) and self.compact_levels >= 1, "compact_levels", "an integer >= 1")
         need(isinstance(self.warm_rho, bool), "warm_rho", "True or False")
         need(isinstance(self.group_size, int) and self.group_size >= 0, "group_size", "an integer >= 0")
-        need(isinstance(self.adaptive_rho_interval, int) and self.adaptive_rho_interval >= 0
-             and self.adaptive_rho_interval % self.check_every == 0, "adaptive_rho_interval",
-             f"0 or a multiple of check_every ({self.check_every})")
+        need(
+            isinstance(self.adaptive_rho_interval, int)
+            and self.adaptive_rho_interval >= 0
+            and self.adaptive_rho_interval % self.check_every == 0,
+            "adaptive_rho_interval",
+            f"0 or a multiple of check_every ({self.check_every})",
+        )
+
+
+# The general-purpose checks off (duality gap, polishing, convexity, merged parallel rows) and a
+# certificate after one check: the plain OSQP-type ADMM that the closed loop's QPs (the MPC's and
+# the trunk controller's) run, `Settings(**PLAIN_ADMM, ...)`
+# (why: docs/design.md#the-loops-qp-settings-keep-the-plain-admm).
+PLAIN_ADMM = dict(check_gap=False, polish=False, check_convexity=False, merge_parallel_rows=False, certificate_checks=1)
 
 
 class Solution(NamedTuple):

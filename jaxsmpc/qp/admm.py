@@ -24,8 +24,15 @@ from jax import lax
 
 from jaxsmpc.qp._types import BlockRows, Settings, Solution, Status
 from jaxsmpc.qp.operators import TINY, dot, mv, where_some
-from jaxsmpc.qp.iteration import (exact_restart, factorize, is_convex, iterate_chunk, rho_vector, setup_problem,
-                                  uses_residual_rhs)
+from jaxsmpc.qp.iteration import (
+    exact_restart,
+    factorize,
+    is_convex,
+    iterate_chunk,
+    rho_vector,
+    setup_problem,
+    uses_residual_rhs,
+)
 from jaxsmpc.qp.checks import batch_check, meets_tolerance, restart_from_check
 from jaxsmpc.qp.polish import batch_polish
 from jaxsmpc.qp.presolve import split_multipliers
@@ -103,9 +110,25 @@ def _init(P, q, Ab, Ad, l, u, x0, y0, z0, has_z0, s: Settings, rho0):
     if uses_residual_rhs(s, dt):
         # the residual form's Ax and r, carried from each check to the next chunk
         ax, r = vm(exact_restart)(prob, rho_vec, x, z, y)
-    state = ADMMState(x=x, z=z, y=y, rho=rho, rho_vec=rho_vec, F=F, status=status0, done=status0 != Status.UNSOLVED,
-                      iters=count, nfact=jnp.ones((B,), jnp.int32), pcount=count, dcount=count, prim=zero, dual=zero,
-                      it=jnp.zeros((), jnp.int32), ax=ax, r=r)
+    state = ADMMState(
+        x=x,
+        z=z,
+        y=y,
+        rho=rho,
+        rho_vec=rho_vec,
+        F=F,
+        status=status0,
+        done=status0 != Status.UNSOLVED,
+        iters=count,
+        nfact=jnp.ones((B,), jnp.int32),
+        pcount=count,
+        dcount=count,
+        prim=zero,
+        dual=zero,
+        it=jnp.zeros((), jnp.int32),
+        ax=ax,
+        r=r,
+    )
     return prob, state, finite
 
 
@@ -136,17 +159,12 @@ def _chunk_and_check(prob, st: ADMMState, s: Settings):
     pcount = jnp.where(pinf, st.pcount + 1, 0)
     dcount = jnp.where(dinf, st.dcount + 1, 0)
     pinf, dinf = pcount >= s.certificate_checks, dcount >= s.certificate_checks
-    fin = (
-        jnp.all(jnp.isfinite(x1), axis=1)
-        & jnp.all(jnp.isfinite(y1), axis=1)
-        & jnp.all(jnp.isfinite(z1), axis=1)
-    )
+    fin = jnp.all(jnp.isfinite(x1), axis=1) & jnp.all(jnp.isfinite(y1), axis=1) & jnp.all(jnp.isfinite(z1), axis=1)
     new_status = jnp.select(
         [~fin, converged, pinf, dinf, it >= s.max_iter],
-        [Status.NON_FINITE, Status.SOLVED, Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE,
-         Status.MAX_ITER],
+        [Status.NON_FINITE, Status.SOLVED, Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE, Status.MAX_ITER],
         Status.UNSOLVED,
-    ).astype(jnp.int32)  # fmt: skip
+    ).astype(jnp.int32)
     # The certificate replaces the iterate it certifies.
     x1 = jnp.where((new_status == Status.DUAL_INFEASIBLE)[:, None], dx, x1)
     y1 = jnp.where((new_status == Status.PRIMAL_INFEASIBLE)[:, None], dy, y1)
@@ -158,17 +176,16 @@ def _adapt_rho(prob, st: ADMMState, res, done_new, it, s: Settings):
     moves by more than ``adaptive_rho_tolerance``: (ρ, ρ per row, F, factorisations)."""
     ratio = (res["prim_s"] / (res["prim_norm_s"] + TINY)) / (res["dual_s"] / (res["dual_norm_s"] + TINY) + TINY)
     rho_new = jnp.clip(st.rho * jnp.sqrt(ratio), s.rho_min, s.rho_max)
-    change = ~done_new & (
-        (rho_new > s.adaptive_rho_tolerance * st.rho) | (rho_new < st.rho / s.adaptive_rho_tolerance)
-    )
+    change = ~done_new & ((rho_new > s.adaptive_rho_tolerance * st.rho) | (rho_new < st.rho / s.adaptive_rho_tolerance))
     if s.adaptive_rho_interval > s.check_every:
         change = change & (it % s.adaptive_rho_interval == 0)
     rho = jnp.where(change, rho_new, st.rho)
     # A check where some elements change ρ factorises them: at most k of them (k < B, from
     # refactor_fraction) gathered into a batch of k, more the whole batch. Either way every
     # change takes effect now, so the iterates do not depend on refactor_fraction.
-    rho_vec, F = where_some(change, s.refactor_fraction, lambda p_, r_: _factorise(p_, r_, s), (prob, rho),
-                            (st.rho_vec, st.F))
+    rho_vec, F = where_some(
+        change, s.refactor_fraction, lambda p_, r_: _factorise(p_, r_, s), (prob, rho), (st.rho_vec, st.F)
+    )
     return rho, rho_vec, F, st.nfact + change.astype(jnp.int32)
 
 
@@ -186,11 +203,24 @@ def _step(prob, st: ADMMState, s: Settings) -> ADMMState:
         # every element, done or not, carries (Ax, r) at its x1: a done element's chunks are discarded
         ax, r = jax.vmap(restart_from_check)(prob, restart, rho_vec)
     return ADMMState(
-        x=jnp.where(keep, st.x, x1), z=jnp.where(keep, st.z, z1), y=jnp.where(keep, st.y, y1),
-        rho=rho, rho_vec=rho_vec, F=F, status=jnp.where(done, st.status, new_status), done=done_new,
-        iters=jnp.where(done, st.iters, it), nfact=nfact, pcount=pcount, dcount=dcount,
-        prim=jnp.where(done, st.prim, res["prim"]), dual=jnp.where(done, st.dual, res["dual"]), it=it, ax=ax, r=r,
-    )  # fmt: skip
+        x=jnp.where(keep, st.x, x1),
+        z=jnp.where(keep, st.z, z1),
+        y=jnp.where(keep, st.y, y1),
+        rho=rho,
+        rho_vec=rho_vec,
+        F=F,
+        status=jnp.where(done, st.status, new_status),
+        done=done_new,
+        iters=jnp.where(done, st.iters, it),
+        nfact=nfact,
+        pcount=pcount,
+        dcount=dcount,
+        prim=jnp.where(done, st.prim, res["prim"]),
+        dual=jnp.where(done, st.dual, res["dual"]),
+        it=it,
+        ax=ax,
+        r=r,
+    )
 
 
 def _gather(st: ADMMState, idx) -> ADMMState:
@@ -198,8 +228,12 @@ def _gather(st: ADMMState, idx) -> ADMMState:
 
 
 def _scatter(parent: ADMMState, idx, st: ADMMState) -> ADMMState:
-    return ADMMState(*(c if k == "it" or p is None else p.at[idx].set(c)
-                       for k, p, c in zip(ADMMState._fields, parent, st, strict=True)))  # fmt: skip
+    return ADMMState(
+        *(
+            c if k == "it" or p is None else p.at[idx].set(c)
+            for k, p, c in zip(ADMMState._fields, parent, st, strict=True)
+        )
+    )
 
 
 def _run(prob, state: ADMMState, s: Settings) -> ADMMState:
@@ -249,10 +283,17 @@ def _finish(prob, st: ADMMState, P, q, Ad, l, u, finite, s: Settings) -> Solutio
     nan = jnp.asarray(jnp.nan, q.dtype)
     bad = (st.status == Status.NON_FINITE) | (st.status == Status.NON_CONVEX)
     return Solution(
-        x=jnp.where(bad[:, None], nan, xs), y=jnp.where(bad[:, None], nan, ys), z=jnp.where(bad[:, None], nan, zs),
-        status=st.status, iterations=st.iters, prim_res=jnp.where(bad, jnp.inf, st.prim),
-        dual_res=jnp.where(bad, jnp.inf, st.dual), objective=obj, rho=st.rho, refactorizations=st.nfact,
-    )  # fmt: skip
+        x=jnp.where(bad[:, None], nan, xs),
+        y=jnp.where(bad[:, None], nan, ys),
+        z=jnp.where(bad[:, None], nan, zs),
+        status=st.status,
+        iterations=st.iters,
+        prim_res=jnp.where(bad, jnp.inf, st.prim),
+        dual_res=jnp.where(bad, jnp.inf, st.dual),
+        objective=obj,
+        rho=st.rho,
+        refactorizations=st.nfact,
+    )
 
 
 @functools.partial(jax.jit, static_argnames=("s",))

@@ -70,7 +70,7 @@ def _lasso(rng, n):
     lam = np.abs(Ad.T @ bd).max() / 5
     # variables (x, y, t): y = Ax − b, x − t <= 0, −x − t <= 0
     P = np.zeros((2 * n + m, 2 * n + m))
-    P[n:n + m, n:n + m] = np.eye(m)
+    P[n : n + m, n : n + m] = np.eye(m)
     q = np.r_[np.zeros(n + m), lam * np.ones(n)]
     A = np.hstack([Ad, -np.eye(m), np.zeros((m, n))])
     I, Z = np.eye(n), np.zeros((n, m))
@@ -88,7 +88,7 @@ def _huber(rng, n):
     # variables (x, u, r, s): Ax − u − r + s = b, r, s >= 0
     N = n + 3 * m
     P = np.zeros((N, N))
-    P[n:n + m, n:n + m] = np.eye(m)
+    P[n : n + m, n : n + m] = np.eye(m)
     q = np.r_[np.zeros(n + m), np.ones(2 * m)]
     A = np.hstack([Ad, -np.eye(m), -np.eye(m), np.eye(m)])
     lb = np.r_[np.full(n + m, -np.inf), np.zeros(2 * m)]
@@ -118,17 +118,17 @@ def _control(rng, n, T=10):
     nx, nv = T * n, T * n + T * nu
     P = np.zeros((nv, nv))
     for t in range(T):
-        P[t * n:(t + 1) * n, t * n:(t + 1) * n] = 2.0 * (10.0 * Q if t == T - 1 else Q)
-        P[nx + t * nu:nx + (t + 1) * nu, nx + t * nu:nx + (t + 1) * nu] = 2.0 * R
+        P[t * n : (t + 1) * n, t * n : (t + 1) * n] = 2.0 * (10.0 * Q if t == T - 1 else Q)
+        P[nx + t * nu : nx + (t + 1) * nu, nx + t * nu : nx + (t + 1) * nu] = 2.0 * R
     A = np.zeros((nx, nv))
     b = np.zeros(nx)
     for t in range(T):
-        A[t * n:(t + 1) * n, t * n:(t + 1) * n] = -np.eye(n)
-        A[t * n:(t + 1) * n, nx + t * nu:nx + (t + 1) * nu] = Bd
+        A[t * n : (t + 1) * n, t * n : (t + 1) * n] = -np.eye(n)
+        A[t * n : (t + 1) * n, nx + t * nu : nx + (t + 1) * nu] = Bd
         if t == 0:
             b[:n] = -Ad @ x0
         else:
-            A[t * n:(t + 1) * n, (t - 1) * n:t * n] = Ad
+            A[t * n : (t + 1) * n, (t - 1) * n : t * n] = Ad
     return _parts(P, np.zeros(nv), A=A, b=b, lb=-np.ones(nv), ub=np.ones(nv))
 
 
@@ -151,8 +151,17 @@ def _unbounded(rng, n):
     return _parts(P, q, G=G, h=rng.random(2 * n))
 
 
-_MAKERS = dict(random=_random, eq=_eq, portfolio=_portfolio, lasso=_lasso, huber=_huber, svm=_svm,
-               control=_control, infeasible=_infeasible, unbounded=_unbounded)
+_MAKERS = dict(
+    random=_random,
+    eq=_eq,
+    portfolio=_portfolio,
+    lasso=_lasso,
+    huber=_huber,
+    svm=_svm,
+    control=_control,
+    infeasible=_infeasible,
+    unbounded=_unbounded,
+)
 
 
 def fresh_set(per_size: int = 3, seed: int = 2026, certificates: bool = True) -> list[tuple[str, dict]]:

@@ -17,7 +17,6 @@ from jaxsmpc.qp.iteration import uses_residual_rhs
 _CERTIFICATE_FRACTION = 0.125
 
 
-
 def residuals_of(prob, x, z, y, products=None):
     """Unscaled and scaled residuals and their normalisers (eq. 24); ``products``: (Ax, Px, Aᵀy)
     if already computed."""
@@ -30,10 +29,7 @@ def residuals_of(prob, x, z, y, products=None):
         prim=inf_norm(Einv * (Ax - z)),
         prim_norm=jnp.maximum(inf_norm(Einv * Ax), inf_norm(Einv * z)),
         dual=inf_norm(Dinv * (Px + q + Aty)) / c,
-        dual_norm=jnp.maximum(
-            jnp.maximum(inf_norm(Dinv * Px), inf_norm(Dinv * Aty)), inf_norm(Dinv * q)
-        )
-        / c,
+        dual_norm=jnp.maximum(jnp.maximum(inf_norm(Dinv * Px), inf_norm(Dinv * Aty)), inf_norm(Dinv * q)) / c,
         prim_s=inf_norm(Ax - z),
         prim_norm_s=jnp.maximum(inf_norm(Ax), inf_norm(z)),
         dual_s=inf_norm(Px + q + Aty),
@@ -105,9 +101,7 @@ def _dual_infeasible_cheap(prob, dx, s: Settings):
     tol = s.eps_dual_inf * nrm
     qdx = dot("i,i->", prob.q, dx) / c
     adx = mv(prob.Ab, prob.Ad, dx) / E
-    cone = jnp.all(
-        jnp.where(jnp.isfinite(u), adx <= tol, True) & jnp.where(jnp.isfinite(l), adx >= -tol, True)
-    )
+    cone = jnp.all(jnp.where(jnp.isfinite(u), adx <= tol, True) & jnp.where(jnp.isfinite(l), adx >= -tol, True))
     return (nrm > TINY) & (qdx < -tol) & cone
 
 
@@ -166,10 +160,16 @@ def batch_check(prob, x1, z1, y1, dx, dy, active, s: Settings):
     of the running elements, so a check reads P once and A about four times (the residuals' Px,
     Ax, Aᵀy, Aδx and the restart's Aᵀ) instead of P twice and A five times."""
     res, restart = jax.vmap(lambda *a: _check_residuals(*a, s))(prob, x1, z1, y1)
-    pinf = _certificate(lambda p, d: _primal_infeasible_cheap(p, d, s),
-                        lambda p, d: _primal_infeasible_product(p, d, s), prob, dy, active)
-    dinf = _certificate(lambda p, d: _dual_infeasible_cheap(p, d, s),
-                        lambda p, d: _dual_infeasible_product(p, d, s), prob, dx, active)
+    pinf = _certificate(
+        lambda p, d: _primal_infeasible_cheap(p, d, s),
+        lambda p, d: _primal_infeasible_product(p, d, s),
+        prob,
+        dy,
+        active,
+    )
+    dinf = _certificate(
+        lambda p, d: _dual_infeasible_cheap(p, d, s), lambda p, d: _dual_infeasible_product(p, d, s), prob, dx, active
+    )
     return res, pinf, dinf, restart
 
 

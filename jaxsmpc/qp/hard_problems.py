@@ -175,7 +175,8 @@ def write_suite(folder, per_size: int = 2, seed: int = 0) -> list[str]:
     folder.mkdir(parents=True, exist_ok=True)
     names = []
     for name, parts in dev_set(per_size, seed):
-        np.savez(folder / f"{name}.npz", **{k: (v if v is not None else np.array(None, object))
-                                            for k, v in parts.items()})
+        np.savez(
+            folder / f"{name}.npz", **{k: (v if v is not None else np.array(None, object)) for k, v in parts.items()}
+        )
         names.append(name)
     return names

@@ -65,7 +65,7 @@ def setup_problem(P, q, Ab, Ad, l, u, s: Settings):
     m = l.shape[0]
     merge = None
     if s.merge_parallel_rows:
-        ld, ud, merge = merge_parallel_rows(Ad, l[g * r:], u[g * r:])
+        ld, ud, merge = merge_parallel_rows(Ad, l[g * r :], u[g * r :])
         l, u = jnp.concatenate([l[: g * r], ld]), jnp.concatenate([u[: g * r], ud])
     bounds_ok = jnp.all((l <= u) & (u > -inf) & (l < inf))  # no x meets Ax <= -inf or Ax >= inf
 
@@ -73,14 +73,19 @@ def setup_problem(P, q, Ab, Ad, l, u, s: Settings):
         # A Ruiz pass on the scaled data c·DPD, c·Dq, EAD (Section 5.1), carried as D, E, c and the
         # column ∞-norms of c·DPD: a pass reads P once and A twice and writes nothing of size n².
         D, E, c, p_col = carry
-        a_col = jnp.maximum(
-            jnp.max(jnp.abs(Ab) * E[: g * r].reshape(g, r, 1), axis=1, initial=0.0).reshape(g * k),
-            jnp.max(jnp.abs(Ad) * E[g * r :, None], axis=0, initial=0.0),
-        ) * D
-        a_row = E * jnp.concatenate([
-            jnp.max(jnp.abs(Ab) * D.reshape(g, 1, k), axis=2, initial=0.0).reshape(g * r),
-            jnp.max(jnp.abs(Ad) * D[None, :], axis=1, initial=0.0),
-        ])  # fmt: skip
+        a_col = (
+            jnp.maximum(
+                jnp.max(jnp.abs(Ab) * E[: g * r].reshape(g, r, 1), axis=1, initial=0.0).reshape(g * k),
+                jnp.max(jnp.abs(Ad) * E[g * r :, None], axis=0, initial=0.0),
+            )
+            * D
+        )
+        a_row = E * jnp.concatenate(
+            [
+                jnp.max(jnp.abs(Ab) * D.reshape(g, 1, k), axis=2, initial=0.0).reshape(g * r),
+                jnp.max(jnp.abs(Ad) * D[None, :], axis=1, initial=0.0),
+            ]
+        )
         D = D / jnp.sqrt(limit(jnp.maximum(p_col, a_col)))
         E = E / jnp.sqrt(limit(a_row))
         p_col = c * D * jnp.max(jnp.abs(P) * D[:, None], axis=0, initial=0.0)
@@ -95,9 +100,23 @@ def setup_problem(P, q, Ab, Ad, l, u, s: Settings):
     ls, us = E * l, E * u
     is_free = jnp.isinf(ls) & jnp.isinf(us)
     is_eq = (us - ls) < RHO_EQ_TOL
-    rec_lo, rec_hi = _bound_recession(Ads, ls[g * r:], us[g * r:])
-    prob = ScaledProblem(P=Ps, q=qs, Ab=Abs, Ad=Ads, l=ls, u=us, D=D, E=E, c=c, free=is_free, eq=is_eq,
-                         rec_lo=rec_lo, rec_hi=rec_hi, merge=merge)
+    rec_lo, rec_hi = _bound_recession(Ads, ls[g * r :], us[g * r :])
+    prob = ScaledProblem(
+        P=Ps,
+        q=qs,
+        Ab=Abs,
+        Ad=Ads,
+        l=ls,
+        u=us,
+        D=D,
+        E=E,
+        c=c,
+        free=is_free,
+        eq=is_eq,
+        rec_lo=rec_lo,
+        rec_hi=rec_hi,
+        merge=merge,
+    )
     return prob, finite, bounds_ok
 
 
@@ -136,9 +155,7 @@ def is_convex(prob, s: Settings):
 
 
 def rho_vector(prob, rho, s: Settings):
-    return jnp.where(
-        prob.free, s.rho_min, jnp.where(prob.eq, s.rho_eq_scale * rho, rho)
-    ).astype(prob.q.dtype)
+    return jnp.where(prob.free, s.rho_min, jnp.where(prob.eq, s.rho_eq_scale * rho, rho)).astype(prob.q.dtype)
 
 
 def factorize(prob, rho_vec, s: Settings):
@@ -192,9 +209,7 @@ def _residual_step(prob, F, rho_vec, x, z, y, ax, r, s: Settings):
     zr = s.alpha * (ax + ad) + (1.0 - s.alpha) * z
     z_new = jnp.clip(zr + y / rho_vec, prob.l, prob.u)
     y_new = y + rho_vec * (zr - z_new)
-    r_new = (1.0 - s.alpha) * r + (s.alpha * s.sigma) * d + rmv(
-        Ab, Ad, rho_vec * (z_new - z) - (y_new - y)
-    )
+    r_new = (1.0 - s.alpha) * r + (s.alpha * s.sigma) * d + rmv(Ab, Ad, rho_vec * (z_new - z) - (y_new - y))
     return x_new, z_new, y_new, ax + s.alpha * ad, r_new
 
 

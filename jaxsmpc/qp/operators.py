@@ -22,7 +22,6 @@ TINY = 1e-30
 PRECISION = lax.Precision.HIGHEST
 
 
-
 def dot(spec, *operands):
     """``jnp.einsum`` at ``PRECISION``: the one place the solver contracts arrays."""
     return jnp.einsum(spec, *operands, precision=PRECISION)
@@ -70,8 +69,6 @@ def inf_norm(v):
 
 def limit(v):
     return jnp.where(v < MIN_SCALING, 1.0, jnp.minimum(v, MAX_SCALING))
-
-
 
 
 def where_some(mask, fraction, fn, args, default):

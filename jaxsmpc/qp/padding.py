@@ -29,8 +29,10 @@ def pad(P, q, A, l, u, n: int, m: int):
     P, q, A, l, u = (np.asarray(a) for a in (P, q, A, l, u))
     n0, m0 = q.shape[-1], l.shape[-1]
     if P.shape != (n0, n0) or A.shape != (m0, n0) or u.shape != (m0,):
-        raise ValueError(f"pad: shapes P {P.shape}, q {q.shape}, A {A.shape}, l {l.shape}, u {u.shape} do not "
-                         "form one problem (P (n, n), q (n,), A (m, n), l and u (m,))")
+        raise ValueError(
+            f"pad: shapes P {P.shape}, q {q.shape}, A {A.shape}, l {l.shape}, u {u.shape} do not "
+            "form one problem (P (n, n), q (n,), A (m, n), l and u (m,))"
+        )
     if n0 > n or m0 > m:
         raise ValueError(f"pad: the problem has n = {n0}, m = {m0}; pad_to (n, m) = ({n}, {m}) must be at least that")
     Pp = np.zeros((n, n), P.dtype)

@@ -58,8 +58,9 @@ def _reduced_solve(prob, A, x0, y0, zg, yg, s: Settings):
     # (δ‖x − x0‖² + δ‖y − y0‖² added to the reduced problem), so where the active rows are
     # dependent (more than n, degenerate) the multipliers keep the ADMM's choice among the many
     # that solve the system, with the signs it found, instead of the smallest.
-    v = linalg.refined_solve(K + jnp.diag(reg), K, jnp.concatenate([-q, b]), jnp.concatenate([x0, y0 * sa]),
-                             s.polish_refine_iter)
+    v = linalg.refined_solve(
+        K + jnp.diag(reg), K, jnp.concatenate([-q, b]), jnp.concatenate([x0, y0 * sa]), s.polish_refine_iter
+    )
     return v[:n], jnp.where(act, v[n:], 0.0), lower, upper
 
 
@@ -93,8 +94,10 @@ def polish(prob, x, z, y, s: Settings):
 
 def _score(res, s: Settings):
     """The largest of the residuals and the gap, each over its tolerance (SOLVED: <= 1)."""
-    sc = jnp.maximum(res["prim"] / (s.eps_abs + s.eps_rel * res["prim_norm"] + TINY),
-                     res["dual"] / (s.eps_abs + s.eps_rel * res["dual_norm"] + TINY))
+    sc = jnp.maximum(
+        res["prim"] / (s.eps_abs + s.eps_rel * res["prim_norm"] + TINY),
+        res["dual"] / (s.eps_abs + s.eps_rel * res["dual_norm"] + TINY),
+    )
     if s.check_gap:
         eps_gap = s.eps_abs if s.eps_gap is None else s.eps_gap
         sc = jnp.maximum(sc, res["gap"] / (eps_gap + s.eps_rel * res["gap_norm"] + TINY))

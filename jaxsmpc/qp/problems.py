@@ -36,9 +36,34 @@ _PHASE_OFFSET = (0.0, 0.5, 0.5, 0.0)  # trot: LF+RH, RF+LH
 def _skew(p):
     x, y, z = p[..., 0], p[..., 1], p[..., 2]
     o = jnp.zeros_like(x)
-    return jnp.stack(
-        [jnp.stack([o, -z, y], -1), jnp.stack([z, o, -x], -1), jnp.stack([-y, x, o], -1)], -2
-    )
+    return jnp.stack([jnp.stack([o, -z, y], -1), jnp.stack([z, o, -x], -1), jnp.stack([-y, x, o], -1)], -2)
+
+
+def _hyq_like_constraints(stance, Su, free, N):
+    """The friction pyramid and normal-force bounds (eq 50) per foot and step, swing feet at zero
+    (eq 52), and eq 65-69's one-sided ω_x, ω_y rows of every predicted state: (blocks, dense, l, u)."""
+    # friction pyramid + normal force bounds (eq. 50) per foot and step; swing feet zero (eq. 52)
+    fric = jnp.array([[1.0, 0.0, -MU], [1.0, 0.0, MU], [0.0, 1.0, -MU], [0.0, 1.0, MU], [0.0, 0.0, 1.0]])
+    fl = jnp.array([-jnp.inf, 0.0, -jnp.inf, 0.0, F_MIN])
+    fu = jnp.array([0.0, jnp.inf, 0.0, jnp.inf, F_MAX])
+    swing = jnp.concatenate([jnp.eye(3), jnp.zeros((2, 3))])
+    sl = jnp.array([0.0, 0.0, 0.0, -jnp.inf, -jnp.inf])
+    st = stance.reshape(-1)[:, None]
+    blocks = jnp.where(st[:, :, None], fric, swing)  # (48, 5, 3)
+    bl = jnp.where(st, fl, sl).reshape(-1)
+    bu = jnp.where(st, fu, -sl).reshape(-1)
+    bu = jnp.where(jnp.isinf(bu) & (bu < 0), jnp.inf, bu)
+    # angular-velocity bounds (eq. 65-69) on ω_x, ω_y of every predicted state, one-sided rows
+    idx = (jnp.arange(N)[:, None] * 12 + jnp.array([6, 7])[None, :]).reshape(-1)
+    Sw = Su[idx].reshape(N, 2, 12 * N)
+    cw = free[idx].reshape(N, 2)
+    wmax = jnp.array(OMEGA_MAX)
+    dense = jnp.concatenate([Sw, -Sw], axis=1).reshape(4 * N, 12 * N)
+    du = jnp.concatenate([wmax - cw, wmax + cw], axis=1).reshape(-1)
+    dl = jnp.full_like(du, -jnp.inf)
+    l = jnp.concatenate([bl, dl])
+    u = jnp.concatenate([bu, du])
+    return blocks, dense, l, u
 
 
 def hyq_like_qp(key, dtype=jnp.float64):
@@ -67,12 +92,14 @@ def hyq_like_qp(key, dtype=jnp.float64):
     Bk = TS * jnp.zeros((N, 12, 12)).at[:, 6:9].set(Bw).at[:, 9:12].set(Bv)
     g = jnp.zeros(12).at[11].set(-9.81 * TS)
 
-    x0 = jnp.concatenate([
-        0.05 * jax.random.normal(k_x0, (3,)),
-        jnp.array([0.0, 0.0, 0.55]) + 0.01 * jax.random.normal(jax.random.fold_in(k_x0, 1), (3,)),
-        0.15 * jax.random.uniform(jax.random.fold_in(k_x0, 2), (3,), minval=-1.0, maxval=1.0),
-        jnp.array([0.15, 0.0, 0.0]) + 0.05 * jax.random.normal(jax.random.fold_in(k_x0, 3), (3,)),
-    ])  # fmt: skip
+    x0 = jnp.concatenate(
+        [
+            0.05 * jax.random.normal(k_x0, (3,)),
+            jnp.array([0.0, 0.0, 0.55]) + 0.01 * jax.random.normal(jax.random.fold_in(k_x0, 1), (3,)),
+            0.15 * jax.random.uniform(jax.random.fold_in(k_x0, 2), (3,), minval=-1.0, maxval=1.0),
+            jnp.array([0.15, 0.0, 0.0]) + 0.05 * jax.random.normal(jax.random.fold_in(k_x0, 3), (3,)),
+        ]
+    )
     # Condensed prediction (eq. 63-64): X = Sx x0 + Su U + Sg
     Apow = jnp.stack([jnp.linalg.matrix_power(Ad, i) for i in range(N)])
     kj = jnp.arange(N)[:, None] - jnp.arange(N)[None, :]
@@ -98,27 +125,7 @@ def hyq_like_qp(key, dtype=jnp.float64):
     P = Su.T @ (Qbar[:, None] * Su) + R_WEIGHT * jnp.eye(12 * N) + R_L_WEIGHT * Sskew.T @ Sskew
     q = Su.T @ (Qbar * (free - ref))
 
-    # friction pyramid + normal force bounds (eq. 50) per foot and step; swing feet zero (eq. 52)
-    fric = jnp.array([[1.0, 0.0, -MU], [1.0, 0.0, MU], [0.0, 1.0, -MU], [0.0, 1.0, MU], [0.0, 0.0, 1.0]])
-    fl = jnp.array([-jnp.inf, 0.0, -jnp.inf, 0.0, F_MIN])
-    fu = jnp.array([0.0, jnp.inf, 0.0, jnp.inf, F_MAX])
-    swing = jnp.concatenate([jnp.eye(3), jnp.zeros((2, 3))])
-    sl = jnp.array([0.0, 0.0, 0.0, -jnp.inf, -jnp.inf])
-    st = stance.reshape(-1)[:, None]
-    blocks = jnp.where(st[:, :, None], fric, swing)  # (48, 5, 3)
-    bl = jnp.where(st, fl, sl).reshape(-1)
-    bu = jnp.where(st, fu, -sl).reshape(-1)
-    bu = jnp.where(jnp.isinf(bu) & (bu < 0), jnp.inf, bu)
-    # angular-velocity bounds (eq. 65-69) on ω_x, ω_y of every predicted state, one-sided rows
-    idx = (jnp.arange(N)[:, None] * 12 + jnp.array([6, 7])[None, :]).reshape(-1)
-    Sw = Su[idx].reshape(N, 2, 12 * N)
-    cw = free[idx].reshape(N, 2)
-    wmax = jnp.array(OMEGA_MAX)
-    dense = jnp.concatenate([Sw, -Sw], axis=1).reshape(4 * N, 12 * N)
-    du = jnp.concatenate([wmax - cw, wmax + cw], axis=1).reshape(-1)
-    dl = jnp.full_like(du, -jnp.inf)
-    l = jnp.concatenate([bl, dl])
-    u = jnp.concatenate([bu, du])
+    blocks, dense, l, u = _hyq_like_constraints(stance, Su, free, N)
     cast = lambda a: a.astype(dtype)  # noqa: E731
     return cast(P), cast(q), BlockRows(cast(blocks), cast(dense)), cast(l), cast(u)
 
@@ -129,8 +136,9 @@ def hyq_like_batch(key, batch: int, dtype=jnp.float64):
     return jax.jit(jax.vmap(lambda k: hyq_like_qp(k, dtype)))(keys)
 
 
-def random_qp(rng: np.random.Generator, n: int, m: int, n_eq: int = 0, active: float = 0.5,
-              psd_rank: int | None = None):
+def random_qp(
+    rng: np.random.Generator, n: int, m: int, n_eq: int = 0, active: float = 0.5, psd_rank: int | None = None
+):
     """Random feasible QP with a known primal-dual solution (x*, y*).
 
     P = MMᵀ (+ small ridge unless ``psd_rank`` < n); the first ``n_eq`` rows are equalities;

@@ -32,8 +32,24 @@ def ruiz(P, q, A, iterations=10):
     return P, q, A, D, E, c
 
 
-def solve(P, q, A, l, u, *, rho=0.1, sigma=1e-6, alpha=1.6, eps_abs=1e-3, eps_rel=1e-3,
-          max_iter=4000, check_every=10, scaling=10, rho_eq_scale=1e3, adaptive_rho=True):
+def solve(
+    P,
+    q,
+    A,
+    l,
+    u,
+    *,
+    rho=0.1,
+    sigma=1e-6,
+    alpha=1.6,
+    eps_abs=1e-3,
+    eps_rel=1e-3,
+    max_iter=4000,
+    check_every=10,
+    scaling=10,
+    rho_eq_scale=1e3,
+    adaptive_rho=True,
+):
     """Solve min ½xᵀPx + qᵀx s.t. l <= Ax <= u; returns (x, y, z, iterations, converged)."""
     P, q, A = (np.asarray(a, float) for a in (P, q, A))
     l, u = np.asarray(l, float), np.asarray(u, float)
@@ -68,14 +84,12 @@ def solve(P, q, A, l, u, *, rho=0.1, sigma=1e-6, alpha=1.6, eps_abs=1e-3, eps_re
         prim = np.abs((Ax - z) / E).max()
         dual = np.abs((Px + qs + Aty) / D).max() / c
         prim_tol = eps_abs + eps_rel * max(np.abs(Ax / E).max(), np.abs(z / E).max())
-        dual_tol = eps_abs + eps_rel * max(np.abs(Px / D).max(), np.abs(Aty / D).max(),
-                                           np.abs(qs / D).max()) / c
+        dual_tol = eps_abs + eps_rel * max(np.abs(Px / D).max(), np.abs(Aty / D).max(), np.abs(qs / D).max()) / c
         if prim <= prim_tol and dual <= dual_tol:
             return D * x, E * y / c, z / E, k, True
         if adaptive_rho:
             num = np.abs(Ax - z).max() / (max(np.abs(Ax).max(), np.abs(z).max()) + 1e-30)
-            den = np.abs(Px + qs + Aty).max() / (max(np.abs(Px).max(), np.abs(Aty).max(),
-                                                     np.abs(qs).max()) + 1e-30)
+            den = np.abs(Px + qs + Aty).max() / (max(np.abs(Px).max(), np.abs(Aty).max(), np.abs(qs).max()) + 1e-30)
             new = np.clip(rho * np.sqrt(num / (den + 1e-30)), 1e-6, 1e6)
             if new > 5 * rho or new < rho / 5:
                 rho = new

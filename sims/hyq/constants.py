@@ -30,12 +30,13 @@ ROOT_JOINT = "root"  # free joint of the trunk: qpos[0:7] = (x, y, z, qw, qx, qy
 
 TRUNK_BODY = "trunk"
 LEG_BODIES: dict[str, tuple[str, str, str]] = {
-    leg: (f"{leg.lower()}_hipassembly", f"{leg.lower()}_upperleg", f"{leg.lower()}_lowerleg")
-    for leg in LEGS
+    leg: (f"{leg.lower()}_hipassembly", f"{leg.lower()}_upperleg", f"{leg.lower()}_lowerleg") for leg in LEGS
 }
 FOOT_SITES: tuple[str, ...] = tuple(f"{leg.lower()}_foot" for leg in LEGS)  # sphere centres
 FOOT_GEOMS: tuple[str, ...] = tuple(f"{leg.lower()}_foot" for leg in LEGS)  # collision spheres
-SHIN_GEOMS: tuple[str, ...] = tuple(f"{leg.lower()}_shin" for leg in LEGS)  # collide (SimConfig.shin_collisions); strikes counted
+SHIN_GEOMS: tuple[str, ...] = tuple(
+    f"{leg.lower()}_shin" for leg in LEGS
+)  # collide (SimConfig.shin_collisions); strikes counted
 TRUNK_GEOM = "trunk"  # capsule, fall detector (never collides)
 NON_FOOT_GEOMS: tuple[str, ...] = (TRUNK_GEOM, *SHIN_GEOMS)
 IMU_SITE = "imu"
@@ -43,15 +44,11 @@ TRUNK_SITE = "trunk"  # trunk (base) frame origin
 
 # Standing pose "standing" of hyq.srdf, in JOINT_NAMES order. The SRDF's root height 0.5775 m puts
 # the foot sphere centres on the ground; jaxsmpc.physics.sim.reset lifts the trunk so the spheres touch it.
-STAND_JOINT_POSE = np.array(
-    [-0.2, 0.75, -1.5, -0.2, 0.75, -1.5, -0.2, -0.75, 1.5, -0.2, -0.75, 1.5]
-)
+STAND_JOINT_POSE = np.array([-0.2, 0.75, -1.5, -0.2, 0.75, -1.5, -0.2, -0.75, 1.5, -0.2, -0.75, 1.5])
 SRDF_STAND_ROOT_HEIGHT = 0.5775
 
 # Geometry (trunk frame, metres). HAA joint origins; link lengths HAA->HFE, HFE->KFE, KFE->foot.
-HIP_POSITIONS = np.array(
-    [[0.3735, 0.207, 0.0], [0.3735, -0.207, 0.0], [-0.3735, 0.207, 0.0], [-0.3735, -0.207, 0.0]]
-)
+HIP_POSITIONS = np.array([[0.3735, 0.207, 0.0], [0.3735, -0.207, 0.0], [-0.3735, 0.207, 0.0], [-0.3735, -0.207, 0.0]])
 LINK_LENGTHS = np.array([0.08, 0.35, 0.346])
 FOOT_RADIUS = 0.02175
 

@@ -24,8 +24,12 @@ import numpy as np
 from sims.hyq import constants as C
 
 MESHES = ("trunk", "hipassembly", "upperleg", "lowerleg")
-_SOURCES = {"trunk": "trunk/trunk.dae", "hipassembly": "leg/hipassembly.dae", "upperleg": "leg/upperleg.dae",
-            "lowerleg": "leg/lowerleg.dae"}  # fmt: skip
+_SOURCES = {
+    "trunk": "trunk/trunk.dae",
+    "hipassembly": "leg/hipassembly.dae",
+    "upperleg": "leg/upperleg.dae",
+    "lowerleg": "leg/lowerleg.dae",
+}
 _WHEEL_DIR = "cmeel.prefix/share/example-robot-data/robots/hyq_description/meshes/"
 
 # The URDF's <visual> of each link: (mesh, roll about x [rad] of the visual origin). Every origin
@@ -34,8 +38,11 @@ _PI = 3.14159265359
 _ROLLS = {"LF": (0.0, 0.0, 0.0), "RF": (_PI, 0.0, 0.0), "LH": (_PI, _PI, 0.0), "RH": (0.0, _PI, 0.0)}
 VISUALS: dict[str, tuple[str, float]] = {
     C.TRUNK_BODY: ("trunk", 0.0),
-    **{body: (mesh, roll) for leg in C.LEGS
-       for body, mesh, roll in zip(C.LEG_BODIES[leg], MESHES[1:], _ROLLS[leg], strict=True)},
+    **{
+        body: (mesh, roll)
+        for leg in C.LEGS
+        for body, mesh, roll in zip(C.LEG_BODIES[leg], MESHES[1:], _ROLLS[leg], strict=True)
+    },
 }
 
 
@@ -101,7 +108,7 @@ def _geometry_triangles(geom, ns, m: np.ndarray) -> np.ndarray:
         counts = _floats(vc.text).astype(int) if vc is not None else np.full(len(idx) // 3, 3)
         start = 0
         for n in counts:  # fan triangulation of each polygon
-            poly = idx[start:start + n]
+            poly = idx[start : start + n]
             start += n
             for k in range(1, n - 1):
                 t = (poly[0], poly[k + 1], poly[k]) if mirror else (poly[0], poly[k], poly[k + 1])
@@ -126,7 +133,7 @@ def read_stl(path: str | pathlib.Path) -> np.ndarray:
     """Triangles (n, 3, 3) of a binary STL."""
     data = pathlib.Path(path).read_bytes()
     (n,) = struct.unpack("<I", data[80:84])
-    rec = np.frombuffer(data[84:84 + 50 * n], dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")])
+    rec = np.frombuffer(data[84 : 84 + 50 * n], dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")])
     return rec["v"].astype(np.float64)
 
 

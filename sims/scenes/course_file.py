@@ -156,21 +156,33 @@ class CourseSpec:
             v = {f: get(getattr(b, f)) for f in BOX_FIELDS}
             x = v["x"] if v["spacing"] is None else prev_x + v["spacing"]
             prev_x = x
-            box = Box(x=x, y=v["y"], top=v["top"], length=v["length"], width=v["width"], yaw=v["yaw"] * _DEG,
-                      pitch=v["pitch"] * _DEG, roll=v["roll"] * _DEG, depth=v["depth"], friction=v["friction"])
+            box = Box(
+                x=x,
+                y=v["y"],
+                top=v["top"],
+                length=v["length"],
+                width=v["width"],
+                yaw=v["yaw"] * _DEG,
+                pitch=v["pitch"] * _DEG,
+                roll=v["roll"] * _DEG,
+                depth=v["depth"],
+                friction=v["friction"],
+            )
             _check_resting(f"course.boxes[{i}]", box)
             boxes.append(box)
         goal = get(self.goal_x) if self.goal_x is not None else prev_x + get(self.goal_after_last)
-        return Course(self.name, tuple(boxes), goal_x=goal, friction=get(self.friction),
-                      ground_friction=get(self.ground_friction))
+        return Course(
+            self.name, tuple(boxes), goal_x=goal, friction=get(self.friction), ground_friction=get(self.ground_friction)
+        )
 
 
 # what each summary column of `course_columns` is, with its unit (axis labels of the report's plots)
 COURSE_SUMMARY_LABELS = {
-    "course_top_max": "highest pallet top [m]", "course_yaw_absmax": "largest |yaw| of a pallet [°]",
+    "course_top_max": "highest pallet top [m]",
+    "course_yaw_absmax": "largest |yaw| of a pallet [°]",
     "course_tilt_absmax": "largest |roll| or |pitch| of a pallet [°]",
     "course_spacing_min": "smallest pallet spacing [m]",
-}  # fmt: skip
+}
 
 
 def course_columns(c: Course) -> dict[str, float]:
@@ -180,9 +192,16 @@ def course_columns(c: Course) -> dict[str, float]:
     ``course_spacing_min`` (smallest x distance between neighbouring boxes)."""
     cols: dict[str, float] = {}
     for i, b in enumerate(c.boxes):
-        cols.update({f"course_box{i}_x": b.x, f"course_box{i}_y": b.y, f"course_box{i}_top": b.top,
-                     f"course_box{i}_yaw": b.yaw / _DEG, f"course_box{i}_pitch": b.pitch / _DEG,
-                     f"course_box{i}_roll": b.roll / _DEG})  # fmt: skip
+        cols.update(
+            {
+                f"course_box{i}_x": b.x,
+                f"course_box{i}_y": b.y,
+                f"course_box{i}_top": b.top,
+                f"course_box{i}_yaw": b.yaw / _DEG,
+                f"course_box{i}_pitch": b.pitch / _DEG,
+                f"course_box{i}_roll": b.roll / _DEG,
+            }
+        )
     cols["course_goal_x"] = c.goal_x
     cols["course_friction"] = c.friction
     if c.boxes:
@@ -200,8 +219,10 @@ def _check_resting(where: str, b: Box) -> None:
     corners = np.array([[sx, sy, -1.0] for sx in (-1, 1) for sy in (-1, 1)]) * b.half_size
     z = (corners @ b.rotation.T + b.center)[:, 2]
     if z.max() > 1e-9:
-        raise CourseError(f"{where}: with this tilt a corner of its bottom lifts {z.max():.3f} m off the ground; "
-                          "make depth larger or the tilt smaller")  # fmt: skip
+        raise CourseError(
+            f"{where}: with this tilt a corner of its bottom lifts {z.max():.3f} m off the ground; "
+            "make depth larger or the tilt smaller"
+        )
 
 
 def parse_course(doc: Mapping[str, Any], *, default_name: str = "course", where: str = "course") -> CourseSpec:
@@ -210,7 +231,9 @@ def parse_course(doc: Mapping[str, Any], *, default_name: str = "course", where:
         raise CourseError(f"{where}: expected a table of course fields, got {doc!r}")
     for k in doc:
         if k not in COURSE_KEYS:
-            raise CourseError(f"{where}.{k}: unknown key; allowed: " + "; ".join(f"{a} ({b})" for a, b in COURSE_KEYS.items()))
+            raise CourseError(
+                f"{where}.{k}: unknown key; allowed: " + "; ".join(f"{a} ({b})" for a, b in COURSE_KEYS.items())
+            )
     name = doc.get("name", default_name)
     if not isinstance(name, str) or not name or not all(c.isalnum() or c in "_.-" for c in name):
         raise CourseError(f"{where}.name: {name!r} must be letters, digits, '_', '.', '-'")
@@ -218,16 +241,23 @@ def parse_course(doc: Mapping[str, Any], *, default_name: str = "course", where:
     if not isinstance(description, str):
         raise CourseError(f"{where}.description: expected a string")
     if ("goal_x" in doc) == ("goal_after_last" in doc):
-        raise CourseError(f"{where}: give exactly one of goal_x (a number in (0, 200] m) and goal_after_last "
-                          "(in [0, 50] m past the last box)")  # fmt: skip
+        raise CourseError(
+            f"{where}: give exactly one of goal_x (a number in (0, 200] m) and goal_after_last "
+            "(in [0, 50] m past the last box)"
+        )
     goal_x = _value(f"{where}.goal_x", doc["goal_x"], 0.01, 200.0, "m") if "goal_x" in doc else None
-    after = _value(f"{where}.goal_after_last", doc["goal_after_last"], 0.0, 50.0, "m") if "goal_after_last" in doc else None
+    after = (
+        _value(f"{where}.goal_after_last", doc["goal_after_last"], 0.0, 50.0, "m") if "goal_after_last" in doc else None
+    )
     friction = _value(f"{where}.friction", doc.get("friction", 1.0), *BOX_FIELDS["friction"][:2])
     ground = doc.get("ground", {})
     if not isinstance(ground, Mapping) or set(ground) - {"friction"}:
         raise CourseError(f"{where}.ground: expected a table with only 'friction', got {ground!r}")
-    ground_friction = _value(f"{where}.ground.friction", ground["friction"], *BOX_FIELDS["friction"][:2]) \
-        if "friction" in ground else None  # fmt: skip
+    ground_friction = (
+        _value(f"{where}.ground.friction", ground["friction"], *BOX_FIELDS["friction"][:2])
+        if "friction" in ground
+        else None
+    )
     boxes = doc.get("boxes", [])
     if not isinstance(boxes, list) or not all(isinstance(b, Mapping) for b in boxes):
         raise CourseError(f"{where}.boxes: expected an array of tables [[boxes]]")
@@ -255,8 +285,9 @@ def _parse_box(where: str, b: Mapping[str, Any], i: int) -> BoxSpec:
             raise CourseError(f"{where}.size: expected [length, width] in m, got {s!r}")
         b["length"], b["width"] = s
     if ("x" in b) == ("spacing" in b) or ("spacing" in b and i == 0):
-        raise CourseError(f"{where}: give exactly one of x and spacing (spacing: x past the previous box's x; "
-                          "not for the first box)")  # fmt: skip
+        raise CourseError(
+            f"{where}: give exactly one of x and spacing (spacing: x past the previous box's x; not for the first box)"
+        )
     if "top" not in b:
         raise CourseError(f"{where}.top: missing; expected {_rule(*BOX_FIELDS['top'][:3])}")
     vals = {k: _value(f"{where}.{k}", v, *BOX_FIELDS[k][:3]) for k, v in b.items()}
@@ -303,14 +334,16 @@ def load_spec(course: str | Path | Mapping | CourseSpec | Course) -> CourseSpec:
 
 def spec_table(spec: CourseSpec) -> dict[str, Any]:
     """The spec as a TOML/JSON-able table that `parse_course` reads back to the same spec."""
+
     def out(v):
         return {"uniform": [v.lo, v.hi]} if isinstance(v, Uniform) else v
 
     doc: dict[str, Any] = {"name": spec.name}
     if spec.description:
         doc["description"] = spec.description
-    doc["goal_x" if spec.goal_x is not None else "goal_after_last"] = out(spec.goal_x if spec.goal_x is not None
-                                                                          else spec.goal_after_last)  # fmt: skip
+    doc["goal_x" if spec.goal_x is not None else "goal_after_last"] = out(
+        spec.goal_x if spec.goal_x is not None else spec.goal_after_last
+    )
     doc["friction"] = out(spec.friction)
     if spec.ground_friction is not None:
         doc["ground"] = {"friction": out(spec.ground_friction)}

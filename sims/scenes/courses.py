@@ -8,7 +8,7 @@ checks that ray casts on the MuJoCo model agree with `terrain_height_normal`).
 Coordinates: world x is the walking direction, z up, ground plane z = 0. HyQ starts with its trunk
 at x = 0 and walks +x at 0.15 m/s (Table 1 of the thesis).
 
-Pallet course (SPEC.md "Scenario"): three EUR-pallet-sized boxes, 1.2 m across the walking
+Pallet course (the thesis's scenario, §5.1): three EUR-pallet-sized boxes, 1.2 m across the walking
 direction (world y) by 0.8 m along it (world x) before yaw, so the feet (|y| ≈ 0.32 m) stay well
 inside the sides at any yaw. Top heights 0.08, 0.12 (centre of the tilted one) and 0.16 m; yaw
 +8°, -12°, +5°; the middle one is rolled by 3.5° (its top spans 0.083-0.157 m across y). Centres
@@ -74,7 +74,9 @@ class Box:
         """Orientation as a unit quaternion (w, x, y, z), MuJoCo's convention."""
         r = self.rotation
         w = math.sqrt(max(0.0, 1.0 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
-        return np.array([w, (r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w), (r[1, 0] - r[0, 1]) / (4 * w)])
+        return np.array(
+            [w, (r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w), (r[1, 0] - r[0, 1]) / (4 * w)]
+        )
 
     def faces(self) -> tuple[np.ndarray, np.ndarray]:
         """Outward unit normals (6, 3) and offsets (6,): the solid is {p : n·p <= d for all faces}."""
@@ -191,6 +193,7 @@ def scene_xml(c: Course, robot: str = "hyq.xml") -> str:
     """The MJCF of a course: the HyQ model (included from ``robot``), ground, obstacles (geoms
     ``ground``, ``pallet0``, ``pallet1``, ...). `jaxsmpc.physics.sim.load` compiles it with the
     robot's file given as an asset."""
+
     def friction(v):
         return "" if v is None or v == c.friction else f' friction="{v:.10g} 0.005 0.0001"'
 
