@@ -333,6 +333,7 @@ def _poses_near_the_pallets(m, n=48, seed=0):
     return qpos.at[:, 2].add(-jnp.asarray(sink))
 
 
+@pytest.mark.slow  # two compiles of the thesis plant's step: the slow lane (README)
 def test_contact_culling_keeps_every_contact_of_the_pallet_course():
     """With the culling settings every pose near the pallets steps to the same state as without
     (float64, to round-off: the kept contacts are the same, in another order), with a third of

@@ -287,7 +287,7 @@ def test_shipped_sweep_files_validate():
     from jaxsmpc import control as cl
     from jaxsmpc.control.trunk import TrunkParams
 
-    assert {x["stance_mapping"] for x in sp.settings} == {"wbc"} and sp.loop.get("preset") == "thesis"
+    assert {x["stance_mapping"] for x in sp.settings} == {"wbc"} and sp.loop.get("config") == "thesis"
     cpu = st.load_study(root / "sigma_p_cpu.toml")  # the same surface on the deterministic plant, CPU
     assert (
         [dict(x, **{k: 0.0 for k in ("latency", "push_force", "push_rate")}, push_duration=0.1) for x in sp.settings]
