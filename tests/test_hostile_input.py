@@ -314,9 +314,16 @@ def test_progress_lines_say_how_far_a_batch_is(capsys):
         n: jax.Array
         done: jax.Array
 
+    class Log(NamedTuple):  # the row's log fields that a skipped tick sets
+        valid: jax.Array
+        omega_pred: jax.Array
+
+    class Row(NamedTuple):  # a stand-in for the loop's TickRow
+        log: Log
+
     def tick(c, trial):
         n = c.n + 1
-        return Carry(n, n >= 6), {"valid": ~c.done, "omega_pred": jnp.zeros((2, 3)) + n[:, None]}
+        return Carry(n, n >= 6), Row(Log(~c.done, jnp.zeros((2, 3)) + n[:, None]))
 
     start = Carry(jnp.zeros(2, jnp.int32), jnp.zeros(2, bool))
     prog = Program(
@@ -340,9 +347,9 @@ def test_progress_lines_say_how_far_a_batch_is(capsys):
     assert "tick 10/10 (100 %)" in err and "s left" in err
     # the rows of one scan over all the ticks, the partial last segment included
     want_final, want = jax.jit(lambda c: rollout(tick, c, None, 10))(start)
-    assert rows["valid"].shape == (10, 2) and int(final.n[0]) == 6
-    for k in want:
-        np.testing.assert_array_equal(np.asarray(rows[k]), np.asarray(want[k]))
+    assert rows.log.valid.shape == (10, 2) and int(final.n[0]) == 6
+    for got, exp in zip(jax.tree.leaves(rows), jax.tree.leaves(want), strict=True):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(exp))
     np.testing.assert_array_equal(np.asarray(final.n), np.asarray(want_final.n))
 
 

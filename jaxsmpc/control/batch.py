@@ -17,8 +17,8 @@ import numpy as np
 from jaxsmpc import mpc
 from jaxsmpc.control import exported
 from jaxsmpc.control.config import LoopConfig
-from jaxsmpc.control.logs import ROW_FIELDS
-from jaxsmpc.control.loop import program, run_in_segments
+from jaxsmpc.control.logs import ROW_FIELDS, RowLog
+from jaxsmpc.control.loop import TickRow, program, run_in_segments
 from jaxsmpc.control.tick import Trial
 from jaxsmpc.physics import sim
 
@@ -127,7 +127,7 @@ def run_batch(
         data0 = _on_mesh(data0, mesh, b)
     if config.progress_every > 0 and not diagnostics:  # progress lines between host-driven segments
         folder = saved_programs if mesh is None else None
-        rows = {k: 0 for k in ROW_FIELDS}
+        rows = TickRow(RowLog(*[0] * len(ROW_FIELDS)))  # the rows' tree (no diagnostics)
 
         def call(carry, trl, k0):
             tree = jax.tree.structure((carry, rows))

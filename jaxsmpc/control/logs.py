@@ -61,8 +61,31 @@ class TickLog(NamedTuple):
     ldot_meas: jax.Array | None = None
 
 
-# the fields of a tick's row (the loop's tick returns them as a dict); the others are set once per
-# trial when the batch ends
-ROW_FIELDS = tuple(
-    f for f in TickLog._fields if f not in ("omega_lo", "omega_hi", "outcome", "outcome_time", "distance")
-)
+class RowLog(NamedTuple):
+    """One tick's share of a `TickLog` (leading axis B): its per-tick fields, in `TickLog`'s order;
+    the loop's tick returns it in its `jaxsmpc.control.loop.TickRow`, and the per-trial fields
+    (bounds, outcome, distance) are set once when the batch ends."""
+
+    valid: jax.Array
+    omega: jax.Array
+    omega_pred: jax.Array
+    omega_ref: jax.Array
+    theta: jax.Array
+    theta_ref: jax.Array
+    pos: jax.Array
+    pos_ref: jax.Array
+    vel: jax.Array
+    vel_ref: jax.Array
+    ldot: jax.Array
+    cost: jax.Array
+    qp_status: jax.Array
+    qp_iters: jax.Array
+    qp_path: jax.Array
+    tc_fallback: jax.Array
+    shin_contact: jax.Array
+    ref_now: jax.Array
+    omega_meas: jax.Array
+    ldot_meas: jax.Array
+
+
+ROW_FIELDS = RowLog._fields

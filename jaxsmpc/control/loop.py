@@ -36,7 +36,7 @@ from jaxsmpc.control import legs as lg
 from jaxsmpc.control import trunk as tc
 from jaxsmpc.control import uncertainty as unc
 from jaxsmpc.control.config import LoopConfig
-from jaxsmpc.control.logs import Outcome, TickLog
+from jaxsmpc.control.logs import Outcome, RowLog, TickLog
 from jaxsmpc.control.tick import (
     Carry,
     Trial,
@@ -106,6 +106,16 @@ class MPCRecord(NamedTuple):
     contact: jax.Array  # (B, T, N, 4)
     feet: jax.Array  # (B, T, N, 4, 3)
     warm: mpc.WarmStart  # fields (B, T, ...)
+
+
+class TickRow(NamedTuple):
+    """One tick's log row of the batch (leading axis B; `lax.scan` stacks the ticks in front):
+    `TickLog`'s per-tick fields (``log``), with ``diagnostics`` the tick's `Diagnostics` and with
+    ``record_mpc`` its `MPCRecord` (None otherwise)."""
+
+    log: RowLog
+    diag: Diagnostics | None = None
+    rec: MPCRecord | None = None
 
 
 class _Loop(NamedTuple):
@@ -278,16 +288,15 @@ def _end_of_tick(lp: _Loop, carry: Carry, c: Carry, trial: Trial, plan, out, grf
 
 
 def _row(lp: _Loop, carry: Carry, c: Carry, trial: Trial, plan, out, grf, tc_fail, nonfoot_geoms, moment, trace):
-    """The tick's log row: `TickLog`'s per-tick fields, with ``diag_`` (`Diagnostics`) and ``rec_``
-    (`MPCRecord`) fields where asked."""
+    """The tick's log row (`TickRow`): `TickLog`'s per-tick fields, and the `Diagnostics` and
+    `MPCRecord` fields where asked."""
     cfg, m, diagnostics, record_mpc = lp.cfg, lp.m, lp.diagnostics, lp.record_mpc
     feet_app = plan.feet[:, 0]
     contact0 = plan.contact[:, 0]
     ldot = jnp.sum(jnp.cross(jnp.where(contact0[..., None], feet_app, 0.0), grf), axis=1)
-    row = dict(
+    log = RowLog(
         valid=~carry.done,
         omega=plan.omega,
-        omega_meas=plan.omega_meas,
         omega_pred=carry.omega_pred,
         omega_ref=jnp.zeros_like(plan.omega),
         theta=plan.theta,
@@ -297,7 +306,6 @@ def _row(lp: _Loop, carry: Carry, c: Carry, trial: Trial, plan, out, grf, tc_fai
         vel=plan.vel,
         vel_ref=carry.ref_pred[:, 9:12],
         ldot=ldot,
-        ldot_meas=moment / cfg.leg_steps,
         cost=out.cost,
         qp_status=out.status,
         qp_iters=out.iterations,
@@ -305,37 +313,42 @@ def _row(lp: _Loop, carry: Carry, c: Carry, trial: Trial, plan, out, grf, tc_fai
         tc_fallback=tc_fail,
         shin_contact=nonfoot_geoms[:, 1:],
         ref_now=plan.ref_now,
+        omega_meas=plan.omega_meas,
+        ldot_meas=moment / cfg.leg_steps,
     )
+    diag = rec = None
     if diagnostics:
         obs = jax.vmap(lambda dd: sim.observe(m, dd))(carry.data)
-        row.update(
-            diag_feet=obs.feet,
-            diag_target=plan.target,
-            diag_grf=grf,
-            diag_stance=jax.vmap(
+        leg = {k: jnp.swapaxes(v, 0, 1) for k, v in trace.items()}  # (B, L, ...)
+        diag = Diagnostics(
+            feet=obs.feet,
+            target=plan.target,
+            grf=grf,
+            stance=jax.vmap(
                 lambda t, ph: gt.schedule(cfg.gait, t, ph, gt.start_hold(cfg.gait, ph) if cfg.start_hold else None)[1]
             )(carry.t, trial.start_phase),
-            diag_foot_contact=obs.foot_contact,
-            diag_qpos=carry.data.qpos,
-            diag_qvel=carry.data.qvel,
-            diag_nonfoot=nonfoot_geoms,
-            diag_qpos_end=c.data.qpos,
-            diag_foot_force_end=jax.vmap(lambda dd: sim.foot_forces(m, dd))(c.data),
-            **{f"diag_leg_{k}": jnp.swapaxes(v, 0, 1) for k, v in trace.items()},
+            foot_contact=obs.foot_contact,
+            qpos=carry.data.qpos,
+            qvel=carry.data.qvel,
+            nonfoot=nonfoot_geoms,
+            qpos_end=c.data.qpos,
+            foot_force_end=jax.vmap(lambda dd: sim.foot_forces(m, dd))(c.data),
+            leg_feet=leg["feet"],
+            leg_force=leg["force"],
+            leg_loaded=leg["loaded"],
+            leg_tau=leg["tau"],
+            leg_grf=leg["grf"],
         )
     if record_mpc:
-        row.update(
-            rec_x0=plan.x0,
-            rec_x_ref=plan.x_ref,
-            rec_theta_ref=plan.theta_ref,
-            rec_contact=plan.contact,
-            rec_feet=plan.feet,
-            rec_warm_x=carry.warm.x,
-            rec_warm_y=carry.warm.y,
-            rec_warm_z=carry.warm.z,
-            rec_warm_rho=carry.warm.rho,
+        rec = MPCRecord(
+            x0=plan.x0,
+            x_ref=plan.x_ref,
+            theta_ref=plan.theta_ref,
+            contact=plan.contact,
+            feet=plan.feet,
+            warm=carry.warm,
         )
-    return row
+    return TickRow(log, diag, rec)
 
 
 @functools.lru_cache(maxsize=8)
@@ -365,18 +378,16 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
     def start(trial: Trial, data0: mjx.Data) -> Carry:
         return initial_carry(cfg, m, trial, data0)
 
-    def finish(trial: Trial, final: Carry, rows: dict):
+    def finish(trial: Trial, final: Carry, rows: TickRow):
         b, dt = trial.speed.shape[0], final.data.qpos.dtype
-        rows = {k: jnp.swapaxes(v, 0, 1) for k, v in rows.items()}
-        diag = {k[5:]: rows.pop(k) for k in list(rows) if k.startswith("diag_")}
-        rec = {k[4:]: rows.pop(k) for k in list(rows) if k.startswith("rec_")}
+        rows = jax.tree.map(lambda v: jnp.swapaxes(v, 0, 1), rows)  # (T, B, ...) -> (B, T, ...)
         end_x = jnp.where(
             final.done,
-            rows["pos"][jnp.arange(b), _last_valid(rows["valid"]), 0],
+            rows.log.pos[jnp.arange(b), _last_valid(rows.log.valid), 0],
             jax.vmap(lambda dd: sim.observe(m, dd).com_pos[0])(final.data),
         )
         log = TickLog(
-            **rows,
+            **rows.log._asdict(),
             omega_lo=jnp.asarray(trial.settings.omega_lo, dt),
             omega_hi=jnp.asarray(trial.settings.omega_hi, dt),
             outcome=final.outcome,
@@ -384,9 +395,8 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
             distance=end_x - final.x_start,
         )
         if record_mpc:
-            warm = mpc.WarmStart(rec.pop("warm_x"), rec.pop("warm_y"), rec.pop("warm_z"), rec.pop("warm_rho"))
-            return log, MPCRecord(warm=warm, **rec)
-        return (log, Diagnostics(**diag)) if diagnostics else log
+            return log, rows.rec
+        return (log, rows.diag) if diagnostics else log
 
     def run(trial: Trial, data0: mjx.Data):
         final, rows = rollout(tick, start(trial, data0), trial, cfg.ticks)

@@ -15,9 +15,8 @@ from jaxsmpc.control.tick import Trial
 def _skip_row(row_shape):
     """The row of a tick that does not run (every trial ended, or past the last tick): invalid."""
     row = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), row_shape)
-    row["valid"] = jnp.zeros_like(row["valid"])
-    row["omega_pred"] = jnp.full_like(row["omega_pred"], jnp.nan)
-    return row
+    log = row.log._replace(valid=jnp.zeros_like(row.log.valid), omega_pred=jnp.full_like(row.log.omega_pred, jnp.nan))
+    return row._replace(log=log)
 
 
 def rollout(tick, carry, trial, ticks):

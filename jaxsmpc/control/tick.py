@@ -139,7 +139,7 @@ def leg_control(cfg: LoopConfig, geom: lg.LegGeometry, m, carry: Carry, start_ph
     base = sim.base_position(d)
     rot = sim.base_rotation(d)
     v_base = sim.base_linear_velocity(d)
-    w = rot @ d.qvel[3:6]  # = sim.base_angular_velocity(d), with this rot
+    w = sim.base_angular_velocity(d)
     feet = base + lg.forward_kinematics(geom, q) @ rot.T
     jac = lg.jacobian(geom, q)
     jac_w = jnp.einsum("ij,ljk->lik", rot, jac)
