@@ -64,8 +64,6 @@ def with_overrides(flag: str, spec: str, base, overrides: str):
                 v = val.lower() == "true"
             elif isinstance(cur, int):
                 v = int(val)
-            elif cur is None and val.lstrip("+-").isdigit():
-                v = int(val)
             elif isinstance(cur, float) or cur is None:
                 v = float(val)
             elif isinstance(cur, tuple):
