@@ -22,6 +22,10 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
         "trunk-controller QP (eq 59) vs Jacobian-transpose stance torques: cost per robot step",
     ),
     "compile": ("jaxsmpc.bench.compile", "lowering and compile seconds and HLO size of each part of the loop's tick"),
+    "trace": (
+        "jaxsmpc.bench.trace",
+        "a profiler trace of the loop's ticks: device time by part of the tick (plan, MPC, legs, trunk, physics, ...) and idle",
+    ),
     "all": (
         "jaxsmpc.bench.suite",
         "everything in one call into one JSON: the closed loop with its split, jt vs wbc, the "

@@ -143,6 +143,8 @@ def main(args: argparse.Namespace) -> int:
     if args.batch < 1 or not 0.04 <= args.duration <= 60:
         print("error: --batch >= 1 and --duration in [0.04, 60] s", file=sys.stderr)
         return 2
+    # a compile served by the persistent cache (`jaxsmpc --compile-cache`) would time its lookup
+    jax.config.update("jax_enable_compilation_cache", False)
     cfg = (
         cl.LoopConfig(course=args.course, duration=args.duration)
         if args.loop_config == "default"

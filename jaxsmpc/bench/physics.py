@@ -71,6 +71,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=3.0, help="stand duration [s]")
     parser.add_argument("--drop", type=float, default=0.05, help="drop height [m]")
     parser.add_argument("--only", nargs="*", default=None, help="candidate names (default: all)")
+    parser.add_argument("--json", metavar="FILE", default=None, help="also write the rows as JSON")
 
 
 def _rollout(m, cfg: stand.StandConfig, ticks: int):
@@ -156,8 +157,12 @@ def main(args: argparse.Namespace) -> int:
         f"{'drop err':>8s} {'ok':>3s} {'us/step':>8s} {'wall s/sim s':>12s} {'compile s':>9s}"
     )
     print(head)
+    rows = []
     for n in names:
         r = measure(n, CANDIDATES[n], args.scene, args.trials, args.duration, args.drop)
+        rows.append(r)
+        if getattr(args, "json", None):
+            _write_json(args, rows)
         print(
             f"{r['name']:38s} {r['err_cm']:7.2f} {r['drift_mm']:8.2f} {r['pen_mm']:7.2f} {r['pen_max_mm']:7.2f} "
             f"{r['drop_pen_mm']:8.2f} {r['drop_err_cm']:8.2f} {'yes' if r['ok'] else 'NO':>3s} "
@@ -165,6 +170,18 @@ def main(args: argparse.Namespace) -> int:
             flush=True,
         )
     return 0
+
+
+def _write_json(args: argparse.Namespace, rows: list) -> None:
+    import json
+
+    from jaxsmpc import provenance
+    from jaxsmpc.evaluator import results
+
+    info = dict(scene=args.scene, trials=args.trials, duration=args.duration, drop=args.drop)
+    doc = {"bench": "physics", **info, "device": str(jax.devices()[0].device_kind), "rows": rows}
+    doc["provenance"] = provenance.provenance()
+    results.write_text(args.json, json.dumps(doc, indent=1))
 
 
 if __name__ == "__main__":

@@ -22,15 +22,19 @@ import tempfile
 import time
 from pathlib import Path
 
-# part name -> (command after `python -m jaxsmpc`, time limit [s]); {json} is the part's JSON file
+# part name -> (command after `python -m jaxsmpc`, time limit [s]); {json} is the part's JSON file.
+# The GPU limits come from compile times measured on an H200 (float32, batch 16,384): the thesis
+# loop ~100 s, the bare physics ~25 s per candidate, thesis.toml ~120 s of its ~190 s.
 _LOOP = "bench closed-loop --course pallets --qp fast --json {json}"
 _WBC = f"{_LOOP} --no-split --stance-mapping jt wbc --loop-config thesis --duration 0.4"
+_THESIS = f"{_LOOP} --no-split --stance-mapping wbc --loop-config thesis --duration 1.0 --repeats 2"
+_PHYSICS = ["bench", "physics", "--trials", "16384", "--duration", "0.2", "--drop", "0.0", "--json", "{json}"]
 PROFILES: dict[str, list[tuple[str, list[str], int]]] = {
     "gpu": [
-        ("loop", f"{_LOOP} --duration 1.0 --batch 1024 4096 16384".split(), 240),
-        ("loop-wbc", f"{_WBC} --batch 4096".split(), 90),
-        ("qp", "bench qp --parts gpu profile --batches 1 1024 4096 16384 --json {json}".split(), 100),
-        ("sweep-thesis", "sweep sweeps/thesis.toml --out {tmp}/thesis".split(), 120),
+        ("loop-thesis", f"{_THESIS} --batch 16384".split(), 200),
+        ("physics", [*_PHYSICS, "--only", "thesis plant", "thesis plant pairs 4 contacts 16"], 110),
+        ("qp", "bench qp --parts gpu --batches 1024 16384 --json {json}".split(), 90),
+        ("sweep-thesis", "sweep sweeps/thesis.toml --out {tmp}/thesis".split(), 230),
     ],
     "cpu": [
         ("loop", f"{_LOOP} --duration 0.4 --batch 8 32".split(), 600),
@@ -52,7 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         nargs="+",
         default=None,
         metavar="PART",
-        help="run only these parts (names as listed by the profile: loop, loop-wbc, qp, sweep-thesis)",
+        help="run only these parts (gpu: loop-thesis, physics, qp, sweep-thesis; cpu: loop, loop-wbc, qp)",
     )
     parser.add_argument(
         "--deadline",

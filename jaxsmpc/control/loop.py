@@ -53,6 +53,13 @@ from sims import scenes
 from sims.hyq import constants as hyq
 
 
+# The tick's parts as named scopes of its ops (a compiled op's metadata carries them): the plan,
+# the MPC solve, the leg controller, the trunk controller's QP, the MJX substeps, the trunk/shin
+# check of each substep, the tick's outcome checks and its log row. `jaxsmpc bench trace` sorts a
+# profiler trace's device time by them.
+TICK_SCOPES = tuple(f"tick_{p}" for p in ("plan", "mpc", "legs", "trunk", "physics", "check", "outcome", "log"))
+
+
 class Program(NamedTuple):
     """The compiled closed loop of one config: ``run(trial, data0)`` → `TickLog` (or with extras),
     the MuJoCo and MJX models it simulates, the course's terrain data and the per-tick function
@@ -216,23 +223,26 @@ def _leg_steps(lp: _Loop, carry: Carry, c: Carry, trial: Trial, plan, grf):
         cc, n_fail, hit, moment = state
         if n_late is not None:  # the leg steps before the latency has passed apply the previous GRFs
             cc = cc._replace(grf=jnp.where((j < n_late)[:, None, None], carry.grf, grf))
-        ctl = jax.vmap(lambda x, ph: leg_control(cfg, geom, m, x, ph))(cc, trial.start_phase)
+        with jax.named_scope("tick_legs"):
+            ctl = jax.vmap(lambda x, ph: leg_control(cfg, geom, m, x, ph))(cc, trial.start_phase)
         tau, failed = ctl.tau, jnp.zeros_like(trial.wbc)
         if cfg.trunk_controller:  # the QP runs only in leg steps where some trial uses it
             warm = (cc.trunk_u, cc.trunk_y)
-            tau, failed, warm = jax.lax.cond(
-                jnp.any(trial.wbc),
-                lambda: stance_wbc(cfg, m, cc.data, cc.grf, ctl, trial.wbc, warm),
-                lambda: (tau, failed, warm),
-            )
+            with jax.named_scope("tick_trunk"):
+                tau, failed, warm = jax.lax.cond(
+                    jnp.any(trial.wbc),
+                    lambda: stance_wbc(cfg, m, cc.data, cc.grf, ctl, trial.wbc, warm),
+                    lambda: (tau, failed, warm),
+                )
             cc = cc._replace(trunk_u=warm[0], trunk_y=warm[1])
         pushed = pl is not None
-        if w is None:
-            cc, touched = linalg.chunked_vmap(lambda x, t, k: physics_step(cfg, m, x, t, k, pushed), cc, tau, ctl)
-        else:
-            cc, touched = linalg.chunked_vmap(
-                lambda x, t, k, f: physics_step(cfg, world.model_of(m, f), x, t, k, pushed), cc, tau, ctl, w.fields
-            )
+        with jax.named_scope("tick_physics"):
+            if w is None:
+                cc, touched = linalg.chunked_vmap(lambda x, t, k: physics_step(cfg, m, x, t, k, pushed), cc, tau, ctl)
+            else:
+                cc, touched = linalg.chunked_vmap(
+                    lambda x, t, k, f: physics_step(cfg, world.model_of(m, f), x, t, k, pushed), cc, tau, ctl, w.fields
+                )
         trace = None
         if diagnostics:
             trace = dict(
@@ -243,7 +253,8 @@ def _leg_steps(lp: _Loop, carry: Carry, c: Carry, trial: Trial, plan, grf):
                 grf=cc.grf,
             )
         # the ground forces' moment about the CoM at the step's end, for the tick's measured L̇
-        moment = moment + jax.vmap(lambda dd: sim.foot_moment(m, dd, sim.com_position(m, dd)))(cc.data)
+        with jax.named_scope("tick_log"):
+            moment = moment + jax.vmap(lambda dd: sim.foot_moment(m, dd, sim.com_position(m, dd)))(cc.data)
         return (cc, n_fail + failed.astype(jnp.int32), hit | touched, moment), trace
 
     start = (
@@ -369,11 +380,17 @@ def program(cfg: LoopConfig, diagnostics: bool = False, record_mpc: bool = False
     lp = _Loop(cfg, geom, static, m, terrain, goal_x, diagnostics, record_mpc)
 
     def tick(carry: Carry, trial: Trial):
-        plan = _plan(lp, carry, trial)
-        c, out, grf = _mpc(lp, carry, trial, plan)
+        # named scopes (`TICK_SCOPES`) label each part's ops in the compiled program (`bench trace`)
+        with jax.named_scope("tick_plan"):
+            plan = _plan(lp, carry, trial)
+        with jax.named_scope("tick_mpc"):
+            c, out, grf = _mpc(lp, carry, trial, plan)
         c, tc_fail, nonfoot_geoms, moment, trace = _leg_steps(lp, carry, c, trial, plan, grf)
-        c, nonfoot_geoms = _end_of_tick(lp, carry, c, trial, plan, out, grf, nonfoot_geoms)
-        return c, _row(lp, carry, c, trial, plan, out, grf, tc_fail, nonfoot_geoms, moment, trace)
+        with jax.named_scope("tick_outcome"):
+            c, nonfoot_geoms = _end_of_tick(lp, carry, c, trial, plan, out, grf, nonfoot_geoms)
+        with jax.named_scope("tick_log"):
+            row = _row(lp, carry, c, trial, plan, out, grf, tc_fail, nonfoot_geoms, moment, trace)
+        return c, row
 
     def start(trial: Trial, data0: mjx.Data) -> Carry:
         return initial_carry(cfg, m, trial, data0)

@@ -217,7 +217,9 @@ def physics_step(cfg: LoopConfig, m, carry: Carry, tau, ctl: LegCommand, push: b
     def physics(state, _):
         dd, hit = state
         dd = sim.step(m, dd, tau)  # its derived poses are those at the substep's start
-        return (dd, hit | sim.non_foot_contacts(m, dd)), None
+        with jax.named_scope("tick_check"):
+            hit = hit | sim.non_foot_contacts(m, dd)
+        return (dd, hit), None
 
     hit0 = jnp.zeros(len(hyq.NON_FOOT_GEOMS), bool)
     (d, hit), _ = jax.lax.scan(physics, (carry.data, hit0), None, length=cfg.physics_substeps)
