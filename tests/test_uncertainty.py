@@ -75,6 +75,12 @@ def test_plant_settings_are_validated_and_zero_is_the_deterministic_plant():
     cols["latency"] = np.array([0.0, 0.0068])
     plant = trial_inputs(cfg, cols)[1].plant
     assert plant is not None and np.asarray(plant.latency).tolist() == pytest.approx([0.0, 0.0068])
+    # the sweep hands the numeric columns over as device arrays where it spreads a batch over devices
+    cols.update(noise_theta=np.array([0.0, 0.01]), push_rate=np.array([1.6, 0.0]))
+    on_device = {k: jnp.asarray(v) if v.dtype.kind in "biuf" else v for k, v in cols.items()}
+    a, b = trial_inputs(cfg, cols)[1].plant, trial_inputs(cfg, on_device)[1].plant
+    assert np.asarray(b.noise).tolist() == np.asarray(a.noise).tolist()
+    assert np.asarray(b.push_rate).tolist() == [1.6, 0.0]
 
 
 # One 2 s flat-ground batch with diagnostics: (0) latency 6.8 ms and a correlated ω error,

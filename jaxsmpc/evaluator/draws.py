@@ -147,7 +147,9 @@ def _nominal(spec, sim_config):
 
 
 def _item(col, i):
-    a = col[i] if not isinstance(col, np.ndarray) else col[i]
+    """Row i of a column (a list, a NumPy array, or a JAX array the sweep placed on its devices)
+    as a Python value."""
+    a = col[i] if isinstance(col, (list, tuple)) else np.asarray(col)[i]
     if isinstance(a, np.ndarray):
         return tuple(a.tolist())
     if isinstance(a, (np.generic,)):
