@@ -34,6 +34,10 @@ class SlowRunner(FakeRunner):
 
 
 if __name__ == "__main__":
+    from jaxsmpc.cli import pin_cpus
+
+    pin_cpus()  # as `jaxsmpc sweep --workers` starts its workers
+    print(f"cores {sorted(os.sched_getaffinity(0))}", flush=True)
     out, resume = sys.argv[1], "--resume" in sys.argv
     shard = sweep.parse_shard(sys.argv[2] if len(sys.argv) > 2 and sys.argv[2] != "--resume" else "auto")
     sweep.run_study(

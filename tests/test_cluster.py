@@ -110,3 +110,36 @@ def test_a_job_array_with_a_killed_task_resumes_to_the_one_process_result(tmp_pa
     cols = [c for c in a.columns if c not in TIMING]
     pd.testing.assert_frame_equal(a[cols], b[cols])  # bit for bit
     assert not list(out.rglob(".*.tmp-*"))  # the killed task's temp file was removed on resume
+
+
+def test_workers_run_the_shards_at_once_on_their_own_cores(tmp_path):
+    """`jaxsmpc sweep --workers N`: N shard processes on this machine, each pinned to its share of
+    the cores, their output prefixed; together they write every chunk."""
+    from jaxsmpc.cli.sweep import run_workers
+    from jaxsmpc.evaluator.study import plan_chunks
+    from shard_worker import STUDY
+    from test_sweep import study_from
+
+    lines = []
+    rcs = run_workers([[sys.executable, str(WORKER), str(tmp_path), f"{i}/2"] for i in range(2)], say=lines.append)
+    assert rcs == [0, 0]
+    assert len(results.completed_chunks(tmp_path)) == len(plan_chunks(study_from(STUDY, "cluster")))
+    cores = {line.split("] ", 1)[0]: line.split("cores ", 1)[1] for line in lines if "] cores " in line}
+    assert set(cores) == {"[0/2", "[1/2"}
+    if len(os.sched_getaffinity(0)) >= 2:
+        assert cores["[0/2"] != cores["[1/2"]  # disjoint shares of the cores
+    assert any(line.startswith("[1/2] ") and "shard 1/2" in line for line in lines)
+
+
+def test_workers_are_checked_before_anything_runs(tmp_path, capsys):
+    from jaxsmpc import cli
+
+    smoke = str(Path(__file__).resolve().parents[1] / "sweeps" / "smoke.toml")
+    assert cli.main(["sweep", smoke, "--out", str(tmp_path / "a"), "--workers", "64"]) == 2
+    err = capsys.readouterr().err
+    assert "--workers 64" in err and "--batch-size" in err
+    assert cli.main(["sweep", smoke, "--out", str(tmp_path / "b"), "--workers", "2", "--shard", "1/2"]) == 2
+    assert "--workers and --shard" in capsys.readouterr().err
+    assert cli.main(["sweep", smoke, "--out", str(tmp_path / "c"), "--workers", "0"]) == 2
+    assert "--workers = 0" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # nothing written

@@ -57,6 +57,14 @@ def _compile_cache(flag: str | None) -> str | None:
     return None if value.strip().lower() in ("", "off", "0", "none") else value
 
 
+def pin_cpus(env=None) -> None:
+    """Keep this process on the CPU cores listed in ``JAXSMPC_CPUS`` ("0,1"), as `jaxsmpc sweep
+    --workers` gives each worker its share; before JAX starts its thread pools."""
+    value = (os.environ if env is None else env).get("JAXSMPC_CPUS", "").strip()
+    if value:
+        os.sched_setaffinity(0, {int(c) for c in value.split(",")})
+
+
 def _quiet_import(module: str) -> None:
     """Import ``module`` with its import-time prints sent to stderr (mujoco-mjx prints that the
     optional warp backend is missing), so that stdout carries only the command's output."""
@@ -65,6 +73,7 @@ def _quiet_import(module: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    pin_cpus()
     parser = argparse.ArgumentParser(prog="jaxsmpc", description=__doc__.splitlines()[0])
     parser.add_argument(
         "--precision",

@@ -20,6 +20,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "auto: from a job array (SLURM_ARRAY_TASK_ID/COUNT or MIN/MAX, or JAXSMPC_SHARD=i/N)",
     )
     parser.add_argument("--batch-size", type=int, help="trials per batch (overrides study.batch_size)")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="run the chunks in this many processes on this machine, each a shard i/N pinned to its share "
+        "of the CPU cores (on a CPU one process keeps about one core busy: use one per core)",
+    )
     parser.add_argument("--check", action="store_true", help="validate the file, print the plan, run nothing")
     parser.add_argument("--quiet", action="store_true", help="no progress lines inside a batch (stderr)")
     parser.add_argument(
@@ -46,6 +53,86 @@ def out_folder(out: Path) -> Path:
     return out
 
 
+def _workers(args: argparse.Namespace, study, out: Path) -> int:
+    """`--workers N`: this command once per shard i/N in N processes on this machine (`run_workers`)."""
+    import math
+
+    from jaxsmpc.evaluator.schema import StudyError
+    from jaxsmpc.evaluator.study import plan_chunks
+
+    n, chunks = args.workers, len(plan_chunks(study))
+    if not 2 <= n <= 256:
+        raise StudyError(f"--workers = {n}: must be in 1..256")
+    if args.shard.strip() != "0/1":
+        raise StudyError("--workers and --shard: give one (a worker is a shard of this machine)")
+    if n > chunks:
+        raise StudyError(
+            f"--workers {n}: the study has {chunks} chunk(s) of {study.batch_size} trials, so some workers would "
+            f"have none; use at most {chunks} workers or --batch-size {math.ceil(study.n_trials / n)}"
+        )
+    head = [sys.executable, "-m", "jaxsmpc", "--precision", args.precision, "--matmul-precision", args.matmul_precision]
+    if args.compile_cache is not None:
+        head += ["--compile-cache", args.compile_cache]
+    head += ["sweep", args.file, "--out", str(out)]
+    if args.batch_size is not None:
+        head += ["--batch-size", str(args.batch_size)]
+    head += [f"--{f.replace('_', '-')}" for f in ("resume", "quiet", "allow_code_change") if getattr(args, f)]
+    t0 = time.perf_counter()
+    rcs = run_workers([[*head, "--shard", f"{i}/{n}"] for i in range(n)])
+    failed = [f"{i}/{n} (exit {rc})" for i, rc in enumerate(rcs) if rc != 0]
+    if failed:
+        print(
+            f"error: {study.name}: worker(s) {', '.join(failed)} failed; the chunks done are kept (--resume)",
+            file=sys.stderr,
+        )
+        return max(rcs)
+    print(f"{study.name}: {n} workers wrote {chunks} chunk(s) to {out} in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def run_workers(commands: list[list[str]], env: dict | None = None, say=None) -> list[int]:
+    """Run the commands at once, worker i pinned to the i-th share of this process's CPU cores
+    (all of them where there are fewer cores than commands; the worker pins itself at start from
+    ``JAXSMPC_CPUS``, `jaxsmpc.cli.pin_cpus`); each output line is passed on to ``say`` (default:
+    stderr) prefixed by "[i/N]". Returns the exit codes; an interrupt stops them all."""
+    import os
+    import subprocess
+    import threading
+
+    n = len(commands)
+    cores = sorted(os.sched_getaffinity(0))
+    shares = [cores[i::n] for i in range(n)] if len(cores) >= n else [cores] * n
+    say = say or (lambda line: print(line, file=sys.stderr, flush=True))
+    base = dict(os.environ if env is None else env)
+    procs = [
+        subprocess.Popen(
+            cmd,
+            env={**base, "JAXSMPC_CPUS": ",".join(map(str, share))},
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        for cmd, share in zip(commands, shares)
+    ]
+
+    def relay(i, proc):
+        for line in proc.stdout:
+            say(f"[{i}/{n}] {line.rstrip()}")
+
+    threads = [threading.Thread(target=relay, args=(i, p), daemon=True) for i, p in enumerate(procs)]
+    for t in threads:
+        t.start()
+    try:
+        rcs = [p.wait() for p in procs]
+    except KeyboardInterrupt:
+        for p in procs:
+            p.terminate()
+        raise
+    for t in threads:
+        t.join(timeout=5)
+    return rcs
+
+
 def main(args: argparse.Namespace) -> int:
     from jaxsmpc.evaluator.schema import StudyError
     from jaxsmpc.evaluator.study import count_option, load_study, plan_chunks
@@ -65,6 +152,8 @@ def main(args: argparse.Namespace) -> int:
             )
             return 0
         out_folder(out)
+        if args.workers != 1:
+            return _workers(args, study, out)
         runner = default_runner(
             study.loop, progress_every=0 if args.quiet else 25, world=study_worlds(study), plant=study_plants(study)
         )  # a progress line per simulated second
