@@ -330,10 +330,13 @@ def converged_1e3(P, q, A, l, u, x, y, z, eps=1e-3, chunk=512):
 def run_gpu(args, info, save_rows=lambda rows: None) -> dict:
     import jax
     import jax.numpy as jnp
-    import jaxopt
 
     from jaxsmpc import qp
 
+    try:
+        import jaxopt
+    except ImportError:  # the baseline of the bench extra (pip install -e '.[bench]')
+        jaxopt = None
     dt = jnp.float32
     rows = []
     bmax = max(args.batches)
@@ -345,7 +348,7 @@ def run_gpu(args, info, save_rows=lambda rows: None) -> dict:
     print(f"\n(c) throughput on {info['device']} ({info['backend']}), {desc}, float32, to 1e-3 (eps_abs = eps_rel)")
     host = [np.asarray(a) for a in (P, q, Ad, l, u)]  # for the float64 check on the host
 
-    box = jaxopt.BoxOSQP(tol=1e-3, maxiter=1000, eq_qp_solve="lu", jit=True)
+    box = jaxopt and jaxopt.BoxOSQP(tol=1e-3, maxiter=1000, eq_qp_solve="lu", jit=True)
 
     def jaxopt_solve(P, q, A, l, u):
         r = box.run(params_obj=(P, q), params_eq=A, params_ineq=(l, u))
@@ -376,6 +379,9 @@ def run_gpu(args, info, save_rows=lambda rows: None) -> dict:
             lambda P, q, A, Ad, l, u: jaxopt_solve(P, q, Ad, jnp.maximum(l, -1e20), jnp.minimum(u, 1e20))
         ),
     }
+    if jaxopt is None:
+        print("  jaxopt is not installed: its BoxOSQP row is left out (pip install -e '.[bench]')")
+        solvers = {n: f for n, f in solvers.items() if not n.startswith("jaxopt")}
     if args.solvers:
         keep = [n for n in solvers if any(t.lower() in n.lower() for t in args.solvers)]
         if not keep:

@@ -23,18 +23,25 @@ import time
 from pathlib import Path
 
 # part name -> (command after `python -m jaxsmpc`, time limit [s]); {json} is the part's JSON file.
-# The GPU limits come from compile times measured on an H200 (float32, batch 16,384): the thesis
-# loop ~100 s, the bare physics ~25 s per candidate, thesis.toml ~120 s of its ~190 s.
+# The GPU limits come from one H200 (float32, batch 16,384, a fresh machine): the thesis loop
+# 135 s compile + 16 s a run, thesis.toml 213 s (115 s compiling), bare physics 47 s compile per
+# candidate; the most wanted first, since the deadline cuts the last (docs/design.md, "bench all").
 _LOOP = "bench closed-loop --course pallets --qp fast --json {json}"
 _WBC = f"{_LOOP} --no-split --stance-mapping jt wbc --loop-config thesis --duration 0.4"
-_THESIS = f"{_LOOP} --no-split --stance-mapping wbc --loop-config thesis --duration 1.0 --repeats 2"
+_THESIS = f"{_LOOP} --no-split --stance-mapping wbc --loop-config thesis --duration 1.0 --repeats 1"
 _PHYSICS = ["bench", "physics", "--trials", "16384", "--duration", "0.2", "--drop", "0.0", "--json", "{json}"]
+_QP = [
+    *"bench qp --parts gpu --batches 16384 --repeat 3 --json {json} --solvers".split(),
+    "MPC-tuned compact",
+    "plain dense",
+]
+DEADLINES = {"gpu": 540.0, "cpu": 1800.0}  # one GPU: about nine minutes; a 2-core CPU: half an hour
 PROFILES: dict[str, list[tuple[str, list[str], int]]] = {
     "gpu": [
-        ("loop-thesis", f"{_THESIS} --batch 16384".split(), 200),
-        ("physics", [*_PHYSICS, "--only", "thesis plant", "thesis plant pairs 4 contacts 16"], 110),
-        ("qp", "bench qp --parts gpu --batches 1024 16384 --json {json}".split(), 90),
+        ("loop-thesis", f"{_THESIS} --batch 16384".split(), 190),
         ("sweep-thesis", "sweep sweeps/thesis.toml --out {tmp}/thesis".split(), 230),
+        ("physics", [*_PHYSICS, "--only", "thesis plant", "thesis plant pairs 4 contacts 16"], 130),
+        ("qp", _QP, 60),
     ],
     "cpu": [
         ("loop", f"{_LOOP} --duration 0.4 --batch 8 32".split(), 600),
@@ -61,8 +68,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--deadline",
         type=float,
-        default=540.0,
-        help="stop starting parts, and cut the running one, after this many seconds (default 540)",
+        default=None,
+        help="stop starting parts, and cut the running one, after this many seconds "
+        f"(default: {', '.join(f'{k} {v:.0f}' for k, v in DEADLINES.items())})",
     )
     parser.add_argument("--json", metavar="FILE", required=True, help="where to write the combined JSON")
 
@@ -97,6 +105,8 @@ def main(args: argparse.Namespace) -> int:
         if unknown:
             raise SystemExit(f"--parts: unknown {sorted(unknown)}; the {profile} profile has {', '.join(names)}")
         parts = [p for p in parts if p[0] in args.parts]
+    if args.deadline is None:
+        args.deadline = DEADLINES[profile]
     if not 10.0 <= args.deadline <= 36000.0:
         raise SystemExit(f"--deadline = {args.deadline}: must be in [10, 36000] s")
     out = {"profile": profile, "provenance": provenance.provenance(), "deadline_s": args.deadline, "parts": {}}
@@ -120,16 +130,17 @@ def main(args: argparse.Namespace) -> int:
                     timeout=timeout,
                     env=dict(os.environ, PYTHONUNBUFFERED="1"),
                 )
-                rc, stdout, timed_out = proc.returncode, proc.stdout, False
+                rc, stdout, stderr, timed_out = proc.returncode, proc.stdout, proc.stderr, False
             except subprocess.TimeoutExpired as e:
                 rc, timed_out = None, True
-                stdout = e.stdout.decode() if isinstance(e.stdout, bytes) else (e.stdout or "")
+                stdout, stderr = (x.decode() if isinstance(x, bytes) else (x or "") for x in (e.stdout, e.stderr))
             entry = {
                 "command": ["jaxsmpc", *argv],
                 "rc": rc,
                 "timed_out": timed_out,
                 "wall_s": time.perf_counter() - t1,
                 "stdout_tail": stdout[-4000:],
+                "stderr_tail": stderr[-2000:],  # a failure's traceback
             }
             if part_json.exists():
                 entry["result"] = json.loads(part_json.read_text())
@@ -137,6 +148,8 @@ def main(args: argparse.Namespace) -> int:
                 entry["result"] = _sweep_summary(Path(tmp) / name.removeprefix("sweep-"))
             out["parts"][name] = entry
             print(stdout[-3000:], flush=True)
+            if rc not in (0, None):
+                print(stderr[-2000:], file=sys.stderr, flush=True)
             Path(args.json).parent.mkdir(parents=True, exist_ok=True)
             Path(args.json).write_text(json.dumps(out, indent=1, default=str) + "\n")
     done = [k for k, v in out["parts"].items() if v.get("rc") == 0]
