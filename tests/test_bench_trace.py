@@ -74,12 +74,14 @@ def test_a_gpu_trace_takes_the_stream_kernels_and_copies_not_the_derived_lines()
         _event("loop_fusion", 0.0, 20.0, pid=2, tid=7, hlo_module="jit_f", hlo_op="fusion.3"),
         _event("fusion.3", 0.0, 20.0, pid=2, tid=8),  # the same op on the derived line
         _event("MemcpyDtoH", 30.0, 2.0, pid=2, tid=7),
+        _event("graph", 40.0, 5.0, pid=2, tid=7, hlo_module="jit_f", hlo_op="command_buffer_5"),  # a CUDA graph
     ]
     ops = trace.device_ops(events, "jit_f")
-    assert sorted(op for op, *_ in ops) == ["fusion.3", "memcpy:MemcpyDtoH"]
+    assert sorted(op for op, *_ in ops) == ["command_buffer_5", "fusion.3", "memcpy:MemcpyDtoH"]
     res = trace.split(ops, {"fusion.3": "f/tick_physics/x"}, SCOPES, wall_s=50e-6, ticks=1)
     assert res["copies_per_tick"] == 1
-    assert res["parts_ms_per_tick"] == pytest.approx({"physics": 0.020, "copies": 0.002})
+    assert res["parts_ms_per_tick"] == pytest.approx({"physics": 0.020, "copies": 0.002, "other": 0.005})
+    assert res["command_buffers_ms_per_tick"] == pytest.approx(0.005)  # named apart: its kernels are not
 
 
 def test_a_real_trace_is_split_by_the_scopes(tmp_path):

@@ -189,6 +189,10 @@ def split(ops, scopes_of: dict[str, str], scopes, wall_s: float, ticks: int, top
         "labelled_share_of_wall": sum(v for k, v in parts.items() if k not in ("other", "copies")) / wall_ms,
         "ops_per_tick": len(ops) / ticks,
         "copies_per_tick": sum(1 for op, *_ in ops if op.startswith("memcpy:")) / ticks,
+        # XLA's CUDA graphs: their kernels are not named in the trace, so their time stays "other"
+        "command_buffers_ms_per_tick": sum(own for op, _, _, own in ops if op.startswith("command_buffer"))
+        / 1e3
+        / ticks,
         "longest_ops_ms_per_tick": [
             {"op": k, "part": part_of(scopes_of.get(k, ""), scopes), "ms": v / 1e3 / ticks} for k, v in longest
         ],
@@ -305,6 +309,12 @@ def _say(res: dict, folder) -> None:
     for part, ms in res["parts_ms_per_tick"].items():
         print(f"    {part:8s} {ms:9.2f} ms  {100 * res['parts_share_of_wall'][part]:5.1f} % of the wall")
     print(f"  the labelled parts cover {100 * res['labelled_share_of_wall']:.1f} % of the wall; longest ops:")
+    graphs = res.get("command_buffers_ms_per_tick", 0.0)
+    if graphs > 0.05 * res["wall_ms_per_tick"]:
+        print(
+            f"  ({graphs:.1f} ms per tick ran in XLA's command buffers, whose kernels the trace does not name: "
+            "for the split, run again with XLA_FLAGS=--xla_gpu_enable_command_buffer= )"
+        )
     for row in res["longest_ops_ms_per_tick"]:
         print(f"    {row['ms']:9.3f} ms  {row['part']:8s} {row['op']}")
     print(f"  trace: {folder}")
