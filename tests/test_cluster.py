@@ -143,3 +143,17 @@ def test_workers_are_checked_before_anything_runs(tmp_path, capsys):
     assert cli.main(["sweep", smoke, "--out", str(tmp_path / "c"), "--workers", "0"]) == 2
     assert "--workers = 0" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())  # nothing written
+
+
+def test_workers_pass_on_their_lines_but_xla_s_slow_compile_alarm():
+    from jaxsmpc.cli.sweep import _xla_alarm
+
+    alarm = [
+        "E1225 14:23:00.497425   18841 slow_operation_alarm.cc:73] ",
+        "********************************",
+        "[Compiling module jit_call for CPU] Very slow compile? If you want to file a bug, run with ...",
+        "",
+    ]
+    assert all(_xla_alarm(line) for line in alarm)
+    assert not _xla_alarm("  chunk part-00000-75c22a9f02f4: 90 trials in 1751.2 s (249.6 s of it compiling)")
+    assert not _xla_alarm("    tick 25/1125 (2 %), 0 of 90 trials ended, 0 s")

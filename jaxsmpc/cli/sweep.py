@@ -117,7 +117,8 @@ def run_workers(commands: list[list[str]], env: dict | None = None, say=None) ->
 
     def relay(i, proc):
         for line in proc.stdout:
-            say(f"[{i}/{n}] {line.rstrip()}")
+            if not _xla_alarm(line):
+                say(f"[{i}/{n}] {line.rstrip()}")
 
     threads = [threading.Thread(target=relay, args=(i, p), daemon=True) for i, p in enumerate(procs)]
     for t in threads:
@@ -131,6 +132,13 @@ def run_workers(commands: list[list[str]], env: dict | None = None, say=None) ->
     for t in threads:
         t.join(timeout=5)
     return rcs
+
+
+def _xla_alarm(line: str) -> bool:
+    """A line of XLA's slow-compile alarm (a boxed "Very slow compile?" note that a worker's compile
+    on its one core always sets off), or a blank line: not passed on."""
+    text = line.strip()
+    return not text or set(text) == {"*"} or "slow_operation_alarm" in text or "Very slow compile?" in text
 
 
 def main(args: argparse.Namespace) -> int:
