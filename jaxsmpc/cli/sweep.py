@@ -86,7 +86,9 @@ def _workers(args: argparse.Namespace, study, out: Path) -> int:
             file=sys.stderr,
         )
         return max(rcs)
-    print(f"{study.name}: {n} workers wrote {chunks} chunk(s) to {out} in {time.perf_counter() - t0:.1f} s")
+    print(
+        f"{study.name}: {n} workers finished the study's {chunks} chunk(s) in {out} in {time.perf_counter() - t0:.1f} s"
+    )
     return 0
 
 
