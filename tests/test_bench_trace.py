@@ -95,7 +95,8 @@ def test_a_real_trace_is_split_by_the_scopes(tmp_path):
     x = jnp.ones((200, 200)) / 200
     compiled = jax.jit(f).lower(x).compile()
     scopes = trace.hlo_scopes(compiled.as_text())
-    module = compiled.as_text().split("HloModule ", 1)[1].split(",", 1)[0]
+    module = trace.module_name(compiled.as_text())
+    assert module.startswith("jit_f")
     jax.block_until_ready(compiled(x))
     with jax.profiler.trace(str(tmp_path)):
         jax.block_until_ready(compiled(x))
@@ -104,3 +105,11 @@ def test_a_real_trace_is_split_by_the_scopes(tmp_path):
     assert res["parts_ms_per_tick"].get("mpc", 0) > 0 and res["parts_ms_per_tick"].get("plan", 0) > 0
     # the loop's 20 products of 200 x 200 cost more than the plan's one
     assert res["parts_ms_per_tick"]["mpc"] > res["parts_ms_per_tick"]["plan"]
+
+
+def test_the_traced_plant_is_that_of_the_thesis_study():
+    import tomllib
+    from pathlib import Path
+
+    study = tomllib.loads((Path(__file__).resolve().parents[1] / "sweeps" / "thesis.toml").read_text())
+    assert trace.THESIS_PLANT == {k: study["fixed"][k] for k in trace.THESIS_PLANT}

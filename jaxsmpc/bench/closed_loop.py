@@ -24,7 +24,7 @@ import time
 import numpy as np
 
 from jaxsmpc.bench import median_time
-from jaxsmpc.bench.variants import parse_qp_spec, parse_trunk_spec, preset_mix, with_overrides  # noqa: F401
+from jaxsmpc.bench.variants import loop_config, parse_qp_spec, parse_trunk_spec, preset_mix, with_overrides  # noqa: F401
 from jaxsmpc.provenance import provenance
 
 
@@ -261,14 +261,7 @@ def main(args: argparse.Namespace) -> int:
     qps = [(spec, parse_qp_spec(spec)) for spec in args.qp]  # validated before any compile
     mappings = list(dict.fromkeys(args.stance_mapping))
     presets = list(dict.fromkeys(args.loop_config))
-    bases = {
-        p: (
-            cl.LoopConfig(course=args.course, duration=args.duration)
-            if p == "default"
-            else cl.named_loop(p, course=args.course, duration=args.duration)
-        )
-        for p in presets
-    }
+    bases = {p: loop_config(p, course=args.course, duration=args.duration) for p in presets}
     base = bases[presets[0]]
     trunks = {
         p: [(spec, parse_trunk_spec(spec, b.trunk)) for spec in dict.fromkeys(args.trunk)] for p, b in bases.items()

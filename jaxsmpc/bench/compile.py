@@ -137,19 +137,15 @@ def measure(cfg, batch: int, parts, stance_mapping: str = "wbc", say=print) -> d
 def main(args: argparse.Namespace) -> int:
     import jax
 
-    from jaxsmpc import control as cl
     from jaxsmpc import provenance
+    from jaxsmpc.bench.variants import loop_config
 
     if args.batch < 1 or not 0.04 <= args.duration <= 60:
         print("error: --batch >= 1 and --duration in [0.04, 60] s", file=sys.stderr)
         return 2
     # a compile served by the persistent cache (`jaxsmpc --compile-cache`) would time its lookup
     jax.config.update("jax_enable_compilation_cache", False)
-    cfg = (
-        cl.LoopConfig(course=args.course, duration=args.duration)
-        if args.loop_config == "default"
-        else cl.named_loop(args.loop_config, course=args.course, duration=args.duration)
-    )
+    cfg = loop_config(args.loop_config, course=args.course, duration=args.duration)
     print(
         f"bench compile: loop config {args.loop_config}, {args.course}, batch {args.batch}, "
         f"{args.stance_mapping}, {jax.default_backend()} ({jax.devices()[0].device_kind})"

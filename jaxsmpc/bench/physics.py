@@ -161,7 +161,7 @@ def main(args: argparse.Namespace) -> int:
     for n in names:
         r = measure(n, CANDIDATES[n], args.scene, args.trials, args.duration, args.drop)
         rows.append(r)
-        if getattr(args, "json", None):
+        if args.json:  # after each candidate: a run cut short keeps what finished
             _write_json(args, rows)
         print(
             f"{r['name']:38s} {r['err_cm']:7.2f} {r['drift_mm']:8.2f} {r['pen_mm']:7.2f} {r['pen_max_mm']:7.2f} "

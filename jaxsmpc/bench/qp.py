@@ -348,7 +348,7 @@ def run_gpu(args, info, save_rows=lambda rows: None) -> dict:
     print(f"\n(c) throughput on {info['device']} ({info['backend']}), {desc}, float32, to 1e-3 (eps_abs = eps_rel)")
     host = [np.asarray(a) for a in (P, q, Ad, l, u)]  # for the float64 check on the host
 
-    box = jaxopt and jaxopt.BoxOSQP(tol=1e-3, maxiter=1000, eq_qp_solve="lu", jit=True)
+    box = None if jaxopt is None else jaxopt.BoxOSQP(tol=1e-3, maxiter=1000, eq_qp_solve="lu", jit=True)
 
     def jaxopt_solve(P, q, A, l, u):
         r = box.run(params_obj=(P, q), params_eq=A, params_ineq=(l, u))

@@ -92,6 +92,11 @@ def hlo_scopes(hlo_text: str) -> dict[str, str]:
     return out
 
 
+def module_name(hlo_text: str) -> str:
+    """The module's name from its compiled text's first line ("HloModule jit_segment, ...")."""
+    return hlo_text.split("HloModule ", 1)[1].split(",", 1)[0].split()[0] if "HloModule " in hlo_text else ""
+
+
 def part_of(op_name: str, scopes) -> str:
     """The innermost of ``scopes`` named in ``op_name`` (a '/'-separated scope path), without its
     'tick_' prefix; 'other' where none is."""
@@ -206,15 +211,11 @@ def _setup(args):
     import numpy as np
 
     from jaxsmpc import control as cl
-    from jaxsmpc.bench.variants import parse_qp_spec
+    from jaxsmpc.bench.variants import loop_config, parse_qp_spec
     from jaxsmpc.evaluator import trial_inputs
     from jaxsmpc.physics import sim
 
-    base = (
-        cl.LoopConfig(course=args.course)
-        if args.loop_config == "default"
-        else cl.named_loop(args.loop_config, course=args.course)
-    )
+    base = loop_config(args.loop_config, course=args.course)
     duration = (args.warm_ticks + args.ticks + 1) * base.mpc.ts
     cfg = dataclasses.replace(
         base, duration=duration, progress_every=1, mpc=dataclasses.replace(base.mpc, qp_settings=parse_qp_spec(args.qp))
@@ -267,7 +268,7 @@ def main(args: argparse.Namespace) -> int:
     print(f"  compile {time.perf_counter() - t0:.1f} s (one tick per segment)")
     text = compiled.as_text() or ""
     scopes_of = hlo_scopes(text)
-    module = text.split("HloModule ", 1)[1].split(",", 1)[0].split()[0] if text else ""
+    module = module_name(text)
     t0 = time.perf_counter()
     for k in range(args.warm_ticks):
         carry, _ = compiled(carry, trial, jnp.asarray(k, jnp.int32))

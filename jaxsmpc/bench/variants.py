@@ -9,6 +9,14 @@ import numpy as np
 from jaxsmpc.presets import PRESETS
 
 
+def loop_config(name: str, **kw):
+    """The `LoopConfig` a bench's ``--loop-config`` names: 'default' (the dataclass's defaults) or a
+    named loop configuration (`control.named_loop`), with ``kw`` (course, duration, ...)."""
+    from jaxsmpc import control as cl
+
+    return cl.LoopConfig(**kw) if name == "default" else cl.named_loop(name, **kw)
+
+
 def parse_qp_spec(spec: str):
     """`control.LOOP_QP` with the overrides of a ``--qp`` spec: 'loop', 'fast' for
     `control.FAST_QP`, 'field=value,...' over LOOP_QP, or 'loop,field=value,...' /

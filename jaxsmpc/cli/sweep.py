@@ -92,7 +92,7 @@ def _workers(args: argparse.Namespace, study, out: Path) -> int:
     return 0
 
 
-def run_workers(commands: list[list[str]], env: dict | None = None, say=None) -> list[int]:
+def run_workers(commands: list[list[str]], say=None) -> list[int]:
     """Run the commands at once, worker i pinned to the i-th share of this process's CPU cores
     (all of them where there are fewer cores than commands; the worker pins itself at start from
     ``JAXSMPC_CPUS``, `jaxsmpc.cli.pin_cpus`); each output line is passed on to ``say`` (default:
@@ -105,11 +105,10 @@ def run_workers(commands: list[list[str]], env: dict | None = None, say=None) ->
     cores = sorted(os.sched_getaffinity(0))
     shares = [cores[i::n] for i in range(n)] if len(cores) >= n else [cores] * n
     say = say or (lambda line: print(line, file=sys.stderr, flush=True))
-    base = dict(os.environ if env is None else env)
     procs = [
         subprocess.Popen(
             cmd,
-            env={**base, "JAXSMPC_CPUS": ",".join(map(str, share))},
+            env={**os.environ, "JAXSMPC_CPUS": ",".join(map(str, share))},
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,
